@@ -1,0 +1,37 @@
+# facetrack: every task behind a make target (README.md).
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PIP    := $(PY) -m pip
+STAMP  := $(VENV)/.installed
+# Torch first and pinned: on this machine 2.13.0 is a CPU build on disk; left to
+# itself pip would pull a multi-GB CUDA build to satisfy kornia.
+TORCH  := torch==2.13.0
+THREADS ?= 2
+
+.PHONY: setup test lint bench demo clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --disable-pip-version-check $(TORCH)
+	$(PIP) install -q --disable-pip-version-check -e '.[dev]'
+	touch $(STAMP)
+
+test: setup
+	OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest
+
+lint: setup
+	$(VENV)/bin/ruff check facetrack_cli tests benchmarks
+	$(VENV)/bin/mypy
+
+bench: setup
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	$(PY) benchmarks/summary.py
+
+demo: setup
+	$(PY) -m facetrack_cli.demo
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,3 @@
+from facetrack_cli.cli.main import main
+
+main()
