@@ -1,0 +1,100 @@
+"""Shared benchmark plumbing: timing by median of repeats, machine metadata, JSON + markdown.
+
+Every benchmark script compares candidates side by side in one run (ratios), times
+each as the median of several repeats after a warm-up, and writes
+``benchmarks/results/<name>.json`` and ``<name>.md`` with the machine metadata.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+RESULTS = Path(__file__).resolve().parent / "results"
+LIBRARIES = ("facetrack", "numpy", "scipy", "torch", "kornia", "opencv-contrib-python-headless",
+             "scikit-image", "pandas", "openexr")
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def machine_metadata() -> dict[str, Any]:
+    """CPU, cores, Python, library versions and thread settings of this run."""
+    libs = {}
+    for lib in LIBRARIES:
+        try:
+            libs[lib] = version(lib)
+        except PackageNotFoundError:
+            libs[lib] = None
+    threads: dict[str, Any] = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    if "torch" in sys.modules:
+        threads["torch"] = sys.modules["torch"].get_num_threads()
+    if "cv2" in sys.modules:
+        threads["cv2"] = sys.modules["cv2"].getNumThreads()
+    return {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "libraries": libs,
+        "threads": threads,
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+
+
+def measure(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> dict[str, float]:
+    """Median and interquartile range of ``repeats`` calls of ``fn`` after ``warmup`` calls (s)."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    q = statistics.quantiles(times, n=4) if len(times) >= 2 else [times[0]] * 3
+    return {"median": statistics.median(times), "q1": q[0], "q3": q[2], "repeats": repeats}
+
+
+def markdown_table(rows: list[dict[str, Any]], columns: list[str]) -> str:
+    """A GitHub markdown table of ``rows`` restricted to ``columns`` (floats to 4 significant digits)."""
+
+    def cell(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(cell(r.get(c, "")) for c in columns) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def write_results(name: str, title: str, rows: list[dict[str, Any]], columns: list[str],
+                  notes: str = "", extra: dict[str, Any] | None = None) -> Path:
+    """Write ``results/<name>.json`` and ``results/<name>.md``; return the JSON path."""
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    meta = machine_metadata()
+    payload = {"name": name, "title": title, "machine": meta, "rows": rows, **(extra or {})}
+    json_path = RESULTS / f"{name}.json"
+    json_path.write_text(json.dumps(payload, indent=2, default=float) + "\n")
+    md = [f"## {title}", "", markdown_table(rows, columns), ""]
+    if notes:
+        md += [notes, ""]
+    md += [f"_{meta['cpu']}, {meta['cores']} cores, Python {meta['python']}, {meta['date']}_", ""]
+    (RESULTS / f"{name}.md").write_text("\n".join(md))
+    print("\n".join(md))
+    return json_path

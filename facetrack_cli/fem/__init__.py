@@ -1,0 +1,1 @@
+"""The physically based face model: shell elements, assembly, mesh, muscles, dynamics (numpy/scipy)."""

@@ -1,0 +1,1 @@
+"""Continuous-time Kalman filtering over the reduced FEM dynamics (paper §4)."""

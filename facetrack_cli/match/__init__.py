@@ -1,0 +1,1 @@
+"""Batched zero-mean normalized correlation (torch/kornia), template bank, windows and peaks."""

@@ -1,0 +1,1 @@
+"""Orchestration of synth, train, track and evaluate: no click, no numerics of their own."""

@@ -1,0 +1,1 @@
+"""Rendering the face model to images: camera, textures, rasterizer, scene (numpy + OpenCV)."""
