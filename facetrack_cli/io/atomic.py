@@ -53,11 +53,13 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
 
 
 @contextlib.contextmanager
-def atomic_dir(target: str | os.PathLike[str]) -> Iterator[Path]:
+def atomic_dir(target: str | os.PathLike[str], replace: bool = False) -> Iterator[Path]:
     """Yield a temporary directory beside ``target``; move it onto ``target`` on success.
 
-    ``target`` must not exist or be an empty directory (callers decide about --force
-    and remove it first). On failure the temporary directory is removed.
+    ``target`` must not exist or be an empty directory, unless ``replace`` is set, in
+    which case an existing ``target`` is removed only once the new one is complete
+    (callers decide about --force). On failure the temporary directory is removed and
+    ``target`` is left as it was.
     """
     target = Path(target)
     _check_parent(target)
@@ -65,7 +67,10 @@ def atomic_dir(target: str | os.PathLike[str]) -> Iterator[Path]:
     try:
         yield tmp
         if target.exists():
-            target.rmdir()
+            if replace:
+                shutil.rmtree(target)
+            else:
+                target.rmdir()
         os.replace(tmp, target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
