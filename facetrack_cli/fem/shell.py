@@ -125,7 +125,7 @@ def cst_strain_matrix(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def cst_stiffness(xy: np.ndarray, t: np.ndarray, C: np.ndarray) -> np.ndarray:
     """CST membrane stiffness K_m = t·A·Bᵀ C B, (m, 6, 6) in N/m; xy (m, 3, 2) m, t (m,) m."""
     B, area = cst_strain_matrix(xy)
-    return np.einsum("m,mki,kl,mlj->mij", t * area, B, C, B)
+    return (t * area)[:, None, None] * (B.transpose(0, 2, 1) @ C @ B)
 
 
 def _side_coefficients(xy: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -221,7 +221,7 @@ def dkt_stiffness(xy: np.ndarray, t: np.ndarray, C: np.ndarray) -> np.ndarray:
     K = np.zeros((len(xy), 9, 9))
     for (xi, eta), w in zip(GAUSS_POINTS, GAUSS_WEIGHTS, strict=True):
         B = dkt_curvature_matrix(xy, xi, eta)
-        K += np.einsum("m,mki,kl,mlj->mij", w * 2 * area * t**3 / 12, B, C, B)
+        K += (w * 2 * area * t**3 / 12)[:, None, None] * (B.transpose(0, 2, 1) @ C @ B)
     return K
 
 
@@ -270,7 +270,7 @@ def local_stiffness(xy: np.ndarray, t: np.ndarray, E: float, nu: float,
         rot_diag = np.diagonal(K_b, axis1=1, axis2=2)[:, [1, 2, 4, 5, 7, 8]]
         k_d = DRILLING_FACTOR * rot_diag.mean(axis=1)
         G = drilling_constraint(xy)
-        K[:, drill[:, None], drill] += np.einsum("m,mki,mkj->mij", k_d, G, G)
+        K[:, drill[:, None], drill] += k_d[:, None, None] * (G.transpose(0, 2, 1) @ G)
     return K
 
 
@@ -297,7 +297,7 @@ def shell_stiffness(P: np.ndarray, E: float, nu: float, t: np.ndarray,
     check_material(E, nu)
     R, xy, _ = local_frames(P)
     T = transformation(R)
-    return np.einsum("mki,mkl,mlj->mij", T, local_stiffness(xy, t, E, nu, drilling), T)
+    return T.transpose(0, 2, 1) @ local_stiffness(xy, t, E, nu, drilling) @ T
 
 
 def shell_mass(P: np.ndarray, t: np.ndarray, density: float, kind: str = "lumped") -> np.ndarray:
