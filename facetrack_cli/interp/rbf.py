@@ -1,0 +1,450 @@
+"""Radial-basis networks from correlation scores V(t) to motor observations Y(t) (paper §3.1).
+
+The paper interpolates "from vision scores to motor observations, using the Radial Basis
+Function method [Poggio & Girosi] with linear basis functions". :class:`RBFNetwork` is that
+interpolant,
+
+    Y(v) = Σ_j c_j φ(‖v − v_j‖) + p(v),    φ(r) = r,
+
+with a polynomial tail p of degree ≤ 1 and optional smoothing, fitted and evaluated by
+``scipy.interpolate.RBFInterpolator(kernel="linear")``. :class:`LocalNetworks` keeps one
+network per template region, so that "local changes in the face ... have local effect in
+the interpolation", plus an optional full-face network.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from scipy.interpolate import RBFInterpolator
+
+from facetrack_cli.interp.regions import FULL_FACE
+
+KERNEL = "linear"
+
+
+def _matrix(a: object, name: str) -> np.ndarray:
+    # C order always: the same values in another layout would round differently.
+    array = np.ascontiguousarray(a, dtype=np.float64)
+    if array.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D array (N, d), got shape {array.shape}")
+    return array
+
+
+def _tail_degree(Z: np.ndarray, degree: int) -> tuple[int, str | None]:
+    """The highest degree ≤ ``degree`` whose polynomial tail the points Z (n, d) determine.
+
+    A degree-1 tail has d + 1 coefficients and needs d + 1 affinely independent points;
+    the rank is checked on the domain scipy itself solves in (each coordinate shifted and
+    scaled to [−1, 1]). A degree-0 tail (a constant) is always solvable for distinct
+    points: the linear kernel is conditionally positive definite of order 1, so degree −1
+    (no tail) is never needed — and scipy warns against it for this kernel.
+    """
+    if degree == 0:
+        return 0, None
+    n, d = Z.shape
+    lo, hi = Z.min(axis=0), Z.max(axis=0)
+    half = np.where(hi > lo, (hi - lo) / 2.0, 1.0)
+    P = np.column_stack([np.ones(n), (Z - (hi + lo) / 2.0) / half])
+    rank = int(np.linalg.matrix_rank(P))
+    if rank == d + 1:
+        return 1, None
+    return 0, (
+        f"a degree-1 tail over {d} scores needs {d + 1} affinely independent training "
+        f"points, these span only {rank}; using a constant (degree-0) tail"
+    )
+
+
+class RBFNetwork:
+    """Linear-basis RBF interpolation Y = f(V) with a polynomial tail (paper §3.1).
+
+    Parameters
+    ----------
+    V : array_like, shape (N, d)
+        Training score vectors (peak normalized correlations, dimensionless).
+    Y : array_like, shape (N, k)
+        Motor observations for those frames (muscle activations).
+    smoothing : float
+        scipy's smoothing: 0 interpolates the training points exactly; larger values trade
+        exactness for smoothness (a ridge on the kernel coefficients).
+    degree : {1, 0}
+        Requested tail degree. Degree 1 (affine tail) falls back to 0 (constant) when the
+        training points cannot determine it (fewer than d + 1 affinely independent points);
+        :attr:`degree` is the degree used and :attr:`notes` says why.
+    standardize : bool
+        Scale each score to zero mean and unit standard deviation (over the training
+        points) before measuring distances; the shift and scale are kept in :attr:`mean`
+        and :attr:`scale` and applied at prediction time. A constant score keeps scale 1.
+
+    Notes
+    -----
+    Training points with identical score vectors are merged into one centre whose target
+    is their mean and whose smoothing is ``smoothing / m`` for m copies. That is exactly the
+    penalized fit on the original points (m equal residuals weigh m times), and it keeps the
+    interpolation system non-singular; with ``smoothing=0`` it is the least-squares limit.
+    """
+
+    def __init__(
+        self,
+        V: object,
+        Y: object,
+        *,
+        smoothing: float = 0.0,
+        degree: int = 1,
+        standardize: bool = False,
+    ) -> None:
+        V = _matrix(V, "V")
+        Y = _matrix(Y, "Y")
+        if V.shape[0] != Y.shape[0]:
+            raise ValueError(f"V has {V.shape[0]} rows but Y has {Y.shape[0]}")
+        if V.shape[0] == 0:
+            raise ValueError("an RBF network needs at least one training point")
+        if not (np.isfinite(V).all() and np.isfinite(Y).all()):
+            raise ValueError("training scores V and targets Y must be finite")
+        if not (np.isfinite(smoothing) and smoothing >= 0):
+            raise ValueError(f"smoothing must be finite and >= 0, got {smoothing}")
+        if degree not in (0, 1):
+            raise ValueError(f"degree must be 0 or 1 for the linear kernel, got {degree}")
+        self.V = V
+        self.Y = Y
+        self.smoothing = float(smoothing)
+        self.requested_degree = int(degree)
+        self.standardize = bool(standardize)
+        if self.standardize:
+            self.mean = V.mean(axis=0)
+            self.scale = np.where(np.ptp(V, axis=0) > 0, V.std(axis=0), 1.0)
+        else:
+            self.mean = np.zeros(V.shape[1])
+            self.scale = np.ones(V.shape[1])
+        Z = (V - self.mean) / self.scale
+        centres, inverse, counts = np.unique(
+            Z, axis=0, return_inverse=True, return_counts=True
+        )
+        inverse = inverse.reshape(-1)
+        targets = np.zeros((centres.shape[0], Y.shape[1]))
+        np.add.at(targets, inverse, Y)
+        targets /= counts[:, None]
+        notes = []
+        merged = V.shape[0] - centres.shape[0]
+        if merged:
+            notes.append(
+                f"merged {merged} duplicate training point(s) (targets averaged, "
+                "smoothing divided by multiplicity)"
+            )
+        self.degree, why = _tail_degree(centres, self.requested_degree)
+        if why:
+            notes.append(why)
+        self.notes: tuple[str, ...] = tuple(notes)
+        self._interpolator = RBFInterpolator(
+            centres,
+            targets,
+            kernel=KERNEL,
+            degree=self.degree,
+            smoothing=self.smoothing / counts,
+        )
+        self._loo_residuals: np.ndarray | None = None
+
+    @property
+    def n_inputs(self) -> int:
+        """d, the length of a score vector."""
+        return int(self.V.shape[1])
+
+    @property
+    def n_outputs(self) -> int:
+        """k, the number of motor observations."""
+        return int(self.Y.shape[1])
+
+    def predict(self, V: object) -> np.ndarray:
+        """Motor observations Y for score vectors V.
+
+        Parameters
+        ----------
+        V : array_like, shape (n, d)
+            Score vectors; a row containing NaN gives a NaN row.
+
+        Returns
+        -------
+        ndarray, shape (n, k)
+        """
+        V = _matrix(V, "V")
+        if V.shape[1] != self.n_inputs:
+            raise ValueError(f"V must have {self.n_inputs} columns, got {V.shape[1]}")
+        if V.shape[0] == 0:
+            return np.empty((0, self.n_outputs))
+        result: np.ndarray = self._interpolator((V - self.mean) / self.scale)
+        return result
+
+    def loo_residuals(self) -> np.ndarray:
+        """Leave-one-out residuals Y_i − f₋ᵢ(V_i), shape (N, k).
+
+        f₋ᵢ is the network refitted with the same settings on all training points but i
+        (its own standardization and tail-degree fallback included), so this is the exact
+        leave-one-out error, at the cost of N refits (fine for N up to a few hundred).
+        With a single training point there is nothing to predict from: all NaN.
+        """
+        if self._loo_residuals is None:
+            N = self.V.shape[0]
+            residuals = np.full(self.Y.shape, np.nan)
+            if N > 1:
+                keep = np.ones(N, dtype=bool)
+                for i in range(N):
+                    keep[i] = False
+                    refit = RBFNetwork(
+                        self.V[keep],
+                        self.Y[keep],
+                        smoothing=self.smoothing,
+                        degree=self.requested_degree,
+                        standardize=self.standardize,
+                    )
+                    residuals[i] = self.Y[i] - refit.predict(self.V[i : i + 1])[0]
+                    keep[i] = True
+            self._loo_residuals = residuals
+        return self._loo_residuals
+
+    def loo_error(self) -> np.ndarray:
+        """Leave-one-out RMS error per output, sqrt(mean_i (Y_i − f₋ᵢ(V_i))²), shape (k,).
+
+        The filter uses its square as the measurement noise variance of each observation.
+        """
+        residuals = self.loo_residuals()
+        if residuals.shape[0] < 2:
+            return np.full(self.n_outputs, np.nan)
+        error: np.ndarray = np.sqrt(np.mean(residuals**2, axis=0))
+        return error
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Training points, targets and settings as numeric arrays (refitted on load)."""
+        return {
+            "V": self.V.copy(),
+            "Y": self.Y.copy(),
+            "smoothing": np.array(self.smoothing),
+            "degree": np.array(self.requested_degree, dtype=np.int64),
+            "standardize": np.array(int(self.standardize), dtype=np.int64),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> RBFNetwork:
+        """Rebuild a network from :meth:`to_arrays` output (same predictions)."""
+        missing = [key for key in ("V", "Y", "smoothing", "degree", "standardize")
+                   if key not in arrays]
+        if missing:
+            raise ValueError(f"RBF network arrays lack {', '.join(missing)}")
+        return cls(
+            arrays["V"],
+            arrays["Y"],
+            smoothing=float(arrays["smoothing"]),
+            degree=int(arrays["degree"]),
+            standardize=bool(int(arrays["standardize"])),
+        )
+
+
+class LocalNetworks:
+    """One RBF network per template region, plus an optional full-face network.
+
+    Each region network maps that region's template scores to that region's muscles (the
+    region map); the full-face network (templates of region ``"face"``) maps the full-face
+    scores to every muscle.
+
+    Combination rule, per muscle m (fixed weights, so the result is linear in the
+    networks' outputs):
+
+    * local(m) = mean of the region networks that output m (gaze_x: eye_l and eye_r);
+    * Y_m = ½ local(m) + ½ full(m) where both exist, otherwise whichever exists.
+
+    A change in the mouth scores therefore moves only mouth muscles (and nothing through
+    the full-face network, whose inputs are the full-face scores). All networks are
+    trained on the same N labeled frames, so the leave-one-out residual of the combination
+    is the same weighted sum of the networks' leave-one-out residuals, exactly.
+
+    Parameters
+    ----------
+    muscle_names : sequence of str
+        The k outputs, in order.
+    networks : mapping of str to (RBFNetwork, inputs, outputs)
+        Per region: the network, the columns of the score vector it reads (int array) and
+        the muscles it writes (int indices into ``muscle_names``).
+    n_scores : int
+        Length T of the full score vector V(t).
+    notes : sequence of str
+        Remarks from training, kept in :attr:`notes` with each network's own notes.
+    """
+
+    def __init__(
+        self,
+        muscle_names: Sequence[str],
+        networks: Mapping[str, tuple[RBFNetwork, np.ndarray, np.ndarray]],
+        n_scores: int,
+        notes: Sequence[str] = (),
+    ) -> None:
+        self.muscle_names = list(muscle_names)
+        self.n_scores = int(n_scores)
+        # A canonical order (full face last) makes the sums below, and so the predictions,
+        # independent of the order the networks were handed in.
+        self.networks = {
+            region: (net, np.asarray(inputs, dtype=np.int64), np.asarray(outputs, dtype=np.int64))
+            for region, (net, inputs, outputs) in sorted(
+                networks.items(), key=lambda item: (item[0] == FULL_FACE, item[0])
+            )
+        }
+        k = len(self.muscle_names)
+        local_count = np.zeros(k)
+        has_full = np.zeros(k, dtype=bool)
+        for region, (net, inputs, outputs) in self.networks.items():
+            if net.n_inputs != inputs.size or net.n_outputs != outputs.size:
+                raise ValueError(f"network {region!r} does not match its wiring")
+            if inputs.size and (inputs.min() < 0 or inputs.max() >= self.n_scores):
+                raise ValueError(f"network {region!r} reads scores outside 0..{n_scores - 1}")
+            if outputs.size and (outputs.min() < 0 or outputs.max() >= k):
+                raise ValueError(f"network {region!r} writes muscles outside 0..{k - 1}")
+            if region == FULL_FACE:
+                has_full[outputs] = True
+            else:
+                local_count[outputs] += 1
+        uncovered = [m for m, n, f in zip(self.muscle_names, local_count, has_full, strict=True)
+                     if n == 0 and not f]
+        if uncovered:
+            raise ValueError(f"no network drives muscle(s) {', '.join(uncovered)}")
+        local_share = np.where(has_full, 0.5, 1.0)
+        self._weights: dict[str, np.ndarray] = {}
+        for region, (_, _, outputs) in self.networks.items():
+            if region == FULL_FACE:
+                weight = np.where(local_count[outputs] > 0, 0.5, 1.0)
+            else:
+                weight = local_share[outputs] / local_count[outputs]
+            self._weights[region] = weight
+        self.notes = tuple(notes) + tuple(
+            f"{region}: {note}" for region, (net, _, _) in self.networks.items()
+            for note in net.notes
+        )
+
+    @classmethod
+    def fit(
+        cls,
+        V: object,
+        Y: object,
+        *,
+        template_regions: Sequence[str],
+        muscle_names: Sequence[str],
+        region_map: Mapping[str, Sequence[str]],
+        smoothing: float = 0.0,
+        degree: int = 1,
+        standardize: bool = False,
+    ) -> LocalNetworks:
+        """Train the region networks (and the full-face one if there are face templates).
+
+        Parameters
+        ----------
+        V : array_like, shape (N, T)
+            Scores of every template on each labeled frame.
+        Y : array_like, shape (N, k)
+            Labeled activations, columns in ``muscle_names`` order.
+        template_regions : sequence of str, length T
+            Region of each template: a region-map key, or ``"face"`` for full-face ones.
+        muscle_names : sequence of str, length k
+        region_map : mapping of str to sequence of str
+            Region → muscles (:data:`~facetrack_cli.interp.regions.DEFAULT_REGION_MAP`).
+        smoothing, degree, standardize
+            As for :class:`RBFNetwork`, shared by every network.
+
+        Templates of a region that the map does not list feed no network (noted in
+        :attr:`notes`); a muscle that no network drives is a ValueError.
+        """
+        V = _matrix(V, "V")
+        Y = _matrix(Y, "Y")
+        regions = np.asarray(list(template_regions), dtype=object)
+        if regions.size != V.shape[1]:
+            raise ValueError(f"{regions.size} template regions for {V.shape[1]} score columns")
+        if Y.shape[1] != len(muscle_names):
+            raise ValueError(f"Y has {Y.shape[1]} columns for {len(muscle_names)} muscles")
+        index = {name: i for i, name in enumerate(muscle_names)}
+        wiring: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for region, muscles in region_map.items():
+            unknown = [m for m in muscles if m not in index]
+            if unknown:
+                raise ValueError(f"region {region!r}: unknown muscle(s) {', '.join(unknown)}")
+            inputs = np.flatnonzero(regions == region)
+            if inputs.size:
+                wiring[region] = (inputs, np.array([index[m] for m in muscles], dtype=np.int64))
+        full_inputs = np.flatnonzero(regions == FULL_FACE)
+        if full_inputs.size:
+            wiring[FULL_FACE] = (full_inputs, np.arange(len(muscle_names)))
+        unused = sorted(set(regions.tolist()) - set(wiring))
+        notes = [f"templates of region {r!r} feed no network (not in the region map)"
+                 for r in unused]
+        networks = {}
+        for region, (inputs, outputs) in wiring.items():
+            net = RBFNetwork(V[:, inputs], Y[:, outputs], smoothing=smoothing, degree=degree,
+                             standardize=standardize)
+            networks[region] = (net, inputs, outputs)
+        return cls(muscle_names, networks, V.shape[1], notes)
+
+    @property
+    def regions(self) -> list[str]:
+        """Names of the networks (template regions), full-face last if present."""
+        return list(self.networks)
+
+    def _combine(self, parts: Mapping[str, np.ndarray], n: int) -> np.ndarray:
+        out = np.zeros((n, len(self.muscle_names)))
+        for region, (_, _, outputs) in self.networks.items():
+            out[:, outputs] += self._weights[region] * parts[region]
+        return out
+
+    def predict(self, V: object) -> np.ndarray:
+        """Motor observations Y(t) for full score vectors V(t).
+
+        Parameters
+        ----------
+        V : array_like, shape (n, T)
+
+        Returns
+        -------
+        ndarray, shape (n, k), columns in :attr:`muscle_names` order.
+        """
+        V = _matrix(V, "V")
+        if V.shape[1] != self.n_scores:
+            raise ValueError(f"V must have {self.n_scores} columns, got {V.shape[1]}")
+        parts = {region: net.predict(V[:, inputs])
+                 for region, (net, inputs, _) in self.networks.items()}
+        return self._combine(parts, V.shape[0])
+
+    def loo_error(self) -> np.ndarray:
+        """Leave-one-out RMS error of the combined output per muscle, shape (k,)."""
+        parts = {region: net.loo_residuals() for region, (net, _, _) in self.networks.items()}
+        n = next(iter(parts.values())).shape[0]
+        residuals = self._combine(parts, n)
+        if n < 2:
+            return np.full(len(self.muscle_names), np.nan)
+        error: np.ndarray = np.sqrt(np.mean(residuals**2, axis=0))
+        return error
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Numeric arrays: ``<region>.<key>`` per network (its :meth:`RBFNetwork.to_arrays`
+        plus ``inputs`` and ``outputs`` indices) and ``n_scores``."""
+        arrays = {"n_scores": np.array(self.n_scores, dtype=np.int64)}
+        for region, (net, inputs, outputs) in self.networks.items():
+            for key, value in net.to_arrays().items():
+                arrays[f"{region}.{key}"] = value
+            arrays[f"{region}.inputs"] = inputs.copy()
+            arrays[f"{region}.outputs"] = outputs.copy()
+        return arrays
+
+    @classmethod
+    def from_arrays(
+        cls, muscle_names: Sequence[str], arrays: Mapping[str, np.ndarray]
+    ) -> LocalNetworks:
+        """Rebuild from :meth:`to_arrays` output and the muscle names (same predictions)."""
+        if "n_scores" not in arrays:
+            raise ValueError("local network arrays lack n_scores")
+        grouped: dict[str, dict[str, np.ndarray]] = {}
+        for key, value in arrays.items():
+            if "." in key:
+                region, field = key.split(".", 1)
+                grouped.setdefault(region, {})[field] = value
+        networks = {}
+        for region, fields in grouped.items():
+            if "inputs" not in fields or "outputs" not in fields:
+                raise ValueError(f"network {region!r} lacks its inputs/outputs arrays")
+            networks[region] = (RBFNetwork.from_arrays(fields), fields["inputs"],
+                                fields["outputs"])
+        return cls(muscle_names, networks, int(arrays["n_scores"]))
