@@ -1,0 +1,267 @@
+"""Per-frame state tables as CSV (pandas) or OpenEXR (DESIGN.md "File contracts": States).
+
+CSV is written with pandas' shortest round-trip float repr, so float64 and float32 values both
+read back bit-exactly (a float32 column reads back as float64 holding the same value; cast it
+back with ``astype(np.float32)``). A fixed ``'%.9g'`` would round-trip float32 but truncate
+float64 timestamps. CSV carries no attributes.
+
+EXR holds one FLOAT (float32) channel per column, named exactly as the column, in a 1 × n_frames
+scanline image (width n_frames, height 1 — REFERENCE §5: smaller and faster than n × 1) with ZIP
+compression. Header attributes: ``fps`` as a double, ``source``, ``model_hash``,
+``facetrack_version`` strings, ``muscles`` and other names as string vectors, plus
+``columns`` (the column order, since readers list channels alphabetically) and
+``integer_columns`` (columns to read back as int64, e.g. ``frame`` and ``success``). float32
+holds integers exactly up to 2**24 frames and times to about 2.4e-4 s at one hour.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from numbers import Real
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from facetrack_cli import __version__
+from facetrack_cli.errors import FacetrackError, UsageProblem
+from facetrack_cli.io.atomic import atomic_path
+
+INTEGER_COLUMNS = ("frame", "success")
+# Attributes every EXR header has, or that this module writes itself.
+_STRUCTURAL = frozenset(
+    {
+        "channels",
+        "compression",
+        "dataWindow",
+        "displayWindow",
+        "lineOrder",
+        "pixelAspectRatio",
+        "screenWindowCenter",
+        "screenWindowWidth",
+        "type",
+        "columns",
+        "integer_columns",
+    }
+)
+_FLOAT32_EXACT_INT = 2**24
+
+
+def _format(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix not in (".csv", ".exr"):
+        raise FacetrackError(f"{path}: state files must end in .csv or .exr, not '{path.suffix}'")
+    return suffix[1:]
+
+
+def write_states(
+    path: str | os.PathLike[str], df: pd.DataFrame, attrs: Mapping[str, Any] | None = None
+) -> None:
+    """Write a per-frame table to ``path`` (.csv or .exr), atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        Output file; the extension chooses the format.
+    df : pandas.DataFrame
+        One row per frame, numeric columns, starting ``frame`` (int).
+    attrs : mapping, optional
+        EXR header attributes (ignored for CSV): ``fps`` (number, stored as a double),
+        ``source``, ``model_hash`` (str), ``muscles`` (list of str), others as str, list of
+        str, number (stored as a double) or float array. ``facetrack_version`` defaults to
+        this version.
+
+    Raises
+    ------
+    FacetrackError
+        Wrong extension or the file cannot be written.
+    ValueError
+        No ``frame`` column, a non-numeric column, or an attribute EXR cannot hold.
+    """
+    target = Path(path)
+    kind = _format(target)
+    if "frame" not in df.columns:
+        raise ValueError("a state table needs a 'frame' column")
+    if not df.columns.is_unique:
+        raise ValueError("state table column names must be unique")
+    for name in df.columns:
+        if not (pd.api.types.is_numeric_dtype(df[name]) or pd.api.types.is_bool_dtype(df[name])):
+            raise ValueError(f"state column {name!r} is not numeric ({df[name].dtype})")
+    try:
+        with atomic_path(target) as tmp:
+            if kind == "csv":
+                df.to_csv(tmp, index=False)
+            else:
+                _write_exr(tmp, df, dict(attrs or {}))
+    except OSError as e:
+        raise FacetrackError(f"{target}: cannot write ({e.strerror or e})") from e
+    except RuntimeError as e:  # OpenEXR reports I/O failures as RuntimeError
+        raise FacetrackError(f"{target}: cannot write EXR ({_one_line(e)})") from e
+
+
+def _header_value(name: str, value: Any) -> Any:
+    """An attribute value in a form OpenEXR 3.5 stores faithfully (REFERENCE §5)."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, list | tuple) and value and all(isinstance(v, str) for v in value):
+        return list(value)
+    if isinstance(value, Real) and not isinstance(value, bool):
+        return np.array([float(value)], dtype=np.float64)  # a bare float would become float32
+    if isinstance(value, np.ndarray) and value.dtype.kind == "f" and value.ndim == 1:
+        return value
+    raise ValueError(
+        f"EXR attribute {name!r}: cannot store {type(value).__name__} "
+        "(use str, a non-empty list of str, a number or a float array)"
+    )
+
+
+def _write_exr(tmp: Path, df: pd.DataFrame, attrs: dict[str, Any]) -> None:
+    import OpenEXR
+
+    if len(df) == 0:
+        raise ValueError("an EXR state file needs at least one row")
+    reserved = _STRUCTURAL.intersection(attrs)
+    if reserved:
+        raise ValueError(f"EXR attributes {sorted(reserved)} are reserved")
+    attrs.setdefault("facetrack_version", __version__)
+    integer = [
+        c
+        for c in df.columns
+        if pd.api.types.is_integer_dtype(df[c]) or pd.api.types.is_bool_dtype(df[c])
+    ]
+    for name in integer:
+        if np.abs(df[name].to_numpy()).max() > _FLOAT32_EXACT_INT:
+            raise ValueError(f"column {name!r} exceeds 2**24, which float32 cannot hold exactly")
+    header: dict[str, Any] = {
+        "compression": OpenEXR.ZIP_COMPRESSION,
+        "type": OpenEXR.scanlineimage,
+        "columns": [str(c) for c in df.columns],
+    }
+    if integer:
+        header["integer_columns"] = [str(c) for c in integer]
+    header.update({name: _header_value(name, value) for name, value in attrs.items()})
+    channels = {
+        str(c): np.ascontiguousarray(df[c].to_numpy(dtype=np.float32).reshape(1, -1))
+        for c in df.columns
+    }
+    with OpenEXR.File(header, channels) as exr:
+        exr.write(str(tmp))
+
+
+def _check_readable(path: Path) -> str:
+    if not path.exists():
+        raise UsageProblem(f"{path}: no such state file")
+    kind = _format(path)
+    if not path.is_file() or not os.access(path, os.R_OK):
+        raise FacetrackError(f"{path}: cannot read")
+    return kind
+
+
+def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
+    """Read a state table written by :func:`write_states` (or any CSV/1-row EXR of that shape).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns in their written order; ``frame`` and ``success`` (and, for EXR, every column
+        listed in ``integer_columns``) as int64, the rest float64 (CSV) or float32 (EXR).
+
+    Raises
+    ------
+    UsageProblem
+        The file does not exist.
+    FacetrackError
+        Not a .csv/.exr, unreadable or corrupt, no ``frame`` column, non-integer frame numbers.
+    """
+    source = Path(path)
+    kind = _check_readable(source)
+    if kind == "csv":
+        try:
+            df = pd.read_csv(source)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
+            raise FacetrackError(f"{source}: not a readable CSV ({_one_line(e)})") from e
+        integer = [c for c in INTEGER_COLUMNS if c in df.columns]
+    else:
+        df, integer = _read_exr(source)
+    if "frame" not in df.columns:
+        raise FacetrackError(f"{source}: no 'frame' column (columns: {', '.join(df.columns)})")
+    for name in integer:
+        df[name] = _as_int(source, df, name)
+    return df
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())
+
+
+def _as_int(source: Path, df: pd.DataFrame, name: str) -> pd.Series:
+    values = pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
+    bad = ~np.isfinite(values) | (values != np.round(values))
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise FacetrackError(
+            f"{source}: column '{name}' must hold integers; "
+            f"data row {row + 1} has {df[name].iloc[row]}"
+        )
+    return pd.Series(values.astype(np.int64), index=df.index, name=name)
+
+
+def _read_exr(source: Path) -> tuple[pd.DataFrame, list[str]]:
+    import OpenEXR
+
+    try:
+        with OpenEXR.File(str(source), separate_channels=True) as exr:
+            header = exr.header()
+            pixels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
+            order = list(header.get("columns", []))
+            integer = list(header.get("integer_columns", []))
+    except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
+        raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(e)})") from e
+    shapes = {p.shape for p in pixels.values()}
+    if len(shapes) != 1 or next(iter(shapes))[0] != 1:
+        raise FacetrackError(f"{source}: not a 1 x n_frames state image (shapes {sorted(shapes)})")
+    names = [c for c in order if c in pixels] + sorted(set(pixels) - set(order))
+    df = pd.DataFrame({name: pixels[name][0] for name in names})
+    integer += [c for c in INTEGER_COLUMNS if c not in integer]
+    return df, [c for c in integer if c in pixels]
+
+
+def read_exr_attributes(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Header attributes of an EXR state file, copied out of the file.
+
+    Returns
+    -------
+    dict
+        Every header attribute except ``channels``; ``fps`` is a (1,) float64 array, string
+        vectors are lists of str.
+
+    Raises
+    ------
+    UsageProblem, FacetrackError
+        As :func:`read_states`.
+    """
+    import OpenEXR
+
+    source = Path(path)
+    if _check_readable(source) != "exr":
+        raise FacetrackError(f"{source}: attributes are only stored in .exr state files")
+    try:
+        with OpenEXR.File(str(source), header_only=True) as exr:
+            # OpenEXR empties header() when the with block exits (REFERENCE §5): copy now.
+            return {
+                name: _copy(value) for name, value in exr.header().items() if name != "channels"
+            }
+    except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
+        raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(e)})") from e
+
+
+def _copy(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.copy()
+    if isinstance(value, list):
+        return list(value)
+    if isinstance(value, tuple):
+        return tuple(_copy(v) for v in value)
+    return value

@@ -1,0 +1,247 @@
+"""State tables as CSV and OpenEXR (facetrack_cli.io.states), checked with OpenImageIO."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+import OpenImageIO as oiio  # noqa: N813 (its documented alias)
+import pandas as pd
+import pytest
+
+from facetrack_cli import __version__
+from facetrack_cli.errors import FacetrackError, UsageProblem
+from facetrack_cli.io.states import read_exr_attributes, read_states, write_states
+
+MUSCLES = ["jaw_open", "gaze_x", "orbicularis_oris"]
+
+
+def state_table(rng: np.random.Generator, n: int = 50) -> pd.DataFrame:
+    """A tracking-like table: ints, float64 times, float32 states incl. NaN, ±inf and -0.0."""
+    df = pd.DataFrame(
+        {
+            "frame": np.arange(n),
+            "timestamp": np.arange(n) / 29.97,
+            "success": rng.integers(0, 2, n),
+            "confidence": rng.random(n).astype(np.float32),
+        }
+    )
+    for name in MUSCLES:
+        df[f"x.{name}"] = (rng.standard_normal(n) * 10.0 ** rng.uniform(-20, 20, n)).astype(
+            np.float32
+        )
+    df["peak.eye_l_open.x"] = rng.uniform(0, 320, n).astype(np.float32)
+    df.loc[1, "x.jaw_open"] = np.nan
+    df.loc[2, "x.jaw_open"] = np.inf
+    df.loc[3, "x.jaw_open"] = -np.inf
+    df.loc[4, "x.jaw_open"] = -0.0
+    return df
+
+
+def bits(values: np.ndarray) -> np.ndarray:
+    """float32 bit patterns, so NaN and -0.0 compare exactly."""
+    return np.ascontiguousarray(values, dtype=np.float32).view(np.uint32)
+
+
+ATTRS = {"fps": 29.97, "source": "take.mkv", "model_hash": "ab12", "muscles": MUSCLES}
+
+
+def test_csv_round_trip_is_exact(tmp_path: Path) -> None:
+    df = state_table(np.random.default_rng(0))
+    path = tmp_path / "states.csv"
+    write_states(path, df)
+    back = read_states(path)
+    assert list(back.columns) == list(df.columns)
+    assert back["frame"].dtype == np.int64 and back["success"].dtype == np.int64
+    np.testing.assert_array_equal(back["frame"], df["frame"])
+    np.testing.assert_array_equal(back["success"], df["success"])
+    np.testing.assert_array_equal(back["timestamp"].to_numpy(), df["timestamp"].to_numpy())
+    for name in df.columns:
+        if df[name].dtype == np.float32:
+            np.testing.assert_array_equal(bits(back[name]), bits(df[name]), err_msg=name)
+
+
+def test_csv_is_plain_text_readable_by_pandas(tmp_path: Path) -> None:
+    df = state_table(np.random.default_rng(1), n=6)
+    path = tmp_path / "states.csv"
+    write_states(path, df)
+    header = path.read_text().splitlines()[0]
+    assert header.split(",") == list(df.columns)
+    assert len(pd.read_csv(path)) == 6
+
+
+def test_exr_round_trip_is_exact(tmp_path: Path) -> None:
+    df = state_table(np.random.default_rng(2))
+    path = tmp_path / "states.exr"
+    write_states(path, df, ATTRS)
+    back = read_states(path)
+    assert list(back.columns) == list(df.columns)
+    assert back["frame"].dtype == np.int64 and back["success"].dtype == np.int64
+    np.testing.assert_array_equal(back["frame"], df["frame"])
+    np.testing.assert_array_equal(back["success"], df["success"])
+    for name in df.columns:
+        np.testing.assert_array_equal(bits(back[name]), bits(df[name]), err_msg=name)
+
+
+def test_exr_attributes(tmp_path: Path) -> None:
+    path = tmp_path / "states.exr"
+    write_states(path, state_table(np.random.default_rng(3), n=5), ATTRS)
+    attrs = read_exr_attributes(path)
+    assert attrs["fps"].dtype == np.float64 and attrs["fps"][0] == 29.97  # a double, not float32
+    assert attrs["source"] == "take.mkv"
+    assert attrs["model_hash"] == "ab12"
+    assert attrs["facetrack_version"] == __version__
+    assert attrs["muscles"] == MUSCLES
+    assert attrs["compression"] == OpenEXR.ZIP_COMPRESSION
+    assert "channels" not in attrs
+
+
+def test_exr_layout_and_compression_in_the_raw_header(tmp_path: Path) -> None:
+    df = state_table(np.random.default_rng(4), n=7)
+    path = tmp_path / "states.exr"
+    write_states(path, df, ATTRS)
+    with OpenEXR.File(str(path), separate_channels=True) as exr:
+        header = exr.header()
+        assert header["compression"] == OpenEXR.ZIP_COMPRESSION
+        assert header["type"] == OpenEXR.scanlineimage
+        lo, hi = header["dataWindow"]
+        assert (hi - lo + 1).tolist() == [7, 1]  # width n_frames, height 1
+        channels = exr.channels()
+        assert sorted(channels) == sorted(df.columns)
+        assert all(ch.pixels.dtype == np.float32 for ch in channels.values())
+
+
+def test_openimageio_reads_the_same_names_values_and_attributes(tmp_path: Path) -> None:
+    df = state_table(np.random.default_rng(5), n=9)
+    path = tmp_path / "states.exr"
+    write_states(path, df, ATTRS)
+    image = oiio.ImageInput.open(str(path))
+    assert image is not None, oiio.geterror()
+    try:
+        spec = image.spec()
+        pixels = image.read_image(oiio.FLOAT)
+    finally:
+        image.close()
+    assert pixels is not None
+    assert (spec.width, spec.height) == (9, 1)
+    names = list(spec.channelnames)
+    assert sorted(names) == sorted(df.columns)  # OpenImageIO lists them in its own order
+    for i, name in enumerate(names):
+        np.testing.assert_array_equal(bits(pixels[0, :, i]), bits(df[name]), err_msg=name)
+    types = {p.name: str(p.type) for p in spec.extra_attribs}
+    assert types["fps"] == "double"
+    assert spec.getattribute("fps") == 29.97
+    assert spec.getattribute("compression") == "zip"
+    assert list(spec.getattribute("muscles")) == MUSCLES
+    assert spec.getattribute("source") == "take.mkv"
+
+
+def test_exr_from_another_writer_reads_alphabetically(tmp_path: Path) -> None:
+    path = tmp_path / "other.exr"
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    channels = {
+        "x.b": np.array([[1.0, 2.0]], np.float32),
+        "frame": np.array([[0.0, 1.0]], np.float32),
+        "a.a": np.array([[3.0, 4.0]], np.float32),
+    }
+    with OpenEXR.File(header, channels) as exr:
+        exr.write(str(path))
+    back = read_states(path)
+    assert list(back.columns) == ["a.a", "frame", "x.b"]
+    assert back["frame"].tolist() == [0, 1] and back["frame"].dtype == np.int64
+
+
+def test_bool_success_and_number_attributes(tmp_path: Path) -> None:
+    df = pd.DataFrame({"frame": [0, 1], "success": [True, False], "x.a": [0.5, 0.25]})
+    path = tmp_path / "s.exr"
+    write_states(path, df, {"fps": 25, "gain": np.array([1.0, 2.0, 3.0])})
+    back = read_states(path)
+    assert back["success"].tolist() == [1, 0] and back["success"].dtype == np.int64
+    attrs = read_exr_attributes(path)
+    assert attrs["fps"].dtype == np.float64 and attrs["fps"].tolist() == [25.0]
+    assert attrs["gain"].tolist() == [1.0, 2.0, 3.0]
+
+
+@pytest.mark.parametrize(
+    ("attrs", "problem"),
+    [
+        ({"columns": ["x"]}, "reserved"),
+        ({"settings": {"a": 1}}, "cannot store dict"),
+        ({"names": []}, "cannot store list"),
+        ({"count": np.array([1, 2])}, "cannot store ndarray"),
+    ],
+)
+def test_attributes_exr_cannot_hold_are_refused(
+    tmp_path: Path, attrs: dict, problem: str
+) -> None:
+    path = tmp_path / "s.exr"
+    with pytest.raises(ValueError, match=problem):
+        write_states(path, pd.DataFrame({"frame": [0]}), attrs)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_tables_that_cannot_be_written_leave_nothing(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="'frame'"):
+        write_states(tmp_path / "s.csv", pd.DataFrame({"x.a": [1.0]}))
+    with pytest.raises(ValueError, match="not numeric"):
+        write_states(tmp_path / "s.exr", pd.DataFrame({"frame": [0], "name": ["a"]}))
+    with pytest.raises(ValueError, match="2\\*\\*24"):
+        write_states(tmp_path / "s.exr", pd.DataFrame({"frame": [0, 2**24 + 1]}))
+    with pytest.raises(ValueError, match="at least one row"):
+        write_states(tmp_path / "s.exr", pd.DataFrame({"frame": np.zeros(0, int)}))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_refuses_wrong_extension_and_missing_directory(tmp_path: Path) -> None:
+    df = pd.DataFrame({"frame": [0]})
+    with pytest.raises(FacetrackError, match=r"\.csv or \.exr"):
+        write_states(tmp_path / "s.json", df)
+    with pytest.raises(FacetrackError, match="does not exist"):
+        write_states(tmp_path / "nowhere" / "s.csv", df)
+
+
+def test_an_existing_file_is_replaced_atomically(tmp_path: Path) -> None:
+    path = tmp_path / "s.csv"
+    path.write_text("old")
+    write_states(path, pd.DataFrame({"frame": [0, 1]}))
+    assert read_states(path)["frame"].tolist() == [0, 1]
+    assert [p.name for p in tmp_path.iterdir()] == ["s.csv"]
+
+
+@pytest.mark.parametrize(
+    ("name", "problem"),
+    [
+        ("states_no_frame.csv", "no 'frame' column"),
+        ("states_bad_frame.csv", "must hold integers; data row 2 has 1.5"),
+        ("states_corrupt.exr", "not a readable EXR"),
+    ],
+)
+def test_bad_state_files_are_refused(fixtures_dir: Path, name: str, problem: str) -> None:
+    path = fixtures_dir / "bad" / name
+    with pytest.raises(FacetrackError, match=problem) as info:
+        read_states(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+    assert info.value.exit_code == 1
+
+
+def test_read_refusals(tmp_path: Path, fixtures_dir: Path) -> None:
+    with pytest.raises(UsageProblem, match="no such"):
+        read_states(tmp_path / "missing.csv")
+    (tmp_path / "s.json").write_text("{}")
+    with pytest.raises(FacetrackError, match=r"\.csv or \.exr"):
+        read_states(tmp_path / "s.json")
+    (tmp_path / "binary.csv").write_bytes(bytes(range(256)))
+    with pytest.raises(FacetrackError, match="not a readable CSV"):
+        read_states(tmp_path / "binary.csv")
+    (tmp_path / "empty.csv").write_bytes(b"")
+    with pytest.raises(FacetrackError, match="not a readable CSV"):
+        read_states(tmp_path / "empty.csv")
+    (tmp_path / "folder.exr").mkdir()
+    with pytest.raises(FacetrackError, match="cannot read"):
+        read_states(tmp_path / "folder.exr")
+    with pytest.raises(FacetrackError, match="only stored in .exr"):
+        read_exr_attributes(fixtures_dir / "bad" / "states_no_frame.csv")
+    (tmp_path / "text.exr").write_text("not an EXR")
+    with pytest.raises(FacetrackError, match="not a readable EXR"):
+        read_exr_attributes(tmp_path / "text.exr")
