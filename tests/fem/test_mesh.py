@@ -222,7 +222,7 @@ def test_thickness_foundation_and_attachment(mesh: FaceMesh) -> None:
         mesh.foundation[mesh.regions["cheek_l"]]
     )
     # Fixed nodes lie on the outline (outermost ring) and are not carried by the jaw.
-    rim = set(max(_boundary_loops(mesh.triangles), key=len))
+    rim = set(sorted(_boundary_loops(mesh.triangles), key=len)[-1])
     assert len(mesh.fixed) > 20 and set(mesh.fixed) <= rim
     assert not set(mesh.fixed) & set(mesh.jaw_nodes)
 
