@@ -1,10 +1,10 @@
 """Verification of the shell element against closed-form answers (REFERENCE §2).
 
 :func:`run_verification` runs patch tests, the rigid-body mode count, square plates under
-uniform load (simply supported and clamped) against Timoshenko's coefficients, the O(h²)
-convergence rate, a plate and a cantilever moved rigidly into an arbitrary 3-D orientation,
-and the fundamental frequency of a simply supported plate. ``facetrack model verify`` prints
-the table.
+uniform and centre point load (simply supported and clamped) against Timoshenko's
+coefficients, the O(h²) convergence rate, a plate and a cantilever moved rigidly into an
+arbitrary 3-D orientation, and the fundamental frequency of a simply supported plate.
+``facetrack model verify`` prints the table.
 """
 
 from __future__ import annotations
@@ -22,6 +22,9 @@ from facetrack_cli.fem.shell import local_frames, shell_stiffness
 #: Centre deflection coefficients w·D/(q a⁴) of a uniformly loaded square plate (REFERENCE §2).
 SS_PLATE_COEF = 0.00406235
 CLAMPED_PLATE_COEF = 0.00126532
+#: The same under a centre point load P: w·D/(P a²) (REFERENCE §2).
+SS_PLATE_POINT_COEF = 0.01160
+CLAMPED_PLATE_POINT_COEF = 0.00561
 #: Fundamental frequency λ = ω a² √(ρt/D) of a simply supported square plate: 2π².
 SS_PLATE_FREQUENCY = 2 * np.pi**2
 
@@ -86,6 +89,10 @@ def plate_mesh(nx: int, ny: int | None = None, lx: float = 1.0, ly: float | None
     Every rectangle (a, b, d, c) — corners counter-clockwise from (x, y) — is split along the
     diagonal a–d into (a, b, d) and (a, d, c), the layout REFERENCE §2's measured numbers use.
     ``rotation`` (3, 3) and ``offset`` (3,) move the plate rigidly: node = rotation @ p + offset.
+
+    >>> mesh = plate_mesh(2)
+    >>> mesh.nodes.shape, mesh.triangles.shape, mesh.nodes_where(x=0.0).tolist()
+    ((9, 3), (8, 3), [0, 3, 6])
     """
     ny = nx if ny is None else ny
     ly = lx if ly is None else ly
@@ -142,18 +149,27 @@ def plate_supports(mesh: PlateMesh, kind: str) -> np.ndarray:
     return np.concatenate([_dofs(edges, [0, 1, 2]), _dofs(x_edges, [3]), _dofs(y_edges, [4])])
 
 
-def plate_centre_coefficient(n: int, kind: str, moved: bool = False) -> float:
-    """Centre deflection coefficient w·D/(q a⁴) of the n × n unit plate under unit pressure.
+def plate_centre_coefficient(n: int, kind: str, load: str = "uniform",
+                             moved: bool = False) -> float:
+    """Centre deflection coefficient of the n × n unit plate: w·D/(q a⁴) or w·D/(P a²).
 
-    ``moved`` places the plate in an arbitrary 3-D orientation (clamped only, since its
-    supports need no plate-aligned DOFs) and measures the deflection along its normal.
+    ``load`` is "uniform" (q = 1 Pa, lumped qA/3) or "point" (P = 1 N at the centre node), both
+    along the plate normal. ``moved`` places the plate in an arbitrary 3-D orientation (clamped
+    only, since its supports need no plate-aligned DOFs) and measures along its normal.
     """
     if moved and kind != "clamped":
         raise ValueError("only the clamped plate can be moved into 3-D")
+    if load not in ("uniform", "point"):
+        raise ValueError(f"load must be 'uniform' or 'point', got {load!r}")
     mesh = plate_mesh(n, rotation=_ROTATION, offset=_OFFSET) if moved else plate_mesh(n)
     K, _ = assemble(mesh.nodes, mesh.triangles, E=_E, nu=_NU, thickness=_T, density=_RHO)
-    u = solve_static(K, normal_pressure_load(mesh, 1.0), plate_supports(mesh, kind))
     centre = int(np.argmin(np.linalg.norm(mesh.plane - 0.5, axis=1)))
+    if load == "uniform":
+        F = normal_pressure_load(mesh, 1.0)
+    else:
+        F = np.zeros(K.shape[0])
+        F[6 * centre:6 * centre + 3] = mesh.axes[2]
+    u = solve_static(K, F, plate_supports(mesh, kind))
     return float(u[6 * centre:6 * centre + 3] @ mesh.axes[2] * _D)
 
 
@@ -276,6 +292,11 @@ def run_verification(quick: bool = False) -> list[VerificationCase]:
     flat = plate_centre_coefficient(16, "clamped")
     moved = plate_centre_coefficient(16, "clamped", moved=True)
     cases += [
+        _case("simply supported plate, centre point load, n=16: w D/(P a^2)",
+              plate_centre_coefficient(16, "simply_supported", "point"), SS_PLATE_POINT_COEF,
+              0.01),
+        _case("clamped plate, centre point load, n=16: w D/(P a^2)",
+              plate_centre_coefficient(16, "clamped", "point"), CLAMPED_PLATE_POINT_COEF, 0.015),
         _case("clamped plate moved into 3-D, n=16: w D/(q a^4)", moved, CLAMPED_PLATE_COEF, 0.015),
         _case("clamped plate moved into 3-D / flat", moved / flat, 1.0, 1e-9),
         _case("simply supported plate, n=16: lambda = omega a^2 sqrt(rho t/D)",
