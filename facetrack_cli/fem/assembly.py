@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from facetrack_cli.fem.shell import element_thickness, shell_mass, shell_stiffness
+from facetrack_cli.fem.shell import shell_mass, shell_stiffness
 
 #: Young's modulus of facial skin, Pa. In vivo torsion tests give 0.42 MPa (under 30 years) to
 #: 0.85 MPa (older) — Agache et al., "Mechanical properties and Young's modulus of human skin
@@ -113,12 +113,11 @@ def assemble(
     ((18, 18), 5.5)
     """
     nodes, triangles = _check_mesh(nodes, triangles)
-    t = element_thickness(thickness, len(triangles))
     P = nodes[triangles]
     dofs = element_dofs(triangles)
     size = DOF_PER_NODE * len(nodes)
-    K = scatter(shell_stiffness(P, E, nu, t), dofs, size)
-    M = scatter(shell_mass(P, t, density, mass), dofs, size)
+    K = scatter(shell_stiffness(P, E, nu, thickness), dofs, size)
+    M = scatter(shell_mass(P, thickness, density, mass), dofs, size)
     return K, M
 
 

@@ -85,6 +85,8 @@ def local_frames(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ValueError
         If a triangle is degenerate (zero area) or a coordinate is not finite.
     """
+    if P.ndim != 3 or P.shape[1:] != (3, 3):
+        raise ValueError(f"triangle corners must have shape (m, 3, 3), got {P.shape}")
     if not np.all(np.isfinite(P)):
         raise ValueError("node coordinates must be finite")
     d12 = P[:, 1] - P[:, 0]
@@ -104,6 +106,13 @@ def local_frames(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return R, xy, twice_area / 2
 
 
+def local_area(xy: np.ndarray) -> np.ndarray:
+    """Signed area (m,) in m² of triangles given by local corner coordinates xy (m, 3, 2)."""
+    d12 = xy[:, 1] - xy[:, 0]
+    d13 = xy[:, 2] - xy[:, 0]
+    return 0.5 * (d12[:, 0] * d13[:, 1] - d12[:, 1] * d13[:, 0])
+
+
 def cst_strain_matrix(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """CST strain–displacement matrix B (m, 3, 6) for DOFs (u1, v1, u2, v2, u3, v3), and area (m,).
 
@@ -113,13 +122,13 @@ def cst_strain_matrix(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x, y = xy[..., 0], xy[..., 1]
     b = np.roll(y, -1, axis=1) - np.roll(y, -2, axis=1)
     c = np.roll(x, -2, axis=1) - np.roll(x, -1, axis=1)
-    twice_area = b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0]
+    area = local_area(xy)
     B = np.zeros((len(xy), 3, 6))
     B[:, 0, 0::2] = b
     B[:, 1, 1::2] = c
     B[:, 2, 0::2] = c
     B[:, 2, 1::2] = b
-    return B / twice_area[:, None, None], twice_area / 2
+    return B / (2 * area)[:, None, None], area
 
 
 def cst_stiffness(xy: np.ndarray, t: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -200,7 +209,6 @@ def dkt_curvature_matrix(xy: np.ndarray, xi: float, eta: float) -> np.ndarray:
     y31 = (xy[:, 2, 1] - xy[:, 0, 1])[:, None]
     x12 = (xy[:, 0, 0] - xy[:, 1, 0])[:, None]
     y12 = (xy[:, 0, 1] - xy[:, 1, 1])[:, None]
-    twice_area = x31 * y12 - x12 * y31
     B = np.stack(
         [
             y31 * Hx_xi + y12 * Hx_eta,
@@ -209,7 +217,7 @@ def dkt_curvature_matrix(xy: np.ndarray, xi: float, eta: float) -> np.ndarray:
         ],
         axis=1,
     )
-    return B / twice_area[:, :, None]
+    return B / (2 * local_area(xy))[:, None, None]
 
 
 def dkt_stiffness(xy: np.ndarray, t: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -223,13 +231,6 @@ def dkt_stiffness(xy: np.ndarray, t: np.ndarray, C: np.ndarray) -> np.ndarray:
         B = dkt_curvature_matrix(xy, xi, eta)
         K += (w * 2 * area * t**3 / 12)[:, None, None] * (B.transpose(0, 2, 1) @ C @ B)
     return K
-
-
-def local_area(xy: np.ndarray) -> np.ndarray:
-    """Signed area (m,) in m² of triangles given by local corner coordinates xy (m, 3, 2)."""
-    d12 = xy[:, 1] - xy[:, 0]
-    d13 = xy[:, 2] - xy[:, 0]
-    return 0.5 * (d12[:, 0] * d13[:, 1] - d12[:, 1] * d13[:, 0])
 
 
 def drilling_constraint(xy: np.ndarray) -> np.ndarray:
@@ -279,7 +280,7 @@ def transformation(R: np.ndarray) -> np.ndarray:
     return np.einsum("ab,mij->maibj", np.eye(6), R).reshape(len(R), 18, 18)
 
 
-def shell_stiffness(P: np.ndarray, E: float, nu: float, t: np.ndarray,
+def shell_stiffness(P: np.ndarray, E: float, nu: float, t: float | np.ndarray,
                     drilling: bool = True) -> np.ndarray:
     """Global-frame element stiffness K_e = Tᵀ K_local T, (m, 18, 18).
 
@@ -289,18 +290,20 @@ def shell_stiffness(P: np.ndarray, E: float, nu: float, t: np.ndarray,
         Corner coordinates in m.
     E, nu : float
         Young's modulus (Pa) and Poisson's ratio.
-    t : (m,) float
+    t : float or (m,) float
         Element thickness in m.
     drilling : bool
         Add the drilling spring (without it θz has no stiffness: 9 zero modes per element).
     """
     check_material(E, nu)
+    t = element_thickness(t, len(P))
     R, xy, _ = local_frames(P)
     T = transformation(R)
     return T.transpose(0, 2, 1) @ local_stiffness(xy, t, E, nu, drilling) @ T
 
 
-def shell_mass(P: np.ndarray, t: np.ndarray, density: float, kind: str = "lumped") -> np.ndarray:
+def shell_mass(P: np.ndarray, t: float | np.ndarray, density: float,
+               kind: str = "lumped") -> np.ndarray:
     """Element mass (m, 18, 18) in kg (translations) and kg·m² (rotations), global frame.
 
     Translations: lumped ρtA/3 per corner, or the consistent membrane mass
@@ -313,6 +316,7 @@ def shell_mass(P: np.ndarray, t: np.ndarray, density: float, kind: str = "lumped
         raise ValueError(f"density must be a positive finite number, got {density!r}")
     if kind not in ("lumped", "consistent"):
         raise ValueError(f"mass must be 'lumped' or 'consistent', got {kind!r}")
+    t = element_thickness(t, len(P))
     _, _, area = local_frames(P)
     m_t = density * t * area
     # Corner-to-corner weights of ρtA: lumped I/3, consistent [[2,1,1],[1,2,1],[1,1,2]]/12.
