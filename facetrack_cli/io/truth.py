@@ -1,0 +1,66 @@
+"""Ground truth of a synthetic take: ``truth.csv`` (DESIGN.md "File contracts").
+
+Columns ``frame, timestamp, a.*, q.*, pose.*, light.*, roi.*``: one row per frame, everything
+needed to score a run. This module checks what scoring relies on — ``frame`` (integers),
+``timestamp`` and at least one ``a.`` activation column, all numeric and finite.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from facetrack_cli.errors import FacetrackError, UsageProblem
+from facetrack_cli.io.states import read_states
+
+
+def muscle_columns(df: pd.DataFrame, prefix: str) -> list[str]:
+    """Muscle names of the columns ``<prefix>.<muscle>``, in column order.
+
+    >>> muscle_columns(pd.DataFrame(columns=["frame", "a.jaw_open", "a.gaze_x", "q.jaw_open"]), "a")
+    ['jaw_open', 'gaze_x']
+    """
+    head = prefix if prefix.endswith(".") else f"{prefix}."
+    return [str(c)[len(head) :] for c in df.columns if str(c).startswith(head) and str(c) != head]
+
+
+def read_truth(path: str | os.PathLike[str]) -> pd.DataFrame:
+    """Read a truth table (CSV, or EXR like the state files) and check its columns.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``frame`` as int64, the other columns as read.
+
+    Raises
+    ------
+    UsageProblem
+        The file does not exist.
+    FacetrackError
+        Unreadable, no ``frame`` or ``timestamp`` column, no ``a.`` column, or a
+        non-numeric or non-finite value in one of those.
+    """
+    source = Path(path)
+    if not source.exists():
+        raise UsageProblem(f"{source}: no such truth file")
+    df = read_states(source)
+    missing = [c for c in ("frame", "timestamp") if c not in df.columns]
+    if missing:
+        raise FacetrackError(f"{source}: truth needs column(s) {', '.join(missing)}")
+    activations = [f"a.{m}" for m in muscle_columns(df, "a")]
+    if not activations:
+        raise FacetrackError(f"{source}: truth has no activation (a.*) columns")
+    for column in ["timestamp", *activations]:
+        values = pd.to_numeric(df[column], errors="coerce").to_numpy(dtype=np.float64)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise FacetrackError(
+                f"{source}: column '{column}' needs finite numbers; data row {row + 1} has "
+                f"'{df[column].iloc[row]}'"
+            )
+        df[column] = values
+    return df
