@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from facetrack_cli.fem import assembly
 from facetrack_cli.fem.assembly import assemble, rayleigh
 from facetrack_cli.fem.shell import shell_mass, shell_stiffness
-from facetrack_cli.fem.verify import plate_mesh
+from facetrack_cli.fem.verify import plate_mesh, solve_static
 
 HYPOTHESIS = settings(deadline=None, derandomize=True, database=None)
 
@@ -104,6 +104,24 @@ def test_rigid_motion_of_the_mesh_rotates_K() -> None:
     Lam = sp.kron(sp.eye(2 * len(nodes)), Q)
     diff = K_moved - Lam @ K @ Lam.T
     assert abs(diff).max() < 1e-10 * abs(K).max()
+
+
+def test_cantilever_tip_rotation_has_the_right_hand_sign() -> None:
+    # Beam theory: tip load P along +z on a strip along +x gives w'(L) = PL²/(2EI) > 0, and a
+    # right-hand rotation about +y lifts −x, so θy = −w'(L). θz stays 0; θx (a twist) only
+    # shows the one-sided diagonals of the mesh, at well under 0.1 % of the slope.
+    L, b, t, E = 1.0, 0.1, 0.01, 1.0
+    mesh = plate_mesh(16, 1, lx=L, ly=b)
+    K, _ = assemble(mesh.nodes, mesh.triangles, E=E, nu=0.0, thickness=t)
+    tip = mesh.nodes_where(x=L)
+    F = np.zeros((len(mesh.nodes), 6))
+    F[tip, 2] = 1.0 / len(tip)
+    root = (6 * mesh.nodes_where(x=0.0)[:, None] + np.arange(6)).ravel()
+    u = solve_static(K, F.ravel(), root).reshape(-1, 6)
+    slope = L**2 / (2 * E * b * t**3 / 12)
+    np.testing.assert_allclose(u[tip, 4], -slope, rtol=2e-3)
+    assert np.abs(u[tip, 3]).max() < 1e-3 * slope
+    assert np.abs(u[tip, 5]).max() < 1e-9 * slope
 
 
 def test_scalar_and_per_element_thickness_agree() -> None:
