@@ -161,14 +161,22 @@ def lag_frames(
 ) -> float:
     """Lag of the estimate behind the truth, in frames, from the cross-correlation peak.
 
-    The integer peak of :func:`cross_correlation` over −K..K is refined to sub-frame
-    precision by :func:`parabolic_offset` on its two neighbours; a peak at ±K (the true lag
-    may lie beyond the search) is returned unrefined. Positive when the estimate trails.
-    NaN when either signal is flat or no lag has a defined correlation.
+    1. Choose the peak: the lag maximizing c(k) · (N − |k|) / N, the correlation weighted
+       by its overlap. For a periodic truth (speech) every period gives an alias of the
+       peak with nearly the same c(k); the weighting picks the alias nearest zero lag.
+    2. Climb to the local maximum of c(k) itself from there (the weighting must not move
+       the peak), and refine it to sub-frame precision by :func:`parabolic_offset` on its
+       two neighbours. A peak at ±K (the lag may lie beyond the search) is not refined.
+
+    Positive when the estimate trails. NaN when either signal is flat or no lag has a
+    defined correlation.
 
     >>> t = np.arange(200.0)
     >>> round(lag_frames(np.sin(0.1 * (t - 3.0)), np.sin(0.1 * t), max_lag=10), 2)
     3.0
+    >>> p = np.sin(2 * np.pi * t / 10)  # period 10: lags 2 and −8 correlate equally well
+    >>> round(lag_frames(np.roll(p, 2), p, max_lag=9), 2)
+    2.0
     """
     x, y = _vector(estimate), _vector(truth)
     ok = np.ones(x.size, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
@@ -177,7 +185,13 @@ def lag_frames(
     lags, c = cross_correlation(x, y, max_lag, ok)
     if not np.isfinite(c).any():
         return math.nan
-    i = int(np.nanargmax(c))
+    weighted = np.where(np.isfinite(c), c, -np.inf) * (x.size - np.abs(lags)) / x.size
+    i = int(np.argmax(weighted))
+    while True:
+        neighbours = [j for j in (i - 1, i + 1) if 0 <= j < c.size and c[j] > c[i]]
+        if not neighbours:
+            break
+        i = max(neighbours, key=lambda j: c[j])
     if 0 < i < c.size - 1 and np.isfinite(c[i - 1]) and np.isfinite(c[i + 1]):
         return float(lags[i]) + parabolic_offset(c[i - 1], c[i], c[i + 1])
     return float(lags[i])

@@ -63,6 +63,16 @@ def test_lag_beyond_the_search_is_the_edge() -> None:
     assert lag_frames(sine(9.0, period=200.0), sine(0.0, period=200.0), max_lag=4) == 4.0
 
 
+def test_a_periodic_truth_gives_the_alias_nearest_zero() -> None:
+    # period 12: lags 3 and 3 − 12 = −9 correlate equally well over their overlaps
+    assert lag_frames(sine(3.0, period=12.0), sine(0.0, period=12.0), max_lag=11) == (
+        pytest.approx(3.0, abs=0.05)
+    )
+    assert lag_frames(sine(-3.0, period=12.0), sine(0.0, period=12.0), max_lag=11) == (
+        pytest.approx(-3.0, abs=0.05)
+    )
+
+
 def test_cross_correlation_peaks_at_the_shift() -> None:
     rng = np.random.default_rng(2)
     truth = rng.normal(size=200)

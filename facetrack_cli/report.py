@@ -1,0 +1,299 @@
+"""Evaluation reports: a terminal table, markdown, JSON-ready dicts and PNG plots.
+
+A :class:`Report` holds one or more :class:`Comparison` s — an estimate prefix (``x.``
+filtered estimate, ``y.`` RBF observation) scored against a truth prefix (``a.``
+activation, the paper's state; ``q.`` deformation state) — plus the aligned time series
+for the plots. :func:`facetrack_cli.pipeline.evaluate.evaluate` builds it; this module
+only presents it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from facetrack_cli.io.atomic import atomic_path
+from facetrack_cli.metrics import MuscleMetrics, Summary
+
+MEANING = {
+    "x": "filtered estimate",
+    "y": "RBF observation",
+    "a": "activation",
+    "q": "deformation state",
+}
+
+# Plot groups, by muscle-name prefix; muscles matching none go to "other".
+MUSCLE_GROUPS: dict[str, tuple[str, ...]] = {
+    "brows": ("frontalis", "corrugator"),
+    "eyes": ("orbicularis_oculi",),
+    "mouth": ("levator_labii", "zygomatic", "depressor", "orbicularis_oris"),
+    "jaw_gaze": ("jaw", "gaze"),
+}
+
+STATIC_NOTE = "* truth never moves: reported, left out of mean r, mean CCC and median lag"
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One estimate prefix scored against one truth prefix, muscle by muscle.
+
+    Attributes
+    ----------
+    estimate, reference : str
+        Column prefixes, e.g. ``"x"`` and ``"a"``.
+    muscles : dict[str, MuscleMetrics]
+        Per muscle, in the states' column order.
+    summary : Summary
+    static : tuple of str
+        Muscles whose reference never moves (left out of the correlation means).
+    estimates, references : ndarray, shape (N, k)
+        The aligned signals (NaN where a frame is missing), columns in ``muscles`` order.
+    """
+
+    estimate: str
+    reference: str
+    muscles: dict[str, MuscleMetrics]
+    summary: Summary
+    static: tuple[str, ...]
+    estimates: np.ndarray
+    references: np.ndarray
+
+    @property
+    def key(self) -> str:
+        """``"<estimate>_vs_<reference>"``, e.g. ``"x_vs_a"``."""
+        return f"{self.estimate}_vs_{self.reference}"
+
+    @property
+    def title(self) -> str:
+        """E.g. ``"x (filtered estimate) vs a (activation)"``."""
+        return (f"{self.estimate} ({MEANING.get(self.estimate, self.estimate)}) vs "
+                f"{self.reference} ({MEANING.get(self.reference, self.reference)})")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: estimate, reference, summary, muscles, static_muscles (NaN → null)."""
+        return {
+            "estimate": self.estimate,
+            "reference": self.reference,
+            "summary": _json_numbers(self.summary.as_dict()),
+            "muscles": {name: _json_numbers(m.as_dict()) for name, m in self.muscles.items()},
+            "static_muscles": list(self.static),
+        }
+
+
+@dataclass(frozen=True)
+class Report:
+    """Everything ``facetrack eval`` writes.
+
+    Attributes
+    ----------
+    comparisons : dict[str, Comparison]
+        By :attr:`Comparison.key`; ``primary`` names the one reported at the top level.
+    primary : str
+    frames : ndarray of int, shape (N,)
+        Frame numbers of the aligned rows (consecutive).
+    timestamps : ndarray, shape (N,)
+        Seconds.
+    valid : ndarray of bool, shape (N,)
+        Frames present in both tables and tracked successfully.
+    config : dict
+        What was compared and how (JSON-ready).
+    """
+
+    comparisons: dict[str, Comparison]
+    primary: str
+    frames: np.ndarray
+    timestamps: np.ndarray
+    valid: np.ndarray
+    config: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def main(self) -> Comparison:
+        """The primary comparison (estimate vs reference as asked)."""
+        return self.comparisons[self.primary]
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"summary", "muscles", "config", "comparisons"}``; summary and muscles are the
+        primary comparison's, ``comparisons`` holds every pair by key, primary included."""
+        main = self.main.to_dict()
+        return {
+            "summary": main["summary"],
+            "muscles": main["muscles"],
+            "config": self.config,
+            "comparisons": {key: c.to_dict() for key, c in self.comparisons.items()},
+        }
+
+
+def _json_numbers(numbers: Mapping[str, float | int]) -> dict[str, float | int | None]:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in numbers.items()}
+
+
+def _fmt(value: float, spec: str) -> str:
+    return format(value, spec) if math.isfinite(value) else "n/a"
+
+
+def _summary_line(s: Summary) -> str:
+    return (f"mean r {_fmt(s.mean_r, '.3f')} | mean CCC {_fmt(s.mean_ccc, '.3f')} | "
+            f"mean RMSE {_fmt(s.mean_rmse, '.4f')} | "
+            f"median lag {_fmt(s.median_lag_frames, '.2f')} frames | "
+            f"success {_fmt(100 * s.success_rate, '.1f')} % | {s.frames} frames")
+
+
+def format_table(report: Report) -> str:
+    """The terminal table: one row per muscle of the primary comparison, then summaries.
+
+    Static muscles are starred. Other comparisons get one summary line each.
+    """
+    main = report.main
+    width = max([len(name) for name in main.muscles] + [6]) + 1
+    lines = [main.title, ""]
+    lines.append(f"{'muscle':<{width}} {'rmse':>8} {'mae':>8} {'r':>7} {'ccc':>7} "
+                 f"{'lag/fr':>7} {'lag/ms':>8}")
+    lines.append("-" * (width + 52))
+    for name, m in main.muscles.items():
+        label = name + ("*" if name in main.static else "")
+        lines.append(f"{label:<{width}} {_fmt(m.rmse, '8.4f')} {_fmt(m.mae, '8.4f')} "
+                     f"{_fmt(m.r, '7.3f'):>7} {_fmt(m.ccc, '7.3f'):>7} "
+                     f"{_fmt(m.lag_frames, '7.2f'):>7} {_fmt(m.lag_ms, '8.1f'):>8}")
+    if main.static:
+        lines.append(STATIC_NOTE)
+    lines += ["", _summary_line(main.summary)]
+    others = [c for key, c in report.comparisons.items() if key != report.primary]
+    if others:
+        lines += ["", "other comparisons:"]
+        lines += [f"  {c.estimate} vs {c.reference}: {_summary_line(c.summary)}" for c in others]
+    return "\n".join(lines) + "\n"
+
+
+def format_markdown(report: Report, plots: Sequence[str] = ()) -> str:
+    """The report as GitHub-flavoured markdown; ``plots`` are image links to embed."""
+    main = report.main
+    out = ["# facetrack eval", ""]
+    states, truth = report.config.get("states"), report.config.get("truth")
+    if states and truth:
+        out += [f"States `{states}` against truth `{truth}`.", ""]
+    out += [f"## {main.title}", "",
+            "| muscle | RMSE | MAE | r | CCC | lag (frames) | lag (ms) |",
+            "|---|---:|---:|---:|---:|---:|---:|"]
+    for name, m in main.muscles.items():
+        label = name + (" \\*" if name in main.static else "")
+        out.append(f"| {label} | {_fmt(m.rmse, '.4f')} | {_fmt(m.mae, '.4f')} | "
+                   f"{_fmt(m.r, '.3f')} | {_fmt(m.ccc, '.3f')} | {_fmt(m.lag_frames, '.2f')} | "
+                   f"{_fmt(m.lag_ms, '.1f')} |")
+    if main.static:
+        out += ["", "\\" + STATIC_NOTE]
+    out += ["", "## Summary", "",
+            "| comparison | mean r | mean CCC | mean RMSE | median lag (frames) | success | "
+            "frames |",
+            "|---|---:|---:|---:|---:|---:|---:|"]
+    for c in report.comparisons.values():
+        s = c.summary
+        out.append(f"| {c.title} | {_fmt(s.mean_r, '.3f')} | {_fmt(s.mean_ccc, '.3f')} | "
+                   f"{_fmt(s.mean_rmse, '.4f')} | {_fmt(s.median_lag_frames, '.2f')} | "
+                   f"{_fmt(100 * s.success_rate, '.1f')} % | {s.frames} |")
+    if plots:
+        out += ["", "## Plots", ""]
+        out += [f"![{Path(p).stem}]({p})" for p in plots]
+    out += ["", "## Configuration", ""]
+    out += [f"- **{key}**: {value}" for key, value in report.config.items()]
+    return "\n".join(out) + "\n"
+
+
+def muscle_groups(names: Sequence[str]) -> dict[str, list[str]]:
+    """Muscles by plot group (:data:`MUSCLE_GROUPS`), empty groups dropped.
+
+    >>> muscle_groups(["jaw_open", "corrugator_l", "gaze_x", "nose_wrinkle"])
+    {'brows': ['corrugator_l'], 'jaw_gaze': ['jaw_open', 'gaze_x'], 'other': ['nose_wrinkle']}
+    """
+    groups: dict[str, list[str]] = {group: [] for group in [*MUSCLE_GROUPS, "other"]}
+    for name in names:
+        group = next((g for g, prefixes in MUSCLE_GROUPS.items()
+                      if name.startswith(prefixes)), "other")
+        groups[group].append(name)
+    return {group: members for group, members in groups.items() if members}
+
+
+# PNG metadata that would otherwise carry the matplotlib version: fixed so that the
+# same report gives the same bytes.
+_PNG_METADATA = {"Software": None}
+
+
+def _save(figure: Any, target: Path) -> None:
+    with atomic_path(target) as tmp:
+        figure.savefig(tmp, format="png", dpi=100, metadata=_PNG_METADATA)
+
+
+def _failure_runs(valid: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) index ranges where ``valid`` is False."""
+    bad = np.concatenate([[False], ~valid, [False]])
+    edges = np.flatnonzero(np.diff(bad.astype(np.int8)))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def write_plots(report: Report, directory: str | Path) -> list[Path]:
+    """Draw estimate vs truth over time per muscle group, and a lag chart, as PNGs.
+
+    One ``<group>.png`` per muscle group (a panel per muscle: the truth, the primary
+    estimate and, if scored, the RBF observation against the same truth; failed or
+    missing frames shaded) and ``lag.png`` (a bar per muscle, in frames, for every
+    estimate scored against the primary reference). ``directory`` must exist. Returns
+    the files written, in order.
+    """
+    from matplotlib.figure import Figure
+
+    directory = Path(directory)
+    main = report.main
+    names = list(main.muscles)
+    t = report.timestamps
+    observation = next((c for c in report.comparisons.values()
+                        if c.reference == main.reference and c.estimate != main.estimate), None)
+    written = []
+    for group, members in muscle_groups(names).items():
+        figure = Figure(figsize=(9.0, 0.6 + 1.7 * len(members)), layout="constrained")
+        axes = figure.subplots(len(members), 1, sharex=True, squeeze=False)[:, 0]
+        for ax, name in zip(axes, members, strict=True):
+            j = names.index(name)
+            ax.plot(t, main.references[:, j], color="black", linewidth=1.2,
+                    label=f"truth {main.reference}.{name}")
+            if observation is not None and name in observation.muscles:
+                ax.plot(t, observation.estimates[:, list(observation.muscles).index(name)],
+                        color="0.65", linewidth=0.8, label=f"{observation.estimate}.{name}")
+            ax.plot(t, main.estimates[:, j], color="tab:red", linewidth=1.0,
+                    label=f"{main.estimate}.{name}")
+            for start, stop in _failure_runs(report.valid):
+                ax.axvspan(t[start], t[min(stop, t.size - 1)], color="tab:orange", alpha=0.15,
+                           linewidth=0)
+            m = main.muscles[name]
+            ax.set_title(f"{name}: r {_fmt(m.r, '.3f')}, RMSE {_fmt(m.rmse, '.4f')}, "
+                         f"lag {_fmt(m.lag_frames, '.2f')} frames", fontsize=9, loc="left")
+            ax.legend(loc="upper right", fontsize=7, frameon=False)
+            ax.tick_params(labelsize=8)
+        axes[-1].set_xlabel("time (s)")
+        target = directory / f"{group}.png"
+        _save(figure, target)
+        written.append(target)
+
+    lagged = [c for c in report.comparisons.values() if c.reference == main.reference]
+    figure = Figure(figsize=(9.0, 1.0 + 0.28 * len(names) * len(lagged)), layout="constrained")
+    ax = figure.subplots()
+    height = 0.8 / len(lagged)
+    rows = np.arange(len(names))
+    for i, c in enumerate(lagged):
+        lags = [c.muscles[n].lag_frames if n in c.muscles else math.nan for n in names]
+        ax.barh(rows + i * height, np.nan_to_num(lags, nan=0.0), height=height,
+                label=f"{c.estimate} ({MEANING.get(c.estimate, c.estimate)})")
+    ax.set_yticks(rows + height * (len(lagged) - 1) / 2,
+                  [n + (" *" if n in main.static else "") for n in names], fontsize=8)
+    ax.invert_yaxis()
+    ax.axvline(0.0, color="black", linewidth=0.8)
+    ax.set_xlabel(f"lag behind truth {main.reference} (frames; positive = estimate trails)")
+    ax.legend(fontsize=8, frameon=False)
+    target = directory / "lag.png"
+    _save(figure, target)
+    written.append(target)
+    return written

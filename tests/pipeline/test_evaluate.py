@@ -1,0 +1,225 @@
+"""evaluate(): alignment, exclusions, the JSON layout and every refusal."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from facetrack_cli.errors import FacetrackError
+from facetrack_cli.metrics import compare, lag_frames
+from facetrack_cli.pipeline.evaluate import evaluate
+
+FPS = 30.0
+MOVING = ["frontalis_inner_l", "orbicularis_oculi_l", "zygomatic_major_l", "jaw_open"]
+STILL = "gaze_x"
+SUMMARY_KEYS = {"mean_r", "mean_ccc", "mean_rmse", "median_lag_frames", "success_rate", "frames"}
+MUSCLE_KEYS = {"rmse", "mae", "r", "ccc", "lag_frames", "lag_ms"}
+
+
+def activation(f: np.ndarray, i: int) -> np.ndarray:
+    """A smooth 0..1 curve per muscle (different period each)."""
+    return 0.5 - 0.5 * np.cos(2 * np.pi * f / (45.0 + 11.0 * i))
+
+
+def take(n: int = 240, delay: float = 2.0, failures: tuple[int, ...] = ()) -> tuple[
+        pd.DataFrame, pd.DataFrame]:
+    """Truth a = curves, q = 0.97 a; states x = a delayed by ``delay`` frames, y = a + 0.01."""
+    f = np.arange(n)
+    truth = pd.DataFrame({"frame": f, "timestamp": f / FPS})
+    states = pd.DataFrame({"frame": f, "timestamp": f / FPS, "success": 1})
+    states.loc[list(failures), "success"] = 0
+    for i, m in enumerate([*MOVING, STILL]):
+        a = activation(f, i) if m != STILL else np.zeros(n)
+        truth[f"a.{m}"] = a
+        truth[f"q.{m}"] = 0.97 * a
+        states[f"y.{m}"] = a + 0.01
+        states[f"x.{m}"] = np.interp(f - delay, f, a) if m != STILL else np.full(n, 0.001)
+    return states, truth
+
+
+def test_json_layout_is_exactly_the_contract() -> None:
+    states, truth = take()
+    report = evaluate(states, truth).to_dict()
+    assert {"summary", "muscles", "config"} <= set(report)
+    assert set(report["summary"]) == SUMMARY_KEYS
+    assert set(report["muscles"]) == {*MOVING, STILL}
+    for numbers in report["muscles"].values():
+        assert set(numbers) == MUSCLE_KEYS
+    assert report["config"]["estimate"] == "x" and report["config"]["reference"] == "a"
+    json.dumps(report, allow_nan=False)  # strict JSON: NaN became null
+
+
+def test_values_of_a_delayed_estimate() -> None:
+    states, truth = take(delay=2.0)
+    report = evaluate(states, truth)
+    for m in MOVING:
+        numbers = report.main.muscles[m]
+        assert numbers.lag_frames == pytest.approx(2.0, abs=0.05)
+        assert numbers.lag_ms == pytest.approx(numbers.lag_frames * 1000 / FPS)
+        j = list(report.main.muscles).index(m)
+        direct = compare(states[f"x.{m}"], truth[f"a.{m}"], max_lag_frames=30)
+        assert numbers.rmse == pytest.approx(direct.rmse)
+        assert numbers.r == pytest.approx(direct.r)
+        np.testing.assert_array_equal(report.main.references[:, j], truth[f"a.{m}"])
+    summary = report.main.summary
+    assert summary.mean_r == pytest.approx(np.mean([report.main.muscles[m].r for m in MOVING]))
+    assert summary.median_lag_frames == pytest.approx(2.0, abs=0.05)
+    assert summary.frames == 240 and summary.success_rate == 1.0
+    assert report.config["fps"] == pytest.approx(FPS)
+
+
+def test_static_muscles_are_reported_but_left_out_of_the_means() -> None:
+    states, truth = take()
+    report = evaluate(states, truth)
+    assert report.main.static == (STILL,)
+    assert report.config["static_muscles"] == [STILL]
+    still = report.to_dict()["muscles"][STILL]
+    assert still["r"] is None and still["rmse"] == pytest.approx(0.001)
+    rmses = [m.rmse for m in report.main.muscles.values()]
+    assert report.main.summary.mean_rmse == pytest.approx(np.mean(rmses))
+
+
+def test_a_muscle_that_barely_moves_is_static() -> None:
+    states, truth = take()
+    truth["a.jaw_open"] *= 0.005  # range 0.005 < the 0.01 threshold
+    assert "jaw_open" in evaluate(states, truth).main.static
+
+
+def test_every_pair_is_compared_and_says_its_reference() -> None:
+    states, truth = take()
+    report = evaluate(states, truth).to_dict()
+    pairs = report["comparisons"]
+    assert set(pairs) == {"x_vs_a", "x_vs_q", "y_vs_a", "y_vs_q"}
+    for key, pair in pairs.items():
+        assert key == f"{pair['estimate']}_vs_{pair['reference']}"
+    assert pairs["x_vs_a"]["summary"] == report["summary"]
+    assert pairs["y_vs_a"]["muscles"]["jaw_open"]["rmse"] == pytest.approx(0.01)
+    assert pairs["y_vs_q"]["muscles"]["jaw_open"]["lag_frames"] == pytest.approx(0.0, abs=0.01)
+
+
+def test_reference_q_makes_the_deformation_state_primary() -> None:
+    states, truth = take()
+    report = evaluate(states, truth, reference="q").to_dict()
+    assert report["config"]["reference"] == "q"
+    assert report["summary"] == report["comparisons"]["x_vs_q"]["summary"]
+
+
+def test_observations_alone_can_be_scored() -> None:
+    states, truth = take()
+    states = states.drop(columns=[c for c in states.columns if c.startswith("x.")])
+    report = evaluate(states, truth, estimate="y")
+    assert report.primary == "y_vs_a" and "x_vs_a" not in report.comparisons
+
+
+def test_failed_frames_are_excluded_and_counted() -> None:
+    failures = tuple(range(50, 74))
+    states, truth = take(failures=failures)
+    states.loc[list(failures), [c for c in states.columns if c.startswith("x.")]] = 5.0
+    report = evaluate(states, truth)
+    ok = states["success"].to_numpy() == 1
+    assert report.main.summary.success_rate == pytest.approx(1 - len(failures) / 240)
+    for m in MOVING:
+        x, a = states[f"x.{m}"].to_numpy(), truth[f"a.{m}"].to_numpy()
+        got = report.main.muscles[m]
+        assert got.rmse == pytest.approx(np.sqrt(np.mean((x[ok] - a[ok]) ** 2)))
+        assert got.lag_frames == pytest.approx(lag_frames(x, a, 30, ok))
+        assert got.lag_frames == pytest.approx(2.0, abs=0.05)
+    np.testing.assert_array_equal(report.valid, ok)
+
+
+def test_frames_align_by_number_not_by_row() -> None:
+    states, truth = take()
+    expected = evaluate(states, truth).to_dict()
+    shuffled = states.sample(frac=1.0, random_state=np.random.RandomState(0))
+    extra = truth.assign(frame=truth["frame"] + 240)
+    longer_truth = pd.concat([truth.iloc[::-1], extra], ignore_index=True)
+    got = evaluate(shuffled, longer_truth).to_dict()
+    assert got["summary"] == expected["summary"] and got["muscles"] == expected["muscles"]
+
+
+def test_missing_frames_are_gaps_not_shifts() -> None:
+    states, truth = take()
+    dropped = states.drop(index=range(100, 110))
+    report = evaluate(dropped, truth)
+    assert report.main.summary.frames == 230
+    assert report.main.summary.success_rate == 1.0
+    assert not report.valid[100:110].any() and report.frames.size == 240
+    for m in MOVING:
+        assert report.main.muscles[m].lag_frames == pytest.approx(2.0, abs=0.05)
+
+
+def test_fps_from_the_states_attributes_wins() -> None:
+    states, truth = take()
+    states.attrs["fps"] = 60.0
+    report = evaluate(states, truth)
+    m = report.main.muscles["jaw_open"]
+    assert m.lag_ms == pytest.approx(m.lag_frames * 1000 / 60.0)
+    assert evaluate(states, truth, fps=25.0).config["fps"] == 25.0
+
+
+def test_without_timestamps_lag_ms_is_null() -> None:
+    states, truth = take()
+    report = evaluate(states.drop(columns="timestamp"), truth.drop(columns="timestamp"))
+    assert report.config["fps"] is None
+    assert math.isnan(report.main.muscles["jaw_open"].lag_ms)
+    np.testing.assert_array_equal(report.timestamps, np.arange(240))
+
+
+def test_no_success_column_means_every_frame_counts() -> None:
+    states, truth = take()
+    report = evaluate(states.drop(columns="success"), truth)
+    assert report.main.summary.success_rate == 1.0
+    assert report.config["success_column"] is False
+
+
+def broken(kind: str) -> tuple[pd.DataFrame, pd.DataFrame, str]:
+    states, truth = take(n=30)
+    if kind == "states without frame":
+        return states.drop(columns="frame"), truth, "states.csv: missing column 'frame'"
+    if kind == "truth without frame":
+        return states, truth.drop(columns="frame"), "truth.csv: missing column 'frame'"
+    if kind == "no x":
+        x = [c for c in states.columns if c.startswith("x.")]
+        return states.drop(columns=x), truth, "states.csv: missing columns x.*"
+    if kind == "no a":
+        a = [c for c in truth.columns if c.startswith("a.")]
+        return states, truth.drop(columns=a), "truth.csv: missing columns a.*"
+    if kind == "no muscles in common":
+        renamed = states.rename(columns=lambda c: c.replace("x.", "x.other_"))
+        return renamed, truth, "no muscles in common"
+    if kind == "no frames in common":
+        return states.assign(frame=states["frame"] + 1000), truth, "no frames in common"
+    if kind == "text value":
+        states["x.jaw_open"] = states["x.jaw_open"].astype(object)
+        states.loc[3, "x.jaw_open"] = "high"
+        return states, truth, "column 'x.jaw_open' has a non-numeric value in data row 4"
+    if kind == "repeated frame":
+        states.loc[5, "frame"] = 4
+        return states, truth, "states.csv: frame 4 appears more than once"
+    if kind == "fractional frame":
+        return states.assign(frame=states["frame"] + 0.5), truth, "non-integer value"
+    raise AssertionError(kind)
+
+
+@pytest.mark.parametrize("kind", [
+    "states without frame", "truth without frame", "no x", "no a", "no muscles in common",
+    "no frames in common", "text value", "repeated frame", "fractional frame",
+])
+def test_bad_tables_are_refused_in_one_line(kind: str) -> None:
+    states, truth, message = broken(kind)
+    with pytest.raises(FacetrackError) as info:
+        evaluate(states, truth, states_name="states.csv", truth_name="truth.csv")
+    assert message in str(info.value)
+    assert "\n" not in str(info.value) and info.value.exit_code == 1
+
+
+def test_bad_parameters_are_value_errors() -> None:
+    states, truth = take(n=30)
+    with pytest.raises(ValueError, match="reference"):
+        evaluate(states, truth, reference="z")
+    with pytest.raises(ValueError, match="max_lag_frames"):
+        evaluate(states, truth, max_lag_frames=-1)
