@@ -279,9 +279,10 @@ def run_verification(quick: bool = False) -> list[VerificationCase]:
         _case("free element zero eigenvalues (no drilling)", zero_eigenvalue_count(False), 9, 0),
     ]
     sizes = [8, 16] if quick else [8, 16, 32]
+    uniform: dict[str, dict[int, float]] = {}
     for kind, exact, tol in [("simply_supported", SS_PLATE_COEF, 0.01),
                              ("clamped", CLAMPED_PLATE_COEF, 0.015)]:
-        coefs = {n: plate_centre_coefficient(n, kind) for n in sizes}
+        coefs = uniform[kind] = {n: plate_centre_coefficient(n, kind) for n in sizes}
         label = kind.replace("_", " ")
         cases.append(_case(f"{label} plate, uniform load, n=16: w D/(q a^4)", coefs[16], exact,
                            tol))
@@ -289,7 +290,7 @@ def run_verification(quick: bool = False) -> list[VerificationCase]:
         slope = np.polyfit(np.log(1.0 / np.array(sizes)), np.log(errors), 1)[0]
         # O(h²) expected; accepted band [1.8, 2.3] written as 2.05 ± 0.25.
         cases.append(_case(f"{label} plate convergence rate (n={sizes})", slope, 2.05, 0.25 / 2.05))
-    flat = plate_centre_coefficient(16, "clamped")
+    flat = uniform["clamped"][16]
     moved = plate_centre_coefficient(16, "clamped", moved=True)
     cases += [
         _case("simply supported plate, centre point load, n=16: w D/(P a^2)",
