@@ -5,6 +5,8 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
+import tempfile
 import zipfile
 from pathlib import Path
 
@@ -41,6 +43,21 @@ def sample_manifest() -> dict:
         "loo_error": np.array([0.1, 0.2]),
         "n_frames": np.int64(40),
     }
+
+def unwritable_directory(tmp_path: Path) -> Path:
+    """A directory mkstemp cannot create files in (for root, /sys if it refuses)."""
+    if os.geteuid() != 0:
+        locked = tmp_path / "locked"
+        locked.mkdir()
+        locked.chmod(0o500)
+        return locked
+    try:
+        fd, name = tempfile.mkstemp(dir="/sys")
+    except OSError:
+        return Path("/sys")
+    os.close(fd)
+    os.unlink(name)
+    pytest.skip("no unwritable directory available to root here")
 
 
 def rewrite(source: Path, target: Path, replace: dict[str, bytes | None]) -> None:
@@ -233,3 +250,9 @@ def test_missing_and_unreadable_paths(tmp_path: Path) -> None:
         load_bundle(tmp_path / "folder.ftm")
     with pytest.raises(FacetrackError, match="cannot read"):
         bundle_hash(tmp_path / "folder.ftm")
+
+
+def test_save_refuses_an_unwritable_directory(tmp_path: Path) -> None:
+    target = unwritable_directory(tmp_path) / "m.ftm"
+    with pytest.raises(FacetrackError, match=str(target)):
+        save_bundle(target, {}, {"a": np.zeros(2)})

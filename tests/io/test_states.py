@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +44,21 @@ def state_table(rng: np.random.Generator, n: int = 50) -> pd.DataFrame:
 def bits(values: np.ndarray) -> np.ndarray:
     """float32 bit patterns, so NaN and -0.0 compare exactly."""
     return np.ascontiguousarray(values, dtype=np.float32).view(np.uint32)
+
+def unwritable_directory(tmp_path: Path) -> Path:
+    """A directory mkstemp cannot create files in (for root, /sys if it refuses)."""
+    if os.geteuid() != 0:
+        locked = tmp_path / "locked"
+        locked.mkdir()
+        locked.chmod(0o500)
+        return locked
+    try:
+        fd, name = tempfile.mkstemp(dir="/sys")
+    except OSError:
+        return Path("/sys")
+    os.close(fd)
+    os.unlink(name)
+    pytest.skip("no unwritable directory available to root here")
 
 
 ATTRS = {"fps": 29.97, "source": "take.mkv", "model_hash": "ab12", "muscles": MUSCLES}
@@ -245,3 +262,10 @@ def test_read_refusals(tmp_path: Path, fixtures_dir: Path) -> None:
     (tmp_path / "text.exr").write_text("not an EXR")
     with pytest.raises(FacetrackError, match="not a readable EXR"):
         read_exr_attributes(tmp_path / "text.exr")
+
+
+@pytest.mark.parametrize("name", ["s.csv", "s.exr"])
+def test_write_refuses_an_unwritable_directory(tmp_path: Path, name: str) -> None:
+    target = unwritable_directory(tmp_path) / name
+    with pytest.raises(FacetrackError, match=str(target)):
+        write_states(target, pd.DataFrame({"frame": [0]}))
