@@ -1,1 +1,4 @@
-"""The physically based face model: shell elements, assembly, mesh, muscles, dynamics (numpy/scipy)."""
+"""The physically based face model: shell elements, assembly, mesh, muscles, dynamics.
+
+numpy/scipy only; nothing here knows of images.
+"""
