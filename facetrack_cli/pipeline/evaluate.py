@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
+from facetrack_cli.io.truth import muscle_columns
 from facetrack_cli.metrics import compare, is_flat, success_rate, summarize
 from facetrack_cli.report import MEANING, Comparison, Report
 
@@ -41,10 +42,6 @@ def _frames(table: pd.DataFrame, name: str) -> np.ndarray:
     if (counts > 1).any():
         raise FacetrackError(f"{name}: frame {int(unique[counts > 1][0])} appears more than once")
     return frames
-
-
-def _muscle_columns(table: pd.DataFrame, prefix: str) -> list[str]:
-    return [str(c)[len(prefix) + 1:] for c in table.columns if str(c).startswith(f"{prefix}.")]
 
 
 def _numeric(table: pd.DataFrame, column: str, name: str) -> np.ndarray:
@@ -144,11 +141,11 @@ def evaluate(
         raise ValueError(f"max_lag_frames must be >= 0, got {max_lag_frames}")
     state_frames = _frames(states, states_name)
     truth_frames = _frames(truth, truth_name)
-    main_muscles = _muscle_columns(states, estimate)
+    main_muscles = muscle_columns(states, estimate)
     if not main_muscles:
         raise FacetrackError(f"{states_name}: missing columns {estimate}.* "
                              f"({MEANING[estimate]}, one per muscle)")
-    truth_muscles = _muscle_columns(truth, reference)
+    truth_muscles = muscle_columns(truth, reference)
     if not truth_muscles:
         raise FacetrackError(f"{truth_name}: missing columns {reference}.* "
                              f"({MEANING[reference]}, one per muscle)")
@@ -184,8 +181,8 @@ def evaluate(
         (e, r) for e in ESTIMATES for r in REFERENCES if (e, r) != (estimate, reference)
     ]
     for e, r in pairs:
-        ours = _muscle_columns(states, e)
-        theirs = set(_muscle_columns(truth, r))
+        ours = muscle_columns(states, e)
+        theirs = set(muscle_columns(truth, r))
         names = [m for m in ours if m in theirs]
         if not names:
             continue
