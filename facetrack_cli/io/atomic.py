@@ -41,7 +41,11 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
     target = Path(target)
     _check_parent(target)
     ext = target.suffix if suffix is None else suffix
-    fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".part{ext}", dir=target.parent)
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".part{ext}",
+                                    dir=target.parent)
+    except OSError as exc:
+        raise FacetrackError(f"{target}: cannot write ({exc.strerror})") from None
     os.close(fd)
     tmp = Path(name)
     try:
@@ -63,7 +67,10 @@ def atomic_dir(target: str | os.PathLike[str], replace: bool = False) -> Iterato
     """
     target = Path(target)
     _check_parent(target)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent))
+    except OSError as exc:
+        raise FacetrackError(f"{target}: cannot write ({exc.strerror})") from None
     try:
         yield tmp
         if target.exists():
