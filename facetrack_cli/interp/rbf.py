@@ -83,6 +83,14 @@ class RBFNetwork:
     is their mean and whose smoothing is ``smoothing / m`` for m copies. That is exactly the
     penalized fit on the original points (m equal residuals weigh m times), and it keeps the
     interpolation system non-singular; with ``smoothing=0`` it is the least-squares limit.
+
+    Examples
+    --------
+    An affine map is reproduced exactly by the degree-1 tail, even outside the examples:
+
+    >>> net = RBFNetwork([[0.0], [1.0], [2.0]], [[1.0], [3.0], [5.0]])
+    >>> net.predict([[0.5], [4.0]]).round(9).tolist()
+    [[2.0], [9.0]]
     """
 
     def __init__(
