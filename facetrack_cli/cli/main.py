@@ -7,6 +7,7 @@ loading torch, OpenCV or scipy.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import sys
 
 import click

@@ -23,6 +23,12 @@ def _check_parent(target: Path) -> None:
         raise FacetrackError(f"{target}: directory {parent} is not writable")
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; rename it onto ``target`` on success.
@@ -50,6 +56,8 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
     tmp = Path(name)
     try:
         yield tmp
+        if tmp.exists():  # mkstemp makes the file owner-only; outputs get the umask's mode
+            os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, target)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -73,6 +81,7 @@ def atomic_dir(target: str | os.PathLike[str], replace: bool = False) -> Iterato
         raise FacetrackError(f"{target}: cannot write ({exc.strerror})") from None
     try:
         yield tmp
+        os.chmod(tmp, 0o777 & ~_umask())
         if target.exists():
             if replace:
                 shutil.rmtree(target)
