@@ -59,7 +59,7 @@ _RELAX_STEPS = 80
 
 # --- Material maps. --------------------------------------------------------------------------
 THICKNESS_RANGE = (0.001, 0.006)  # m, lids thinnest, cheeks and chin thickest
-FOUNDATION_STIFFNESS = 2.0e5  # N/m per m² of skin over bone on forehead and nose (scaled below)
+FOUNDATION_STIFFNESS = 6.0e4  # N/m per m² of skin over bone on forehead and nose (scaled below)
 
 REGION_NAMES = (
     "forehead", "brow_l", "brow_r", "eye_l", "eye_r", "nose", "cheek_l", "cheek_r", "mouth",
