@@ -595,6 +595,12 @@ def simulate_iter(
     muscle basis, q = (ΦᵀMΦ)⁻¹ΦᵀM u, equal to a at rest. The gaze follows its plant from
     ``model.reduced``, discretized exactly for the same piecewise-linear input.
 
+    The trapezoidal rule does not damp modes much stiffer than 1/Δt, and a Rayleigh-damped
+    shell has many (the β K term makes them overdamped with very fast roots). Smooth timelines
+    barely excite them (on the face model at 30 frames/s, 4 substeps keep q within ~2e-3 of a
+    64-substep run); an activation that jumps leaves a small slowly decaying residue (≈ 1e-3
+    after 0.5 s for a step of a smile), so use more substeps for step inputs.
+
     Parameters
     ----------
     model : FullModel

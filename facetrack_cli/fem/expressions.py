@@ -21,18 +21,10 @@ from typing import Any
 import numpy as np
 
 from facetrack_cli.errors import FacetrackError
+from facetrack_cli.fem.muscles import GAZE_NAME as GAZE
+from facetrack_cli.fem.muscles import MUSCLE_NAMES
 
-# The contract's control names, in order; kept here until fem/muscles.py lands.
-MUSCLE_NAMES: tuple[str, ...] = (
-    "frontalis_inner_l", "frontalis_inner_r", "frontalis_outer_l", "frontalis_outer_r",
-    "corrugator_l", "corrugator_r", "orbicularis_oculi_l", "orbicularis_oculi_r",
-    "levator_labii_l", "levator_labii_r", "zygomatic_major_l", "zygomatic_major_r",
-    "depressor_anguli_l", "depressor_anguli_r", "orbicularis_oris", "jaw_open", "gaze_x",
-)  # fmt: skip
-
-GAZE = "gaze_x"
 _INDEX = {name: i for i, name in enumerate(MUSCLE_NAMES)}
-_GAZE_INDEX = _INDEX[GAZE]
 _LOW = np.where(np.array(MUSCLE_NAMES) == GAZE, -1.0, 0.0)
 _HIGH = np.ones(len(MUSCLE_NAMES))
 

@@ -311,3 +311,37 @@ def test_simulate_refuses_bad_activations():
         simulate(model, np.full((4, 3), np.nan), 0.1)
     with pytest.raises(ValueError, match="substeps"):
         simulate(model, np.zeros((4, 3)), 0.1, substeps=0)
+
+
+# ---------------------------------------------------------------- the face model
+
+
+@pytest.fixture(scope="module")
+def face():
+    from facetrack_cli.fem.model import build_face_model
+
+    return build_face_model(resolution=0.5)
+
+
+def test_face_model_static_gain_is_identity(face):
+    from facetrack_cli.fem.muscles import MUSCLE_NAMES
+
+    assert face.reduced.names == list(MUSCLE_NAMES)
+    assert np.abs(face.reduced.static_gain() - np.eye(17)).max() <= 1e-8
+
+
+def test_face_held_smile_reaches_its_activation(face):
+    from facetrack_cli.fem.expressions import LIBRARY, activation_vector
+
+    smile = activation_vector(LIBRARY["smile"])
+    dt = 1 / 30
+    sim = simulate(face, np.tile(smile, (16, 1)), dt)  # 0.5 s
+    zyg = face.reduced.names.index("zygomatic_major_l")
+    assert sim.q[0, zyg] == 0
+    # A step excites the stiff, heavily damped shell modes that the trapezoidal rule does not
+    # damp; with 4 substeps a frame the residue left after 0.5 s is below 1e-3.
+    assert abs(sim.q[-1, zyg] - 1.0) < 2e-3
+    np.testing.assert_allclose(sim.q[-1], smile, atol=2e-3)
+    n = face.mesh.nodes.shape[0]
+    assert sim.displacement.shape == (16, n, 3)
+    assert not sim.displacement[-1, face.mesh.fixed].any()
