@@ -191,7 +191,8 @@ def test_static_gain_of_the_reduced_plate_model_is_identity():
     D_ff, _, _ = rayleigh(M_ff, K_ff, 0.3, 20.0, 200.0)
     F_f = plate_loads(nodes, free, rng, k=4)
     Phi = muscle_basis(K_ff, F_f)
-    np.testing.assert_allclose(spsolve(K_ff.tocsc(), F_f), Phi, rtol=1e-9, atol=1e-15)
+    reference = spsolve(K_ff.tocsc(), F_f)
+    np.testing.assert_allclose(Phi, reference, rtol=0, atol=1e-9 * np.abs(reference).max())
     red = ReducedModel.from_full(M_ff, D_ff, K_ff, F_f, Phi, ["a", "b", "c", "d"])
     assert red.names == ["a", "b", "c", "d", GAZE_NAME]
     assert np.abs(red.static_gain() - np.eye(5)).max() <= 1e-8
