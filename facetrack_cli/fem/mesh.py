@@ -9,10 +9,11 @@ and treats every triangle as a shell element of its own thickness. facetrack bui
 * **Openings** — an almond hole per eye, behind which an :class:`Eyeball` sits, with the
   upper lid as a band of nodes above it; and a mouth slit along the lip line: the lips touch
   at rest but share no edge, the slit nodes being duplicated between upper and lower lip.
-* **Triangulation** — points spaced by a size function (≈2 mm around eyes and mouth, ≈4.5 mm
+* **Triangulation** — points spaced by a size function (≈2 mm around eyes and mouth, ≈4.2 mm
   elsewhere), relaxed as a truss of springs whose lengths are measured on the 3-D surface
   (Persson & Strang's *distmesh*), triangulated by Delaunay in 2-D and lifted to 3-D. The
-  outline, the eye holes and the slit are sampled by fixed points.
+  outline, the eye holes and the slit are sampled by fixed points. The half face x ≥ 0 is
+  triangulated and mirrored, so the mesh is exactly left/right symmetric (``mirror``).
 * **Attributes** — regions, UVs (frontal projection), thickness per triangle, the skull
   attachment (fixed rim nodes and an elastic foundation), lid and jaw tags used by
   :mod:`facetrack_cli.fem.muscles`.
@@ -124,6 +125,11 @@ class FaceMesh:
     slit : ndarray, shape (k, 2)
         ``(upper, lower)`` node pairs along the mouth slit: coincident at rest, never joined
         by an edge. Mouth corners are not in the list (they are shared).
+    mirror : ndarray, shape (n,)
+        Index of each node's mirror image in the plane x = 0 (the mesh is exactly left/right
+        symmetric; midline nodes are their own image).
+    region_of_node : ndarray, shape (n,)
+        Index into :data:`REGION_NAMES` of each node's region, −1 for none.
     """
 
     nodes: np.ndarray
@@ -142,6 +148,7 @@ class FaceMesh:
     jaw_pivot: np.ndarray
     mouth_centre: np.ndarray
     slit: np.ndarray
+    mirror: np.ndarray
     region_of_node: np.ndarray = field(repr=False)
 
     @property
@@ -277,16 +284,14 @@ def _size(p: np.ndarray, resolution: float) -> np.ndarray:
     return (H_COARSE - (H_COARSE - H_FINE) * g) / resolution
 
 
-def _sample_curve(points: np.ndarray, spacing: float, closed: bool) -> np.ndarray:
-    """Resample a dense 2-D polyline at equal 3-D arc length close to ``spacing``."""
-    pts = np.vstack([points, points[:1]]) if closed else points
-    seg = np.linalg.norm(np.diff(_lift(pts), axis=0), axis=1)
+def _sample_curve(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Resample a dense open 2-D polyline (ends kept) at equal 3-D arc length ≈ ``spacing``."""
+    seg = np.linalg.norm(np.diff(_lift(points), axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     count = max(int(round(s[-1] / spacing)), 3)
     targets = np.linspace(0.0, s[-1], count + 1)
-    if closed:
-        targets = targets[:-1]
-    return np.column_stack([np.interp(targets, s, pts[:, 0]), np.interp(targets, s, pts[:, 1])])
+    return np.column_stack([np.interp(targets, s, points[:, 0]),
+                            np.interp(targets, s, points[:, 1])])
 
 
 def _eye_margin_x(ex: float, spacing: float) -> np.ndarray:
@@ -296,20 +301,18 @@ def _eye_margin_x(ex: float, spacing: float) -> np.ndarray:
 
 
 def _fixed_points(resolution: float) -> dict[str, np.ndarray]:
-    """Fixed points: the outline, both almond margins and the mouth slit."""
-    theta = np.linspace(0.0, 2.0 * np.pi, 2000, endpoint=False)
+    """Fixed points of the half face x ≥ 0: outline, the left eye's margins, half the slit."""
+    theta = np.linspace(-np.pi / 2, np.pi / 2, 1001)
     r = _outline_radius(theta)
-    rim = _sample_curve(np.column_stack([r * np.cos(theta), r * np.sin(theta)]),
-                        H_COARSE / resolution, closed=True)
-    out = {"rim": rim}
-    h_eye = H_FINE / resolution
-    for name, ex in (("eye_l", EYE_X), ("eye_r", -EYE_X)):
-        xs = _eye_margin_x(ex, h_eye)
-        up, lo = _almond((xs - ex) / EYE_HALF_WIDTH)
-        out[name + "_upper"] = np.column_stack([xs, EYE_Y + up])
-        out[name + "_lower"] = np.column_stack([xs[1:-1], EYE_Y + lo[1:-1]])
-    count = max(int(round(2.0 * MOUTH_HALF_WIDTH / (0.95 * H_FINE / resolution))), 6)
-    xs = np.linspace(-MOUTH_HALF_WIDTH, MOUTH_HALF_WIDTH, count + 1)
+    arc = np.column_stack([r * np.cos(theta), r * np.sin(theta)])
+    arc[[0, -1], 0] = 0.0
+    out = {"rim": _sample_curve(arc, H_COARSE / resolution)}
+    xs = _eye_margin_x(EYE_X, H_FINE / resolution)
+    up, lo = _almond((xs - EYE_X) / EYE_HALF_WIDTH)
+    out["eye_upper"] = np.column_stack([xs, EYE_Y + up])
+    out["eye_lower"] = np.column_stack([xs[1:-1], EYE_Y + lo[1:-1]])
+    count = max(int(round(MOUTH_HALF_WIDTH / (0.95 * H_FINE / resolution))), 3)
+    xs = np.linspace(0.0, MOUTH_HALF_WIDTH, count + 1)
     out["slit"] = np.column_stack([xs, _slit_y(xs)])
     return out
 
@@ -369,8 +372,10 @@ def _valid_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
     side = np.sign(np.round((py - ys) / 1e-9))
     in_span = np.abs(centroid[:, 0]) < MOUTH_HALF_WIDTH
     across = (side.max(axis=1) > 0) & (side.min(axis=1) < 0) & in_span
-    keep &= ~across
-    return tri[keep]
+    a = p[tri]
+    area = (a[:, 1, 0] - a[:, 0, 0]) * (a[:, 2, 1] - a[:, 0, 1]) - (a[:, 1, 1] - a[:, 0, 1]) * (
+        a[:, 2, 0] - a[:, 0, 0])
+    return tri[keep & ~across & (np.abs(area) > 1e-14)]
 
 
 def _edges(tri: np.ndarray) -> np.ndarray:
@@ -378,26 +383,50 @@ def _edges(tri: np.ndarray) -> np.ndarray:
     return np.unique(np.sort(e, axis=1), axis=0)
 
 
-def _relax(pfix: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
-    """Place free points by distmesh relaxation; return all points (fixed first) and triangles."""
+def _mirror(p: np.ndarray) -> np.ndarray:
+    return p * np.array([-1.0, 1.0])
+
+
+def _initial_points(pfix: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Free points of the half face x > 0 and free heights y of midline points (x = 0)."""
     rng = np.random.default_rng(_SEED)
     h0 = H_FINE / resolution
-    # Initial cloud: a hexagonal lattice at the finest spacing, thinned to the size function.
+    # A hexagonal lattice at the finest spacing, thinned to the size function.
     ys = np.arange(-HALF_HEIGHT, HALF_HEIGHT, h0 * math.sqrt(3.0) / 2.0)
-    xs = np.arange(-HALF_WIDTH, HALF_WIDTH, h0)
+    xs = np.arange(0.0, HALF_WIDTH, h0)
     gx, gy = np.meshgrid(xs, ys)
     gx = gx + (np.arange(len(ys))[:, None] % 2) * h0 / 2.0
     p = np.column_stack([gx.ravel(), gy.ravel()])
     h = _size(p, resolution)
-    p = p[_inside_outline(p, 0.6 * h) & ~_in_eye_hole(p, 0.6 * h)]
-    h = _size(p, resolution)
-    p = p[rng.random(len(p)) < (h0 / h) ** 2]
-    # Drop free points too close to a fixed point.
-    d = np.min(np.linalg.norm(p[:, None, :] - pfix[None, :, :], axis=2), axis=1)
-    p = p[d > 0.6 * _size(p, resolution)]
-    nf = len(pfix)
+    p = p[_inside_outline(p, 0.6 * h) & ~_in_eye_hole(p, 0.6 * h) & (p[:, 0] > 0.4 * h)]
+    p = p[rng.random(len(p)) < (h0 / _size(p, resolution)) ** 2]
+    # The midline x = 0, spaced by the size function along the profile.
+    y = np.linspace(-HALF_HEIGHT, HALF_HEIGHT, 4001)
+    line = np.column_stack([np.zeros_like(y), y])
+    steps = np.linalg.norm(np.diff(_lift(line), axis=0), axis=1) / _size(line[1:], resolution)
+    count = np.concatenate([[0.0], np.cumsum(steps)])
+    ym = np.interp(np.arange(1.0, np.floor(count[-1])), count, y)
+    mid = np.column_stack([np.zeros_like(ym), ym])
+    near = np.vstack([pfix, _mirror(pfix)])
+    keep_p = np.min(np.linalg.norm(p[:, None] - near[None], axis=2), axis=1) > 0.6 * _size(
+        p, resolution)
+    keep_m = np.min(np.linalg.norm(mid[:, None] - near[None], axis=2), axis=1) > 0.6 * _size(
+        mid, resolution)
+    return p[keep_p], mid[keep_m, 1]
+
+
+def _relax(pfix: np.ndarray, resolution: float) -> np.ndarray:
+    """Distmesh relaxation of the half face, forces from the mirror-symmetric whole.
+
+    Returns the free points of the half face x ≥ 0 (midline points with x = 0 exactly).
+    """
+    p, ym = _initial_points(pfix, resolution)
+    on_axis = pfix[:, 0] == 0.0
+    fixed_all = np.vstack([pfix, _mirror(pfix[~on_axis])])
+    nf = len(fixed_all)
     for _ in range(_RELAX_STEPS):
-        allp = np.vstack([pfix, p])
+        mid = np.column_stack([np.zeros_like(ym), ym])
+        allp = np.vstack([fixed_all, p, mid, _mirror(p)])
         tri = _valid_triangles(allp, Delaunay(allp).simplices)
         bars = _edges(tri)
         P = _lift(allp)
@@ -410,9 +439,16 @@ def _relax(pfix: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]
         force = np.zeros_like(allp)
         np.add.at(force, bars[:, 1], fvec)
         np.add.at(force, bars[:, 0], -fvec)
-        p = _keep_clear(p + 0.2 * force[nf:], _size(p, resolution))
-    allp = np.vstack([pfix, p])
-    return allp, _valid_triangles(allp, Delaunay(allp).simplices)
+        fp = force[nf:nf + len(p)]
+        fm = force[nf + len(p):nf + len(p) + len(ym), 1]
+        p = _keep_clear(p + 0.2 * fp, _size(p, resolution))
+        mid = _keep_clear(np.column_stack([np.zeros_like(ym), ym + 0.2 * fm]),
+                          _size(mid, resolution))
+        # A point reaching the midline joins it (it would crowd its own mirror image).
+        onto = p[:, 0] < 0.3 * _size(p, resolution)
+        ym = np.sort(np.concatenate([mid[:, 1], p[onto, 1]]))
+        p = p[~onto]
+    return np.vstack([p, np.column_stack([np.zeros_like(ym), ym])])
 
 
 # === Tags and material maps ===================================================================
@@ -570,6 +606,53 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _symmetric_triangulation(
+    resolution: float,
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], np.ndarray]:
+    """Triangulate the half face x ≥ 0 and mirror it: an exactly left/right symmetric mesh.
+
+    Returns frontal points (N, 2), counter-clockwise triangles (M, 3), the node indices of
+    the fixed groups (``rim``, ``eye_l_upper`` … ``eye_r_lower``, ``slit``; margins and slit
+    sorted by x) and ``mirror`` (N,), the index of each node's mirror image.
+    """
+    fixed = _fixed_points(resolution)
+    pfix = np.vstack(list(fixed.values()))
+    half = np.vstack([pfix, _relax(pfix, resolution)])
+    tri = _valid_triangles(half, Delaunay(half).simplices)
+    tri = tri[half[tri].mean(axis=1)[:, 0] > 0.0]
+    used = np.unique(tri)
+    remap = np.full(len(half), -1)
+    remap[used] = np.arange(len(used))
+    half, tri = half[used], remap[tri]
+    starts = np.cumsum([0] + [len(v) for v in fixed.values()])
+    half_groups = {k: remap[np.arange(a, b)] for k, a, b in zip(fixed, starts, starts[1:],
+                                                                strict=False)}
+    # Mirror: nodes off the midline get a copy at −x; the copies' triangles turn the other way.
+    off_axis = np.flatnonzero(half[:, 0] > 0.0)
+    mirror = np.arange(len(half) + len(off_axis))
+    mirror[off_axis] = np.arange(len(half), len(mirror))
+    mirror[len(half):] = off_axis
+    xy = np.vstack([half, _mirror(half[off_axis])])
+    triangles = np.vstack([tri, mirror[tri][:, [0, 2, 1]]])
+    a = xy[triangles]
+    cross = (a[:, 1, 0] - a[:, 0, 0]) * (a[:, 2, 1] - a[:, 0, 1]) - (
+        a[:, 1, 1] - a[:, 0, 1]) * (a[:, 2, 0] - a[:, 0, 0])
+    triangles = np.where((cross < 0)[:, None], triangles[:, [0, 2, 1]], triangles)
+
+    def by_x(idx: np.ndarray) -> np.ndarray:
+        idx = np.unique(idx)
+        return idx[np.argsort(xy[idx, 0], kind="stable")]
+
+    groups = {
+        "rim": np.unique(np.concatenate([half_groups["rim"], mirror[half_groups["rim"]]])),
+        "slit": by_x(np.concatenate([half_groups["slit"], mirror[half_groups["slit"]]])),
+    }
+    for part in ("upper", "lower"):
+        groups["eye_l_" + part] = half_groups["eye_" + part]
+        groups["eye_r_" + part] = by_x(mirror[half_groups["eye_" + part]])
+    return xy, triangles.astype(np.int64), groups, mirror
+
+
 @functools.lru_cache(maxsize=4)
 def build_face_mesh(resolution: float = 1.0) -> FaceMesh:
     """Build the procedural face mesh (deterministic; cached, arrays read-only).
@@ -577,8 +660,8 @@ def build_face_mesh(resolution: float = 1.0) -> FaceMesh:
     Parameters
     ----------
     resolution : float
-        Scales the element size by 1/resolution: 1.0 gives about 2,300 nodes, 0.5 about
-        600 (for fast tests). Must lie in [0.25, 3].
+        Scales the element size by 1/resolution: 1.0 gives about 2,100 nodes, 0.5 about
+        570 (for fast tests). Must lie in [0.25, 3].
 
     Returns
     -------
@@ -586,30 +669,10 @@ def build_face_mesh(resolution: float = 1.0) -> FaceMesh:
     """
     if not (math.isfinite(resolution) and 0.25 <= resolution <= 3.0):
         raise ValueError(f"resolution must lie in [0.25, 3], got {resolution!r}")
-    fixed_pts = _fixed_points(resolution)
-    offsets: dict[str, np.ndarray] = {}
-    start = 0
-    for name, pts in fixed_pts.items():
-        offsets[name] = np.arange(start, start + len(pts))
-        start += len(pts)
-    xy, triangles = _relax(np.vstack(list(fixed_pts.values())), resolution)
-
-    # Keep only used points (every fixed point is used: checked by the tests).
-    used = np.unique(triangles)
-    remap = np.full(len(xy), -1)
-    remap[used] = np.arange(len(used))
-    xy, triangles = xy[used], remap[triangles]
-    offsets = {k: remap[v] for k, v in offsets.items()}
-
-    # Counter-clockwise seen from +z.
-    a = xy[triangles]
-    cross = (a[:, 1, 0] - a[:, 0, 0]) * (a[:, 2, 1] - a[:, 0, 1]) - (
-        a[:, 1, 1] - a[:, 0, 1]
-    ) * (a[:, 2, 0] - a[:, 0, 0])
-    triangles = np.where((cross < 0)[:, None], triangles[:, [0, 2, 1]], triangles)
+    xy, triangles, groups, mirror = _symmetric_triangulation(resolution)
 
     # Open the mouth slit: lower-lip triangles get their own copies of the slit nodes.
-    slit_upper = offsets["slit"][1:-1]
+    slit_upper = groups["slit"][1:-1]
     slit_lower = np.arange(len(xy), len(xy) + len(slit_upper))
     centroid = xy[triangles].mean(axis=1)
     below = centroid[:, 1] < _slit_y(np.clip(centroid[:, 0], -MOUTH_HALF_WIDTH, MOUTH_HALF_WIDTH))
@@ -617,10 +680,12 @@ def build_face_mesh(resolution: float = 1.0) -> FaceMesh:
     copy_of[slit_upper] = slit_lower
     triangles = np.where(below[:, None], copy_of[triangles], triangles)
     xy = np.vstack([xy, xy[slit_upper]])
+    mirror = np.concatenate([mirror, copy_of[mirror[slit_upper]]])
     lower_lip = np.zeros(len(xy), dtype=bool)
     lower_lip[slit_lower] = True
 
-    nodes = np.column_stack([xy, surface_z(xy[:, 0], xy[:, 1])])
+    # The surface is symmetric; evaluating it at |x| makes the node heights exactly so.
+    nodes = np.column_stack([xy, surface_z(np.abs(xy[:, 0]), xy[:, 1])])
 
     eyes = {
         name: Eyeball(_readonly(np.array([ex, EYE_Y, _eyeball_centre_z(ex)])), EYEBALL_RADIUS)
@@ -630,8 +695,8 @@ def build_face_mesh(resolution: float = 1.0) -> FaceMesh:
     lid_nodes: dict[str, np.ndarray] = {}
     lid_margins: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for name, eye in eyes.items():
-        upper = offsets[name + "_upper"]
-        lower = np.concatenate([upper[:1], offsets[name + "_lower"], upper[-1:]])
+        upper = groups[name + "_upper"]
+        lower = np.concatenate([upper[:1], groups[name + "_lower"], upper[-1:]])
         lid_margins[name] = (_readonly(upper), _readonly(lower))
         w = _lid_weight(xy, float(eye.centre[0]))
         w[upper[[0, -1]]] = 0.0  # the corners stay where they are
@@ -643,7 +708,7 @@ def build_face_mesh(resolution: float = 1.0) -> FaceMesh:
     regions = {name: _readonly(np.flatnonzero(label == k)) for k, name in enumerate(REGION_NAMES)}
     thickness = _thickness(xy[triangles].mean(axis=1))
     foundation = _foundation_per_area(xy) * _node_areas(nodes, triangles)
-    rim = offsets["rim"]
+    rim = groups["rim"]
     fixed = np.sort(rim[jaw_weight[rim] == 0.0])
 
     return FaceMesh(
@@ -663,5 +728,6 @@ def build_face_mesh(resolution: float = 1.0) -> FaceMesh:
         jaw_pivot=_readonly(JAW_PIVOT.copy()),
         mouth_centre=_readonly(np.array([0.0, MOUTH_Y, float(surface_z(0.0, MOUTH_Y))])),
         slit=_readonly(np.column_stack([slit_upper, slit_lower])),
+        mirror=_readonly(mirror),
         region_of_node=_readonly(label),
     )

@@ -86,6 +86,19 @@ def test_manifold_and_consistently_oriented(name: str, request: pytest.FixtureRe
     assert any(slit_loop < set(loop) and len(loop) == len(slit_loop) + 2 for loop in loops)
 
 
+def test_mirror_symmetric(mesh: FaceMesh) -> None:
+    m = mesh.mirror
+    assert np.array_equal(m[m], np.arange(mesh.n_nodes))
+    assert np.array_equal(mesh.nodes[m], mesh.nodes * [-1.0, 1.0, 1.0])
+    tris = {tuple(sorted(t)) for t in mesh.triangles.tolist()}
+    assert {tuple(sorted(t)) for t in m[mesh.triangles].tolist()} == tris
+    for left, right in (("eye_l", "eye_r"), ("brow_l", "brow_r"), ("cheek_l", "cheek_r")):
+        assert set(m[mesh.regions[left]]) == set(mesh.regions[right])
+    assert set(m[mesh.lid_nodes["eye_l"]]) == set(mesh.lid_nodes["eye_r"])
+    assert set(m[mesh.fixed]) == set(mesh.fixed)
+    assert np.array_equal(mesh.foundation[m], mesh.foundation)
+
+
 def test_min_angle(mesh: FaceMesh, coarse: FaceMesh) -> None:
     for m in (mesh, coarse):
         assert _angles_deg(m.nodes, m.triangles).min() >= 10.0

@@ -93,7 +93,11 @@ def test_rayleigh_damping_ratio(model: FaceModel) -> None:
 def test_basis_is_the_static_response(model: FaceModel) -> None:
     j = LOAD_MUSCLES.index("zygomatic_major_l")
     direct = spsolve(model.K_ff, model.F_f[:, j])
-    assert np.allclose(model.basis[:, j], direct, rtol=1e-6, atol=1e-9 * np.abs(direct).max())
+    translation = model.free_dofs % 6 < 3
+    assert np.allclose(model.basis[translation, j], direct[translation], rtol=0, atol=1e-12)
+    # Drilling rotations are weakly stiff (ill-conditioned): compare them by the residual.
+    residual = model.K_ff @ model.basis[:, j] - model.F_f[:, j]
+    assert np.abs(residual).max() < 1e-12 * np.abs(model.F_f[:, j]).max()
     assert np.allclose(model.reduced.static_gain(), np.eye(len(MUSCLE_NAMES)), atol=1e-8)
 
 

@@ -209,6 +209,14 @@ def test_one_side_barely_moves_the_other(mesh: FaceMesh, response: dict[str, np.
     assert amplitude[other].max() < 0.1 * amplitude.max()
 
 
+@pytest.mark.parametrize("stem", sorted({n[:-2] for n in LOAD_MUSCLES if n.endswith("_l")}))
+def test_left_and_right_muscles_are_mirror_images(mesh: FaceMesh,
+                                                  response: dict[str, np.ndarray],
+                                                  stem: str) -> None:
+    left, right = response[stem + "_l"], response[stem + "_r"]
+    assert np.allclose(right[mesh.mirror], left * [-1.0, 1.0, 1.0], atol=1e-9)
+
+
 def test_fixed_nodes_do_not_move(mesh: FaceMesh, response: dict[str, np.ndarray]) -> None:
     for u in response.values():
         assert np.all(u[mesh.fixed] == 0.0)
