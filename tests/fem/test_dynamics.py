@@ -169,6 +169,26 @@ def test_streaming_integrator_equals_one_shot_and_textbook():
     np.testing.assert_allclose(dense.u, one_shot.u, rtol=1e-10, atol=1e-14)
 
 
+def test_massless_dofs_start_consistently_and_settle():
+    # A shell's lumped mass can leave DOFs without inertia: ü₀ is solved on the others.
+    M = sp.diags([2.0, 0.0], format="csr")
+    K = sp.csr_matrix(np.array([[300.0, -100.0], [-100.0, 100.0]]))
+    D = 0.05 * K + 1.0 * M
+    f = np.array([4.0, 0.0])
+    nm = NewmarkIntegrator(M, D, K, 0.01, R0=f)
+    np.testing.assert_array_equal(nm.a, [2.0, 0.0])
+    for _ in range(500):
+        nm.step(f)
+    np.testing.assert_allclose(nm.u, np.linalg.solve(K.toarray(), f), rtol=1e-6)
+
+
+def test_nonsymmetric_sparse_systems_are_solved_with_pivoting():
+    rng = np.random.default_rng(9)
+    A = rng.normal(size=(6, 6)) + 6 * np.eye(6)
+    F = rng.normal(size=(6, 2))
+    np.testing.assert_allclose(muscle_basis(sp.csr_matrix(A), F), np.linalg.solve(A, F))
+
+
 def test_newmark_refuses_bad_parameters():
     M, K = spring_chain()
     with pytest.raises(ValueError, match="dt"):
