@@ -18,7 +18,7 @@ def progress(
     desc: str = "",
     unit: str = "frame",
     quiet: bool = False,
-) -> tqdm:  # type: ignore[type-arg]
+) -> tqdm:
     """A tqdm bar on stderr, disabled when ``quiet`` or when stderr is not a TTY.
 
     Use it as an iterator wrapper or call ``.update(n)`` by hand; the rate it shows
