@@ -472,7 +472,7 @@ def _lid_weight(xy: np.ndarray, ex: float) -> np.ndarray:
 # The jaw boundary: the lip line across the mouth, continued down and out beyond the corners
 # (the marionette line), so the jaw's region ends where the cheek begins.
 _JAW_ANGLE_SLOPE = 0.3
-_JAW_LIP_SHARE = 0.55  # share of the jaw rotation taken by the lower lip at the midline
+_JAW_LIP_SHARE = 0.65  # share of the jaw rotation taken by the lower lip at the midline
 _JAW_CHIN_SHARE = 0.85  # share taken by chin and jaw skin
 
 

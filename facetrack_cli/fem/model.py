@@ -9,8 +9,17 @@ Rayleigh damping, the muscle loads (:mod:`~facetrack_cli.fem.muscles`), the musc
 
 Face tissue is heavily damped: D = αM + βK gives ζ = ``DAMPING_RATIO`` at the lowest and at
 the tenth natural frequency (less in between, more outside). With the mesh's foundation the
-lowest natural frequency is about 14–16 Hz (documented range :data:`LOWEST_FREQUENCY_RANGE`),
-so the skin lags a step of activation by a few tens of milliseconds.
+lowest natural frequency is about 15 Hz (documented range :data:`LOWEST_FREQUENCY_RANGE`);
+these low modes are out-of-plane motions of the skin on its foundation.
+
+The muscles mostly *slide* the skin in its plane, and the membrane stiffness of skin puts those
+patterns at 240–900 Hz (Rayleigh quotients of the basis columns), far above the 10th mode,
+where βK overdamps them: they relax like a Kelvin–Voigt solid with time constant ≈ β
+(≈ 4 ms), so a step of activation is followed with t90 ≈ 9 ms (jaw_open: 17 ms, 8 % overshoot).
+
+>>> model = build_face_model(0.5)
+>>> bool(8.0 < natural_frequencies(model, k=1)[0] < 20.0)
+True
 """
 
 from __future__ import annotations

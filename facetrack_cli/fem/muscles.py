@@ -51,7 +51,7 @@ LOAD_MUSCLES: tuple[str, ...] = tuple(n for n in MUSCLE_NAMES if n != GAZE_NAME)
 """The 16 controls that are loads on the skin (F's columns, in this order)."""
 
 JAW_ANGLE = math.radians(15.0)
-"""Jaw rotation at full activation of jaw_open (the chin follows 85 %, the lower lip 55 %)."""
+"""Jaw rotation at full activation of jaw_open (the chin follows 85 %, the lower lip 65 %)."""
 
 PEAK: dict[str, float] = {
     "frontalis_inner": 0.008,  # brow raise (AU1)
@@ -72,7 +72,11 @@ _SKIN_DEPTH = 0.001  # insertions lie in the dermis, m
 
 
 def angular_factor(mu: np.ndarray, omega: float) -> np.ndarray:
-    """A = cos(μ/Ω · π/2) for μ ≤ Ω, else 0 (Waters 1987)."""
+    """A = cos(μ/Ω · π/2) for μ ≤ Ω, else 0 (Waters 1987).
+
+    >>> angular_factor(np.array([0.0, 0.5, 1.0, 2.0]), 1.0).round(3).tolist()
+    [1.0, 0.707, 0.0, 0.0]
+    """
     return np.where(mu <= omega, np.cos(np.clip(mu / omega, 0.0, 1.0) * np.pi / 2), 0.0)
 
 
