@@ -68,7 +68,7 @@ REGION_NAMES = (
 )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Eyeball:
     """A rigid eyeball behind an eye opening.
 
@@ -84,7 +84,7 @@ class Eyeball:
     radius: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FaceMesh:
     """The face mesh and everything the model, the muscles and the renderer need of it.
 
@@ -227,7 +227,7 @@ def surface_z(x: npt.ArrayLike, y: npt.ArrayLike) -> np.ndarray:
 
     Parameters
     ----------
-    x, y : ndarray
+    x, y : array_like
         Frontal coordinates, m (broadcastable).
 
     Returns

@@ -42,7 +42,7 @@ LOWEST_FREQUENCY_RANGE = (8.0, 20.0)
 """Documented range of the model's lowest natural frequency, Hz (skin and default mesh)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FaceModel:
     """The face model, full and reduced.
 
