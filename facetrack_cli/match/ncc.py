@@ -1,0 +1,307 @@
+"""Zero-mean normalized cross-correlation of frames with templates (paper §3.1).
+
+The image measurement of Essa, Darrell & Pentland is the peak normalized correlation of each
+trained template with the frame.  The score at the template offset (u, v) is, with t' the
+zero-mean template and f̄ the mean of the frame window under it (Lewis 1995, eq. 2; OpenCV's
+``TM_CCOEFF_NORMED``),
+
+    γ(u, v) = Σ t'(i, j) f(u + i, v + j) / ( ‖t'‖ · sqrt(Σ (f(u + i, v + j) − f̄)²) ).
+
+Because Σ t' = 0 the numerator is a plain cross-correlation of the frame with t', done here by
+FFT for all templates at once; the window norms in the denominator come from float64 integral
+images (Lewis 1995, eq. 10), shared by every template of one size.  Windows whose standard
+deviation is below ``FLAT_RTOL`` times their frame's score exactly 0.
+
+Two real correlations share one complex inverse FFT: with T_a, T_b the spectra of two templates
+and F the frame's, IFFT(F · (conj T_a + i conj T_b)) = c_a + i c_b, since both correlations c
+are real.  On this machine that is faster than two real inverse FFTs (benchmarks/bench_ncc.py).
+
+:func:`ncc` is the one-call form; :class:`NCCMatcher` keeps the normalized templates and their
+spectra for repeated calls.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+from torch.nn.functional import pad
+
+#: A window whose standard deviation is below this fraction of its frame's (or a template whose
+#: standard deviation is below this fraction of its largest magnitude) is flat and scores 0.
+FLAT_RTOL = 1e-4
+
+#: Frames and template pairs are processed in chunks whose complex spectra take about this many
+#: bytes: bigger chunks fall out of cache and run slower per frame.
+CHUNK_BYTES = 4 << 20
+
+
+def as_float_tensor(x: Any, ndim: int, name: str) -> Tensor:
+    """``x`` (tensor or array) as a float32 CPU tensor with ``ndim`` dimensions, else ValueError."""
+    t = torch.as_tensor(x)
+    if t.ndim != ndim:
+        raise ValueError(f"{name}: expected {ndim} dimensions, got shape {tuple(t.shape)}")
+    if t.is_complex() or t.dtype == torch.bool:
+        raise ValueError(f"{name}: expected real numbers, got {t.dtype}")
+    return t.to(torch.float32)
+
+
+def next_fast_len(n: int) -> int:
+    """Smallest integer ≥ ``n`` whose prime factors are all 2, 3, 5 or 7 (a fast FFT size).
+
+    >>> next_fast_len(240), next_fast_len(241), next_fast_len(97)
+    (240, 243, 98)
+    """
+    m = max(int(n), 1)
+    while True:
+        k = m
+        for p in (2, 3, 5, 7):
+            while k % p == 0:
+                k //= p
+        if k == 1:
+            return m
+        m += 1
+
+
+def normalize_templates(templates: Tensor) -> Tensor:
+    """Zero-mean, unit-norm templates t' / ‖t'‖ (float64 arithmetic); flat ones become zeros.
+
+    Parameters
+    ----------
+    templates : Tensor (T, 1, h, w) float
+        Template intensities.
+
+    Returns
+    -------
+    Tensor (T, 1, h, w) float32
+        Each template minus its mean, divided by its L2 norm; all zeros where the template's
+        standard deviation is below ``FLAT_RTOL`` times its largest magnitude.
+    """
+    t = templates.to(torch.float64)
+    n = t.shape[-2] * t.shape[-1]
+    t = t - t.mean(dim=(-2, -1), keepdim=True)
+    norm = t.square().sum(dim=(-2, -1), keepdim=True).sqrt()
+    scale = templates.to(torch.float64).abs().amax(dim=(-2, -1), keepdim=True)
+    flat = norm <= FLAT_RTOL * n**0.5 * scale
+    return torch.where(flat, 0.0, t / torch.where(flat, 1.0, norm)).to(torch.float32)
+
+
+def pair_spectrum(normalized: Tensor, fft_size: tuple[int, int]) -> Tensor:
+    """Packed conjugate spectra conj(T₂ₖ) + i conj(T₂ₖ₊₁) of templates zero-padded to ``fft_size``.
+
+    Parameters
+    ----------
+    normalized : Tensor (T, 1, h, w) float32
+        Output of :func:`normalize_templates`.
+    fft_size : (int, int)
+        FFT size (P, Q), at least the frame size (H, W).
+
+    Returns
+    -------
+    Tensor (⌈T/2⌉, P, Q) complex64
+        One packed spectrum per template pair (an odd last template is paired with zeros).
+    """
+    t = normalized[:, 0]
+    if t.shape[0] % 2:
+        t = torch.cat((t, torch.zeros_like(t[:1])))
+    spectra = torch.fft.fft2(t, s=fft_size).conj()
+    return torch.complex(spectra[0::2].real - spectra[1::2].imag,
+                         spectra[0::2].imag + spectra[1::2].real)
+
+
+def window_energy(images: Tensor, h: int, w: int, reference_var: Tensor | None = None) -> Tensor:
+    """Reciprocal norms 1 / sqrt(Σ (f − f̄)²) of every h×w window, 0 where the window is flat.
+
+    Integral images of f and f² (Lewis 1995, eq. 10), in float64 on images centred on their
+    mean, give each window's sum S₁ and sum of squares S₂; Σ (f − f̄)² = S₂ − S₁² / n, n = h·w.
+
+    Parameters
+    ----------
+    images : Tensor (N, 1, H, W) float32
+        Frames, or windows cut from frames.
+    h, w : int
+        Window height and width (pixels).
+    reference_var : Tensor (N, 1, 1) float64, optional
+        Intensity variance that defines "flat" for each image (default: the image's own; pass
+        the frame's when ``images`` are windows cut from it).
+
+    Returns
+    -------
+    Tensor (N, 1, H − h + 1, W − w + 1) float32
+        1 / sqrt(S₂ − S₁²/n), exactly 0 where S₂ − S₁²/n ≤ n · FLAT_RTOL² · reference_var.
+    """
+    N, _, H, W = images.shape
+    n = h * w
+    f = images[:, 0].to(torch.float64)
+    f = f - f.mean(dim=(-2, -1), keepdim=True)
+    sums = torch.zeros(N, 2, H, W + 1, dtype=torch.float64)
+    sums[:, 0, :, 1:] = f
+    torch.square(f, out=sums[:, 1, :, 1:])
+    rows = sums.cumsum_(-1)
+    rows = rows[..., w:] - rows[..., :-w]
+    cols = pad(rows, (0, 0, 1, 0)).cumsum_(-2)
+    s = cols[:, :, h:] - cols[:, :, :-h]
+    energy = torch.addcmul(s[:, 1], s[:, 0], s[:, 0], value=-1.0 / n)
+    if reference_var is None:
+        reference_var = sums[:, 1, :, -1].sum(-1).div_(H * W)[:, None, None]
+    # rsqrt(inf) = 0: flat windows score exactly 0, never NaN or inf.
+    energy.masked_fill_(energy <= n * FLAT_RTOL**2 * reference_var, float("inf"))
+    return energy.to(torch.float32).rsqrt_()[:, None]
+
+
+def frame_variance(frames: Tensor) -> Tensor:
+    """Intensity variance (N, 1, 1) float64 of each frame (N, 1, H, W): the flatness reference."""
+    return frames[:, 0].to(torch.float64).var(dim=(-2, -1), correction=0)[:, None, None]
+
+
+def ncc_into(frames: Tensor, spectrum: Tensor, template_size: tuple[int, int],
+             out: Tensor) -> Tensor:
+    """NCC of frames with templates given by :func:`pair_spectrum`, written into ``out``.
+
+    Parameters
+    ----------
+    frames : Tensor (B, 1, H, W) float32
+    spectrum : Tensor (⌈T/2⌉, P, Q) complex64
+        :func:`pair_spectrum` at a size P ≥ H, Q ≥ W: the circular wrap then only touches
+        offsets where the template leaves the frame, which are cropped off.
+    template_size : (int, int)
+        (h, w) of the templates.
+    out : Tensor (B, T, H − h + 1, W − w + 1) float32
+        Receives γ in [−1, 1] (module docstring).
+
+    Returns
+    -------
+    Tensor
+        ``out``.
+    """
+    B, _, H, W = frames.shape
+    T = out.shape[1]
+    T2, P, Q = spectrum.shape
+    h, w = template_size
+    Ho, Wo = H - h + 1, W - w + 1
+    pairs = max(1, min(T2, CHUNK_BYTES // (P * Q * 8)))
+    chunk = max(1, CHUNK_BYTES // (T2 * P * Q * 8))
+    for b in range(0, B, chunk):
+        part = frames[b:b + chunk]
+        c = part.shape[0]
+        inv_norm = window_energy(part, h, w)[:, :, None]
+        # The numerator ignores the frame mean (Σ t' = 0); removing it keeps float32 FFTs exact.
+        spec = torch.fft.fft2(part - part.mean(dim=(-2, -1), keepdim=True), s=(P, Q))
+        for k in range(0, T2, pairs):
+            z = torch.fft.ifft2(spec * spectrum[k:k + pairs])
+            re_im = torch.view_as_real(z).permute(0, 1, 4, 2, 3)[..., :Ho, :Wo]
+            maps = min(2 * pairs, T - 2 * k)
+            full = maps // 2
+            dest = out[b:b + c, 2 * k:2 * k + maps]
+            if full:
+                torch.mul(re_im[:, :full], inv_norm,
+                          out=dest[:, :2 * full].view(c, full, 2, Ho, Wo))
+            if maps % 2:
+                torch.mul(re_im[:, full, 0], inv_norm[:, 0, 0], out=dest[:, -1])
+    return out.clamp_(-1.0, 1.0)
+
+
+def ncc(frames: Tensor, templates: Tensor) -> Tensor:
+    """Zero-mean normalized cross-correlation (OpenCV ``TM_CCOEFF_NORMED``) over whole frames.
+
+    Parameters
+    ----------
+    frames : Tensor (B, 1, H, W) float32
+        Grey frames, any intensity scale (tensors or arrays).
+    templates : Tensor (T, 1, h, w) float32
+        Templates of one size, h ≤ H and w ≤ W.
+
+    Returns
+    -------
+    Tensor (B, T, H − h + 1, W − w + 1) float32
+        γ (module docstring) at each template offset (top-left corner, pixels), in [−1, 1];
+        0 where the frame window or the template is flat.
+
+    References
+    ----------
+    J. P. Lewis, "Fast normalized cross-correlation", Vision Interface 1995, eqs. 2 and 10.
+
+    Examples
+    --------
+    >>> g = torch.Generator().manual_seed(0)
+    >>> frame = torch.rand(1, 1, 6, 6, generator=g)
+    >>> scores = ncc(frame, frame[:, :, 1:4, 2:5])
+    >>> scores.shape, int(scores.flatten().argmax()), round(float(scores.max()), 4)
+    (torch.Size([1, 1, 4, 4]), 6, 1.0)
+    """
+    return NCCMatcher(templates)(frames)
+
+
+class NCCMatcher(nn.Module):
+    """:func:`ncc` with the normalized templates and their spectra kept for repeated calls.
+
+    Parameters
+    ----------
+    templates : Tensor (T, 1, h, w) float32
+        Templates of one size.
+
+    Examples
+    --------
+    >>> g = torch.Generator().manual_seed(1)
+    >>> frames = torch.rand(2, 1, 8, 9, generator=g)
+    >>> matcher = NCCMatcher(frames[:1, :, 2:5, 3:7])
+    >>> matcher(frames).shape
+    torch.Size([2, 1, 6, 6])
+    """
+
+    normalized: Tensor
+
+    def __init__(self, templates: Tensor) -> None:
+        super().__init__()
+        t = as_float_tensor(templates, 4, "templates")
+        if t.shape[1] != 1 or 0 in t.shape:
+            raise ValueError(f"templates: expected shape (T, 1, h, w), got {tuple(t.shape)}")
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError("templates: contain NaN or infinite values")
+        self.register_buffer("normalized", normalize_templates(t))
+        self._spectra: dict[tuple[int, int], Tensor] = {}
+
+    @property
+    def template_size(self) -> tuple[int, int]:
+        """(h, w) of the templates, pixels."""
+        return int(self.normalized.shape[2]), int(self.normalized.shape[3])
+
+    def spectrum(self, frame_size: tuple[int, int]) -> Tensor:
+        """:func:`pair_spectrum` for frames of ``frame_size`` (H, W), computed once per size."""
+        fft_size = (next_fast_len(frame_size[0]), next_fast_len(frame_size[1]))
+        if fft_size not in self._spectra:
+            self._spectra[fft_size] = pair_spectrum(self.normalized, fft_size)
+        return self._spectra[fft_size]
+
+    def _check(self, frames: Tensor) -> Tensor:
+        f = as_float_tensor(frames, 4, "frames")
+        h, w = self.template_size
+        if f.shape[1] != 1 or f.shape[0] == 0 or f.shape[2] < h or f.shape[3] < w:
+            raise ValueError(f"frames: expected shape (B, 1, H ≥ {h}, W ≥ {w}), "
+                             f"got {tuple(f.shape)}")
+        return f
+
+    def chunks(self, frames: Tensor, size: int) -> Iterator[tuple[int, Tensor]]:
+        """NCC maps of ``frames`` (B, 1, H, W), ``size`` frames at a time.
+
+        Yields ``(start, scores)`` with scores (b, T, H − h + 1, W − w + 1) for frames
+        ``start : start + b``; the buffer is reused, so copy what must outlive the step.
+        """
+        f = self._check(frames)
+        (h, w), T = self.template_size, self.normalized.shape[0]
+        spectrum = self.spectrum((f.shape[2], f.shape[3]))
+        size = max(1, min(int(size), f.shape[0]))
+        buffer = torch.empty(size, T, f.shape[2] - h + 1, f.shape[3] - w + 1)
+        for b in range(0, f.shape[0], size):
+            part = f[b:b + size]
+            yield b, ncc_into(part, spectrum, (h, w), buffer[:part.shape[0]])
+
+    def forward(self, frames: Tensor) -> Tensor:
+        """NCC maps (B, T, H − h + 1, W − w + 1) of ``frames`` (B, 1, H, W); see :func:`ncc`."""
+        f = self._check(frames)
+        (h, w), T = self.template_size, self.normalized.shape[0]
+        spectrum = self.spectrum((f.shape[2], f.shape[3]))
+        out = torch.empty(f.shape[0], T, f.shape[2] - h + 1, f.shape[3] - w + 1)
+        return ncc_into(f, spectrum, (h, w), out)
