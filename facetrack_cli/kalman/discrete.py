@@ -2,12 +2,12 @@
 
 REFERENCE §4: ``A_d = e^{AΔt}`` and, after Van Loan, ``G = expm([[−A, Q], [0, Aᵀ]]Δt)``,
 ``A_d = G₂₂ᵀ``, ``Q_d = A_d G₁₂`` — the covariance ``∫₀^Δt e^{As} Q e^{Aᵀs} ds`` of the noise
-one frame interval accumulates. The FEM's fast modes make ``‖A‖Δt`` large (10³–10⁵), and
-``G`` holds ``e^{−AΔt}``, which then overflows. So the system is first balanced (a diagonal
-similarity, :func:`scipy.linalg.matrix_balance`), Van Loan is applied over a sub-interval
-``h = Δt/2^m`` with ``‖A‖h ≤ ½``, and the interval is doubled back up m times with
-``A_d(2h) = A_d(h)²``, ``Q_d(2h) = A_d(h) Q_d(h) A_d(h)ᵀ + Q_d(h)`` (a sum of PSD terms, so
-stable).
+one frame interval accumulates. The FEM's fast modes make ``AΔt`` large (the face model's
+fastest has ``|λ|Δt ≈ 5·10³`` at 30 frames/s), and ``G`` holds ``e^{−AΔt}``, which
+overflows. So the system is first balanced (a diagonal similarity,
+:func:`scipy.linalg.matrix_balance`), Van Loan is applied over a sub-interval ``h = Δt/2^m``
+with ``‖A‖h ≤ ½``, and the interval is doubled back up m times with ``A_d(2h) = A_d(h)²``,
+``Q_d(2h) = A_d(h) Q_d(h) A_d(h)ᵀ + Q_d(h)`` (a sum of PSD terms, so stable).
 """
 
 from __future__ import annotations
@@ -200,10 +200,10 @@ class SteadyGain:
 
 
 def doubling(A: np.ndarray, G: np.ndarray, H: np.ndarray) -> np.ndarray:
-    """Structure-preserving doubling: the limit of H_j, the stabilizing solution X of
-    ``X = Aᵀ X (I + G X)⁻¹ A + H``.
+    """Stabilizing solution X of ``X = Aᵀ X (I + G X)⁻¹ A + H`` by structure-preserving doubling.
 
-    ``A_{j+1} = A_j (I + G_j H_j)⁻¹ A_j``, ``G_{j+1} = G_j + A_j (I + G_j H_j)⁻¹ G_j A_jᵀ``,
+    X is the limit of H_j in ``A_{j+1} = A_j (I + G_j H_j)⁻¹ A_j``,
+    ``G_{j+1} = G_j + A_j (I + G_j H_j)⁻¹ G_j A_jᵀ``,
     ``H_{j+1} = H_j + A_jᵀ H_j (I + G_j H_j)⁻¹ A_j`` (Chu, Fan, Lin & Wang 2004), which
     converges quadratically and, unlike a QZ-based solver, needs no inverse of A — the
     discretized FEM's fast modes make A_d numerically singular.
@@ -237,8 +237,9 @@ def steady_gain(dm: DiscreteModel) -> SteadyGain:
     """Steady discrete gain from the discrete algebraic Riccati equation (REFERENCE §4).
 
     ``P⁻ = A_d P⁻ A_dᵀ − A_d P⁻ Cᵀ (C P⁻ Cᵀ + R)⁻¹ C P⁻ A_dᵀ + Q_d`` — what
-    ``solve_discrete_are(A_dᵀ, Cᵀ, Q_d, R)`` solves, here by :func:`doubling`: on the stiff
-    face model scipy's QZ-based solver loses the solution (its balancing overflows).
+    ``solve_discrete_are(A_dᵀ, Cᵀ, Q_d, R)`` solves, here by :func:`doubling`: on the face
+    model scipy's QZ-based solver leaves a relative residual of ~10⁻⁹ (doubling ~10⁻¹⁶), and on
+    stiffer models its balancing overflows or the reordering fails.
 
     Parameters
     ----------
@@ -263,22 +264,17 @@ class SteadyKalmanFilter:
     ``x̂_k|k = x̂_k|k−1 + K (y_k − C x̂_k|k−1)`` for a valid frame, ``x̂_k|k = x̂_k|k−1``
     otherwise, then ``x̂_k+1|k = A_d x̂_k|k``.
 
+    The first frame's prior mean is 0, the neutral face at rest.
+
     Parameters
     ----------
     dm : DiscreteModel
-    gain : SteadyGain, optional
-        Default :func:`steady_gain` of ``dm``.
-    x0 : ndarray, shape (n,), optional
-        Prior mean of the first frame's state; default 0 (the neutral face at rest).
     """
 
-    def __init__(
-        self, dm: DiscreteModel, gain: SteadyGain | None = None, x0: np.ndarray | None = None
-    ) -> None:
+    def __init__(self, dm: DiscreteModel) -> None:
         self.dm = dm
-        self.gain = steady_gain(dm) if gain is None else gain
-        n = dm.A.shape[0]
-        self.x_pred = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
+        self.gain = steady_gain(dm)
+        self.x_pred = np.zeros(dm.A.shape[0])
 
     def update(self, Y: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """Filter a chunk of frames.

@@ -27,27 +27,22 @@ _STEADY_RTOL = 1e-9
 class RTSSmoother:
     """Streaming forward pass, backward pass at :meth:`finish`.
 
+    The first frame's prior is the neutral face at rest (mean 0) with the model's stationary
+    covariance ``P = A_d P A_dᵀ + Q_d``.
+
     Parameters
     ----------
     dm : DiscreteModel
-    x0 : ndarray, shape (n,), optional
-        Prior mean of the first frame's state; default 0 (the neutral face at rest).
-    P0 : ndarray, shape (n, n), optional
-        Prior covariance; default the stationary covariance ``P = A_d P A_dᵀ + Q_d``.
     """
 
-    def __init__(
-        self, dm: DiscreteModel, x0: np.ndarray | None = None, P0: np.ndarray | None = None
-    ) -> None:
+    def __init__(self, dm: DiscreteModel) -> None:
         self.dm = dm
         n = dm.A.shape[0]
         self.steady = steady_gain(dm)
         # G = P Aᵀ (P⁻)⁻¹ at the steady state
         self.G_steady = np.linalg.solve(self.steady.P_pred, dm.A @ self.steady.P_filt).T
-        self.x_pred = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
-        self.P_pred: np.ndarray | None = (
-            sla.solve_discrete_lyapunov(dm.A, dm.Q) if P0 is None else np.array(P0, dtype=float)
-        )
+        self.x_pred = np.zeros(n)
+        self.P_pred: np.ndarray | None = sla.solve_discrete_lyapunov(dm.A, dm.Q)
         self._x_filt: list[np.ndarray] = []
         self._gains: dict[int, np.ndarray] = {}
         self._count = 0

@@ -80,7 +80,8 @@ def test_frame_step_integrates_the_filter_equation_exactly(mass: float) -> None:
     model = face_like(2, k=2, mass=mass)
     rng = np.random.default_rng(3)
     x0, y = rng.standard_normal(model.n), rng.standard_normal(model.k)
-    ctkf = ContinuousKalmanFilter(model, DT, x0=x0)
+    ctkf = ContinuousKalmanFilter(model, DT)
+    ctkf.x = x0.copy()
     L, C, A = ctkf.L, model.C, model.A
     got = ctkf.update(y[None, :], np.array([True]))[0]
     # dX̂/dt = A X̂ + L (Y − C X̂), Y held over the frame (paper eq. 2)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
+from facetrack_cli.kalman.ctkf import riccati_gain, riccati_residual
 from facetrack_cli.kalman.discrete import SteadyKalmanFilter, discretize
 from facetrack_cli.kalman.filters import (
     KINDS,
@@ -121,6 +122,25 @@ def test_lag_and_noise_of_each_kind(take: tuple) -> None:
     for kind in ("ctkf", "predictive", "smooth"):
         assert err[kind] < 0.9 * err["none"], kind
     assert err["smooth"] < 0.5 * err["predictive"]
+
+
+def test_on_the_face_models_reduced_dynamics() -> None:
+    # The real reduced model: 17 channels, modes up to |λ|Δt ≈ 4·10³ at 30 frames/s.
+    from facetrack_cli.fem.model import build_face_model
+
+    reduced = build_face_model(resolution=0.5).reduced
+    arrays = reduced.to_arrays()
+    model = from_reduced(arrays, np.full(len(reduced.names), SIGMA), names=reduced.names)
+    _, A_e = riccati_gain(model, DT)
+    assert riccati_residual(model.A, model.C, model.Q, model.R * DT, A_e) < 1e-8
+    rng = np.random.default_rng(22)
+    a = ramps(rng, 900, model.k)
+    Y = deformation(arrays, a) + SIGMA * rng.standard_normal(a.shape)
+    valid = np.ones(len(Y), bool)
+    lag = {kind: lag_frames(run(kind, arrays, Y, valid), a) for kind in KINDS}
+    assert abs(lag["predictive"]) <= 1.0
+    assert abs(lag["smooth"]) <= 0.25
+    assert rmse(run("predictive", arrays, Y, valid), a) < 0.9 * rmse(Y, a)
 
 
 def test_lead_removes_lag(take: tuple) -> None:
