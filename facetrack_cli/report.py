@@ -297,3 +297,22 @@ def write_plots(report: Report, directory: str | Path) -> list[Path]:
     _save(figure, target)
     written.append(target)
     return written
+
+
+def template_sheet(templates: Sequence[np.ndarray], names: Sequence[str], path: str | Path,
+                   columns: int = 8) -> None:
+    """A contact sheet of the templates: one grey tile per template, titled by name.
+
+    ``path`` is written as PNG (deterministic bytes, like :func:`write_plots`).
+    """
+    from matplotlib.figure import Figure
+
+    rows = max(1, math.ceil(len(templates) / columns))
+    figure = Figure(figsize=(1.6 * columns, 1.5 * rows), layout="constrained")
+    axes = figure.subplots(rows, columns, squeeze=False).ravel()
+    for ax in axes:
+        ax.set_axis_off()
+    for ax, template, name in zip(axes, templates, names, strict=False):
+        ax.imshow(template, cmap="gray", interpolation="nearest")
+        ax.set_title(name, fontsize=7)
+    figure.savefig(path, format="png", dpi=100, metadata=_PNG_METADATA)

@@ -98,19 +98,27 @@ class ConditionTrack:
     def columns(self) -> dict[str, np.ndarray]:
         """Truth columns ``pose.*`` and ``light.*``."""
         return {
-            "pose.scale": self.scale, "pose.roll": self.roll, "pose.yaw": self.yaw,
-            "pose.pitch": self.pitch, "pose.tx": self.tx, "pose.ty": self.ty,
-            "light.gain": self.gain, "light.bias": self.bias, "light.azimuth": self.azimuth,
+            "pose.scale": self.scale,
+            "pose.roll": self.roll,
+            "pose.yaw": self.yaw,
+            "pose.pitch": self.pitch,
+            "pose.tx": self.tx,
+            "pose.ty": self.ty,
+            "light.gain": self.gain,
+            "light.bias": self.bias,
+            "light.azimuth": self.azimuth,
         }
 
 
-def condition_track(conditions: Conditions, times: np.ndarray,
-                    rng: np.random.Generator) -> ConditionTrack:
+def condition_track(
+    conditions: Conditions, times: np.ndarray, rng: np.random.Generator
+) -> ConditionTrack:
     """Draw the smooth pose/light curves for ``times`` from ``rng``.
 
     A curve is drawn for every condition whatever its amplitude, so that changing one
     amplitude does not change the others' curves for the same seed.
     """
+
     def curve(amplitude: float) -> np.ndarray:
         return amplitude * smooth_curve(times, rng)
 

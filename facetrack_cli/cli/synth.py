@@ -1,0 +1,169 @@
+"""``facetrack synth``: parse options, call :func:`facetrack_cli.pipeline.synth.synthesize`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+FC = TypeVar("FC", bound=Callable[..., Any])
+
+
+def _parse_size(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, int]:
+    try:
+        w_text, h_text = value.lower().split("x")
+        w, h = int(w_text), int(h_text)
+    except ValueError:
+        raise click.BadParameter(f"'{value}' is not WIDTHxHEIGHT (e.g. 320x240)") from None
+    if w < 32 or h < 32 or w % 2 or h % 2:
+        raise click.BadParameter(f"'{value}': width and height must be even and at least 32")
+    return w, h
+
+
+def _parse_landmarks(
+    ctx: click.Context, param: click.Parameter, value: str | None
+) -> tuple[float, ...] | None:
+    if value is None:
+        return None
+    try:
+        numbers = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter(f"'{value}' is not six numbers X1,Y1,X2,Y2,XM,YM") from None
+    if len(numbers) != 6:
+        raise click.BadParameter(
+            f"'{value}' has {len(numbers)} numbers, expected 6 (X1,Y1,X2,Y2,XM,YM)"
+        )
+    return numbers
+
+
+def _amplitude(name: str, help_text: str) -> Callable[[FC], FC]:
+    return click.option(
+        name, type=click.FloatRange(min=0.0), default=0.0, show_default=True, help=help_text
+    )
+
+
+@click.command("synth")
+@click.option(
+    "--out",
+    "out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Output folder (video, truth.csv, labels/, meta.json).",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random draw.")
+@click.option("--duration", type=float, default=20.0, show_default=True, help="Seconds of video.")
+@click.option("--fps", type=float, default=30.0, show_default=True, help="Frames per second.")
+@click.option(
+    "--size",
+    default="320x240",
+    show_default=True,
+    callback=_parse_size,
+    help="Frame size WIDTHxHEIGHT.",
+)
+@click.option(
+    "--timeline",
+    default="default",
+    show_default=True,
+    help="default, speech, blinks, random, or a CSV/JSON keyframe file.",
+)
+@click.option(
+    "--texture",
+    default="procedural",
+    show_default=True,
+    help="'procedural' or a frontal portrait photo.",
+)
+@click.option(
+    "--texture-landmarks",
+    callback=_parse_landmarks,
+    default=None,
+    help="Photo pixels of the image-left eye, image-right eye and mouth: X1,Y1,X2,Y2,XM,YM.",
+)
+@_amplitude("--pose-scale", "Face size change, ± relative (0.1 = ±10 %).")
+@_amplitude("--pose-roll", "Head roll, ± degrees.")
+@_amplitude("--pose-yaw", "Head yaw, ± degrees.")
+@_amplitude("--pose-pitch", "Head pitch, ± degrees.")
+@_amplitude("--pose-shift", "Head translation, ± fraction of the frame size.")
+@_amplitude("--light-gain", "Image gain change, ± relative.")
+@_amplitude("--light-bias", "Image offset, ± grey levels.")
+@_amplitude("--light-direction", "Light azimuth swing, ± degrees.")
+@_amplitude("--noise", "Sensor noise sigma, grey levels.")
+@_amplitude("--blur", "Gaussian blur sigma, pixels.")
+@click.option(
+    "--codec",
+    type=click.Choice(["ffv1", "mp4v"]),
+    default="ffv1",
+    show_default=True,
+    help="ffv1 (lossless .mkv) or mp4v (.mp4).",
+)
+@click.option(
+    "--labels-per-expression",
+    type=click.IntRange(min=1),
+    default=4,
+    show_default=True,
+    help="Training renders per facial action.",
+)
+@click.option("--force", is_flag=True, help="Replace a non-empty --out folder.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def synth(
+    out: Path,
+    seed: int,
+    duration: float,
+    fps: float,
+    size: tuple[int, int],
+    timeline: str,
+    texture: str,
+    texture_landmarks: tuple[float, ...] | None,
+    pose_scale: float,
+    pose_roll: float,
+    pose_yaw: float,
+    pose_pitch: float,
+    pose_shift: float,
+    light_gain: float,
+    light_bias: float,
+    light_direction: float,
+    noise: float,
+    blur: float,
+    codec: str,
+    labels_per_expression: int,
+    force: bool,
+    quiet: bool,
+) -> None:
+    """Render video of the FEM face with exact ground truth.
+
+    \b
+    Example:
+      facetrack synth --out take1 --duration 30 --pose-scale 0.1 --pose-roll 10 --noise 2
+    """
+    from facetrack_cli.pipeline.synth import SynthOptions, synthesize
+    from facetrack_cli.render.conditions import Conditions
+
+    conditions = Conditions(
+        pose_scale=pose_scale,
+        pose_roll=pose_roll,
+        pose_yaw=pose_yaw,
+        pose_pitch=pose_pitch,
+        pose_shift=pose_shift,
+        light_gain=light_gain,
+        light_bias=light_bias,
+        light_direction=light_direction,
+        noise=noise,
+        blur=blur,
+    )
+    options = SynthOptions(
+        seed=seed,
+        duration=duration,
+        fps=fps,
+        size=size,
+        timeline=timeline,
+        texture=texture,
+        texture_landmarks=texture_landmarks,
+        conditions=conditions,
+        codec=codec,
+        labels_per_expression=labels_per_expression,
+    )
+    result = synthesize(out, options, force=force, quiet=quiet)
+    click.echo(f"wrote {result.frames} frames: {result.video}")
+    click.echo(f"truth: {result.truth}")
+    click.echo(f"labels: {result.labels}")

@@ -1,0 +1,111 @@
+"""``facetrack track``: parse, call :mod:`facetrack_cli.pipeline.track`, write CSV/EXR."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command("track")
+@click.argument("videos", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
+@click.option(
+    "-m",
+    "--model",
+    "model_path",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Model bundle from facetrack train (.ftm).",
+)
+@click.option(
+    "-o",
+    "--output",
+    "output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="State CSV for one video.",
+)
+@click.option(
+    "--exr",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also write the states as OpenEXR (one video).",
+)
+@click.option(
+    "--out-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Folder for <video-stem>.csv and .exr (many videos).",
+)
+@click.option(
+    "--filter",
+    "filter_",
+    type=click.Choice(["none", "ctkf", "predictive", "smooth"]),
+    default="predictive",
+    show_default=True,
+    help="Raw Y(t), the paper's CTKF, lag-free prediction, or offline smoothing.",
+)
+@click.option(
+    "--overlay",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Preview video: input with ROIs and scores beside the tracked face model.",
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Videos tracked in parallel processes (with --out-dir).",
+)
+@click.option("--force", is_flag=True, help="Overwrite outputs (and redo complete ones).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def track(
+    videos: tuple[Path, ...],
+    model_path: Path,
+    output: Path | None,
+    exr: Path | None,
+    out_dir: Path | None,
+    filter_: str,
+    overlay: Path | None,
+    jobs: int,
+    force: bool,
+    quiet: bool,
+) -> None:
+    """Track muscle states in video: CSV and EXR out.
+
+    \b
+    Examples:
+      facetrack track take2/video.mkv -m face.ftm -o states.csv --exr states.exr
+      facetrack track videos/*.mkv -m face.ftm --out-dir states/ --jobs 2
+    """
+    from facetrack_cli.errors import FacetrackError, UsageProblem
+    from facetrack_cli.pipeline.batch import track_many
+    from facetrack_cli.pipeline.track import TrackOptions, track_one
+
+    options = TrackOptions(filter=filter_, quiet=quiet)
+    if out_dir is None:
+        if len(videos) != 1:
+            raise UsageProblem("several videos need --out-dir DIR (one CSV per video)")
+        if output is None and exr is None:
+            raise UsageProblem("give -o STATES.csv and/or --exr STATES.exr, or --out-dir DIR")
+        for target in (output, exr, overlay):
+            if target is not None and target.exists() and not force:
+                raise UsageProblem(f"{target} exists (use --force to overwrite)")
+        track_one(videos[0], model_path, options, csv=output, exr=exr, overlay=overlay)
+        for target in (output, exr, overlay):
+            if target is not None:
+                click.echo(f"wrote {target}")
+        return
+    if output is not None or exr is not None or overlay is not None:
+        raise UsageProblem(
+            "--out-dir writes <video-stem>.csv/.exr; do not combine it with -o, --exr or --overlay"
+        )
+    results = track_many(list(videos), model_path, out_dir, options, jobs=jobs, force=force)
+    failed = 0
+    for r in results:
+        click.echo(f"{r.status:<8} {r.video}  {r.message}")
+        failed += r.status == "failed"
+    click.echo(f"{len(results)} videos: {len(results) - failed} ok, {failed} failed")
+    if failed:
+        raise FacetrackError(f"{failed} of {len(results)} videos failed")

@@ -1,0 +1,282 @@
+"""``facetrack track``: video → V(t) → Y(t) → X̂(t), streamed in batches (paper §3–4).
+
+Per batch of frames: the tracker warps them into the canonical face frame and
+measures every template (scores V and peaks), the radial-basis networks map V to the
+motor observations Y, and the chosen filter turns Y into the muscle estimates X̂.
+Memory stays flat in video length: frames are read and dropped batch by batch, and
+only the per-frame output rows (a few hundred float32 values) are kept.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from facetrack_cli import __version__
+from facetrack_cli.errors import FacetrackError
+from facetrack_cli.interp.rbf import LocalNetworks
+from facetrack_cli.io.bundle import bundle_hash, load_bundle
+from facetrack_cli.io.states import write_states
+from facetrack_cli.io.video import VideoSource, open_video
+from facetrack_cli.kalman.filters import make_filter
+from facetrack_cli.match import align
+from facetrack_cli.match.bank import TemplateBank
+from facetrack_cli.match.tracker import GROUP, ROI_REGIONS, FaceLayout, FaceTracker
+from facetrack_cli.progress import progress
+
+FILTERS = ("none", "ctkf", "predictive", "smooth")
+
+
+@dataclass
+class TrackModel:
+    """Everything track needs, loaded from a bundle."""
+
+    path: Path
+    manifest: dict[str, Any]
+    bank: TemplateBank
+    layout: FaceLayout
+    networks: LocalNetworks
+    feature_index: np.ndarray
+    dynamics: dict[str, np.ndarray]
+    loo: np.ndarray
+    muscles: list[str]
+    hash: str
+
+    @property
+    def size(self) -> tuple[int, int]:
+        w, h = self.manifest["training_size"]
+        return int(w), int(h)
+
+
+def load_model(path: Path) -> TrackModel:
+    """Read and check a bundle written by ``facetrack train``."""
+    manifest, arrays = load_bundle(path)
+    if manifest.get("kind") != "facetrack-model":
+        raise FacetrackError(f"{path}: not a facetrack model bundle")
+    try:
+        prefixed = {
+            p: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(p + ".")}
+            for p in ("bank", "rbf", "dynamics")
+        }
+        bank = TemplateBank.from_arrays(
+            prefixed["bank"], manifest["templates"], manifest["template_regions"]
+        )
+        layout = FaceLayout(
+            size=tuple(manifest["training_size"]),
+            centres=arrays["layout.centres"],
+            boxes={r: tuple(b) for r, b in manifest["boxes"].items()},
+            face_template=int(manifest["face_template"]),
+        )
+        networks = LocalNetworks.from_arrays(manifest["muscles"], prefixed["rbf"])
+        feature_index = np.array(
+            [manifest["templates"].index(n) for n in manifest["feature_templates"]], dtype=np.int64
+        )
+    except (KeyError, ValueError) as exc:
+        raise FacetrackError(f"{path}: incomplete model bundle ({exc})") from None
+    return TrackModel(
+        path=Path(path),
+        manifest=manifest,
+        bank=bank,
+        layout=layout,
+        networks=networks,
+        feature_index=feature_index,
+        dynamics=prefixed["dynamics"],
+        loo=arrays["loo_error"],
+        muscles=list(manifest["muscles"]),
+        hash=bundle_hash(path),
+    )
+
+
+@dataclass(frozen=True)
+class TrackOptions:
+    filter: str = "predictive"
+    batch: int = 16
+    quiet: bool = False
+
+
+def regroup(
+    batches: Iterable[tuple[np.ndarray, np.ndarray]], size: int
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Re-chunk a stream of (frames, timestamps) batches into groups of exactly ``size``
+    frames (the last one may be shorter), so results do not depend on the read size."""
+    frames_buf: list[np.ndarray] = []
+    stamps_buf: list[np.ndarray] = []
+    pending = 0
+    for frames, stamps in batches:
+        frames_buf.append(frames.copy())  # the reader reuses its buffer
+        stamps_buf.append(np.asarray(stamps))
+        pending += len(frames)
+        while pending >= size:
+            f = np.concatenate(frames_buf)
+            t = np.concatenate(stamps_buf)
+            yield f[:size], t[:size]
+            frames_buf, stamps_buf = [f[size:]], [t[size:]]
+            pending -= size
+    if pending:
+        yield np.concatenate(frames_buf), np.concatenate(stamps_buf)
+
+
+def _grey(frames: np.ndarray, scale: float) -> np.ndarray:
+    """(B, H, W, 3) uint8 BGR → (B, h, w) float32 grey, resized by ``scale`` when ≠ 1."""
+    out = []
+    for f in frames:
+        g = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
+        if scale != 1.0:
+            g = cv2.resize(g, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        out.append(g)
+    return np.stack(out).astype(np.float32)
+
+
+def resolution_scale(video: VideoSource, model: TrackModel) -> float:
+    """Factor that brings the video to the model's training resolution (same aspect ratio)."""
+    vw, vh = video.size
+    tw, th = model.size
+    if abs(vw / vh - tw / th) > 0.02:
+        raise FacetrackError(
+            f"{video.path}: frame size {vw}x{vh} has another aspect ratio than "
+            f"the model's training size {tw}x{th}"
+        )
+    return th / vh
+
+
+def measure_video(
+    video_path: Path, model: TrackModel, options: TrackOptions
+) -> tuple[pd.DataFrame, float]:
+    """Scores V, peaks, ROIs, pose and observations Y for every frame; and the fps."""
+    video = open_video(video_path)
+    scale = resolution_scale(video, model)
+    tracker = FaceTracker(model.bank, model.layout)
+    chunks: list[dict[str, np.ndarray]] = []
+    bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
+    for frames, stamps in regroup(video.batches(options.batch), GROUP):
+        m = tracker.track(_grey(frames, scale))
+        Y = model.networks.predict(m.scores[:, model.feature_index])
+        rois = tracker.rois(m.S)
+        s, angle, tx, ty = align.decompose(m.S)
+        chunks.append(
+            {
+                "timestamp": np.asarray(stamps, dtype=np.float64),
+                "success": m.success.astype(np.int64),
+                "confidence": m.confidence.astype(np.float32),
+                "y": np.where(m.success[:, None], Y, np.nan).astype(np.float32),
+                "score": m.scores.astype(np.float32),
+                "peak": (m.peaks / scale).astype(np.float32),
+                "roi": (np.concatenate([rois[r] for r in ROI_REGIONS], axis=1) / scale).astype(
+                    np.float32
+                ),
+                "pose": np.stack([s, angle, tx / scale, ty / scale], axis=1).astype(np.float32),
+            }
+        )
+        bar.update(len(frames))
+    bar.close()
+    if not chunks:
+        raise FacetrackError(f"{video_path}: no frames decoded")
+    return _table(chunks, model.muscles, model.manifest["templates"]), float(video.fps)
+
+
+def estimate(table: pd.DataFrame, model: TrackModel, kind: str, fps: float) -> np.ndarray:
+    """X̂(t): the chosen filter over the observations Y(t) of ``table`` (paper §4)."""
+    if kind not in FILTERS:
+        raise FacetrackError(f"--filter: unknown filter '{kind}'", 2)
+    Y = table[[f"y.{m}" for m in model.muscles]].to_numpy(np.float64)
+    valid = table["success"].to_numpy().astype(bool)
+    estimator = make_filter(kind, model.dynamics, model.loo, 1.0 / fps)
+    X = estimator.update(Y, valid)
+    if kind == "smooth":
+        X = np.asarray(estimator.finish())
+    X = np.asarray(X, dtype=np.float32)
+    return np.where(valid[:, None], X, np.nan)
+
+
+def with_estimates(table: pd.DataFrame, X: np.ndarray, muscles: list[str]) -> pd.DataFrame:
+    """The state table with the ``x.*`` columns placed after ``confidence``."""
+    x = pd.DataFrame({f"x.{m}": X[:, j] for j, m in enumerate(muscles)}, index=table.index)
+    head = table[["frame", "timestamp", "success", "confidence"]]
+    return pd.concat([head, x, table.drop(columns=head.columns)], axis=1)
+
+
+def track_video(
+    video_path: Path, model: TrackModel, options: TrackOptions
+) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Track one video; the per-frame table and the attributes for the state file."""
+    if options.filter not in FILTERS:
+        raise FacetrackError(f"--filter: unknown filter '{options.filter}'", 2)
+    table, fps = measure_video(video_path, model, options)
+    X = estimate(table, model, options.filter, fps)
+    attrs = {
+        "fps": fps,
+        "source": str(video_path),
+        "model_hash": model.hash,
+        "facetrack_version": __version__,
+        "muscles": model.muscles,
+        "filter": options.filter,
+    }
+    return with_estimates(table, X, model.muscles), attrs
+
+
+def _table(
+    chunks: list[dict[str, np.ndarray]], muscles: list[str], templates: list[str]
+) -> pd.DataFrame:
+    def cat(key: str) -> np.ndarray:
+        return np.concatenate([c[key] for c in chunks])
+
+    n = sum(len(c["timestamp"]) for c in chunks)
+    columns: dict[str, np.ndarray] = {
+        "frame": np.arange(n, dtype=np.int64),
+        "timestamp": cat("timestamp"),
+        "success": cat("success"),
+        "confidence": cat("confidence"),
+    }
+    Y = cat("y")
+    for j, m in enumerate(muscles):
+        columns[f"y.{m}"] = Y[:, j]
+    scores = cat("score")
+    for j, t in enumerate(templates):
+        columns[f"score.{t}"] = scores[:, j]
+    peaks = cat("peak")
+    for j, t in enumerate(templates):
+        columns[f"peak.{t}.x"] = peaks[:, j, 0]
+        columns[f"peak.{t}.y"] = peaks[:, j, 1]
+    rois = cat("roi")
+    for k, region in enumerate(ROI_REGIONS):
+        for i, c in enumerate("xywh"):
+            columns[f"roi.{region}.{c}"] = rois[:, 4 * k + i]
+    pose = cat("pose")
+    for i, c in enumerate(("scale", "roll", "tx", "ty")):
+        columns[f"pose.{c}"] = pose[:, i]
+    return pd.DataFrame(columns)
+
+
+def write_outputs(
+    table: pd.DataFrame, attrs: dict[str, Any], csv: Path | None, exr: Path | None
+) -> None:
+    """Write the CSV and/or EXR state files (each atomically)."""
+    if csv is not None:
+        write_states(csv, table, attrs)
+    if exr is not None:
+        write_states(exr, table, attrs)
+
+
+def track_one(
+    video: Path,
+    model_path: Path,
+    options: TrackOptions,
+    csv: Path | None = None,
+    exr: Path | None = None,
+    overlay: Path | None = None,
+) -> pd.DataFrame:
+    """Track ``video`` with the bundle at ``model_path`` and write the requested files."""
+    model = load_model(model_path)
+    table, attrs = track_video(video, model, options)
+    write_outputs(table, attrs, csv, exr)
+    if overlay is not None:
+        from facetrack_cli.pipeline.overlay import write_overlay
+
+        write_overlay(video, table, model, overlay, quiet=options.quiet)
+    return table
