@@ -77,14 +77,15 @@ def main() -> None:
         exc.show()
         sys.exit(exc.exit_code)
     except click.Abort:
-        click.echo("facetrack: interrupted", err=True)
-        sys.exit(130)
+        click.echo("facetrack: interrupted; nothing was written", err=True)
+        sys.exit(1)
     except FacetrackError as exc:
         click.echo(f"facetrack: error: {exc}", err=True)
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
-        click.echo("facetrack: interrupted", err=True)
-        sys.exit(130)
+        # outputs are only renamed into place on success, so none is half-written
+        click.echo("facetrack: interrupted; nothing was written", err=True)
+        sys.exit(1)
 
 
 if __name__ == "__main__":
