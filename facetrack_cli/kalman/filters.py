@@ -86,7 +86,9 @@ def make_filter(
     if not dt > 0:
         raise ValueError(f"dt must be positive, got {dt}")
     if kind == "none":
-        return PassThrough(np.asarray(R_diag).shape[0])
+        if np.ndim(R_diag) != 1:
+            raise ValueError(f"R_diag: expected shape (k,), got {np.shape(R_diag)}")
+        return PassThrough(len(R_diag))
     model = from_reduced(arrays, R_diag, **{k: v for k, v in opts.items() if k in _MODEL_OPTIONS})
     if kind == "ctkf":
         return PaperFilter(model, dt)

@@ -260,3 +260,11 @@ def test_options_reach_the_model() -> None:
 def test_bad_requests_are_refused(kind: str, opts: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         make_filter(kind, face_arrays(9, k=2), np.full(2, 0.05), DT, **opts)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_bad_noise_or_interval_is_refused(kind: str) -> None:
+    with pytest.raises(ValueError, match="R_diag"):
+        make_filter(kind, face_arrays(11, k=2), np.float64(0.05), DT)
+    with pytest.raises(ValueError, match="dt"):
+        make_filter(kind, face_arrays(11, k=2), np.full(2, 0.05), 0.0)
