@@ -1,0 +1,220 @@
+"""Windowed NCC: each template searched in its own window around where it was last seen.
+
+The paper (§3.1) searches each template near its previous position.  For template t of size
+h × w with expected centre c = (cx, cy) in frame b, and search half-widths (sx, sy), the window
+holds every template placement whose top-left corner is within (sx, sy) pixels of
+round(c − ((w − 1)/2, (h − 1)/2)): it is (h + 2 sy) × (w + 2 sx) pixels and yields a
+(2 sy + 1) × (2 sx + 1) score map.
+
+Near the image border a window is *shifted* (not shrunk, not padded) to lie inside the frame, so
+every score is a true NCC of frame pixels and equals the full-frame :func:`~facetrack_cli.match.
+ncc.ncc` at the same placement; windows larger than the frame are refused.
+
+Windows of every (frame, template) pair are cut in one gather and correlated with their own
+template by batched FFT (faster than grouped ``conv2d`` for windows of 40–110 px here,
+benchmarks/bench_ncc.py); window norms come from float64 integral images as in ``ncc``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from facetrack_cli.match.ncc import (
+    as_float_tensor,
+    frame_variance,
+    next_fast_len,
+    normalize_templates,
+    window_energy,
+)
+from facetrack_cli.match.peaks import subpixel_peak
+
+
+class WindowMatch(NamedTuple):
+    """Result of a windowed search of T templates in B frames.
+
+    Attributes
+    ----------
+    scores : Tensor (B, T, 2 sy + 1, 2 sx + 1) float32
+        NCC of each placement in the window.
+    origins : Tensor (B, T, 2) int64
+        Frame pixel (x, y) of the template's top-left corner at score-map entry [0, 0].
+    values : Tensor (B, T) float32
+        Sub-pixel peak score (:func:`~facetrack_cli.match.peaks.subpixel_peak`).
+    peaks : Tensor (B, T, 2) float32
+        Template centre (x, y) at the peak, frame pixels (pixel centres at integers).
+    """
+
+    scores: Tensor
+    origins: Tensor
+    values: Tensor
+    peaks: Tensor
+
+
+def window_origins(centres: Tensor, template_size: tuple[int, int], search: tuple[int, int],
+                   frame_size: tuple[int, int]) -> Tensor:
+    """Top-left corners (x, y) of the search windows, shifted inside the frame.
+
+    Parameters
+    ----------
+    centres : Tensor (B, T, 2) float
+        Expected template centres (x, y), frame pixels.
+    template_size : (int, int)
+        (h, w).
+    search : (int, int)
+        (sx, sy) half-widths of the search, pixels.
+    frame_size : (int, int)
+        (H, W).
+
+    Returns
+    -------
+    Tensor (B, T, 2) int64
+        Window corners, in [0, W − w − 2 sx] × [0, H − h − 2 sy].
+
+    Examples
+    --------
+    >>> window_origins(torch.tensor([[[10.0, 3.0]]]), (5, 4), (2, 2), (20, 30)).tolist()
+    [[[6, 0]]]
+    """
+    (h, w), (sx, sy), (H, W) = template_size, search, frame_size
+    half = centres.new_tensor([(w - 1) / 2 + sx, (h - 1) / 2 + sy])
+    corner = torch.round(centres.to(torch.float64) - half.to(torch.float64)).to(torch.int64)
+    high = torch.tensor([W - w - 2 * sx, H - h - 2 * sy])
+    return torch.minimum(corner.clamp(min=0), high)
+
+
+def gather_windows(frames: Tensor, origins: Tensor, window: tuple[int, int]) -> Tensor:
+    """Cut one window per (frame, template) pair.
+
+    Parameters
+    ----------
+    frames : Tensor (B, 1, H, W) float32
+    origins : Tensor (B, T, 2) int64
+        Top-left corners (x, y), windows lying inside the frame.
+    window : (int, int)
+        (wh, ww) window size.
+
+    Returns
+    -------
+    Tensor (B, T, wh, ww) float32
+        ``frames[b, 0, y:y + wh, x:x + ww]`` for each pair.
+    """
+    wh, ww = window
+    B, T = origins.shape[:2]
+    patches = frames[:, 0].unfold(1, wh, 1).unfold(2, ww, 1)  # view (B, H', W', wh, ww)
+    b = torch.arange(B)[:, None].expand(B, T)
+    return patches[b, origins[..., 1], origins[..., 0]]
+
+
+class WindowMatcher(nn.Module):
+    """Windowed NCC search of templates of one size, with their spectra kept between calls.
+
+    Parameters
+    ----------
+    templates : Tensor (T, 1, h, w) float32
+        Templates of one size.
+    search : (int, int)
+        (sx, sy): search half-widths in pixels (≥ 0).
+
+    Examples
+    --------
+    >>> g = torch.Generator().manual_seed(0)
+    >>> frames = torch.rand(1, 1, 40, 50, generator=g)
+    >>> matcher = WindowMatcher(frames[:, :, 10:18, 20:26], search=(3, 2))
+    >>> found = matcher(frames, torch.tensor([[[24.0, 15.0]]]))
+    >>> found.scores.shape, [round(v, 1) for v in found.peaks[0, 0].tolist()]
+    (torch.Size([1, 1, 5, 7]), [22.5, 13.5])
+    """
+
+    normalized: Tensor
+    spectrum: Tensor
+
+    def __init__(self, templates: Tensor, search: tuple[int, int]) -> None:
+        super().__init__()
+        t = as_float_tensor(templates, 4, "templates")
+        if t.shape[1] != 1 or 0 in t.shape:
+            raise ValueError(f"templates: expected shape (T, 1, h, w), got {tuple(t.shape)}")
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError("templates: contain NaN or infinite values")
+        sx, sy = (int(v) for v in search)
+        if sx < 0 or sy < 0:
+            raise ValueError(f"search: half-widths must be >= 0, got {tuple(search)}")
+        self.search = (sx, sy)
+        h, w = t.shape[2], t.shape[3]
+        self.window = (h + 2 * sy, w + 2 * sx)
+        # Valid correlations need an FFT no smaller than the window (see ncc.ncc_into).
+        self.fft_size = (next_fast_len(self.window[0]), next_fast_len(self.window[1]))
+        self.register_buffer("normalized", normalize_templates(t))
+        self.register_buffer("spectrum",
+                             torch.fft.rfft2(self.normalized[:, 0], s=self.fft_size).conj())
+
+    @property
+    def template_size(self) -> tuple[int, int]:
+        """(h, w) of the templates, pixels."""
+        return int(self.normalized.shape[2]), int(self.normalized.shape[3])
+
+    def forward(self, frames: Tensor, centres: Tensor) -> WindowMatch:
+        """Search every template around its centre in every frame.
+
+        Parameters
+        ----------
+        frames : Tensor (B, 1, H, W) float32
+        centres : Tensor (B, T, 2) or (T, 2) float
+            Expected template centres (x, y) in frame pixels; (T, 2) applies to every frame.
+
+        Returns
+        -------
+        WindowMatch
+        """
+        f = as_float_tensor(frames, 4, "frames")
+        B, _, H, W = f.shape
+        T = self.normalized.shape[0]
+        c = torch.as_tensor(centres, dtype=torch.float64)
+        if c.ndim == 2:
+            c = c.expand(B, *c.shape)
+        if tuple(c.shape) != (B, T, 2):
+            raise ValueError(f"centres: expected shape ({B}, {T}, 2) or ({T}, 2), "
+                             f"got {tuple(torch.as_tensor(centres).shape)}")
+        if not bool(torch.isfinite(c).all()):
+            raise ValueError("centres: contain NaN or infinite values")
+        (h, w), (wh, ww), (sx, sy) = self.template_size, self.window, self.search
+        if f.shape[1] != 1 or B == 0 or wh > H or ww > W:
+            raise ValueError(f"frames: expected shape (B, 1, H ≥ {wh}, W ≥ {ww}) for templates "
+                             f"{h}×{w} searched ±({sx}, {sy}), got {tuple(f.shape)}")
+        origins = window_origins(c, (h, w), (sx, sy), (H, W))
+        windows = gather_windows(f, origins, (wh, ww)).view(B * T, 1, wh, ww)
+        reference = frame_variance(f).repeat_interleave(T, dim=0)
+        inv_norm = window_energy(windows, h, w, reference).view(B, T, 2 * sy + 1, 2 * sx + 1)
+        centred = windows - windows.mean(dim=(-2, -1), keepdim=True)
+        spec = torch.fft.rfft2(centred.view(B, T, wh, ww), s=self.fft_size) * self.spectrum
+        num = torch.fft.irfft2(spec, s=self.fft_size)[..., :2 * sy + 1, :2 * sx + 1]
+        scores = torch.mul(num, inv_norm).clamp_(-1.0, 1.0)
+        values, xy = subpixel_peak(scores)
+        offset = torch.tensor([(w - 1) / 2, (h - 1) / 2])
+        return WindowMatch(scores, origins, values, origins.to(torch.float32) + xy + offset)
+
+
+def windowed_ncc(frames: Tensor, templates: Tensor, centres: Tensor,
+                 search: tuple[int, int]) -> WindowMatch:
+    """NCC of each template in a window around its expected centre, in every frame.
+
+    One-call form of :class:`WindowMatcher`.
+
+    Parameters
+    ----------
+    frames : Tensor (B, 1, H, W) float32
+    templates : Tensor (T, 1, h, w) float32
+        Templates of one size.
+    centres : Tensor (B, T, 2) or (T, 2) float
+        Expected template centres (x, y), frame pixels.
+    search : (int, int)
+        (sx, sy) search half-widths, pixels; the window must fit in the frame.
+
+    Returns
+    -------
+    WindowMatch
+        Score maps, window origins, sub-pixel peak values and template-centre positions.
+    """
+    return WindowMatcher(templates, search)(frames, centres)
