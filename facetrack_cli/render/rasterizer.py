@@ -31,7 +31,8 @@ class Fragments:
     width, height : int
         Image size in pixels.
     pixel : (K,) int64
-        Flat pixel index ``row * width + col``, each covered pixel once.
+        Flat pixel index ``row * width + col``, each covered pixel once; fragments are ordered
+        by triangle index (so those of a contiguous range of triangles are contiguous).
     triangle : (K,) int64
         Index of the nearest triangle at that pixel.
     bary : (K, 3) float32
@@ -209,8 +210,7 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, triangles: np.ndarray, width: i
 
     s, d = span[win], dxf[win]
     z = 1.0 / inv_z[win]
-    bary = np.empty((win.size, 3), dtype=np.float32)
-    bary[:, 1] = (n1_0[s] + n1x[s] * d) * z
-    bary[:, 2] = (n2_0[s] + n2x[s] * d) * z
-    bary[:, 0] = 1.0 - bary[:, 1] - bary[:, 2]
+    b1 = (n1_0[s] + n1x[s] * d) * z
+    b2 = (n2_0[s] + n2x[s] * d) * z
+    bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
     return Fragments(width, height, at.astype(np.int64), ids[tri[s]], bary, z)

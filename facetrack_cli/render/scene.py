@@ -1,0 +1,555 @@
+"""The face scene: skin, eyeballs, eye sockets and mouth interior, lit and rendered.
+
+One frame (`render`):
+
+1. Deform: skin nodes + displacement; eyeballs turned by the gaze about the vertical axis
+   through their centres (gaze 1 → 25° toward +x); the mouth cavity follows the skin it lies
+   behind (barycentric weights into the rest skin); the lower teeth follow the jaw as the rigid
+   motion fitted (Kabsch) to the chin nodes' displacement; upper teeth and sockets are
+   skull-fixed.
+2. Pose: rigid head pose into the camera frame (`camera.Pose`), per-vertex normals recomputed
+   from the deformed surfaces (area-weighted) and rotated with it.
+3. Rasterize all surfaces at ``supersample``× the resolution in one z-buffered pass
+   (`rasterizer.rasterize`, back faces culled).
+4. Shade: texture (bilinear, from the mip level matching the on-screen texel density) ×
+   Lambert I = ambient + (1 − ambient)·max(0, n·l), plus a Blinn–Phong highlight on the eyes
+   (the catch light) and a faint sheen on the skin; then gain and bias (grey levels) over the
+   whole frame, a static textured background behind, and area-averaged down to the output size.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+
+from facetrack_cli.fem.mesh import FaceMesh
+from facetrack_cli.render import textures
+from facetrack_cli.render.camera import Camera, HeadGeometry, Pose
+from facetrack_cli.render.rasterizer import rasterize
+
+#: Eyeball yaw at gaze = 1 (degrees toward +x), as `contracts.md` defines gaze_x.
+GAZE_DEG = 25.0
+#: Polar extent of the eyeball mesh from its front pole (deg): covers the opening at any gaze.
+EYEBALL_EXTENT_DEG = 120.0
+#: ROI margin: a fraction of the box's size on every side, plus one pixel.
+ROI_MARGIN = 0.08
+ROI_NAMES = ("brows", "eye_l", "eye_r", "mouth", "face")
+
+
+@dataclass(frozen=True)
+class Light:
+    """Ambient plus one directional light, and a global gain and bias.
+
+    Parameters
+    ----------
+    gain : float
+        Multiplies every grey level.
+    bias : float
+        Added to every grey level after the gain.
+    azimuth_deg, elevation_deg : float
+        Direction toward the light: 0, 0 is from the camera; azimuth > 0 from the image right,
+        elevation > 0 from above.
+    ambient : float
+        Share of light reaching every surface regardless of its normal, in [0, 1].
+    """
+
+    gain: float = 1.0
+    bias: float = 0.0
+    azimuth_deg: float = 0.0
+    elevation_deg: float = 0.0
+    ambient: float = 0.6
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.ambient <= 1.0:
+            raise ValueError(f"Light: ambient must lie in [0, 1], got {self.ambient}")
+        if self.gain < 0:
+            raise ValueError(f"Light: gain must be >= 0, got {self.gain}")
+
+    def direction(self) -> np.ndarray:
+        """Unit vector toward the light in the camera frame (x right, y down, z forward)."""
+        az, el = math.radians(self.azimuth_deg), math.radians(self.elevation_deg)
+        return np.array([math.sin(az) * math.cos(el), -math.sin(el),
+                         -math.cos(az) * math.cos(el)])
+
+
+@dataclass(frozen=True)
+class Material:
+    """A texture (as a mip pyramid, level 0 first) and how the surface takes light."""
+
+    name: str
+    pyramid: tuple[np.ndarray, ...]
+    occlusion: float = 1.0  # share of the light that reaches the surface at all
+    specular: float = 0.0  # Blinn–Phong highlight strength (share of full white)
+    shininess_log2: int = 0  # Blinn–Phong exponent 2^k (computed by k squarings)
+
+    @classmethod
+    def of(cls, name: str, texture: np.ndarray, occlusion: float = 1.0, specular: float = 0.0,
+           shininess_log2: int = 0) -> Material:
+        """A material whose pyramid is built from ``texture`` by repeated ``cv2.pyrDown``."""
+        levels = [np.ascontiguousarray(texture)]
+        while min(levels[-1].shape[:2]) > 8:
+            levels.append(cv2.pyrDown(levels[-1]))
+        return cls(name, tuple(levels), occlusion, specular, shininess_log2)
+
+
+@dataclass(frozen=True)
+class _Surface:
+    name: str
+    vertices: np.ndarray  # (n, 3) rest positions, model frame
+    triangles: np.ndarray  # (m, 3) local indices, CCW seen from outside / the camera
+    uv: np.ndarray  # (n, 2)
+    material: Material
+
+
+@dataclass(frozen=True, eq=False)
+class FaceScene:
+    """Everything `render` needs that does not change from frame to frame.
+
+    Build it with `FaceScene.from_mesh`. Vertices of all surfaces are stacked, the face mesh's
+    nodes first, and triangles are grouped by surface (``surface_start``), one material each.
+    """
+
+    mesh: FaceMesh
+    head: HeadGeometry
+    names: tuple[str, ...]
+    vertex_start: np.ndarray  # (n_surfaces + 1,)
+    surface_start: np.ndarray  # (n_surfaces + 1,) triangle offsets
+    vertices: np.ndarray  # (N, 3)
+    triangles: np.ndarray  # (M, 3)
+    uv: np.ndarray  # (N, 2) float32
+    materials: tuple[Material, ...]
+    incidence: sp.csr_matrix  # (N, M): vertex normals = incidence @ triangle normals
+    cavity_corners: np.ndarray  # (k, 3) face nodes under each cavity vertex
+    cavity_weights: np.ndarray  # (k, 3) their barycentric weights
+    chin_nodes: np.ndarray  # face nodes whose motion defines the jaw's rigid motion
+    seed: int
+    _backgrounds: dict[tuple[int, int, int], np.ndarray] = field(default_factory=dict,
+                                                                 repr=False)
+
+    @classmethod
+    def from_mesh(cls, mesh: FaceMesh, texture: np.ndarray, seed: int = 0) -> FaceScene:
+        """Build the scene of a face mesh and its skin texture.
+
+        Parameters
+        ----------
+        mesh : FaceMesh
+            The face (nodes, triangles CCW from +z, UVs, regions, eyes, slit, jaw tags).
+        texture : (S, S, 3) uint8 BGR
+            The skin in the mesh's UV space (`textures.procedural_texture` or
+            `textures.photo_texture`).
+        seed : int
+            Seeds the eyes', mouth's and background's textures.
+        """
+        texture = np.asarray(texture)
+        if texture.ndim != 3 or texture.shape[2] != 3 or texture.dtype != np.uint8:
+            raise ValueError(f"texture: expected (S, S, 3) uint8, got {texture.shape} "
+                             f"{texture.dtype}")
+        rng = np.random.default_rng(seed)
+        face = _Surface("face", np.asarray(mesh.nodes, float), np.asarray(mesh.triangles),
+                        np.asarray(mesh.uv, float),
+                        Material.of("skin", texture, specular=0.05, shininess_log2=3))
+        eye_mat = Material.of("eye", textures.eye_texture(rng), specular=0.6,
+                              shininess_log2=8)
+        socket_mat = Material.of("socket", textures.socket_texture(rng), occlusion=0.7)
+        surfaces = [face]
+        for name in ("eye_l", "eye_r"):
+            eye = mesh.eyes[name]
+            surfaces.append(_eyeball(name, np.asarray(eye.centre, float), eye.radius, eye_mat))
+        for name in ("eye_l", "eye_r"):
+            eye = mesh.eyes[name]
+            surfaces.append(_socket("socket_" + name[-1], np.asarray(eye.centre, float),
+                                    1.75 * eye.radius, socket_mat))
+        skin = _SkinSampler(mesh)
+        cavity, corners, weights = _cavity(mesh, skin,
+                                           Material.of("cavity", textures.cavity_texture(rng),
+                                                       occlusion=0.75))
+        surfaces.append(cavity)
+        teeth = Material.of("teeth", textures.teeth_texture(rng), occlusion=0.8,
+                            specular=0.15, shininess_log2=4)
+        surfaces += _teeth(mesh, skin, teeth)
+
+        vstart = np.cumsum([0] + [len(s.vertices) for s in surfaces])
+        tstart = np.cumsum([0] + [len(s.triangles) for s in surfaces])
+        tris = np.vstack([s.triangles + v0 for s, v0 in zip(surfaces, vstart, strict=False)])
+        n_v, n_t = int(vstart[-1]), len(tris)
+        incidence = sp.csr_matrix(
+            (np.ones(3 * n_t), (tris.ravel(), np.repeat(np.arange(n_t), 3))), shape=(n_v, n_t))
+        jw = np.asarray(mesh.jaw_weight)[mesh.jaw_nodes]
+        chin = np.asarray(mesh.jaw_nodes)[jw >= 0.75 * jw.max()]
+        return cls(
+            mesh=mesh, head=HeadGeometry.of_points(mesh.nodes),
+            names=tuple(s.name for s in surfaces), vertex_start=vstart, surface_start=tstart,
+            vertices=np.vstack([s.vertices for s in surfaces]), triangles=tris.astype(np.int64),
+            uv=np.vstack([s.uv for s in surfaces]).astype(np.float32),
+            materials=tuple(s.material for s in surfaces), incidence=incidence,
+            cavity_corners=corners, cavity_weights=weights, chin_nodes=chin, seed=seed)
+
+    def surface(self, name: str) -> slice:
+        """Vertex slice of surface ``name``."""
+        k = self.names.index(name)
+        return slice(int(self.vertex_start[k]), int(self.vertex_start[k + 1]))
+
+    def background(self, width: int, height: int, supersample: int = 1) -> np.ndarray:
+        """Static grey background with soft multi-scale texture, (H·s, W·s, 3) uint8, cached.
+
+        It is made at the output size and repeated ``supersample``× in each direction, so area
+        averaging gives back the same background whatever the supersampling.
+        """
+        key = (width, height, supersample)
+        if key not in self._backgrounds:
+            if supersample > 1:
+                base = self.background(width, height)
+                img = np.repeat(np.repeat(base, supersample, axis=0), supersample, axis=1)
+            else:
+                rng = np.random.default_rng([self.seed, width, height])
+                s = height / 240.0
+                n = textures.fractal_noise(rng, (height, width), (90 * s, 30 * s, 8 * s, 2.5 * s),
+                                           (1.0, 0.6, 0.35, 0.25))
+                tint = textures.fractal_noise(rng, (height, width), (120 * s,), (1.0,))
+                f = np.empty((height, width, 3), np.float32)
+                grey = 118.0 + 9.0 * n
+                f[..., 0] = grey + 3.0 * tint + 4.0
+                f[..., 1] = grey + 1.0
+                f[..., 2] = grey - 3.0 * tint - 2.0
+                img = np.clip(np.rint(f), 0, 255).astype(np.uint8)
+            self._backgrounds[key] = img
+        return self._backgrounds[key]
+
+    def deformed(self, displacement: np.ndarray, gaze: float) -> np.ndarray:
+        """Model-frame positions (N, 3) of every vertex for one frame."""
+        n = self.mesh.n_nodes
+        D = np.asarray(displacement, dtype=np.float64)
+        if D.shape != (n, 3):
+            raise ValueError(f"displacement: expected shape ({n}, 3), got {D.shape}")
+        V = self.vertices.copy()
+        V[:n] += D
+        R_gaze = _rot_y(math.radians(GAZE_DEG * float(gaze)))
+        for name in ("eye_l", "eye_r"):
+            sl = self.surface(name)
+            c = np.asarray(self.mesh.eyes[name].centre, float)
+            V[sl] = (self.vertices[sl] - c) @ R_gaze.T + c
+        cav = self.surface("cavity")
+        V[cav] += np.einsum("kj,kjc->kc", self.cavity_weights, D[self.cavity_corners])
+        R, t = _kabsch(self.vertices[self.chin_nodes], V[self.chin_nodes])
+        low = self.surface("teeth_lower")
+        V[low] = self.vertices[low] @ R.T + t
+        return V
+
+
+class _SkinSampler:
+    """Point location in the rest skin's frontal projection: corners, barycentrics, depth."""
+
+    def __init__(self, mesh: FaceMesh) -> None:
+        self.nodes = np.asarray(mesh.nodes, float)
+        self.tris = np.asarray(mesh.triangles)
+
+    def locate(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Face triangle corners (k, 3) and barycentrics (k, 3) under frontal points (k, 2)."""
+        P = self.nodes[self.tris, :2]  # (m, 3, 2)
+        e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        corners = np.zeros((len(xy), 3), dtype=np.int64)
+        weights = np.zeros((len(xy), 3))
+        best = np.full(len(xy), -np.inf)
+        for start in range(0, len(xy), 256):
+            q = xy[start:start + 256, None, :] - P[None, :, 0]  # (b, m, 2)
+            l1 = (q[..., 0] * e2[:, 1] - q[..., 1] * e2[:, 0]) / det
+            l2 = (e1[:, 0] * q[..., 1] - e1[:, 1] * q[..., 0]) / det
+            worst = np.minimum(np.minimum(l1, l2), 1.0 - l1 - l2)  # > 0 inside
+            k = np.argmax(worst, axis=1)
+            rows = np.arange(len(k))
+            sl = slice(start, start + len(k))
+            best[sl] = worst[rows, k]
+            corners[sl] = self.tris[k]
+            a, b = l1[rows, k], l2[rows, k]
+            weights[sl] = np.clip(np.stack([1.0 - a - b, a, b], axis=1), 0.0, 1.0)
+        weights /= weights.sum(axis=1, keepdims=True)
+        return corners, weights
+
+    def depth(self, xy: np.ndarray) -> np.ndarray:
+        """Rest skin z (m) under frontal points (k, 2)."""
+        corners, w = self.locate(xy)
+        return np.einsum("kj,kj->k", w, self.nodes[corners, 2])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _kabsch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rigid motion (R, t) with Q ≈ P Rᵀ + t (Kabsch)."""
+    p, q = P.mean(axis=0), Q.mean(axis=0)
+    U, _, Vt = np.linalg.svd((P - p).T @ (Q - q))
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, q - R @ p
+
+
+def _orient(vertices: np.ndarray, triangles: np.ndarray, outward: np.ndarray) -> np.ndarray:
+    """Flip triangles whose winding normal points against ``outward`` (m, 3)."""
+    a, b, c = (vertices[triangles[:, k]] for k in range(3))
+    flip = np.einsum("ij,ij->i", np.cross(b - a, c - a), outward) < 0
+    out = triangles.copy()
+    out[flip] = out[flip][:, [0, 2, 1]]
+    return out
+
+
+def _grid_triangles(rows: int, cols: int) -> np.ndarray:
+    """Triangles of a (rows × cols) vertex grid, row-major."""
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    return np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+
+
+def _eyeball(name: str, centre: np.ndarray, radius: float, material: Material) -> _Surface:
+    """A sphere cap around the +z pole, UV in the eye texture's polar layout."""
+    rings, segments = 14, 32
+    theta = np.radians(np.linspace(0.0, EYEBALL_EXTENT_DEG, rings + 1)[1:])
+    phi = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+    T, F = np.meshgrid(theta, phi, indexing="ij")
+    dirs = np.stack([np.sin(T) * np.cos(F), np.sin(T) * np.sin(F), np.cos(T)], -1).reshape(-1, 3)
+    dirs = np.vstack([[0.0, 0.0, 1.0], dirs])
+    rho = np.concatenate([[0.0], (T / np.radians(textures.EYE_THETA_MAX) / 2.0).ravel()])
+    ang = np.concatenate([[0.0], F.ravel()])
+    uv = np.stack([0.5 + rho * np.cos(ang), 0.5 - rho * np.sin(ang)], 1)
+    ring = 1 + np.arange(rings * segments).reshape(rings, segments)
+    nxt = np.roll(ring, -1, axis=1)
+    fan = np.stack([np.zeros(segments, int), ring[0], nxt[0]], 1)
+    a, b, c, d = ring[:-1].ravel(), nxt[:-1].ravel(), ring[1:].ravel(), nxt[1:].ravel()
+    tris = np.concatenate([fan, np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+    V = centre + radius * dirs
+    tris = _orient(V, tris, V[tris].mean(axis=1) - centre)
+    return _Surface(name, V, tris, uv, material)
+
+
+def _socket(name: str, centre: np.ndarray, radius: float, material: Material) -> _Surface:
+    """A disc at the eyeball's equator plane, facing the camera, behind the eye's corners."""
+    n = 9
+    g = np.linspace(-1.0, 1.0, n)
+    X, Y = np.meshgrid(g, g)
+    V = np.column_stack([centre[0] + radius * X.ravel(), centre[1] + radius * Y.ravel(),
+                         np.full(n * n, centre[2])])
+    uv = np.column_stack([(X.ravel() + 1) / 2, (1 - Y.ravel()) / 2])
+    tris = _orient(V, _grid_triangles(n, n), np.tile([0.0, 0.0, 1.0], (2 * (n - 1) ** 2, 1)))
+    return _Surface(name, V, tris, uv, material)
+
+
+def _slit_line(mesh: FaceMesh) -> tuple[np.ndarray, np.ndarray, float]:
+    """The lip line: x (sorted), y of the slit nodes, and the corner half-width (m)."""
+    slit = mesh.nodes[mesh.slit[:, 0], :2]
+    order = np.argsort(slit[:, 0])
+    sx, sy = slit[order, 0], slit[order, 1]
+    corner = float(max(-sx.min(), sx.max()) + np.median(np.diff(sx)))
+    return sx, sy, corner
+
+
+def _cavity(mesh: FaceMesh, skin: _SkinSampler,
+            material: Material) -> tuple[_Surface, np.ndarray, np.ndarray]:
+    """The mouth's inside: a bowl behind the lips, deepest behind the slit.
+
+    Its vertices follow the skin in front of them (barycentric weights into the rest skin), so
+    it opens with the lips and stays behind them.
+    """
+    sx, sy, corner = _slit_line(mesh)
+    cy = float(mesh.mouth_centre[1])
+    half_w, up, down = corner + 0.008, 0.014, 0.020
+    nx, ny = 25, 17
+    X, Y = np.meshgrid(np.linspace(-half_w, half_w, nx), np.linspace(cy + up, cy - down, ny))
+    xy = np.column_stack([X.ravel(), Y.ravel()])
+    corners, weights = skin.locate(xy)
+    z_skin = np.einsum("kj,kj->k", weights, mesh.nodes[corners, 2])
+    line = np.interp(xy[:, 0], sx, sy)
+    r = np.sqrt((xy[:, 0] / half_w) ** 2 + ((xy[:, 1] - line) / np.where(
+        xy[:, 1] > line, up, down)) ** 2)
+    depth = 0.004 + 0.024 * np.clip(1.0 - r**2, 0.0, 1.0)
+    V = np.column_stack([xy, z_skin - depth])
+    uv = np.column_stack([(xy[:, 0] + half_w) / (2 * half_w),
+                          0.5 - (xy[:, 1] - line) / (2 * np.where(xy[:, 1] > line, up, down))])
+    tris = _grid_triangles(ny, nx)
+    tris = _orient(V, tris, np.tile([0.0, 0.0, 1.0], (len(tris), 1)))
+    return _Surface("cavity", V, tris, uv, material), corners, weights
+
+
+def _teeth(mesh: FaceMesh, skin: _SkinSampler, material: Material) -> list[_Surface]:
+    """Upper and lower rows of teeth on a parabolic dental arch behind the lips."""
+    sx, sy, _ = _slit_line(mesh)
+    span = 2.0 * sum(textures.TOOTH_WIDTHS)
+    front = float(mesh.mouth_centre[2]) - 0.0065
+    kappa = 42.0
+    xs = np.linspace(0.0, 0.05, 2001)
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(kappa * xs**2)))])
+    s = np.linspace(-span / 2, span / 2, 49)
+    x = np.sign(s) * np.interp(np.abs(s), arc, xs)
+    z = front - kappa * x**2
+    line = np.interp(x, sx, sy)
+    out = []
+    # (name, rows from gum to edge: offsets from the lip line, m)
+    for name, gum, edge in (("teeth_upper", 0.010, -0.0028), ("teeth_lower", -0.011, 0.0004)):
+        v = np.linspace(0.0, 1.0, 5)
+        Y = line[None, :] + gum + (edge - gum) * v[:, None]
+        X = np.broadcast_to(x, Y.shape)
+        Z = np.broadcast_to(z, Y.shape)
+        xy = np.column_stack([X.ravel(), Y.ravel()])
+        Zc = np.minimum(Z.ravel(), skin.depth(xy) - 0.003)
+        V = np.column_stack([xy, Zc])
+        uv = np.column_stack([np.broadcast_to((s / span) + 0.5, Y.shape).ravel(),
+                              np.broadcast_to(v[:, None], Y.shape).ravel()])
+        tris = _grid_triangles(len(v), len(s))
+        centre = np.array([0.0, float(np.mean(line)), front - 0.03])
+        tris = _orient(V, tris, V[tris].mean(axis=1) - centre)
+        out.append(_Surface(name, V, tris, uv, material))
+    return out
+
+
+def _vertex_normals(scene: FaceScene, V: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals (N, 3), unit length."""
+    T = scene.triangles
+    a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
+    N = scene.incidence @ np.cross(b - a, c - a)
+    return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-30)
+
+
+def _mip_level(material: Material, xy: np.ndarray, uv: np.ndarray, tris: np.ndarray) -> int:
+    """Pyramid level whose texel spacing best matches the screen pixel spacing (≥ 1 texel)."""
+    p, t = xy[tris], uv[tris].astype(np.float64)
+    screen = np.abs((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
+                    - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))
+    tex = np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+                 - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+    h, w = material.pyramid[0].shape[:2]
+    ratio = math.sqrt(max(float(tex.sum()) * h * w, 1e-30) / max(float(screen.sum()), 1e-30))
+    return int(np.clip(math.floor(math.log2(max(ratio, 1.0))), 0, len(material.pyramid) - 1))
+
+
+def _sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear texture lookup at uv (k, 2) → (k, 3) float32."""
+    h, w = image.shape[:2]
+    k = len(uv)
+    cols = 1024  # cv2.remap wants maps narrower than 2¹⁵: lay the points out in rows
+    rows = -(-k // cols)
+    maps = np.zeros((2, rows * cols), np.float32)
+    maps[0, :k] = uv[:, 0] * w - 0.5
+    maps[1, :k] = uv[:, 1] * h - 0.5
+    out = cv2.remap(image, maps[0].reshape(rows, cols), maps[1].reshape(rows, cols),
+                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1, 3)[:k].astype(np.float32)
+
+
+def render(scene: FaceScene, displacement: np.ndarray, gaze: float, pose: Pose, light: Light,
+           camera: Camera, supersample: int = 2) -> np.ndarray:
+    """Render one frame of the face.
+
+    Parameters
+    ----------
+    scene : FaceScene
+    displacement : (n, 3) float
+        Node translations of the face mesh (m, model frame), e.g. one frame of the FEM
+        simulation.
+    gaze : float
+        Eyeball yaw in gaze_x units (1 → 25° toward +x, the image right).
+    pose : Pose
+        Rigid head pose.
+    light : Light
+        Lighting, gain and bias.
+    camera : Camera
+        Output camera (size, field of view).
+    supersample : int
+        Render at this factor and area-average down (anti-aliasing); 1 disables.
+
+    Returns
+    -------
+    (H, W, 3) uint8 BGR
+    """
+    if supersample < 1:
+        raise ValueError(f"supersample must be >= 1, got {supersample}")
+    cam = camera.scaled(supersample) if supersample > 1 else camera
+    V = scene.deformed(displacement, gaze)
+    normals = _vertex_normals(scene, V)
+    R, t = pose.extrinsics(cam, scene.head)
+    Vc = V @ R.T + t
+    Nc = (normals @ R.T).astype(np.float32)
+    xy = cam.project(Vc)
+    frag = rasterize(xy, Vc[:, 2], scene.triangles, cam.width, cam.height, cull_back=True)
+
+    # Interpolate normal and UV together: one gather per corner of a (N, 5) attribute table.
+    attributes = np.concatenate([Nc, scene.uv], axis=1)
+    corners = np.take(scene.triangles, frag.triangle, axis=0)
+    b = frag.bary
+    attr = np.take(attributes, corners[:, 0], axis=0) * b[:, 0:1]
+    attr += np.take(attributes, corners[:, 1], axis=0) * b[:, 1:2]
+    attr += np.take(attributes, corners[:, 2], axis=0) * b[:, 2:3]
+    n, uv = attr[:, :3], attr[:, 3:]
+    inv_len = 1.0 / np.sqrt(np.maximum(np.einsum("ij,ij->i", n, n), 1e-24))
+    L = light.direction().astype(np.float32)
+    H = L + np.array([0.0, 0.0, -1.0], np.float32)  # half vector; the viewer is along −z
+    H /= np.linalg.norm(H)
+    n_dot_l = np.maximum(n @ L * inv_len, 0.0)
+    colour = np.empty((frag.pixel.size, 3), np.float32)
+    bounds = np.searchsorted(frag.triangle, scene.surface_start)
+    for k, mat in enumerate(scene.materials):
+        lo, hi = int(bounds[k]), int(bounds[k + 1])
+        if lo == hi:
+            continue
+        tri = slice(int(scene.surface_start[k]), int(scene.surface_start[k + 1]))
+        level = _mip_level(mat, xy, scene.uv, scene.triangles[tri])
+        shade = (mat.occlusion * light.gain) * (
+            light.ambient + (1.0 - light.ambient) * n_dot_l[lo:hi])
+        texel = _sample(mat.pyramid[level], uv[lo:hi])
+        np.multiply(texel, shade[:, None], out=colour[lo:hi])
+        offset = np.full(hi - lo, light.bias, np.float32)
+        if mat.specular > 0:
+            spec = np.maximum(n[lo:hi] @ H * inv_len[lo:hi], 0.0)
+            for _ in range(mat.shininess_log2):
+                spec *= spec
+            offset += (255.0 * mat.specular * mat.occlusion * light.gain) * spec
+        colour[lo:hi] += offset[:, None]
+    np.clip(colour, 0.0, 255.0, out=colour)
+    colour += 0.5
+
+    bg = scene.background(camera.width, camera.height, supersample)
+    if light.gain != 1.0 or light.bias != 0.0:
+        img = cv2.addWeighted(bg, light.gain, bg, 0.0, light.bias)
+    else:
+        img = bg.copy()
+    img.reshape(-1, 3)[frag.pixel] = colour.astype(np.uint8)  # +0.5 then truncation: rounding
+    if supersample > 1:
+        img = cv2.resize(img, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
+    return img
+
+
+def project_rois(scene: FaceScene, displacement: np.ndarray, gaze: float, pose: Pose,
+                 camera: Camera) -> dict[str, tuple[float, float, float, float]]:
+    """Image boxes (x, y, w, h) of the projected template regions, with a margin.
+
+    brows = nodes of brow_l ∪ brow_r; eye_l / eye_r = the eye region with its lid nodes;
+    mouth = the mouth region; face = every node of the face. Each box is the projected nodes'
+    bounding box grown by ROI_MARGIN of its size on every side plus one pixel, rounded outward
+    to whole pixels and clipped to the frame.
+    """
+    mesh = scene.mesh
+    V = scene.deformed(displacement, gaze)[: mesh.n_nodes]
+    xy = camera.project(pose.transform(V, camera, scene.head))
+    sets = {
+        "brows": np.concatenate([mesh.regions["brow_l"], mesh.regions["brow_r"]]),
+        "eye_l": np.union1d(mesh.regions["eye_l"], mesh.lid_nodes["eye_l"]),
+        "eye_r": np.union1d(mesh.regions["eye_r"], mesh.lid_nodes["eye_r"]),
+        "mouth": np.asarray(mesh.regions["mouth"]),
+        "face": np.arange(mesh.n_nodes),
+    }
+    out = {}
+    for name in ROI_NAMES:
+        p = xy[sets[name]]
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        pad = ROI_MARGIN * (hi - lo) + 1.0
+        x0, y0 = np.floor(lo - pad)
+        x1, y1 = np.ceil(hi + pad)
+        x0, y0 = max(x0, 0.0), max(y0, 0.0)
+        x1, y1 = min(x1, float(camera.width)), min(y1, float(camera.height))
+        out[name] = (float(x0), float(y0), float(max(x1 - x0, 0.0)), float(max(y1 - y0, 0.0)))
+    return out
