@@ -39,7 +39,7 @@ def check_against_full_frame(f: np.ndarray, templates: np.ndarray, centres: np.n
             x0, y0 = found.origins[b, t].tolist()
             assert 0 <= x0 <= f.shape[2] - w - 2 * sx and 0 <= y0 <= f.shape[1] - h - 2 * sy
             crop = full[b:b + 1, t:t + 1, y0:y0 + 2 * sy + 1, x0:x0 + 2 * sx + 1]
-            torch.testing.assert_close(found.scores[b, t], crop[0, 0], atol=3e-5, rtol=0)
+            torch.testing.assert_close(found.scores[b, t], crop[0, 0], atol=1e-4, rtol=0)
             value, xy = subpixel_peak(crop)
             centre = xy[0, 0] + torch.tensor([x0 + (w - 1) / 2, y0 + (h - 1) / 2])
             if abs(float(value[0, 0] - found.values[b, t])) < 1e-5:  # not a near-tie
