@@ -171,6 +171,9 @@ class FaceScene:
         teeth = Material.of("teeth", textures.teeth_texture(rng), occlusion=0.8,
                             specular=0.15, shininess_log2=4)
         surfaces += _teeth(mesh, skin, teeth)
+        hair, neck = textures.texture_colours(texture)
+        surfaces.append(_head(mesh, Material.of("head", textures.head_texture(rng, hair, neck))))
+        surfaces.append(_neck(mesh, Material.of("neck", textures.neck_texture(rng, neck))))
 
         vstart = np.cumsum([0] + [len(s.vertices) for s in surfaces])
         tstart = np.cumsum([0] + [len(s.triangles) for s in surfaces])
@@ -211,10 +214,10 @@ class FaceScene:
                                            (1.0, 0.6, 0.35, 0.25))
                 tint = textures.fractal_noise(rng, (height, width), (120 * s,), (1.0,))
                 f = np.empty((height, width, 3), np.float32)
-                grey = 118.0 + 9.0 * n
-                f[..., 0] = grey + 3.0 * tint + 4.0
-                f[..., 1] = grey + 1.0
-                f[..., 2] = grey - 3.0 * tint - 2.0
+                grey = 120.0 + 7.0 * n
+                f[..., 0] = grey + 2.0 * tint - 2.0
+                f[..., 1] = grey
+                f[..., 2] = grey - 2.0 * tint + 2.0
                 img = np.clip(np.rint(f), 0, 255).astype(np.uint8)
             self._backgrounds[key] = img
         return self._backgrounds[key]
@@ -405,6 +408,90 @@ def _teeth(mesh: FaceMesh, skin: _SkinSampler, material: Material) -> list[_Surf
         tris = _orient(V, tris, V[tris].mean(axis=1) - centre)
         out.append(_Surface(name, V, tris, uv, material))
     return out
+
+
+#: Head behind the face: a superellipsoid (|x/A|^e + |(y − y0)/B|^e)^(p/e) + |(z − z0)/C|^p = 1,
+#: its semi-axes relative to the face's half width and half height, with its lower half
+#: narrowed to follow the face's outline (the jaw). Its front lies just behind the deepest point
+#: of the face surface, so it only shows beyond the face's outline.
+HEAD_AXES = (1.12, 1.22)
+HEAD_DEPTH = 0.07  # C, m
+HEAD_EXPONENTS = (2.5, 4.0)  # e, p
+NECK_RADIUS = (0.78, 0.05)  # x semi-axis relative to the face half width, z semi-axis (m)
+
+
+def _head_frame(mesh: FaceMesh) -> tuple[float, float, float, float, float]:
+    """(A, B, C, y0, z0) of the head superellipsoid of a face mesh."""
+    lo, hi = mesh.nodes.min(axis=0), mesh.nodes.max(axis=0)
+    half_w, half_h = 0.5 * float(hi[0] - lo[0]), 0.5 * float(hi[1] - lo[1])
+    y0 = 0.5 * float(hi[1] + lo[1]) + 0.08 * half_h
+    z0 = float(lo[2]) - 0.003 - HEAD_DEPTH
+    return HEAD_AXES[0] * half_w, HEAD_AXES[1] * half_h, HEAD_DEPTH, y0, z0
+
+
+def _outline_half_width(mesh: FaceMesh, y: np.ndarray) -> np.ndarray:
+    """Half width (m) of the face's outline at heights y: max |x| of the nodes near each y."""
+    bins = np.linspace(mesh.nodes[:, 1].min(), mesh.nodes[:, 1].max(), 25)
+    which = np.clip(np.digitize(mesh.nodes[:, 1], bins) - 1, 0, len(bins) - 2)
+    width = np.zeros(len(bins) - 1)
+    np.maximum.at(width, which, np.abs(mesh.nodes[:, 0]))
+    return np.interp(y, 0.5 * (bins[1:] + bins[:-1]), width)
+
+
+def _head(mesh: FaceMesh, material: Material) -> _Surface:
+    """The rest of the head (hair, temples, jaw sides) around and behind the face.
+
+    UV: u = 0.5 + azimuth about the vertical axis / 2π (0.5 straight ahead), v = polar angle
+    from the top / π.
+    """
+    A, B, C, y0, z0 = _head_frame(mesh)
+    e, p = HEAD_EXPONENTS
+    polar = np.linspace(0.0, np.pi, 25)[1:-1]
+    azimuth = np.linspace(-np.pi, np.pi, 49)
+    P, Z = np.meshgrid(polar, azimuth, indexing="ij")
+    d = np.stack([np.sin(P) * np.sin(Z), np.cos(P), np.sin(P) * np.cos(Z)], -1).reshape(-1, 3)
+    d /= [A, B, C]
+    form = (np.abs(d[:, 0]) ** e + np.abs(d[:, 1]) ** e) ** (p / e) + np.abs(d[:, 2]) ** p
+    V = d * form[:, None] ** (-1.0 / p) * [A, B, C]
+    # Below the middle, pull the sides in toward the face's outline (the jaw line).
+    y = V[:, 1] + y0
+    jaw = _outline_half_width(mesh, y) + 0.006
+    width = A * np.clip(1.0 - np.abs(np.minimum(V[:, 1], 0.0) / B) ** e, 0.0, 1.0) ** (1.0 / e)
+    pull = np.where(V[:, 1] < 0.0, np.clip(jaw / np.maximum(width, 1e-6), 0.0, 1.0), 1.0)
+    V[:, 0] *= pull
+    V += [0.0, y0, z0]
+    uv = np.column_stack([0.5 + Z.ravel() / (2 * np.pi), P.ravel() / np.pi])
+    tris = _grid_triangles(len(polar), len(azimuth))
+    caps = [np.array([0.0, y0 + B, z0]), np.array([0.0, y0 - B, z0])]
+    top, bottom = len(V), len(V) + 1
+    ring0 = np.arange(len(azimuth))
+    ring1 = ring0 + (len(polar) - 1) * len(azimuth)
+    fan = [np.stack([np.full(len(azimuth) - 1, top), ring0[:-1], ring0[1:]], 1),
+           np.stack([np.full(len(azimuth) - 1, bottom), ring1[:-1], ring1[1:]], 1)]
+    V = np.vstack([V, caps])
+    uv = np.vstack([uv, [[0.5, 0.0], [0.5, 1.0]]])
+    tris = np.vstack([tris, *fan])
+    outward = (V[tris].mean(axis=1) - [0.0, y0, z0]) / [A, B, C]
+    return _Surface("head", V, _orient(V, tris, outward), uv, material)
+
+
+def _neck(mesh: FaceMesh, material: Material) -> _Surface:
+    """An elliptic cylinder under the head, down past the bottom of any frame.
+
+    UV: u = 0.5 + azimuth / 2π, v = 0 at the top, 1 at the bottom.
+    """
+    A, B, _, y0, z0 = _head_frame(mesh)
+    a, c = NECK_RADIUS[0] * A / HEAD_AXES[0], NECK_RADIUS[1]
+    azimuth = np.linspace(-np.pi, np.pi, 33)
+    heights = np.linspace(y0 - 0.45 * B, y0 - 3.5 * B, 7)
+    Hh, Z = np.meshgrid(heights, azimuth, indexing="ij")
+    V = np.column_stack([a * np.sin(Z).ravel(), Hh.ravel(), z0 + c * np.cos(Z).ravel()])
+    uv = np.column_stack([0.5 + Z.ravel() / (2 * np.pi),
+                          ((heights[0] - Hh) / (heights[0] - heights[-1])).ravel()])
+    tris = _grid_triangles(len(heights), len(azimuth))
+    centre = V[tris].mean(axis=1)
+    outward = np.column_stack([centre[:, 0] / a, np.zeros(len(tris)), (centre[:, 2] - z0) / c])
+    return _Surface("neck", V, _orient(V, tris, outward), uv, material)
 
 
 def _vertex_normals(scene: FaceScene, V: np.ndarray) -> np.ndarray:

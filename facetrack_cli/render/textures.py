@@ -30,8 +30,8 @@ IRIS_DEG = 29.4
 PUPIL_DEG = 9.1
 
 BGR = tuple[float, float, float]
-SKIN_TONES: tuple[BGR, ...] = ((140, 168, 214), (120, 150, 200), (150, 180, 222), (95, 125, 170),
-                               (75, 100, 145))
+SKIN_TONES: tuple[BGR, ...] = ((160, 188, 236), (138, 170, 222), (112, 146, 200), (84, 120, 172),
+                               (56, 82, 124))
 IRIS_COLOURS: tuple[BGR, ...] = ((30, 48, 80), (40, 62, 100), (52, 88, 110), (130, 100, 70),
                                  (70, 100, 85))
 HAIR_COLOURS: tuple[BGR, ...] = ((22, 28, 38), (30, 45, 70), (40, 62, 95), (20, 20, 24))
@@ -138,9 +138,9 @@ def _brow(cv: _Canvas, mesh: FaceMesh, side: str, rng: np.random.Generator,
     def thickness(t: np.ndarray) -> np.ndarray:
         return 0.0072 * (1.0 - t) ** 0.7 + 0.0018
 
-    n = 1400
-    t = rng.random(n) ** 1.15
-    across = rng.uniform(-0.5, 0.5, n)
+    n = 1200
+    t = rng.random(n) ** 1.1
+    across = np.clip(rng.normal(0.0, 0.22, n), -0.5, 0.5)
     x0, y0 = centre(t)
     y0 = y0 + across * thickness(t)
     # Hair direction: upward at the head, along the arch (outward) on the body and tail, with
@@ -148,24 +148,33 @@ def _brow(cv: _Canvas, mesh: FaceMesh, side: str, rng: np.random.Generator,
     x1, y1 = centre(np.clip(t + 0.01, 0, 1))
     xa, ya = centre(np.clip(t - 0.01, 0, 1))
     along = np.arctan2(y1 - ya, (x1 - xa) * out_sign)
-    head = np.clip(1.0 - t / 0.22, 0.0, 1.0)
-    angle = (1 - head) * (along - 0.9 * across) + head * (1.25 + 0.3 * rng.standard_normal(n))
-    angle += 0.18 * rng.standard_normal(n)
-    length = rng.uniform(0.0035, 0.0065, n) * (0.8 + 0.4 * (1 - head))
+    head = np.clip(1.0 - t / 0.2, 0.0, 1.0)
+    angle = (1 - head) * (along - 1.1 * across) + head * (1.3 + 0.25 * rng.standard_normal(n))
+    angle += 0.15 * rng.standard_normal(n)
+    length = rng.uniform(0.0030, 0.0055, n) * (0.75 + 0.35 * (1 - head))
     dx, dy = np.cos(angle) * length * out_sign, np.sin(angle) * length
-    mid = np.stack([x0 + 0.5 * dx, y0 + 0.5 * dy + 0.05 * length], axis=1)
-    ends = np.stack([x0 + dx, y0 + dy], axis=1)
-    segs = [np.stack([[x0[i], y0[i]], mid[i], ends[i]]) for i in range(n)]
-    dark = cv2.GaussianBlur(cv.strokes(segs[: n // 2], 1) + cv.strokes(segs[n // 2:], 2) * 0.8,
-                            (0, 0), 0.6)
-    # A soft base of shorter hairs under the strokes.
+    k = np.linspace(0.0, 1.0, 4)[:, None]
+    # Hairs accumulate: coverage 1 − exp(−density), drawn in batches so overlaps add up.
+    density = np.zeros((cv.size, cv.size), np.float32)
+    shade = np.zeros_like(density)
+    for batch in np.array_split(np.arange(n), 10):
+        segs = [np.stack([x0[i], y0[i]]) + k * np.array([dx[i], dy[i]])
+                + k**2 * np.array([0.0, -0.12 * length[i]]) for i in batch]
+        mask = cv.strokes(segs, 1)
+        density += mask
+        shade += mask * float(rng.uniform(0.75, 1.3))
+    tone = shade / np.maximum(density, 1e-6)
     tt = np.linspace(0, 1, 60)
     bx, by = centre(tt)
     th = thickness(tt)
-    outline = np.concatenate([np.stack([bx, by - 0.45 * th], 1),
-                              np.stack([bx, by + 0.45 * th], 1)[::-1]])
-    base = cv.polygon(outline, 0.0012) * 0.35
-    cv.blend(np.clip(dark * 0.95 + base, 0.0, 0.92), colour)
+    outline = np.concatenate([np.stack([bx, by - 0.4 * th], 1),
+                              np.stack([bx, by + 0.4 * th], 1)[::-1]])
+    base = cv.polygon(outline, 0.0015) * 0.35
+    alpha = 1.0 - (1.0 - base) * np.exp(-1.8 * cv2.GaussianBlur(density, (0, 0), 0.5))
+    hair = 0.75 * np.asarray(colour, np.float32)[None, None, :] * np.where(
+        density > 0, tone, 1.0)[..., None]
+    a = np.clip(0.92 * alpha, 0.0, 1.0)[..., None]
+    cv.img = cv.img * (1.0 - a) + hair * a
 
 
 def _eye_lids(cv: _Canvas, mesh: FaceMesh, eye: str, rng: np.random.Generator,
@@ -229,7 +238,7 @@ def _nose(cv: _Canvas, mesh: FaceMesh) -> None:
     tx, ty = float(tip[0]), float(tip[1])
     for s in (-1.0, 1.0):
         hole = cv.bump(tx + s * 0.0058, ty - 0.0068, 0.0026, 0.0012, angle=s * 0.35)
-        cv.blend(np.clip(1.7 * hole, 0, 0.93), (30, 32, 55))
+        cv.blend(np.clip(1.7 * hole, 0, 0.93), (24, 28, 42))
         crease = cv.bump(tx + s * 0.0165, ty - 0.0035, 0.0012, 0.0045, angle=-s * 0.5)
         cv.shade(1.0 - 0.22 * crease)
         cv.shade(1.0 - 0.10 * cv.bump(tx + s * 0.012, ty - 0.0085, 0.004, 0.0014))
@@ -246,33 +255,43 @@ def _lips(cv: _Canvas, mesh: FaceMesh, rng: np.random.Generator, tone: BGR) -> N
     corner = float(max(-sx.min(), sx.max())) + step
     xs = np.linspace(-corner, corner, 121)
     ys = np.interp(xs, sx, sy, left=sy[0] - 0.0003, right=sy[-1] - 0.0003)
-    r = np.clip(1.0 - (xs / corner) ** 2, 0.0, 1.0)
-    bow = 0.0009 * np.exp(-(((np.abs(xs) - 0.0055) / 0.0030) ** 2)) - 0.0008 * np.exp(
-        -((xs / 0.0022) ** 2))
-    top = ys + (0.0072 * r**0.55) + bow * r
-    bottom = ys - 0.0095 * r**0.5
-    lip_colour = np.array([tone[0] * 0.62, tone[1] * 0.52, tone[2] * 0.86])
+    t = np.clip(np.abs(xs) / corner, 0.0, 1.0)
+    # Upper lip: a cupid's bow (two peaks either side of a notch), thinning to the corners.
+    bow = 0.0009 * np.exp(-(((np.abs(xs) - 0.0055) / 0.0028) ** 2)) - 0.0010 * np.exp(
+        -((xs / 0.0016) ** 2))
+    top = ys + 0.0064 * np.clip(1.0 - t**2.2, 0.0, 1.0) ** 0.8 + bow * (1.0 - t)
+    bottom = ys - 0.0094 * np.clip(1.0 - t**2.0, 0.0, 1.0) ** 0.65
+    lip_colour = np.array([tone[0] * 0.70, tone[1] * 0.58, min(tone[2] * 0.90 + 14.0, 255.0)])
     upper = cv.polygon(np.concatenate([np.stack([xs, top], 1), np.stack([xs, ys], 1)[::-1]]),
-                       0.0003)
+                       0.00025)
     lower = cv.polygon(np.concatenate([np.stack([xs, ys], 1), np.stack([xs, bottom], 1)[::-1]]),
                        0.0004)
     # White roll above the vermilion border.
-    cv.shade(1.0 + 0.07 * np.clip(cv.strokes([np.stack([xs, top + 0.0007], 1)], 3) * 1.0, 0, 1))
-    wrinkles = 0.5 + 0.5 * np.tanh(fractal_noise(rng, (cv.size, cv.size), (3.0,), (1.0,)))
-    wr = cv2.GaussianBlur(wrinkles, (0, 0), sigmaX=0.6, sigmaY=4.0)
-    cv.blend(0.85 * upper, lip_colour * 0.92)
+    cv.shade(1.0 + 0.06 * cv2.GaussianBlur(cv.strokes([np.stack([xs, top + 0.0006], 1)], 2),
+                                           (0, 0), 1.0))
+    # Fine vertical lip lines.
+    lines = fractal_noise(rng, (cv.size, cv.size), (2.5, 5.0), (1.0, 0.5))
+    lines = cv2.GaussianBlur(lines, (0, 0), sigmaX=0.5, sigmaY=5.0)
+    cv.blend(0.88 * upper, lip_colour * 0.86)
     cv.blend(0.85 * lower, lip_colour)
-    cv.shade(1.0 - 0.10 * (upper + lower) * wr)
-    # Gloss on the lower lip and the dark line between the lips.
-    cv.shade(1.0 + 0.12 * lower * cv.bump(0.0, float(np.interp(0, xs, bottom)) + 0.004,
-                                          0.009, 0.0018))
-    slit_line = cv.strokes([np.stack([xs, ys], 1)], max(2, int(round(cv.px(0.0007)))))
-    cv.blend(0.85 * cv2.GaussianBlur(slit_line, (0, 0), 0.8), (35, 30, 60))
-    for s in (-1.0, 1.0):
-        cv.blend(0.5 * cv.bump(s * corner, float(ys[0]), 0.0012, 0.0009), (45, 45, 80))
-        ridge = cv.bump(s * 0.0055, float(np.interp(0, xs, top)) + 0.007, 0.0012, 0.006)
+    cv.shade(1.0 + 0.07 * (upper + lower) * np.tanh(lines))
+    # Highlight on the lower lip, shadow under it, the dark line between the lips.
+    mid_bottom = float(np.interp(0.0, xs, bottom))
+    cv.shade(1.0 + 0.14 * lower * cv.bump(0.0, mid_bottom + 0.0040, 0.008, 0.0016))
+    cv.shade(1.0 - 0.14 * cv.bump(0.0, mid_bottom - 0.0022, 0.010, 0.0018))
+    slit_line = cv.strokes([np.stack([xs, ys], 1)], max(2, int(round(cv.px(0.0006)))))
+    cv.blend(0.8 * cv2.GaussianBlur(slit_line, (0, 0), 0.8), lip_colour * 0.35)
+    for sign in (-1.0, 1.0):
+        cv.blend(0.45 * cv.bump(sign * corner, float(ys[0]), 0.0014, 0.0010), lip_colour * 0.4)
+        # Philtrum ridges above the bow's peaks, the philtrum's groove between them.
+        ridge = cv.bump(sign * 0.0050, float(np.interp(0, xs, top)) + 0.007, 0.0011, 0.0055)
         cv.shade(1.0 + 0.05 * ridge)
-    cv.shade(1.0 - 0.05 * cv.bump(0.0, float(np.interp(0, xs, top)) + 0.007, 0.0022, 0.006))
+        # Nasolabial fold: from beside the nose wing down and out past the mouth corner.
+        fold = [np.array([[sign * 0.019, float(ys[0]) + 0.026],
+                          [sign * (corner + 0.006), float(ys[0]) + 0.006],
+                          [sign * (corner + 0.008), float(ys[0]) - 0.008]])]
+        cv.shade(1.0 - 0.12 * cv2.GaussianBlur(cv.strokes(fold, 3), (0, 0), cv.px(0.0012)))
+    cv.shade(1.0 - 0.05 * cv.bump(0.0, float(np.interp(0, xs, top)) + 0.007, 0.0020, 0.0055))
 
 
 def _hair(cv: _Canvas, mesh: FaceMesh, rng: np.random.Generator, colour: BGR) -> None:
@@ -324,8 +343,10 @@ def procedural_texture(mesh: FaceMesh, rng: np.random.Generator, size: int = 102
     lum = 1.0 + 0.035 * mottle + 0.05 * pores
     for c in range(3):
         base[..., c] = tone[c] * lum
-    base[..., 2] += 4.0 * redness
-    base[..., 1] -= 2.0 * redness
+    flush = np.log1p(np.exp(1.5 * redness)) / 1.5  # soft-plus: red patches, never green
+    base[..., 2] += 5.0 * flush
+    base[..., 1] -= 2.0 * flush
+    base[..., 0] -= 1.0 * flush
     cv = _Canvas(mesh, S, base)
     # Freckles and small blemishes.
     spots = (fractal_noise(rng, (S, S), (3.0 * k,), (1.0,)) > 3.1).astype(np.float32)
@@ -341,12 +362,6 @@ def procedural_texture(mesh: FaceMesh, rng: np.random.Generator, size: int = 102
     for side in ("l", "r"):
         _brow(cv, mesh, side, rng, hair_colour)
         _eye_lids(cv, mesh, "eye_" + side, rng, lash)
-    # Soft darkening toward the face outline, as the skin turns away into shadow.
-    x, y = cv.xy[..., 0], cv.xy[..., 1]
-    rim = mesh.nodes[:, :2]
-    rx, ry = np.abs(rim[:, 0]).max(), np.abs(rim[:, 1]).max()
-    d = np.sqrt((x / rx) ** 2 + (y / ry) ** 2)
-    cv.shade(1.0 - 0.18 * np.clip((d - 0.78) / 0.25, 0.0, 1.0) ** 1.5)
     return np.clip(np.rint(cv.img), 0, 255).astype(np.uint8)
 
 
@@ -501,4 +516,47 @@ def teeth_texture(rng: np.random.Generator, size: int = 512) -> np.ndarray:
     img *= np.clip(1.0 - 0.55 * (a / (span / 2)) ** 1.5, 0.0, 1.0)[..., None]  # side shadow
     edge = np.clip((v - 0.93) / 0.07, 0.0, 1.0)[..., None]
     img = img * (1 - 0.4 * edge) + 0.4 * edge * np.array([150, 160, 165], np.float32)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def texture_colours(texture: np.ndarray) -> tuple[BGR, BGR]:
+    """(hair, skin) colours of a face texture: medians of its top band and of both cheeks."""
+    S = texture.shape[0]
+    top = texture[int(0.01 * S):int(0.06 * S), int(0.35 * S):int(0.65 * S)].reshape(-1, 3)
+    cheeks = np.concatenate([texture[int(0.52 * S):int(0.6 * S), int(u * S):int(u * S + 0.06 * S)]
+                             .reshape(-1, 3) for u in (0.27, 0.67)])
+    hair, skin = np.median(top, axis=0), np.median(cheeks, axis=0)
+    return ((float(hair[0]), float(hair[1]), float(hair[2])),
+            (float(skin[0]), float(skin[1]), float(skin[2])))
+
+
+def head_texture(rng: np.random.Generator, hair: BGR, skin: BGR, size: int = 512) -> np.ndarray:
+    """Hair and skin of the head around the face; (S/2, S, 3) uint8 BGR.
+
+    UV: u = 0.5 + azimuth / 2π about the vertical axis (0.5 faces the camera), v = polar angle
+    from the top of the head / π. Hair above a hairline at the top in front, near ear level on
+    the sides and low at the back; skin (temples, jaw) below it, in shadow toward the neck.
+    """
+    W, H = size, size // 2
+    v, u = (np.mgrid[0:H, 0:W].astype(np.float32) + 0.5) / np.array([[[H]], [[W]]], np.float32)
+    height = np.cos(np.pi * v)  # +1 at the top, −1 at the bottom
+    line = 0.05 + 0.40 * np.cos(2 * np.pi * (u - 0.5))
+    line += 0.04 * fractal_noise(rng, (H, W), (24.0, 8.0), (1.0, 0.5))
+    alpha = np.clip((height - line) / 0.05, 0.0, 1.0)[..., None]
+    strands = fractal_noise(rng, (H, W), (1.5, 4.0, 16.0), (1.0, 0.7, 0.5))
+    strands = cv2.GaussianBlur(strands, (0, 0), sigmaX=0.7, sigmaY=5.0)
+    hair_img = np.asarray(hair, np.float32) * (1.08 + 0.30 * np.tanh(strands))[..., None]
+    pores = fractal_noise(rng, (H, W), (1.5, 4.0, 12.0), (0.7, 0.8, 0.6))
+    skin_img = np.asarray(skin, np.float32) * (1.0 + 0.045 * pores)[..., None]
+    skin_img *= np.clip(0.75 + 0.25 * (height + 0.8) / 0.8, 0.75, 1.0)[..., None]
+    img = skin_img * (1.0 - alpha) + hair_img * alpha
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def neck_texture(rng: np.random.Generator, skin: BGR, size: int = 128) -> np.ndarray:
+    """Skin of the neck, darker under the jaw; (S, S, 3) uint8 BGR (u around, v down)."""
+    v = (np.arange(size, dtype=np.float32) + 0.5) / size
+    n = fractal_noise(rng, (size, size), (3.0, 12.0), (0.6, 0.8))
+    shadow = 0.72 + 0.18 * np.clip(v / 0.3, 0.0, 1.0)
+    img = np.asarray(skin, np.float32) * (shadow[:, None] * (1.0 + 0.04 * n))[..., None]
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)

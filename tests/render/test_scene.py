@@ -143,7 +143,7 @@ def test_jaw_open_darkens_the_mouth(mesh: FaceMesh, scene: FaceScene) -> None:
     opened = grey(render(scene, D, 0.0, Pose(), Light(), CAM))
     x, y, w, h = (int(v) for v in project_rois(scene, D, 0.0, Pose(), CAM)["mouth"])
     centre = (slice(y + h // 3, y + 2 * h // 3), slice(x + w // 3, x + 2 * w // 3))
-    assert opened[centre].mean() < rest[centre].mean() - 25
+    assert opened[centre].mean() < 0.8 * rest[centre].mean()
     # The change stays in the lower face: little outside the mouth box.
     diff = np.abs(opened - rest)
     inside = np.zeros_like(diff, bool)
@@ -175,21 +175,27 @@ def test_rois_contain_projected_region_nodes(mesh: FaceMesh, scene: FaceScene,
         assert w < 1.5 * np.ptp(p[:, 0]) + 4 and h < 1.5 * np.ptp(p[:, 1]) + 4
 
 
-def test_scale_enlarges_the_face(mesh: FaceMesh, scene: FaceScene) -> None:
-    def face_box(scale: float) -> tuple[float, float]:
-        img = render(scene, still(mesh), 0.0, Pose(scale=scale), Light(), CAM)
-        bg = scene.background(320, 240)
-        drawn = np.abs(img.astype(int) - bg).max(axis=2) > 30
-        rows, cols = np.nonzero(drawn)
-        _, _, w, h = project_rois(scene, still(mesh), 0.0, Pose(scale=scale), CAM)["face"]
-        return np.ptp(cols) / w, np.ptp(rows) / h
+def find_pupil(img: np.ndarray, scene: FaceScene, eye: str, pose: Pose) -> np.ndarray:
+    """Darkest pixel of the blurred image near where the eyeball's axis projects."""
+    g = cv2.GaussianBlur(grey(img), (0, 0), 1.0)
+    cx, cy = np.rint(pupil_pixel(scene, eye, 0.0, pose)).astype(int)
+    win = g[cy - 3:cy + 4, cx - 6:cx + 7]
+    r, c = np.unravel_index(np.argmin(win), win.shape)
+    return np.array([cx - 6 + c, cy - 3 + r], float)
 
+
+def test_scale_enlarges_the_face(mesh: FaceMesh, scene: FaceScene) -> None:
     base = project_rois(scene, still(mesh), 0.0, Pose(), CAM)["face"]
     big = project_rois(scene, still(mesh), 0.0, Pose(scale=1.2), CAM)["face"]
     assert big[2] / base[2] == pytest.approx(1.2, rel=0.04)
     assert big[3] / base[3] == pytest.approx(1.2, rel=0.04)
-    # The drawn face fills its box the same way at both scales.
-    np.testing.assert_allclose(face_box(1.0), face_box(1.2), atol=0.03)
+    # In the images: the pupils found 1.2× farther apart.
+    spans = []
+    for scale in (1.0, 1.2):
+        img = render(scene, still(mesh), 0.0, Pose(scale=scale), Light(), CAM)
+        spans.append(np.linalg.norm(find_pupil(img, scene, "eye_l", Pose(scale=scale))
+                                    - find_pupil(img, scene, "eye_r", Pose(scale=scale))))
+    assert spans[1] / spans[0] == pytest.approx(1.2, abs=0.05)
 
 
 def test_light_gain_bias_and_direction(mesh: FaceMesh, scene: FaceScene) -> None:
