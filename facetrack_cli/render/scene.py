@@ -471,6 +471,11 @@ def _head(mesh: FaceMesh, material: Material) -> _Surface:
     V = np.vstack([V, caps])
     uv = np.vstack([uv, [[0.5, 0.0], [0.5, 1.0]]])
     tris = np.vstack([tris, *fan])
+    # Drop the front of the head well inside the face's outline: the face always hides it.
+    lo, hi = mesh.nodes[:, 1].min() + 0.012, mesh.nodes[:, 1].max() - 0.012
+    hidden = ((np.abs(V[:, 0]) < _outline_half_width(mesh, V[:, 1]) - 0.012)
+              & (V[:, 1] > lo) & (V[:, 1] < hi) & (V[:, 2] > z0))
+    tris = tris[~hidden[tris].all(axis=1)]
     outward = (V[tris].mean(axis=1) - [0.0, y0, z0]) / [A, B, C]
     return _Surface("head", V, _orient(V, tris, outward), uv, material)
 

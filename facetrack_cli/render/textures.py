@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from facetrack_cli.fem.mesh import FaceMesh
 
 #: Polar angle (deg) from the front pole of the eyeball at the rim of the eye texture's disc.
-EYE_THETA_MAX = 100.0
+EYE_THETA_MAX = 125.0
 #: Iris and pupil radii as polar angles from the front pole (deg): asin(5.9/12), asin(1.9/12).
 IRIS_DEG = 29.4
 PUPIL_DEG = 9.1
@@ -69,11 +69,11 @@ class _Canvas:
         self.img = base
         self.map = _uv_affine(mesh)
         self.per_m = float(np.linalg.norm(self.map[0])) * size  # texels per metre
-        self.gy, self.gx = np.mgrid[0:size, 0:size].astype(np.float32)
+        gy, gx = np.mgrid[0:size, 0:size].astype(np.float32)
         inv = np.linalg.inv(self.map[:2] * size)
         origin = self.map[2] * size - 0.5
         # Model coordinates of every texel centre (for shapes defined as fields).
-        t = np.stack([self.gx - origin[0], self.gy - origin[1]], axis=-1)
+        t = np.stack([gx - origin[0], gy - origin[1]], axis=-1)
         self.xy = (t @ inv).astype(np.float32)
 
     def tex(self, xy: np.ndarray) -> np.ndarray:
@@ -82,6 +82,7 @@ class _Canvas:
         return (np.column_stack([xy, np.ones(len(xy))]) @ self.map) * self.size - 0.5
 
     def px(self, metres: float) -> float:
+        """A length in model metres as texels."""
         return metres * self.per_m
 
     def blend(self, alpha: np.ndarray, colour: BGR | np.ndarray) -> None:
