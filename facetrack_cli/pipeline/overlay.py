@@ -295,40 +295,55 @@ def draw_tracking(image: np.ndarray, frames: Frames, i: int, style: Style) -> No
         cv2.rectangle(image, (0, 0), (w - 1, h - 1), LOST_COLOUR, 2 * border)
 
 
-def draw_gauges(image: np.ndarray, x: np.ndarray, style: Style) -> None:
-    """Bar gauges of the estimates ``x`` (17,) in the panel's left margin, in place.
+def gauge_bars(x: np.ndarray) -> list[tuple[str, list[tuple[float, str]]]]:
+    """Each gauge's label and signed bars (fraction of the half width in [-1, 1], region
+    whose colour it takes) for the estimates x (17,); NaN values give no bar.
 
-    Every gauge is a bar from a centre line: toward the image left for the subject's right
-    muscle, toward the image right for the left one (as they appear in the image); gaze is
-    one signed bar (+1, toward +x, is fully right). NaN draws no bar.
+    Paired muscles: the subject's right toward the image left (negative), the left toward the
+    image right, as they appear in the image; an unpaired muscle gives a symmetric pair;
+    gaze is one signed bar (+1, toward +x, fully right).
+
+    >>> x = np.zeros(17); x[MUSCLE_NAMES.index("jaw_open")] = 0.5; x[GAZE] = -0.25
+    >>> gauge_bars(x)[-2:]
+    [('jaw', [(-0.5, 'mouth'), (0.5, 'mouth')]), ('gaze', [(-0.25, 'face')])]
     """
-    h, w = image.shape[:2]
-    rows = [*GAUGES, None]  # None: the gaze gauge
-    label_w = max(style.text_width(g.label if g else "gaze") for g in rows)
-    half = max(8, w // 12)
-    row_h = style.line
-    x0, y0 = style.thickness, max(0, (h - row_h * len(rows)) // 2)
-    centre = x0 + label_w + 3 + half
-    cv2.rectangle(image, (x0 - 1, y0 - 1), (centre + half + 1, y0 + row_h * len(rows)),
-                  GAUGE_BACKGROUND, -1)
     index = {m: j for j, m in enumerate(MUSCLE_NAMES)}
-    for r, gauge in enumerate(rows):
-        top = y0 + r * row_h + 1
-        bottom = top + max(1, row_h - 3)
-        style.text(image, gauge.label if gauge else "gaze", (x0, bottom), (230, 230, 230))
-        cv2.line(image, (centre, top), (centre, bottom), (160, 160, 160), 1)
-        if gauge is None:
-            g = float(np.clip(x[GAZE], -1.0, 1.0))
-            if np.isfinite(g):
-                cv2.rectangle(image, (centre, top), (centre + round(g * half), bottom),
-                              REGION_COLOURS["face"], -1)
-            continue
-        for muscles, region, sign in ((gauge.left, gauge.left_region, -1),
-                                      (gauge.right, gauge.right_region, 1)):
+    out: list[tuple[str, list[tuple[float, str]]]] = []
+    for gauge in GAUGES:
+        bars = []
+        for muscles, region, sign in ((gauge.left, gauge.left_region, -1.0),
+                                      (gauge.right, gauge.right_region, 1.0)):
             value = float(np.mean([x[index[m]] for m in muscles]))
             if np.isfinite(value):
-                end = centre + sign * round(float(np.clip(value, 0.0, 1.0)) * half)
-                cv2.rectangle(image, (centre, top), (end, bottom), REGION_COLOURS[region], -1)
+                bars.append((sign * float(np.clip(value, 0.0, 1.0)), region))
+        out.append((gauge.label, bars))
+    gaze = float(x[GAZE])
+    out.append(("gaze", [(float(np.clip(gaze, -1.0, 1.0)), "face")] if np.isfinite(gaze) else []))
+    return out
+
+
+def draw_gauges(image: np.ndarray, x: np.ndarray, style: Style) -> None:
+    """Bar gauges of the estimates x (17,) (see `gauge_bars`) at the panel's left, in place."""
+    h, w = image.shape[:2]
+    gauges = gauge_bars(x)
+    label_w = max(style.text_width(label) for label, _ in gauges)
+    half = max(8, w // 12)
+    row_h = style.line
+    x0, y0 = style.thickness, max(0, (h - row_h * len(gauges)) // 2)
+    centre = x0 + label_w + 3 + half
+    cv2.rectangle(image, (x0 - 1, y0 - 1), (centre + half + 1, y0 + row_h * len(gauges)),
+                  GAUGE_BACKGROUND, -1)
+    for r, (label, bars) in enumerate(gauges):
+        top = y0 + r * row_h + 1
+        bottom = top + max(1, row_h - 3)
+        style.text(image, label, (x0, bottom), (230, 230, 230))
+        cv2.line(image, (centre, top), (centre, bottom), (160, 160, 160), 1)
+        for fraction, region in bars:
+            length = round(fraction * half)
+            if length:
+                step = 1 if length > 0 else -1  # the bar starts beside the centre line
+                cv2.rectangle(image, (centre + step, top), (centre + length, bottom),
+                              REGION_COLOURS[region], -1)
 
 
 def compose(frame: np.ndarray, frames: Frames, i: int, renderer: FaceRenderer,
