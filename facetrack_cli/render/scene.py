@@ -126,6 +126,7 @@ class FaceScene:
     cavity_corners: np.ndarray  # (k, 3) face nodes under each cavity vertex
     cavity_weights: np.ndarray  # (k, 3) their barycentric weights
     chin_nodes: np.ndarray  # face nodes whose motion defines the jaw's rigid motion
+    skirt_nodes: np.ndarray  # the rim node each skirt vertex (after the face nodes) follows
     seed: int
     _backgrounds: dict[tuple[int, int, int], np.ndarray] = field(default_factory=dict,
                                                                  repr=False)
@@ -149,9 +150,8 @@ class FaceScene:
             raise ValueError(f"texture: expected (S, S, 3) uint8, got {texture.shape} "
                              f"{texture.dtype}")
         rng = np.random.default_rng(seed)
-        face = _Surface("face", np.asarray(mesh.nodes, float), np.asarray(mesh.triangles),
-                        np.asarray(mesh.uv, float),
-                        Material.of("skin", texture, specular=0.05, shininess_log2=3))
+        face, skirt_nodes = _face(mesh, Material.of("skin", texture, specular=0.05,
+                                                    shininess_log2=3))
         eye_mat = Material.of("eye", textures.eye_texture(rng), specular=0.6,
                               shininess_log2=8)
         socket_mat = Material.of("socket", textures.socket_texture(rng), occlusion=0.7)
@@ -159,10 +159,7 @@ class FaceScene:
         for name in ("eye_l", "eye_r"):
             eye = mesh.eyes[name]
             surfaces.append(_eyeball(name, np.asarray(eye.centre, float), eye.radius, eye_mat))
-        for name in ("eye_l", "eye_r"):
-            eye = mesh.eyes[name]
-            surfaces.append(_socket("socket_" + name[-1], np.asarray(eye.centre, float),
-                                    1.75 * eye.radius, socket_mat))
+        surfaces += [_socket(mesh, name, socket_mat) for name in ("eye_l", "eye_r")]
         skin = _SkinSampler(mesh)
         cavity, corners, weights = _cavity(mesh, skin,
                                            Material.of("cavity", textures.cavity_texture(rng),
@@ -189,7 +186,8 @@ class FaceScene:
             vertices=np.vstack([s.vertices for s in surfaces]), triangles=tris.astype(np.int64),
             uv=np.vstack([s.uv for s in surfaces]).astype(np.float32),
             materials=tuple(s.material for s in surfaces), incidence=incidence,
-            cavity_corners=corners, cavity_weights=weights, chin_nodes=chin, seed=seed)
+            cavity_corners=corners, cavity_weights=weights, chin_nodes=chin,
+            skirt_nodes=skirt_nodes, seed=seed)
 
     def surface(self, name: str) -> slice:
         """Vertex slice of surface ``name``."""
@@ -230,6 +228,7 @@ class FaceScene:
             raise ValueError(f"displacement: expected shape ({n}, 3), got {D.shape}")
         V = self.vertices.copy()
         V[:n] += D
+        V[n:n + len(self.skirt_nodes)] += D[self.skirt_nodes]
         R_gaze = _rot_y(math.radians(GAZE_DEG * float(gaze)))
         for name in ("eye_l", "eye_r"):
             sl = self.surface(name)
@@ -310,9 +309,79 @@ def _grid_triangles(rows: int, cols: int) -> np.ndarray:
     return np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
 
 
+#: The skirt: rings continuing the face past its outline and curling back toward the head,
+#: as (outward offset in the frontal plane, depth behind the rim node), m.
+SKIRT_RINGS = ((0.0025, 0.005), (0.0048, 0.013), (0.0062, 0.024))
+
+
+def _outer_loop(triangles: np.ndarray) -> np.ndarray:
+    """Node indices of the longest boundary loop of a triangle mesh, in order."""
+    e = np.sort(np.vstack([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]),
+                axis=1)
+    edges, counts = np.unique(e, axis=0, return_counts=True)
+    boundary = edges[counts == 1]
+    nxt: dict[int, list[int]] = {}
+    for a, b in boundary.tolist():
+        nxt.setdefault(a, []).append(b)
+        nxt.setdefault(b, []).append(a)
+    loops, seen = [], set()
+    for start in nxt:
+        if start in seen:
+            continue
+        loop, prev, cur = [start], -1, start
+        seen.add(start)
+        while True:
+            step = [n for n in nxt[cur] if n != prev]
+            if not step or step[0] == start:
+                break
+            prev, cur = cur, step[0]
+            if cur in seen:
+                break
+            loop.append(cur)
+            seen.add(cur)
+        loops.append(loop)
+    return np.array(max(loops, key=len))
+
+
+def _face(mesh: FaceMesh, material: Material) -> tuple[_Surface, np.ndarray]:
+    """The face mesh plus a skirt past its outline, textured by the same frontal projection.
+
+    The skirt rounds the face's edge off toward the head (so a turned head shows no mask edge);
+    its rings follow the displacement of the rim node they grow from. Returns the surface and,
+    per skirt vertex, that rim node.
+    """
+    nodes = np.asarray(mesh.nodes, float)
+    rim = _outer_loop(np.asarray(mesh.triangles))
+    p = nodes[rim]
+    tangent = np.roll(p[:, :2], -1, axis=0) - np.roll(p[:, :2], 1, axis=0)
+    normal = np.column_stack([tangent[:, 1], -tangent[:, 0]])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    centre = nodes[:, :2].mean(axis=0)
+    normal *= np.sign(np.einsum("ij,ij->i", normal, p[:, :2] - centre))[:, None]
+    rings = [np.column_stack([p[:, :2] + d * normal, p[:, 2] - depth]) for d, depth in SKIRT_RINGS]
+    extra = np.vstack(rings)
+    A = np.column_stack([nodes[:, :2], np.ones(len(nodes))])
+    to_uv = np.linalg.lstsq(A, np.asarray(mesh.uv, float), rcond=None)[0]
+    extra_uv = np.column_stack([extra[:, :2], np.ones(len(extra))]) @ to_uv
+    k, n = len(rim), len(nodes)
+    index = np.vstack([rim] + [n + j * k + np.arange(k) for j in range(len(SKIRT_RINGS))])
+    quads = []
+    for j in range(len(SKIRT_RINGS)):
+        a, b = index[j], index[j + 1]
+        a1, b1 = np.roll(a, -1), np.roll(b, -1)
+        quads += [np.stack([a, b, a1], 1), np.stack([a1, b, b1], 1)]
+    skirt = np.vstack(quads)
+    V = np.vstack([nodes, extra])
+    head_centre = np.array([centre[0], centre[1], nodes[:, 2].min() - HEAD_DEPTH])
+    skirt = _orient(V, skirt, V[skirt].mean(axis=1) - head_centre)
+    tris = np.vstack([np.asarray(mesh.triangles), skirt])
+    uv = np.vstack([np.asarray(mesh.uv, float), extra_uv])
+    return _Surface("face", V, tris, uv, material), np.tile(rim, len(SKIRT_RINGS))
+
+
 def _eyeball(name: str, centre: np.ndarray, radius: float, material: Material) -> _Surface:
     """A sphere cap around the +z pole, UV in the eye texture's polar layout."""
-    rings, segments = 14, 32
+    rings, segments = 11, 28
     theta = np.radians(np.linspace(0.0, EYEBALL_EXTENT_DEG, rings + 1)[1:])
     phi = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
     T, F = np.meshgrid(theta, phi, indexing="ij")
@@ -331,16 +400,20 @@ def _eyeball(name: str, centre: np.ndarray, radius: float, material: Material) -
     return _Surface(name, V, tris, uv, material)
 
 
-def _socket(name: str, centre: np.ndarray, radius: float, material: Material) -> _Surface:
-    """A disc at the eyeball's equator plane, facing the camera, behind the eye's corners."""
-    n = 9
-    g = np.linspace(-1.0, 1.0, n)
-    X, Y = np.meshgrid(g, g)
-    V = np.column_stack([centre[0] + radius * X.ravel(), centre[1] + radius * Y.ravel(),
-                         np.full(n * n, centre[2])])
-    uv = np.column_stack([(X.ravel() + 1) / 2, (1 - Y.ravel()) / 2])
-    tris = _orient(V, _grid_triangles(n, n), np.tile([0.0, 0.0, 1.0], (2 * (n - 1) ** 2, 1)))
-    return _Surface(name, V, tris, uv, material)
+def _socket(mesh: FaceMesh, eye: str, material: Material) -> _Surface:
+    """A flat patch at the eyeball's equator plane behind the eye opening (seen at its corners,
+    where the opening is wider than the globe), 3 mm larger than the opening all round."""
+    upper, lower = mesh.lid_margins[eye]
+    rim = mesh.nodes[np.concatenate([upper, lower]), :2]
+    (x0, y0), (x1, y1) = rim.min(axis=0) - 0.003, rim.max(axis=0) + 0.003
+    n = 5
+    X, Y = np.meshgrid(np.linspace(x0, x1, 2 * n), np.linspace(y1, y0, n))
+    V = np.column_stack([X.ravel(), Y.ravel(),
+                         np.full(X.size, float(mesh.eyes[eye].centre[2]))])
+    uv = np.column_stack([(X.ravel() - x0) / (x1 - x0), (y1 - Y.ravel()) / (y1 - y0)])
+    tris = _grid_triangles(n, 2 * n)
+    tris = _orient(V, tris, np.tile([0.0, 0.0, 1.0], (len(tris), 1)))
+    return _Surface("socket_" + eye[-1], V, tris, uv, material)
 
 
 def _slit_line(mesh: FaceMesh) -> tuple[np.ndarray, np.ndarray, float]:
@@ -361,7 +434,7 @@ def _cavity(mesh: FaceMesh, skin: _SkinSampler,
     """
     sx, sy, corner = _slit_line(mesh)
     cy = float(mesh.mouth_centre[1])
-    half_w, up, down = corner + 0.008, 0.014, 0.020
+    half_w, up, down = corner + 0.005, 0.011, 0.017
     nx, ny = 25, 17
     X, Y = np.meshgrid(np.linspace(-half_w, half_w, nx), np.linspace(cy + up, cy - down, ny))
     xy = np.column_stack([X.ravel(), Y.ravel()])
@@ -446,8 +519,8 @@ def _head(mesh: FaceMesh, material: Material) -> _Surface:
     """
     A, B, C, y0, z0 = _head_frame(mesh)
     e, p = HEAD_EXPONENTS
-    polar = np.linspace(0.0, np.pi, 25)[1:-1]
-    azimuth = np.linspace(-np.pi, np.pi, 49)
+    polar = np.linspace(0.0, np.pi, 21)[1:-1]
+    azimuth = np.linspace(-np.pi, np.pi, 41)
     P, Z = np.meshgrid(polar, azimuth, indexing="ij")
     d = np.stack([np.sin(P) * np.sin(Z), np.cos(P), np.sin(P) * np.cos(Z)], -1).reshape(-1, 3)
     d /= [A, B, C]
@@ -472,8 +545,8 @@ def _head(mesh: FaceMesh, material: Material) -> _Surface:
     uv = np.vstack([uv, [[0.5, 0.0], [0.5, 1.0]]])
     tris = np.vstack([tris, *fan])
     # Drop the front of the head well inside the face's outline: the face always hides it.
-    lo, hi = mesh.nodes[:, 1].min() + 0.012, mesh.nodes[:, 1].max() - 0.012
-    hidden = ((np.abs(V[:, 0]) < _outline_half_width(mesh, V[:, 1]) - 0.012)
+    lo, hi = mesh.nodes[:, 1].min() + 0.008, mesh.nodes[:, 1].max() - 0.008
+    hidden = ((np.abs(V[:, 0]) < _outline_half_width(mesh, V[:, 1]) - 0.008)
               & (V[:, 1] > lo) & (V[:, 1] < hi) & (V[:, 2] > z0))
     tris = tris[~hidden[tris].all(axis=1)]
     outward = (V[tris].mean(axis=1) - [0.0, y0, z0]) / [A, B, C]
@@ -488,7 +561,8 @@ def _neck(mesh: FaceMesh, material: Material) -> _Surface:
     A, B, _, y0, z0 = _head_frame(mesh)
     a, c = NECK_RADIUS[0] * A / HEAD_AXES[0], NECK_RADIUS[1]
     azimuth = np.linspace(-np.pi, np.pi, 33)
-    heights = np.linspace(y0 - 0.45 * B, y0 - 3.5 * B, 7)
+    top = float(mesh.nodes[:, 1].min()) + 0.025  # 2.5 cm up behind the chin
+    heights = np.linspace(top, y0 - 3.5 * B, 7)
     Hh, Z = np.meshgrid(heights, azimuth, indexing="ij")
     V = np.column_stack([a * np.sin(Z).ravel(), Hh.ravel(), z0 + c * np.cos(Z).ravel()])
     uv = np.column_stack([0.5 + Z.ravel() / (2 * np.pi),
