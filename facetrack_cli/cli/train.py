@@ -20,7 +20,7 @@ import click
 @click.option(
     "--templates",
     type=click.Choice(["local", "full", "both"]),
-    default="both",
+    default="local",
     show_default=True,
     help="Local (brows, eyes, mouth) and/or full-face templates.",
 )

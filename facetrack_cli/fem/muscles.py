@@ -48,6 +48,17 @@ MUSCLE_NAMES: tuple[str, ...] = (
 
 GAZE_NAME = "gaze_x"
 LOAD_MUSCLES: tuple[str, ...] = tuple(n for n in MUSCLE_NAMES if n != GAZE_NAME)
+
+
+def activation_bounds(names: tuple[str, ...] | list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds (k,) of each control: [0, 1], and [−1, 1] for gaze_x.
+
+    >>> low, high = activation_bounds(["jaw_open", "gaze_x"])
+    >>> low.tolist(), high.tolist()
+    ([0.0, -1.0], [1.0, 1.0])
+    """
+    low = np.array([-1.0 if n == GAZE_NAME else 0.0 for n in names])
+    return low, np.ones(len(names))
 """The 16 controls that are loads on the skin (F's columns, in this order)."""
 
 JAW_ANGLE = math.radians(15.0)

@@ -13,6 +13,10 @@ each batch of frames is measured in two passes:
 
 Because templates are always matched in the canonical frame, distance (scale) and
 head roll change the scores far less than they would with fixed templates.
+
+Local templates (brows, eyes, mouth) are matched at full resolution; full-face
+templates, which see global appearance and are large, at half resolution (a factor
+of 4 fewer pixels, most of the cost otherwise).
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ ANCHOR_WEIGHTS = {"eye_l": 1.0, "eye_r": 1.0, "face": 1.0, "brows": 0.4, "mouth"
 ROI_REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 #: Frames measured together: each group is predicted from the groups before it.
 GROUP = 8
+#: Full-face templates live on this pyramid level (1 = half resolution).
+FACE_LEVEL = 1
 
 
 @dataclass(frozen=True)
@@ -43,9 +49,10 @@ class FaceLayout:
     Attributes
     ----------
     size : canonical (width, height) in pixels.
-    centres : (T, 2) template centres, canonical pixels.
+    centres : (T, 2) template centres, canonical full-resolution pixels, for the local
+        templates followed by the full-face ones.
     boxes : region → (x, y, w, h) canonical ROI boxes (for the exported ``roi.*``).
-    face_template : index in the bank of the neutral full-face template.
+    face_template : index (among all templates) of the neutral full-face template.
     """
 
     size: tuple[int, int]
@@ -76,8 +83,9 @@ class FaceTracker:
 
     Parameters
     ----------
-    bank : the trained templates (canonical scale).
-    layout : the canonical positions of the templates.
+    local : the local templates (canonical scale, full resolution).
+    face : the full-face templates (canonical scale, half resolution).
+    layout : the canonical positions of all templates (local first).
     search : pass-1 search radius (canonical pixels) around the extrapolated position.
     refine : pass-2 search radius after the similarity correction.
     lost_score : a frame whose mean best regional score falls below this is a failure;
@@ -86,25 +94,29 @@ class FaceTracker:
 
     def __init__(
         self,
-        bank: TemplateBank,
+        local: TemplateBank,
+        face: TemplateBank,
         layout: FaceLayout,
         search: int = 12,
         refine: int = 3,
         lost_score: float = 0.35,
     ) -> None:
-        self.bank = bank
+        self.local = local
+        self.face = face
         self.layout = layout
         self.search = search
         self.refine = refine
         self.lost_score = lost_score
-        regions = np.asarray(bank.regions)
+        self.n_local = len(local)
+        regions = np.asarray([*local.regions, *face.regions])
         self._region_index = {
             r: np.flatnonzero(regions == r) for r in ANCHOR_WEIGHTS if np.any(regions == r)
         }
+        self._local_regions = {r: i for r, i in self._region_index.items() if r != "face"}
         self._history: list[np.ndarray] = []  # the last two good similarities
         self._gap = 0  # frames since the last of them
-        face = bank.templates[layout.face_template]
-        self._face = face.astype(np.float32)
+        # the neutral full-face template, half resolution like the face bank
+        self._face = face.templates[layout.face_template - self.n_local].astype(np.float32)
 
     # -- acquisition ---------------------------------------------------------------------
     def acquire(
@@ -115,9 +127,10 @@ class FaceTracker:
     ) -> tuple[np.ndarray, float]:
         """Find the face anywhere in ``frame`` (H, W) float32: (S (2, 3), score).
 
-        Coarse: at half resolution, the frame is rotated by each angle and the
-        neutral face template resized by each scale; the best full-frame NCC peak
-        wins. Fine: the tracker's own two-pass measurement refines it.
+        Coarse: at half resolution (the face template's own), the frame is rotated
+        by each angle and the neutral face template resized by each scale; the best
+        full-frame NCC peak wins. Fine: the tracker's own two-pass measurement
+        refines it.
         """
         if scales is None:
             scales = np.geomspace(0.6, 1.6, 11)
@@ -133,7 +146,7 @@ class FaceTracker:
             rotated.append(cv2.warpAffine(small, R, (w, h), borderMode=cv2.BORDER_REPLICATE))
         frames_t = torch.from_numpy(np.stack(rotated)[:, None])
         for scale in scales:
-            tw, th = int(round(fw * scale / 2)), int(round(fh * scale / 2))
+            tw, th = int(round(fw * scale)), int(round(fh * scale))
             if tw < 8 or th < 8 or tw >= w or th >= h:
                 continue
             template = cv2.resize(self._face, (tw, th), interpolation=cv2.INTER_AREA)
@@ -149,26 +162,37 @@ class FaceTracker:
         R = cv2.getRotationMatrix2D((float(centre[0]), float(centre[1])), -angle, 1.0)
         R_inv = cv2.invertAffineTransform(R)
         p_small = R_inv[:, :2] @ p_rot + R_inv[:, 2]
-        p_full = 2.0 * p_small + 0.5
+        p_full = 2.0 * p_small  # pyrDown keeps every other pixel: x = 2 x_half
         S = align.similarity(scale, angle, 0.0, 0.0)
         S[:, 2] = p_full - S[:, :2] @ face_centre
         return S, score
 
     # -- measurement ---------------------------------------------------------------------
     def _match(
-        self, frames: np.ndarray, S: np.ndarray, radius: int
+        self, frames: np.ndarray, S: np.ndarray, radius: int, with_face: bool
     ) -> tuple[np.ndarray, np.ndarray]:
+        """Scores (B, T), canonical peaks (B, T, 2); the face entries NaN unless ``with_face``."""
         canon = align.warp_to_canonical(frames, S, self.layout.size)
-        B = frames.shape[0]
+        B, T = frames.shape[0], len(self.layout.centres)
+        n = self.n_local
+        scores = np.full((B, T), np.nan)
+        peaks = np.full((B, T, 2), np.nan)
         centres = np.repeat(self.layout.centres[None], B, axis=0)
-        scores, peaks = self.bank.match(canon, centres, search=(radius, radius))
-        return np.asarray(scores, dtype=np.float64), np.asarray(peaks, dtype=np.float64)
+        s, p = self.local.match(canon, centres[:, :n], search=(radius, radius))
+        scores[:, :n], peaks[:, :n] = s, p
+        if with_face:
+            half = np.stack([cv2.pyrDown(c) for c in canon])
+            r = max(1, radius // 2)
+            s, p = self.face.match(half, centres[:, n:] / 2.0, search=(r, r))
+            scores[:, n:], peaks[:, n:] = s, 2.0 * np.asarray(p, dtype=np.float64)
+        return scores, peaks
 
-    def _correction(self, scores: np.ndarray, peaks: np.ndarray) -> np.ndarray:
+    def _correction(self, scores: np.ndarray, peaks: np.ndarray, with_face: bool) -> np.ndarray:
         """Residual similarity (canonical → canonical) from each region's best peak."""
         B = scores.shape[0]
         src, dst, weight = [], [], []
-        for region, idx in self._region_index.items():
+        regions = self._region_index if with_face else self._local_regions
+        for region, idx in regions.items():
             best = idx[np.argmax(scores[:, idx], axis=1)]
             src.append(self.layout.centres[best])
             dst.append(peaks[np.arange(B), best])
@@ -178,10 +202,10 @@ class FaceTracker:
 
     def measure(self, frames: np.ndarray, S0: np.ndarray) -> Measurement:
         """Two-pass measurement of (B, H, W) float32 frames from predicted S0 (B, 2, 3)."""
-        scores, peaks = self._match(frames, S0, self.search)
-        S1 = align.compose(S0, self._correction(scores, peaks))
-        scores, peaks = self._match(frames, S1, self.refine)
-        S2 = align.compose(S1, self._correction(scores, peaks))
+        scores, peaks = self._match(frames, S0, self.search, with_face=False)
+        S1 = align.compose(S0, self._correction(scores, peaks, with_face=False))
+        scores, peaks = self._match(frames, S1, self.refine, with_face=True)
+        S2 = align.compose(S1, self._correction(scores, peaks, with_face=True))
         frame_peaks = align.apply(S1, peaks)
         quality = self._quality(scores)
         scale = align.decompose(S2)[0]
@@ -196,8 +220,8 @@ class FaceTracker:
         )
 
     def _quality(self, scores: np.ndarray) -> np.ndarray:
-        """Mean over regions of the best template score in each region."""
-        best = [scores[:, idx].max(axis=1) for idx in self._region_index.values()]
+        """Mean over the local regions of the best template score in each region."""
+        best = [scores[:, idx].max(axis=1) for idx in self._local_regions.values()]
         return np.mean(best, axis=0)
 
     def _predict(self, B: int) -> np.ndarray:

@@ -23,4 +23,5 @@ def write_sheet(path: Path, sheet: Path) -> None:
     """A PNG grid of the templates, labeled by name, grouped by region."""
     model = load_model(path)
     with atomic_path(sheet) as tmp:
-        template_sheet(model.bank.templates, list(model.manifest["templates"]), tmp)
+        templates = [*model.local.templates, *model.face.templates]
+        template_sheet(templates, list(model.manifest["templates"]), tmp)

@@ -20,6 +20,7 @@ import pandas as pd
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError
+from facetrack_cli.fem.muscles import activation_bounds
 from facetrack_cli.interp.rbf import LocalNetworks
 from facetrack_cli.io.bundle import bundle_hash, load_bundle
 from facetrack_cli.io.states import write_states
@@ -31,6 +32,8 @@ from facetrack_cli.match.tracker import GROUP, ROI_REGIONS, FaceLayout, FaceTrac
 from facetrack_cli.progress import progress
 
 FILTERS = ("none", "ctkf", "predictive", "smooth")
+#: Floor of the measurement noise standard deviation (activation units).
+MIN_NOISE = 0.01
 
 
 @dataclass
@@ -39,7 +42,8 @@ class TrackModel:
 
     path: Path
     manifest: dict[str, Any]
-    bank: TemplateBank
+    local: TemplateBank
+    face: TemplateBank
     layout: FaceLayout
     networks: LocalNetworks
     feature_index: np.ndarray
@@ -64,9 +68,23 @@ def load_model(path: Path) -> TrackModel:
             p: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(p + ".")}
             for p in ("bank", "rbf", "dynamics")
         }
-        bank = TemplateBank.from_arrays(
-            prefixed["bank"], manifest["templates"], manifest["template_regions"]
-        )
+        names, regions = manifest["templates"], manifest["template_regions"]
+        n_local = regions.index("face")
+        banks = {
+            key: TemplateBank.from_arrays(
+                {
+                    k.split(".", 1)[1]: v
+                    for k, v in prefixed["bank"].items()
+                    if k.startswith(key + ".")
+                },
+                part_names,
+                part_regions,
+            )
+            for key, part_names, part_regions in (
+                ("local", names[:n_local], regions[:n_local]),
+                ("face", names[n_local:], regions[n_local:]),
+            )
+        }
         layout = FaceLayout(
             size=tuple(manifest["training_size"]),
             centres=arrays["layout.centres"],
@@ -82,7 +100,8 @@ def load_model(path: Path) -> TrackModel:
     return TrackModel(
         path=Path(path),
         manifest=manifest,
-        bank=bank,
+        local=banks["local"],
+        face=banks["face"],
         layout=layout,
         networks=networks,
         feature_index=feature_index,
@@ -151,12 +170,14 @@ def measure_video(
     """Scores V, peaks, ROIs, pose and observations Y for every frame; and the fps."""
     video = open_video(video_path)
     scale = resolution_scale(video, model)
-    tracker = FaceTracker(model.bank, model.layout)
+    tracker = FaceTracker(model.local, model.face, model.layout)
+    bounds = activation_bounds(model.muscles)
     chunks: list[dict[str, np.ndarray]] = []
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
     for frames, stamps in regroup(video.batches(options.batch), GROUP):
         m = tracker.track(_grey(frames, scale))
-        Y = model.networks.predict(m.scores[:, model.feature_index])
+        # Y(t) observes bounded controls: an extrapolating network is held to the range
+        Y = np.clip(model.networks.predict(m.scores[:, model.feature_index]), *bounds)
         rois = tracker.rois(m.S)
         s, angle, tx, ty = align.decompose(m.S)
         chunks.append(
@@ -186,7 +207,10 @@ def estimate(table: pd.DataFrame, model: TrackModel, kind: str, fps: float) -> n
         raise FacetrackError(f"--filter: unknown filter '{kind}'", 2)
     Y = table[[f"y.{m}" for m in model.muscles]].to_numpy(np.float64)
     valid = table["success"].to_numpy().astype(bool)
-    estimator = make_filter(kind, model.dynamics, model.loo, 1.0 / fps)
+    # the leave-one-out error is the measurement noise; a perfect fit must not make the
+    # filter trust Y(t) blindly
+    noise = np.maximum(np.nan_to_num(model.loo, nan=MIN_NOISE), MIN_NOISE)
+    estimator = make_filter(kind, model.dynamics, noise, 1.0 / fps)
     X = estimator.update(Y, valid)
     if kind == "smooth":
         X = np.asarray(estimator.finish())

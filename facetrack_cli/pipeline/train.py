@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from facetrack_cli import __version__
@@ -38,6 +39,11 @@ from facetrack_cli.match.tracker import ROI_REGIONS, FaceLayout, FaceTracker
 from facetrack_cli.progress import progress
 
 LOCAL = ("brows", "eye_l", "eye_r", "mouth")
+#: Sensor degradations the networks also learn from, as (noise sigma in grey levels,
+#: blur sigma in pixels): scores fall under noise and blur, and the networks should
+#: not read that fall as a change of expression.
+AUGMENTATIONS = ((0.0, 0.0), (3.0, 0.0), (1.5, 0.8))
+AUGMENT_SEED = 0
 #: Templates whose pixels correlate above this with a kept one add nothing.
 DUPLICATE_NCC = 0.995
 #: Margin added around each region box (fraction of its size) so that the moving
@@ -64,6 +70,19 @@ def _canonical_row(labels: LabelSet) -> int:
             "(expression 'neutral' or all activations 0) to define the face frame"
         )
     return int(rest[0])
+
+
+def degrade_grey(
+    images: np.ndarray, noise: float, blur: float, rng: np.random.Generator
+) -> np.ndarray:
+    """(N, H, W) float32 grey images with Gaussian blur (sigma px) and noise (sigma grey levels)."""
+    out = images.copy()
+    if blur > 0:
+        for i in range(len(out)):
+            out[i] = cv2.GaussianBlur(out[i], (0, 0), blur)
+    if noise > 0:
+        out += rng.normal(0.0, noise, size=out.shape).astype(np.float32)
+    return np.clip(out, 0.0, 255.0)
 
 
 def label_similarities(face_boxes: np.ndarray, canonical_box: np.ndarray) -> np.ndarray:
@@ -163,7 +182,13 @@ def build_templates(
                     continue
             elif not (is_neutral or _moves(labels, members[0], region_map.get(region, []))):
                 continue
-            crop = extract_template(canon_images[action], boxes[region])
+            if region == "face":  # matched at half resolution (see match.tracker)
+                x, y, w, h = boxes[region]
+                crop = extract_template(
+                    cv2.pyrDown(canon_images[action]), (x / 2, y / 2, w / 2, h / 2)
+                )
+            else:
+                crop = extract_template(canon_images[action], boxes[region])
             if any(_ncc_same_size(crop, k) > DUPLICATE_NCC for k in kept):
                 continue
             kept.append(crop)
@@ -175,7 +200,7 @@ def build_templates(
 
 def train(
     labels_dir: Path,
-    templates: str = "both",
+    templates: str = "local",
     smoothing: float = 0.0,
     region_map_path: Path | None = None,
     quiet: bool = False,
@@ -205,7 +230,9 @@ def train(
     names, regions, pixels = build_templates(
         canon_images, labels, groups, canonical, boxes, region_map, templates
     )
-    bank = TemplateBank(names, regions, pixels)
+    n_local = regions.index("face")
+    local = TemplateBank(names[:n_local], regions[:n_local], pixels[:n_local])
+    face = TemplateBank(names[n_local:], regions[n_local:], pixels[n_local:])
     centres = np.array(
         [
             [boxes[r][0] + (boxes[r][2] - 1) / 2.0, boxes[r][1] + (boxes[r][3] - 1) / 2.0]
@@ -214,37 +241,53 @@ def train(
     )
     face_template = names.index(f"face.{_action_of(groups, canonical)}")
     layout = FaceLayout(size=(w, h), centres=centres, boxes=boxes, face_template=face_template)
-    tracker = FaceTracker(bank, layout)
+    tracker = FaceTracker(local, face, layout)
 
-    scores = np.empty((len(images), len(names)))
-    bar = progress(total=len(images), desc="scores", unit="image", quiet=quiet)
-    for start in range(0, len(images), 16):
-        stop = min(start + 16, len(images))
-        m = tracker.measure(stack[start:stop], S_labels[start:stop])
-        scores[start:stop] = m.scores
-        bar.update(stop - start)
+    rng = np.random.default_rng(AUGMENT_SEED)
+    bar = progress(total=len(images) * len(AUGMENTATIONS), desc="scores", unit="image", quiet=quiet)
+    per_variant = []
+    for noise, blur in AUGMENTATIONS:
+        variant = degrade_grey(stack, noise, blur, rng)
+        scores = np.empty((len(images), len(names)))
+        for start in range(0, len(images), 16):
+            stop = min(start + 16, len(images))
+            scores[start:stop] = tracker.measure(variant[start:stop], S_labels[start:stop]).scores
+            bar.update(stop - start)
+        per_variant.append(scores)
     bar.close()
 
     feature_regions = [r for r in regions if templates != "local" or r != "face"]
     use = [i for i, r in enumerate(regions) if r in feature_regions]
+    # The networks learn from every variant; the leave-one-out error (the filter's
+    # measurement noise) is taken on the labeled frames as they are, where leaving one
+    # out cannot be undone by its own noisy copies.
+    clean = per_variant[0]
     networks = LocalNetworks.fit(
-        scores[:, use],
-        labels.activations,
+        np.concatenate(per_variant)[:, use],
+        np.tile(labels.activations, (len(AUGMENTATIONS), 1)),
         template_regions=[regions[i] for i in use],
         muscle_names=list(MUSCLE_NAMES),
         region_map=region_map,
         smoothing=smoothing,
     )
-    loo = networks.loo_error()
+    loo = LocalNetworks.fit(
+        clean[:, use],
+        labels.activations,
+        template_regions=[regions[i] for i in use],
+        muscle_names=list(MUSCLE_NAMES),
+        region_map=region_map,
+        smoothing=smoothing,
+    ).loo_error()
     reduced = build_face_model().reduced
 
     arrays: dict[str, np.ndarray] = {}
-    bank_arrays, _, _ = bank.to_arrays()
-    arrays.update({f"bank.{k}": v for k, v in bank_arrays.items()})
+    for key, bank in (("local", local), ("face", face)):
+        bank_arrays, _, _ = bank.to_arrays()
+        arrays.update({f"bank.{key}.{k}": v for k, v in bank_arrays.items()})
     arrays.update({f"rbf.{k}": v for k, v in networks.to_arrays().items()})
     arrays.update({f"dynamics.{k}": v for k, v in reduced.to_arrays().items()})
     arrays["layout.centres"] = centres
-    arrays["train.scores"] = scores
+    arrays["train.scores"] = clean
     arrays["loo_error"] = loo
     manifest: dict[str, Any] = {
         "kind": "facetrack-model",
