@@ -152,7 +152,8 @@ class FaceScene:
         rng = np.random.default_rng(seed)
         face, skirt_nodes = _face(mesh, Material.of("skin", texture, specular=0.05,
                                                     shininess_log2=3))
-        eye_mat = Material.of("eye", textures.eye_texture(rng), specular=0.6,
+        eye_mat = Material.of("eye", textures.eye_texture(rng, textures.iris_colour(texture)),
+                              specular=0.6,
                               shininess_log2=8)
         socket_mat = Material.of("socket", textures.socket_texture(rng), occlusion=0.7)
         surfaces = [face]
@@ -344,7 +345,7 @@ def _outer_loop(triangles: np.ndarray) -> np.ndarray:
 
 
 def _face(mesh: FaceMesh, material: Material) -> tuple[_Surface, np.ndarray]:
-    """The face mesh plus a skirt past its outline, textured by the same frontal projection.
+    """The face mesh plus a skirt past its outline, textured like the outline.
 
     The skirt rounds the face's edge off toward the head (so a turned head shows no mask edge);
     its rings follow the displacement of the rim node they grow from. Returns the surface and,
@@ -360,9 +361,9 @@ def _face(mesh: FaceMesh, material: Material) -> tuple[_Surface, np.ndarray]:
     normal *= np.sign(np.einsum("ij,ij->i", normal, p[:, :2] - centre))[:, None]
     rings = [np.column_stack([p[:, :2] + d * normal, p[:, 2] - depth]) for d, depth in SKIRT_RINGS]
     extra = np.vstack(rings)
-    A = np.column_stack([nodes[:, :2], np.ones(len(nodes))])
-    to_uv = np.linalg.lstsq(A, np.asarray(mesh.uv, float), rcond=None)[0]
-    extra_uv = np.column_stack([extra[:, :2], np.ones(len(extra))]) @ to_uv
+    # The skirt repeats its rim node's texel outward: a photo's surroundings (often backdrop)
+    # beyond the face's outline never show.
+    extra_uv = np.tile(np.asarray(mesh.uv, float)[rim], (len(SKIRT_RINGS), 1))
     k, n = len(rim), len(nodes)
     index = np.vstack([rim] + [n + j * k + np.arange(k) for j in range(len(SKIRT_RINGS))])
     quads = []

@@ -359,6 +359,13 @@ def procedural_texture(mesh: FaceMesh, rng: np.random.Generator, size: int = 102
     _nose(cv, mesh)
     _lips(cv, mesh, rng, tuple(tone))
     _hair(cv, mesh, rng, hair_colour)
+    # An iris under each eyeball (never seen; it gives the eyeballs their colour, as a photo's
+    # eyes do: see `iris_colour`).
+    iris = IRIS_COLOURS[int(rng.integers(len(IRIS_COLOURS)))]
+    for name in ("eye_l", "eye_r"):
+        c = mesh.eyes[name].centre
+        cv.blend((cv.bump(float(c[0]), float(c[1]), 0.0035, 0.0035) > 0.6).astype(np.float32),
+                 iris)
     lash = (hair_colour[0] * 0.6, hair_colour[1] * 0.6, hair_colour[2] * 0.6)
     for side in ("l", "r"):
         _brow(cv, mesh, side, rng, hair_colour)
@@ -403,8 +410,29 @@ def photo_texture(image: np.ndarray, landmarks: np.ndarray, size: int = 1024) ->
                           borderMode=cv2.BORDER_REFLECT)
 
 
-def eye_texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:
-    """Sclera, iris and pupil in a polar layout; (S, S, 3) uint8 BGR.
+def iris_colour(texture: np.ndarray) -> BGR:
+    """The iris colour of a face texture: read around both eye landmarks.
+
+    Within 3.5 mm of each eye centre (the iris of a photo; a painted disc in a procedural
+    texture), the median colour of the pixels between the 15th and 60th luminance percentiles,
+    which leaves out the pupil, lashes, catch lights and sclera.
+    """
+    S = texture.shape[0]
+    r = int(math.ceil(0.0035 / 0.19 * S))  # the mesh's UV: 0.19 m per unit
+    pix = []
+    for name in ("eye_l", "eye_r"):
+        cu, cv_ = (np.asarray(UV_LANDMARKS[name]) * S - 0.5).round().astype(int)
+        patch = texture[max(cv_ - r, 0):cv_ + r + 1, max(cu - r, 0):cu + r + 1].reshape(-1, 3)
+        pix.append(patch)
+    p = np.vstack(pix).astype(np.float64)
+    lum = p @ [0.114, 0.587, 0.299]
+    lo, hi = np.percentile(lum, [15, 60])
+    c = np.median(p[(lum >= lo) & (lum <= hi)], axis=0)
+    return float(c[0]), float(c[1]), float(c[2])
+
+
+def eye_texture(rng: np.random.Generator, iris: BGR, size: int = 256) -> np.ndarray:
+    """Sclera, iris (of colour ``iris``) and pupil in a polar layout; (S, S, 3) uint8 BGR.
 
     The texel at distance ρ (in UV units) from (0.5, 0.5) shows the eyeball at polar angle
     θ = 2ρ · EYE_THETA_MAX from its front pole; the azimuth is the angle around (0.5, 0.5).
@@ -413,7 +441,7 @@ def eye_texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:
     g = (np.mgrid[0:S, 0:S].astype(np.float32) + 0.5) / S - 0.5
     rho = np.hypot(g[0], g[1])
     theta = 2.0 * rho * EYE_THETA_MAX
-    iris_colour = np.asarray(IRIS_COLOURS[int(rng.integers(len(IRIS_COLOURS)))], np.float32)
+    iris_colour = np.asarray(iris, np.float32)
     img = np.empty((S, S, 3), dtype=np.float32)
     sclera = np.array([196, 206, 216], np.float32)
     noise = fractal_noise(rng, (S, S), (24.0, 6.0), (0.6, 0.4))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from skimage import data
 
-from facetrack_cli.fem.mesh import FaceMesh, build_face_mesh
+from facetrack_cli.fem.mesh import UV_LANDMARKS, FaceMesh, build_face_mesh
 from facetrack_cli.render import textures
 from facetrack_cli.render.camera import Camera, Pose
 from facetrack_cli.render.degrade import degrade
@@ -122,19 +122,27 @@ def test_gaze_moves_the_iris(mesh: FaceMesh, scene: FaceScene, gaze: float) -> N
                                    pupil_pixel(scene, eye, gaze, Pose()), atol=1.5)
 
 
-def test_closed_lid_hides_the_iris(mesh: FaceMesh, scene: FaceScene) -> None:
-    open_ = render(scene, still(mesh), 0.0, Pose(), Light(), CAM).astype(float)
-    closed = render(scene, lid_closed(mesh, "eye_l"), 0.0, Pose(), Light(), CAM).astype(float)
-    px, py = np.rint(pupil_pixel(scene, "eye_l", 0.0, Pose())).astype(int)
-    skin = np.median(closed[py + 10:py + 14, px - 6:px + 7].reshape(-1, 3), axis=0)  # cheek
+@pytest.fixture(scope="module")
+def blue_eyed(mesh: FaceMesh) -> FaceScene:
+    """The face with blue irises: the eyeballs take their iris colour from the texture's eyes."""
+    tex = textures.procedural_texture(mesh, np.random.default_rng(0), size=512).copy()
+    for name in ("eye_l", "eye_r"):
+        u, v = np.array(UV_LANDMARKS[name]) * 512 - 0.5
+        cv2.circle(tex, (round(u), round(v)), 9, (230, 90, 40), -1)
+    return FaceScene.from_mesh(mesh, tex)
 
-    def off_skin(img: np.ndarray, eye: str) -> float:
-        """Colour distance from skin over the upper half of where the open eye's iris is."""
-        x, y = np.rint(pupil_pixel(scene, eye, 0.0, Pose())).astype(int)
-        return float(np.linalg.norm(img[y - 3:y, x - 2:x + 3].reshape(-1, 3).mean(0) - skin))
 
-    assert off_skin(open_, "eye_l") > 40 and off_skin(closed, "eye_r") > 40
-    assert off_skin(closed, "eye_l") < 20  # lid skin over the iris
+def test_closed_lid_hides_the_iris(mesh: FaceMesh, blue_eyed: FaceScene) -> None:
+    def blue_pixels(D: np.ndarray, eye: str) -> int:
+        img = render(blue_eyed, D, 0.0, Pose(), Light(), CAM).astype(int)
+        x, y = np.rint(pupil_pixel(blue_eyed, eye, 0.0, Pose())).astype(int)
+        win = img[y - 8:y + 9, x - 12:x + 13]
+        return int((win[..., 0] > win[..., 2] + 40).sum())
+
+    closed = lid_closed(mesh, "eye_l")
+    assert blue_pixels(still(mesh), "eye_l") > 15
+    assert blue_pixels(closed, "eye_r") > 15  # the other eye stays open
+    assert blue_pixels(closed, "eye_l") == 0
 
 
 def test_jaw_open_darkens_the_mouth(mesh: FaceMesh, scene: FaceScene) -> None:

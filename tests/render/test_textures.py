@@ -113,7 +113,7 @@ def test_photo_texture_refusals() -> None:
 
 
 def test_eye_texture_layout() -> None:
-    eye = textures.eye_texture(np.random.default_rng(0), size=256)
+    eye = textures.eye_texture(np.random.default_rng(0), textures.IRIS_COLOURS[2], size=256)
     g = grey(eye)
     rho = lambda deg: deg / (2 * textures.EYE_THETA_MAX)  # noqa: E731  polar angle → radius
     centre = 127.5
@@ -149,3 +149,17 @@ def test_fractal_noise_scale() -> None:
     # Neighbouring values are far more alike in the coarse field.
     d = lambda f: np.abs(np.diff(f, axis=1)).mean()  # noqa: E731
     assert d(coarse) < 0.3 * d(fine)
+
+
+def test_iris_colour_read_from_the_eyes(mesh: FaceMesh) -> None:
+    photo = np.full((240, 320, 3), (150, 170, 200), np.uint8)  # skin
+    marks = np.array([[110.0, 100.0], [210.0, 100.0], [160.0, 190.0]])
+    brown = (40, 70, 110)
+    for x, y in marks[:2]:
+        cv2.circle(photo, (int(x), int(y)), 9, brown, -1)  # iris
+        cv2.circle(photo, (int(x), int(y)), 3, (10, 10, 10), -1)  # pupil
+    tex = textures.photo_texture(photo, marks, size=SIZE)
+    np.testing.assert_allclose(textures.iris_colour(tex), brown, atol=6)
+    painted = textures.procedural_texture(mesh, np.random.default_rng(5), size=SIZE)
+    assert min(np.linalg.norm(np.subtract(textures.iris_colour(painted), c))
+               for c in textures.IRIS_COLOURS) < 12
