@@ -363,9 +363,8 @@ def procedural_texture(mesh: FaceMesh, rng: np.random.Generator, size: int = 102
     # eyes do: see `iris_colour`).
     iris = IRIS_COLOURS[int(rng.integers(len(IRIS_COLOURS)))]
     for name in ("eye_l", "eye_r"):
-        c = mesh.eyes[name].centre
-        cv.blend((cv.bump(float(c[0]), float(c[1]), 0.0035, 0.0035) > 0.6).astype(np.float32),
-                 iris)
+        ex, ey = (float(v) for v in mesh.eyes[name].centre[:2])
+        cv.blend((cv.bump(ex, ey, 0.0035, 0.0035) > 0.6).astype(np.float32), iris)
     lash = (hair_colour[0] * 0.6, hair_colour[1] * 0.6, hair_colour[2] * 0.6)
     for side in ("l", "r"):
         _brow(cv, mesh, side, rng, hair_colour)
@@ -476,11 +475,11 @@ def eye_texture(rng: np.random.Generator, iris: BGR, size: int = 256) -> np.ndar
     fib = cv2.remap(polar, np.clip(rad, 0, 63), az, cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_WRAP)
     r = theta / IRIS_DEG
-    iris = iris_colour * (1.0 + 0.28 * np.tanh(fib))[..., None]
-    iris *= (1.0 - 0.45 * np.clip((r - 0.8) / 0.2, 0.0, 1.0) ** 2)[..., None]
-    iris *= (1.0 + 0.25 * np.exp(-(((r - 0.45) / 0.08) ** 2)))[..., None]
+    stroma = iris_colour * (1.0 + 0.28 * np.tanh(fib))[..., None]
+    stroma *= (1.0 - 0.45 * np.clip((r - 0.8) / 0.2, 0.0, 1.0) ** 2)[..., None]
+    stroma *= (1.0 + 0.25 * np.exp(-(((r - 0.45) / 0.08) ** 2)))[..., None]
     a_iris = np.clip((1.0 - r) * IRIS_DEG / 1.2, 0.0, 1.0)[..., None]
-    img = img * (1 - a_iris) + iris * a_iris
+    img = img * (1 - a_iris) + stroma * a_iris
     a_pupil = np.clip((PUPIL_DEG - theta) / 1.0, 0.0, 1.0)[..., None]
     img = img * (1 - a_pupil) + a_pupil * np.array([12, 12, 14], np.float32)
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
