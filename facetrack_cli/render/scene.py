@@ -35,6 +35,9 @@ from facetrack_cli.render.rasterizer import rasterize
 GAZE_DEG = 25.0
 #: Polar extent of the eyeball mesh from its front pole (deg): covers the opening at any gaze.
 EYEBALL_EXTENT_DEG = 120.0
+#: Half height (m) of the band of the eyeball that can show through the opening (which reaches
+#: 5.5 mm above and 4 mm below the globe's centre), with room for perspective.
+EYEBALL_BAND = 0.0085
 #: ROI margin: a fraction of the box's size on every side, plus one pixel.
 ROI_MARGIN = 0.08
 ROI_NAMES = ("brows", "eye_l", "eye_r", "mouth", "face")
@@ -345,7 +348,7 @@ def _outer_loop(triangles: np.ndarray) -> np.ndarray:
 
 
 def _face(mesh: FaceMesh, material: Material) -> tuple[_Surface, np.ndarray]:
-    """The face mesh plus a skirt past its outline, textured like the outline.
+    """The face mesh plus a skirt past its outline, textured by the same frontal projection.
 
     The skirt rounds the face's edge off toward the head (so a turned head shows no mask edge);
     its rings follow the displacement of the rim node they grow from. Returns the surface and,
@@ -361,9 +364,9 @@ def _face(mesh: FaceMesh, material: Material) -> tuple[_Surface, np.ndarray]:
     normal *= np.sign(np.einsum("ij,ij->i", normal, p[:, :2] - centre))[:, None]
     rings = [np.column_stack([p[:, :2] + d * normal, p[:, 2] - depth]) for d, depth in SKIRT_RINGS]
     extra = np.vstack(rings)
-    # The skirt repeats its rim node's texel outward: a photo's surroundings (often backdrop)
-    # beyond the face's outline never show.
-    extra_uv = np.tile(np.asarray(mesh.uv, float)[rim], (len(SKIRT_RINGS), 1))
+    A = np.column_stack([nodes[:, :2], np.ones(len(nodes))])
+    to_uv = np.linalg.lstsq(A, np.asarray(mesh.uv, float), rcond=None)[0]
+    extra_uv = np.column_stack([extra[:, :2], np.ones(len(extra))]) @ to_uv
     k, n = len(rim), len(nodes)
     index = np.vstack([rim] + [n + j * k + np.arange(k) for j in range(len(SKIRT_RINGS))])
     quads = []
@@ -397,6 +400,9 @@ def _eyeball(name: str, centre: np.ndarray, radius: float, material: Material) -
     a, b, c, d = ring[:-1].ravel(), nxt[:-1].ravel(), ring[1:].ravel(), nxt[1:].ravel()
     tris = np.concatenate([fan, np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
     V = centre + radius * dirs
+    # Gaze turns the globe about its vertical axis, which keeps every point's height: triangles
+    # entirely above or below the opening's band can never show.
+    tris = tris[(np.abs(dirs[tris, 1]) < EYEBALL_BAND / radius).any(axis=1)]
     tris = _orient(V, tris, V[tris].mean(axis=1) - centre)
     return _Surface(name, V, tris, uv, material)
 
@@ -436,7 +442,7 @@ def _cavity(mesh: FaceMesh, skin: _SkinSampler,
     sx, sy, corner = _slit_line(mesh)
     cy = float(mesh.mouth_centre[1])
     half_w, up, down = corner + 0.005, 0.011, 0.017
-    nx, ny = 25, 17
+    nx, ny = 19, 13
     X, Y = np.meshgrid(np.linspace(-half_w, half_w, nx), np.linspace(cy + up, cy - down, ny))
     xy = np.column_stack([X.ravel(), Y.ravel()])
     corners, weights = skin.locate(xy)
@@ -461,14 +467,14 @@ def _teeth(mesh: FaceMesh, skin: _SkinSampler, material: Material) -> list[_Surf
     kappa = 42.0
     xs = np.linspace(0.0, 0.05, 2001)
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(kappa * xs**2)))])
-    s = np.linspace(-span / 2, span / 2, 49)
+    s = np.linspace(-span / 2, span / 2, 37)
     x = np.sign(s) * np.interp(np.abs(s), arc, xs)
     z = front - kappa * x**2
     line = np.interp(x, sx, sy)
     out = []
     # (name, rows from gum to edge: offsets from the lip line, m)
     for name, gum, edge in (("teeth_upper", 0.010, -0.0028), ("teeth_lower", -0.011, 0.0004)):
-        v = np.linspace(0.0, 1.0, 5)
+        v = np.linspace(0.0, 1.0, 4)
         Y = line[None, :] + gum + (edge - gum) * v[:, None]
         X = np.broadcast_to(x, Y.shape)
         Z = np.broadcast_to(z, Y.shape)
@@ -549,7 +555,9 @@ def _head(mesh: FaceMesh, material: Material) -> _Surface:
     lo, hi = mesh.nodes[:, 1].min() + 0.008, mesh.nodes[:, 1].max() - 0.008
     hidden = ((np.abs(V[:, 0]) < _outline_half_width(mesh, V[:, 1]) - 0.008)
               & (V[:, 1] > lo) & (V[:, 1] < hi) & (V[:, 2] > z0))
-    tris = tris[~hidden[tris].all(axis=1)]
+    # ... and the back of the head, which only a head turned by more than ~60° would show.
+    behind = V[:, 2] < z0 - 0.5 * C
+    tris = tris[~(hidden[tris].all(axis=1) | behind[tris].all(axis=1))]
     outward = (V[tris].mean(axis=1) - [0.0, y0, z0]) / [A, B, C]
     return _Surface("head", V, _orient(V, tris, outward), uv, material)
 
@@ -569,6 +577,7 @@ def _neck(mesh: FaceMesh, material: Material) -> _Surface:
     uv = np.column_stack([0.5 + Z.ravel() / (2 * np.pi),
                           ((heights[0] - Hh) / (heights[0] - heights[-1])).ravel()])
     tris = _grid_triangles(len(heights), len(azimuth))
+    tris = tris[(V[tris, 2] > z0 - 0.3 * c).any(axis=1)]  # the back never shows
     centre = V[tris].mean(axis=1)
     outward = np.column_stack([centre[:, 0] / a, np.zeros(len(tris)), (centre[:, 2] - z0) / c])
     return _Surface("neck", V, _orient(V, tris, outward), uv, material)
