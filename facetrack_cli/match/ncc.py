@@ -152,8 +152,13 @@ def window_energy(images: Tensor, h: int, w: int, reference_var: Tensor | None =
 
 
 def frame_variance(frames: Tensor) -> Tensor:
-    """Intensity variance (N, 1, 1) float64 of each frame (N, 1, H, W): the flatness reference."""
-    return frames[:, 0].to(torch.float64).var(dim=(-2, -1), correction=0)[:, None, None]
+    """Intensity variance (N, 1, 1) float64 of each frame (N, 1, H, W): the flatness reference.
+
+    Two passes in float32 (mean, then mean square deviation): a threshold needs no more, and
+    ``torch.var`` is several times slower here.
+    """
+    centred = frames - frames.mean(dim=(-2, -1), keepdim=True)
+    return centred.square_().mean(dim=(-2, -1)).to(torch.float64)[:, :, None]
 
 
 def ncc_into(frames: Tensor, spectrum: Tensor, template_size: tuple[int, int],

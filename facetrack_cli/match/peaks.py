@@ -15,15 +15,6 @@ import torch
 from torch import Tensor
 
 
-def _vertex(s_minus: Tensor, s0: Tensor, s_plus: Tensor, inside: Tensor) -> tuple[Tensor, Tensor]:
-    """Offset d in [−½, ½] and value gain of the parabola through three samples (see module)."""
-    curvature = s_minus - 2.0 * s0 + s_plus
-    ok = inside & (curvature < 0)
-    d = torch.where(ok, (s_minus - s_plus) / torch.where(ok, 2.0 * curvature, -1.0), 0.0)
-    d = d.clamp(-0.5, 0.5)
-    return d, 0.5 * (s_plus - s_minus) * d + 0.5 * curvature * d * d
-
-
 def subpixel_peak(scores: Tensor) -> tuple[Tensor, Tensor]:
     """Maximum of each score map, refined to sub-pixel precision by parabolic interpolation.
 
@@ -35,7 +26,8 @@ def subpixel_peak(scores: Tensor) -> tuple[Tensor, Tensor]:
     Returns
     -------
     values : Tensor (B, T) float32
-        Interpolated peak value, at most 1 (the NCC bound) and at least the sampled maximum.
+        Interpolated peak value: never below the sampled maximum, and clipped to 1 (the NCC
+        bound) unless the sampled maximum itself exceeds it.
     xy : Tensor (B, T, 2) float32
         Peak position (x right, y down) in score-map pixel coordinates, sample centres at
         integers, within [0, w − 1] × [0, h − 1].
@@ -51,18 +43,21 @@ def subpixel_peak(scores: Tensor) -> tuple[Tensor, Tensor]:
     if scores.ndim != 4 or 0 in scores.shape:
         raise ValueError(f"scores: expected a non-empty (B, T, h, w) tensor, "
                          f"got shape {tuple(scores.shape)}")
-    s = scores.to(torch.float32)
-    B, T, h, w = s.shape
-    flat = s.reshape(B, T, h * w)
+    B, T, h, w = scores.shape
+    flat = scores.to(torch.float32).reshape(B, T, h * w)
     s0, index = flat.max(dim=-1)
-    iy, ix = index // w, index % w
-    # Neighbour indices clamped into the map; offsets at the border are zeroed below.
-    neighbours = torch.stack((iy * w + (ix - 1).clamp(min=0), iy * w + (ix + 1).clamp(max=w - 1),
-                              (iy - 1).clamp(min=0) * w + ix, (iy + 1).clamp(max=h - 1) * w + ix),
-                             dim=-1)
-    left, right, up, down = flat.gather(-1, neighbours).unbind(-1)
-    dx, gain_x = _vertex(left, s0, right, (ix > 0) & (ix < w - 1))
-    dy, gain_y = _vertex(up, s0, down, (iy > 0) & (iy < h - 1))
-    values = torch.minimum(s0 + gain_x + gain_y, torch.ones_like(s0)).maximum(s0)
-    xy = torch.stack((ix.to(torch.float32) + dx, iy.to(torch.float32) + dy), dim=-1)
-    return values, xy
+    iy = index // w
+    position = torch.stack((index - iy * w, iy), dim=-1)  # (B, T, 2): x, y
+    # A neighbour off the map is replaced by the peak itself: zero curvature, so no offset.
+    inside = (position > 0) & (position < torch.tensor([w - 1, h - 1]))
+    step = torch.tensor([1, w]) * inside
+    around = flat.gather(-1, torch.cat((index[..., None] - step, index[..., None] + step), -1))
+    minus, plus = around[..., :2], around[..., 2:]
+    peak = s0[..., None]
+    curvature = minus - 2.0 * peak + plus
+    strict = curvature < 0
+    d = torch.where(strict, (minus - plus) / torch.where(strict, 2.0 * curvature, -1.0), 0.0)
+    d = d.clamp_(-0.5, 0.5)
+    gain = (0.5 * (plus - minus) + 0.5 * curvature * d) * d
+    values = torch.maximum((s0 + gain.sum(-1)).clamp_(max=1.0), s0)
+    return values, position.to(torch.float32) + d

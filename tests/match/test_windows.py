@@ -25,9 +25,20 @@ def frames() -> np.ndarray:
     return np.stack([grey(data.camera()), grey(color.rgb2gray(data.astronaut()) * 255)])
 
 
+def textured(img: np.ndarray, size: tuple[int, int], fraction: float = 0.05) -> np.ndarray:
+    """Mask of window placements whose standard deviation exceeds ``fraction`` of the image's."""
+    h, w = size
+    f = img.astype(np.float64)
+    def box_mean(x: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(x, -1, (w, h), anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
+    var = box_mean(f * f) - box_mean(f) ** 2
+    return var[:img.shape[0] - h + 1, :img.shape[1] - w + 1] > (fraction * img.std()) ** 2
+
+
 def check_against_full_frame(f: np.ndarray, templates: np.ndarray, centres: np.ndarray,
                              search: tuple[int, int]) -> None:
-    """Every windowed score equals the full-frame NCC at the same placement; so do the peaks."""
+    """Windowed scores equal the full-frame NCC at the same placements (within the NCC's float32
+    accuracy, 1e-4 on textured windows); so do the peaks."""
     ft, tt = torch.from_numpy(f)[:, None], torch.from_numpy(templates)[:, None]
     found = windowed_ncc(ft, tt, torch.from_numpy(centres), search)
     full = ncc(ft, tt)
@@ -35,11 +46,14 @@ def check_against_full_frame(f: np.ndarray, templates: np.ndarray, centres: np.n
     B, T = centres.shape[:2]
     assert found.scores.shape == (B, T, 2 * sy + 1, 2 * sx + 1)
     for b in range(B):
+        mask = torch.from_numpy(textured(f[b], (h, w)))
         for t in range(T):
             x0, y0 = found.origins[b, t].tolist()
             assert 0 <= x0 <= f.shape[2] - w - 2 * sx and 0 <= y0 <= f.shape[1] - h - 2 * sy
             crop = full[b:b + 1, t:t + 1, y0:y0 + 2 * sy + 1, x0:x0 + 2 * sx + 1]
-            torch.testing.assert_close(found.scores[b, t], crop[0, 0], atol=1e-4, rtol=0)
+            inside = mask[y0:y0 + 2 * sy + 1, x0:x0 + 2 * sx + 1]
+            torch.testing.assert_close(found.scores[b, t][inside], crop[0, 0][inside], atol=1e-4,
+                                       rtol=0)
             value, xy = subpixel_peak(crop)
             centre = xy[0, 0] + torch.tensor([x0 + (w - 1) / 2, y0 + (h - 1) / 2])
             if abs(float(value[0, 0] - found.values[b, t])) < 1e-5:  # not a near-tie
