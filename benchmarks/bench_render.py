@@ -76,10 +76,10 @@ def main() -> None:
         "bench_render", "Rendering one frame of the face (1 thread)", rows,
         ["size", "supersample", "render_ms", "q1_ms", "q3_ms", "fps", "rasterize_ms",
          "raster_share", "fragments", "triangles"],
-        notes=("Face mesh at resolution 1 with eyeballs, sockets, mouth cavity and teeth; jaw "
-               "half open, head turned 12°, side light. Median of 15 calls after 2 warm-ups; "
-               "render_ms includes deformation, normals, rasterization, shading, compositing "
-               "and the area downsampling."),
+        notes=("Face mesh at resolution 1 with skirt, eyeballs, sockets, mouth cavity, teeth, "
+               "head and neck; jaw half open, head turned 12°, side light. Median of 15 calls "
+               "after 2 warm-ups; render_ms includes deformation, normals, rasterization, "
+               "shading, compositing and the area downsampling."),
         extra={"mesh_nodes": mesh.n_nodes, "face_triangles": mesh.n_triangles})
 
 
