@@ -36,7 +36,8 @@ class Fragments:
     triangle : (K,) int64
         Index of the nearest triangle at that pixel.
     bary : (K, 3) float32
-        Perspective-correct barycentric weights of the triangle's three vertices.
+        Perspective-correct barycentric weights of the triangle's three vertices (a view of a
+        (3, K) array: ``bary.T`` is contiguous, one row per vertex).
     depth : (K,) float32
         Camera-frame Z of the surface at the pixel centre (m).
     """
@@ -210,7 +211,9 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, triangles: np.ndarray, width: i
 
     s, d = span[win], dxf[win]
     z = 1.0 / inv_z[win]
-    b1 = (n1_0[s] + n1x[s] * d) * z
-    b2 = (n2_0[s] + n2x[s] * d) * z
-    bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
-    return Fragments(width, height, at.astype(np.int64), ids[tri[s]], bary, z)
+    bary_t = np.empty((3, win.size), dtype=np.float32)  # channel-major: bary.T is contiguous
+    np.multiply(n1_0[s] + n1x[s] * d, z, out=bary_t[1])
+    np.multiply(n2_0[s] + n2x[s] * d, z, out=bary_t[2])
+    np.subtract(1.0, bary_t[1], out=bary_t[0])
+    bary_t[0] -= bary_t[2]
+    return Fragments(width, height, at.astype(np.int64), ids[tri[s]], bary_t.T, z)

@@ -123,6 +123,7 @@ class FaceScene:
     surface_start: np.ndarray  # (n_surfaces + 1,) triangle offsets
     vertices: np.ndarray  # (N, 3)
     triangles: np.ndarray  # (M, 3)
+    corners: np.ndarray  # (3, M) the triangles' corners, one contiguous row per corner
     uv: np.ndarray  # (N, 2) float32
     materials: tuple[Material, ...]
     incidence: sp.csr_matrix  # (N, M): vertex normals = incidence @ triangle normals
@@ -133,6 +134,8 @@ class FaceScene:
     seed: int
     _backgrounds: dict[tuple[int, int, int], np.ndarray] = field(default_factory=dict,
                                                                  repr=False)
+    _planes: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = field(default_factory=dict,
+                                                                        repr=False)
 
     @classmethod
     def from_mesh(cls, mesh: FaceMesh, texture: np.ndarray, seed: int = 0) -> FaceScene:
@@ -188,6 +191,7 @@ class FaceScene:
             mesh=mesh, head=HeadGeometry.of_points(mesh.nodes),
             names=tuple(s.name for s in surfaces), vertex_start=vstart, surface_start=tstart,
             vertices=np.vstack([s.vertices for s in surfaces]), triangles=tris.astype(np.int64),
+            corners=np.ascontiguousarray(tris.T.astype(np.int64)),
             uv=np.vstack([s.uv for s in surfaces]).astype(np.float32),
             materials=tuple(s.material for s in surfaces), incidence=incidence,
             cavity_corners=corners, cavity_weights=weights, chin_nodes=chin,
@@ -223,6 +227,15 @@ class FaceScene:
                 img = np.clip(np.rint(f), 0, 255).astype(np.uint8)
             self._backgrounds[key] = img
         return self._backgrounds[key]
+
+    def background_planes(self, width: int, height: int,
+                          supersample: int = 1) -> tuple[np.ndarray, ...]:
+        """`background` as its B, G and R planes, each contiguous, cached."""
+        key = (width, height, supersample)
+        if key not in self._planes:
+            self._planes[key] = tuple(np.ascontiguousarray(p) for p in cv2.split(
+                self.background(width, height, supersample)))
+        return self._planes[key]
 
     def deformed(self, displacement: np.ndarray, gaze: float) -> np.ndarray:
         """Model-frame positions (N, 3) of every vertex for one frame."""
@@ -603,18 +616,19 @@ def _mip_level(material: Material, xy: np.ndarray, uv: np.ndarray, tris: np.ndar
     return int(np.clip(math.floor(math.log2(max(ratio, 1.0))), 0, len(material.pyramid) - 1))
 
 
-def _sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear texture lookup at uv (k, 2) → (k, 3) float32."""
+def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Bilinear texture lookup at (u, v), each (k,) → B, G, R rows, each (k,) float32."""
     h, w = image.shape[:2]
-    k = len(uv)
+    k = len(u)
     cols = 1024  # cv2.remap wants maps narrower than 2¹⁵: lay the points out in rows
     rows = -(-k // cols)
     maps = np.zeros((2, rows * cols), np.float32)
-    maps[0, :k] = uv[:, 0] * w - 0.5
-    maps[1, :k] = uv[:, 1] * h - 0.5
+    np.multiply(u, w, out=maps[0, :k])
+    np.multiply(v, h, out=maps[1, :k])
+    maps[:, :k] -= 0.5
     out = cv2.remap(image, maps[0].reshape(rows, cols), maps[1].reshape(rows, cols),
                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(-1, 3)[:k].astype(np.float32)
+    return tuple(p.reshape(-1)[:k].astype(np.float32) for p in cv2.split(out))
 
 
 def render(scene: FaceScene, displacement: np.ndarray, gaze: float, pose: Pose, light: Light,
@@ -653,20 +667,19 @@ def render(scene: FaceScene, displacement: np.ndarray, gaze: float, pose: Pose, 
     xy = cam.project(Vc)
     frag = rasterize(xy, Vc[:, 2], scene.triangles, cam.width, cam.height, cull_back=True)
 
-    # Interpolate normal and UV together: one gather per corner of a (N, 5) attribute table.
-    attributes = np.concatenate([Nc, scene.uv], axis=1)
-    corners = np.take(scene.triangles, frag.triangle, axis=0)
-    b = frag.bary
-    attr = np.take(attributes, corners[:, 0], axis=0) * b[:, 0:1]
-    attr += np.take(attributes, corners[:, 1], axis=0) * b[:, 1:2]
-    attr += np.take(attributes, corners[:, 2], axis=0) * b[:, 2:3]
-    n, uv = attr[:, :3], attr[:, 3:]
-    inv_len = 1.0 / np.sqrt(np.maximum(np.einsum("ij,ij->i", n, n), 1e-24))
+    # Channel-major from here on (one contiguous row per quantity): normals and UVs
+    # interpolated at every fragment as Σ_k b_k · value[corner_k].
+    b = frag.bary.T
+    corners = [np.take(scene.corners[k], frag.triangle) for k in range(3)]
+    rows = np.vstack([Nc.T, scene.uv.T])  # nx, ny, nz, u, v per vertex, (5, N)
+    nx, ny, nz, u, v = (np.take(r, corners[0]) * b[0] + np.take(r, corners[1]) * b[1]
+                        + np.take(r, corners[2]) * b[2] for r in rows)
+    inv_len = 1.0 / np.sqrt(np.maximum(nx * nx + ny * ny + nz * nz, 1e-24))
     L = light.direction().astype(np.float32)
     H = L + np.array([0.0, 0.0, -1.0], np.float32)  # half vector; the viewer is along −z
     H /= np.linalg.norm(H)
-    n_dot_l = np.maximum(n @ L * inv_len, 0.0)
-    colour = np.empty((frag.pixel.size, 3), np.float32)
+    n_dot_l = np.maximum((nx * L[0] + ny * L[1] + nz * L[2]) * inv_len, 0.0)
+    colour = np.empty((3, frag.pixel.size), np.float32)
     bounds = np.searchsorted(frag.triangle, scene.surface_start)
     for k, mat in enumerate(scene.materials):
         lo, hi = int(bounds[k]), int(bounds[k + 1])
@@ -676,27 +689,32 @@ def render(scene: FaceScene, displacement: np.ndarray, gaze: float, pose: Pose, 
         level = _mip_level(mat, xy, scene.uv, scene.triangles[tri])
         shade = (mat.occlusion * light.gain) * (
             light.ambient + (1.0 - light.ambient) * n_dot_l[lo:hi])
-        texel = _sample(mat.pyramid[level], uv[lo:hi])
-        np.multiply(texel, shade[:, None], out=colour[lo:hi])
         offset = np.full(hi - lo, light.bias, np.float32)
         if mat.specular > 0:
-            spec = np.maximum(n[lo:hi] @ H * inv_len[lo:hi], 0.0)
+            spec = np.maximum((nx[lo:hi] * H[0] + ny[lo:hi] * H[1] + nz[lo:hi] * H[2])
+                              * inv_len[lo:hi], 0.0)
             for _ in range(mat.shininess_log2):
                 spec *= spec
             offset += (255.0 * mat.specular * mat.occlusion * light.gain) * spec
-        colour[lo:hi] += offset[:, None]
+        for c, texel in enumerate(_sample(mat.pyramid[level], u[lo:hi], v[lo:hi])):
+            np.multiply(texel, shade, out=colour[c, lo:hi])
+            colour[c, lo:hi] += offset
     np.clip(colour, 0.0, 255.0, out=colour)
-    colour += 0.5
+    colour += 0.5  # then truncation to uint8: rounding
 
-    bg = scene.background(camera.width, camera.height, supersample)
-    if light.gain != 1.0 or light.bias != 0.0:
-        img = cv2.addWeighted(bg, light.gain, bg, 0.0, light.bias)
-    else:
-        img = bg.copy()
-    img.reshape(-1, 3)[frag.pixel] = colour.astype(np.uint8)  # +0.5 then truncation: rounding
-    if supersample > 1:
-        img = cv2.resize(img, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
-    return img
+    planes = scene.background_planes(camera.width, camera.height, supersample)
+    out = []
+    for c, plane in enumerate(planes):
+        if light.gain != 1.0 or light.bias != 0.0:
+            plane = cv2.addWeighted(plane, light.gain, plane, 0.0, light.bias)
+        else:
+            plane = plane.copy()
+        plane.reshape(-1)[frag.pixel] = colour[c].astype(np.uint8)
+        if supersample > 1:
+            plane = cv2.resize(plane, (camera.width, camera.height),
+                               interpolation=cv2.INTER_AREA)
+        out.append(plane)
+    return cv2.merge(out)
 
 
 def project_rois(scene: FaceScene, displacement: np.ndarray, gaze: float, pose: Pose,
