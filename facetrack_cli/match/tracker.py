@@ -113,6 +113,15 @@ class FaceTracker:
             r: np.flatnonzero(regions == r) for r in ANCHOR_WEIGHTS if np.any(regions == r)
         }
         self._local_regions = {r: i for r, i in self._region_index.items() if r != "face"}
+        # Pass 1 only has to find the face: one template per local region (its first,
+        # the neutral one when there is one) at half resolution.
+        anchors = [self._anchor(idx) for idx in self._local_regions.values()]
+        self._coarse = TemplateBank(
+            [local.names[i] for i in anchors],
+            [local.regions[i] for i in anchors],
+            [cv2.pyrDown(local.templates[i]) for i in anchors],
+        )
+        self._coarse_index = np.array(anchors)
         self._history: list[np.ndarray] = []  # the last two good similarities
         self._gap = 0  # frames since the last of them
         # the neutral full-face template, half resolution like the face bank
@@ -187,6 +196,25 @@ class FaceTracker:
             scores[:, n:], peaks[:, n:] = s, 2.0 * np.asarray(p, dtype=np.float64)
         return scores, peaks
 
+    def _anchor(self, idx: np.ndarray) -> int:
+        names = [self.local.names[i] for i in idx]
+        neutral = [i for i, n in zip(idx, names, strict=True) if n.endswith(".neutral")]
+        return int(neutral[0] if neutral else idx[0])
+
+    def _coarse_correction(self, frames: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """Pass 1: residual similarity from the anchors, searched ±search px at half resolution."""
+        canon = align.warp_to_canonical(frames, S, self.layout.size)
+        half = np.stack([cv2.pyrDown(c) for c in canon])
+        B = frames.shape[0]
+        centres = np.repeat(self.layout.centres[None, self._coarse_index] / 2.0, B, axis=0)
+        r = max(1, self.search // 2)
+        s, p = self._coarse.match(half, centres, search=(r, r))
+        src = np.repeat(self.layout.centres[None, self._coarse_index], B, axis=0)
+        dst = 2.0 * np.asarray(p, dtype=np.float64)
+        region = [self._coarse.regions[k] for k in range(len(self._coarse))]
+        w = np.array([ANCHOR_WEIGHTS[r] for r in region])[None] * np.clip(s, 0.0, 1.0) ** 2
+        return align.fit_similarity(src, dst, np.where(s > 0.2, w, 0.0))
+
     def _correction(self, scores: np.ndarray, peaks: np.ndarray, with_face: bool) -> np.ndarray:
         """Residual similarity (canonical → canonical) from each region's best peak."""
         B = scores.shape[0]
@@ -202,8 +230,7 @@ class FaceTracker:
 
     def measure(self, frames: np.ndarray, S0: np.ndarray) -> Measurement:
         """Two-pass measurement of (B, H, W) float32 frames from predicted S0 (B, 2, 3)."""
-        scores, peaks = self._match(frames, S0, self.search, with_face=False)
-        S1 = align.compose(S0, self._correction(scores, peaks, with_face=False))
+        S1 = align.compose(S0, self._coarse_correction(frames, S0))
         scores, peaks = self._match(frames, S1, self.refine, with_face=True)
         S2 = align.compose(S1, self._correction(scores, peaks, with_face=True))
         frame_peaks = align.apply(S1, peaks)

@@ -10,13 +10,16 @@ only the per-frame output rows (a few hundred float32 values) are kept.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+import threading
 from dataclasses import dataclass
+from queue import Empty, Queue
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 import pandas as pd
+import torch
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError
@@ -119,16 +122,52 @@ class TrackOptions:
     quiet: bool = False
 
 
+def prefetch(
+    batches: Iterable[tuple[np.ndarray, np.ndarray]], depth: int = 2
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Decode ahead in a background thread (OpenCV releases the GIL while decoding), so
+    that on two cores decoding and matching overlap. Batches are copied because the
+    reader reuses its buffer."""
+    queue: Queue[tuple[np.ndarray, np.ndarray] | BaseException | None] = Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for frames, stamps in batches:
+                if stop.is_set():
+                    return
+                queue.put((frames.copy(), np.array(stamps)))
+            queue.put(None)
+        except BaseException as exc:  # handed to the consumer, raised there
+            queue.put(exc)
+
+    worker = threading.Thread(target=produce, name="decode", daemon=True)
+    worker.start()
+    try:
+        while (item := queue.get()) is not None:
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        while worker.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                queue.get_nowait()
+            except Empty:
+                worker.join(timeout=0.05)
+
+
 def regroup(
     batches: Iterable[tuple[np.ndarray, np.ndarray]], size: int
 ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Re-chunk a stream of (frames, timestamps) batches into groups of exactly ``size``
-    frames (the last one may be shorter), so results do not depend on the read size."""
+    frames (the last one may be shorter), so results do not depend on the read size.
+    The batches must not be overwritten afterwards (see :func:`prefetch`)."""
     frames_buf: list[np.ndarray] = []
     stamps_buf: list[np.ndarray] = []
     pending = 0
     for frames, stamps in batches:
-        frames_buf.append(frames.copy())  # the reader reuses its buffer
+        frames_buf.append(frames)
         stamps_buf.append(np.asarray(stamps))
         pending += len(frames)
         while pending >= size:
@@ -170,11 +209,14 @@ def measure_video(
     """Scores V, peaks, ROIs, pose and observations Y for every frame; and the fps."""
     video = open_video(video_path)
     scale = resolution_scale(video, model)
+    # Matching works on small tensors, where a second torch thread costs more in
+    # synchronization than it gains; the second core decodes instead (prefetch).
+    torch.set_num_threads(1)
     tracker = FaceTracker(model.local, model.face, model.layout)
     bounds = activation_bounds(model.muscles)
     chunks: list[dict[str, np.ndarray]] = []
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
-    for frames, stamps in regroup(video.batches(options.batch), GROUP):
+    for frames, stamps in regroup(prefetch(video.batches(options.batch)), GROUP):
         m = tracker.track(_grey(frames, scale))
         # Y(t) observes bounded controls: an extrapolating network is held to the range
         Y = np.clip(model.networks.predict(m.scores[:, model.feature_index]), *bounds)
