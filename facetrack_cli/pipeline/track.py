@@ -9,11 +9,11 @@ only the per-frame output rows (a few hundred float32 values) are kept.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
 import threading
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from queue import Empty, Queue
 from pathlib import Path
+from queue import Empty, Queue
 from typing import Any
 
 import cv2
