@@ -30,7 +30,7 @@ IRIS_DEG = 29.4
 PUPIL_DEG = 9.1
 
 BGR = tuple[float, float, float]
-SKIN_TONES: tuple[BGR, ...] = ((160, 188, 236), (138, 170, 222), (112, 146, 200), (84, 120, 172),
+SKIN_TONES: tuple[BGR, ...] = ((150, 180, 228), (132, 164, 216), (108, 142, 196), (82, 116, 168),
                                (56, 82, 124))
 IRIS_COLOURS: tuple[BGR, ...] = ((30, 48, 80), (40, 62, 100), (52, 88, 110), (130, 100, 70),
                                  (70, 100, 85))
@@ -333,7 +333,8 @@ def procedural_texture(mesh: FaceMesh, rng: np.random.Generator, size: int = 102
     if size < 64:
         raise ValueError(f"size must be >= 64, got {size}")
     tone = np.asarray(SKIN_TONES[int(rng.integers(len(SKIN_TONES)))], dtype=np.float32)
-    tone = tone * rng.uniform(0.95, 1.05, 3).astype(np.float32)
+    # Brightness varies more than hue: a common factor, and a little per channel.
+    tone *= np.float32(rng.uniform(0.93, 1.07)) * rng.uniform(0.98, 1.02, 3).astype(np.float32)
     hair_colour = HAIR_COLOURS[int(rng.integers(len(HAIR_COLOURS)))]
     S = size
     k = S / 1024.0
