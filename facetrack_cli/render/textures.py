@@ -360,16 +360,16 @@ def procedural_texture(mesh: FaceMesh, rng: np.random.Generator, size: int = 102
     _nose(cv, mesh)
     _lips(cv, mesh, rng, tuple(tone))
     _hair(cv, mesh, rng, hair_colour)
+    lash = (hair_colour[0] * 0.6, hair_colour[1] * 0.6, hair_colour[2] * 0.6)
+    for side in ("l", "r"):
+        _brow(cv, mesh, side, rng, hair_colour)
+        _eye_lids(cv, mesh, "eye_" + side, rng, lash)
     # An iris under each eyeball (never seen; it gives the eyeballs their colour, as a photo's
     # eyes do: see `iris_colour`).
     iris = IRIS_COLOURS[int(rng.integers(len(IRIS_COLOURS)))]
     for name in ("eye_l", "eye_r"):
         ex, ey = (float(v) for v in mesh.eyes[name].centre[:2])
         cv.blend((cv.bump(ex, ey, 0.0035, 0.0035) > 0.6).astype(np.float32), iris)
-    lash = (hair_colour[0] * 0.6, hair_colour[1] * 0.6, hair_colour[2] * 0.6)
-    for side in ("l", "r"):
-        _brow(cv, mesh, side, rng, hair_colour)
-        _eye_lids(cv, mesh, "eye_" + side, rng, lash)
     return np.clip(np.rint(cv.img), 0, 255).astype(np.uint8)
 
 
