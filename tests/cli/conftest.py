@@ -76,28 +76,20 @@ def facetrack() -> Facetrack:
     return run_facetrack
 
 
-def trained_model(basetemp: Path, templates: str = "both") -> Path:
-    """The bundle trained on ``fixtures/clip/labels``, trained once per session.
+def trained_model(basetemp: Path) -> Path:
+    """The bundle trained with the defaults on ``fixtures/clip/labels``, once per session.
 
     Cached by file name in the session's base temporary folder, so that every test module
     of the session (``tests/pipeline/test_track.py`` trains the same way) shares it.
     """
-    path = basetemp / f"clip-{templates}.ftm"
+    path = basetemp / "clip-model.ftm"
     if not path.exists():
-        outcome = run_facetrack(
-            "train", CLIP / "labels", "-o", path, "--templates", templates, "--quiet"
-        )
+        outcome = run_facetrack("train", CLIP / "labels", "-o", path, "--quiet")
         assert outcome.code == 0, outcome.stderr
     return path
 
 
 @pytest.fixture(scope="session")
 def clip_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Model bundle (``--templates both``) trained on the fixture clip's labels."""
+    """Model bundle trained with the defaults on the fixture clip's labels."""
     return trained_model(tmp_path_factory.getbasetemp())
-
-
-@pytest.fixture(scope="session")
-def clip_model_local(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Model bundle with local templates only, trained on the fixture clip's labels."""
-    return trained_model(tmp_path_factory.getbasetemp(), "local")
