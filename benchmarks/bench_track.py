@@ -1,0 +1,522 @@
+"""How fast is ``facetrack track`` next to merely decoding its input, and next to the same
+pipeline with an OpenCV ``matchTemplate`` loop in place of the torch NCC? Does its memory
+stay flat in video length, and how does its cost grow with templates and frame size?
+
+Run from the repository root: ``.venv/bin/python benchmarks/bench_track.py [--quick]``.
+Writes ``benchmarks/results/bench_track.{json,md}``. Inputs are made by facetrack's own
+``synth`` and ``train`` and cached under ``benchmarks/.cache/`` (delete it to regenerate).
+
+Side by side in one run, on the same mp4v files (320×240 and 640×480, one take):
+
+- decode: ``open_video(path).batches(16)`` alone;
+- track (torch): load the bundle, ``track_video`` with the default filter, write the CSV;
+- track (opencv): the same, with the template bank's windowed search replaced by a loop of
+  ``cv2.matchTemplate`` (TM_CCOEFF_NORMED) over every frame, template and window, the peaks
+  refined by the same ``subpixel_peak``;
+- matching only: ``FaceTracker.measure`` (both passes of the windowed search) on decoded grey
+  frames at the similarities of a reference run, for banks of 10 and 20 templates (subsets
+  and copies of the trained ones), the trained bank, and the trained bank through OpenCV;
+- acquisition: one full-frame multi-scale search (``FaceTracker.acquire``);
+- peak RSS of ``facetrack track`` in a subprocess (``os.wait4``) on a short and a 10× longer
+  video, made by looping the take forwards and backwards through ``VideoSink``.
+
+Times are medians after a warm-up; the ``cpu_s`` column is process CPU time (all threads),
+less sensitive than wall time to other load on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import hashlib
+import operator
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from common import markdown_table, measure, write_results  # noqa: E402
+
+from facetrack_cli.io.video import VideoSink, open_video  # noqa: E402
+from facetrack_cli.match.bank import TemplateBank  # noqa: E402
+from facetrack_cli.match.peaks import subpixel_peak  # noqa: E402
+from facetrack_cli.match.tracker import GROUP, FaceTracker  # noqa: E402
+from facetrack_cli.match.windows import window_origins  # noqa: E402
+from facetrack_cli.pipeline.synth import SynthOptions, synthesize  # noqa: E402
+from facetrack_cli.pipeline.track import (  # noqa: E402
+    TrackModel,
+    TrackOptions,
+    _grey,
+    estimate,
+    load_model,
+    track_video,
+    write_outputs,
+)
+from facetrack_cli.pipeline.train import save, train  # noqa: E402
+
+THREADS = 2
+CACHE = Path(__file__).resolve().parent / ".cache"
+SIZES = ((320, 240), (640, 480))
+SEED = 0
+#: Sources whose changes make a cached model stale.
+TRAIN_SOURCES = ("facetrack_cli/pipeline/train.py", "facetrack_cli/match/*.py",
+                 "facetrack_cli/interp/*.py", "facetrack_cli/io/bundle.py",
+                 "facetrack_cli/io/labels.py")
+#: Shortest "short" memory run (s of video): the allocators take a few hundred frames to
+#: settle, so shorter runs overstate the growth per frame.
+MIN_SHORT_S = 10.0
+#: Templates per region of the two banks compared for the cost of the template count.
+BANKS = {
+    10: {"brows": 2, "eye_l": 2, "eye_r": 2, "mouth": 3, "face": 1},
+    20: {"brows": 4, "eye_l": 4, "eye_r": 4, "mouth": 6, "face": 2},
+}
+COMPARE = {">=": operator.ge, "<=": operator.le, "<": operator.lt}
+TARGETS = {
+    "track / decode speed": (">=", 0.5),
+    "torch / opencv speed (track)": (">=", 1.0),
+    "RSS long / short": ("<=", 1.1),
+    "time 20 / 10 templates": ("<", 1.5),
+    "time 640x480 / 320x240": ("<=", 2.5),
+}
+
+
+class OpenCVBank(TemplateBank):
+    """A :class:`TemplateBank` whose windowed search loops ``cv2.matchTemplate``.
+
+    The windows are placed exactly as the torch search places them
+    (:func:`~facetrack_cli.match.windows.window_origins`) and the peaks are refined by the
+    same :func:`~facetrack_cli.match.peaks.subpixel_peak`, so only the NCC engine differs.
+    """
+
+    def match(self, frames: Any, centres: Any, search: tuple[int, int]
+              ) -> tuple[np.ndarray, np.ndarray]:
+        f = np.ascontiguousarray(frames, dtype=np.float32)
+        B, H, W = f.shape
+        c = np.asarray(centres, dtype=np.float64)
+        if c.ndim == 2:
+            c = np.broadcast_to(c, (B, *c.shape))
+        sx, sy = (int(v) for v in search)
+        scores = np.empty((B, len(self)), np.float32)
+        peaks = np.empty((B, len(self), 2), np.float32)
+        for (h, w), idx in self.groups.items():
+            fx, fy = min(sx, (W - w) // 2), min(sy, (H - h) // 2)
+            origins = window_origins(torch.from_numpy(np.ascontiguousarray(c[:, idx])), (h, w),
+                                     (fx, fy), (H, W)).numpy()
+            maps = np.empty((B, len(idx), 2 * fy + 1, 2 * fx + 1), np.float32)
+            for b in range(B):
+                for j, t in enumerate(idx):
+                    x0, y0 = origins[b, j]
+                    window = f[b, y0:y0 + h + 2 * fy, x0:x0 + w + 2 * fx]
+                    maps[b, j] = cv2.matchTemplate(window, self.templates[t],
+                                                   cv2.TM_CCOEFF_NORMED)
+            values, xy = subpixel_peak(torch.from_numpy(maps))
+            scores[:, idx] = values.numpy()
+            peaks[:, idx] = origins + xy.numpy() + np.array([(w - 1) / 2, (h - 1) / 2])
+        return scores, peaks
+
+
+# -- inputs ---------------------------------------------------------------------------------
+def cached_take(size: tuple[int, int], duration: float) -> Path:
+    """A synth take (mp4v, default timeline, one label per action) under benchmarks/.cache."""
+    out = CACHE / f"take-{size[0]}x{size[1]}-{duration:g}s-mp4v-seed{SEED}"
+    if not (out / "video.mp4").is_file():
+        CACHE.mkdir(exist_ok=True)
+        print(f"synth {out.name} ...", flush=True)
+        synthesize(out, SynthOptions(seed=SEED, duration=duration, size=size, codec="mp4v",
+                                     labels_per_expression=1), force=True, quiet=True)
+    return out
+
+
+def source_hash(patterns: tuple[str, ...]) -> str:
+    """A short hash of the facetrack sources matching ``patterns`` (relative to the root)."""
+    digest = hashlib.sha256()
+    for pattern in patterns:
+        for path in sorted(ROOT.glob(pattern)):
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:10]
+
+
+def cached_model(take: Path) -> Path:
+    """The bundle trained on the take's labels (default options), retrained whenever the
+    training, matching or bundle code changes."""
+    path = CACHE / f"{take.name}-{source_hash(TRAIN_SOURCES)}.ftm"
+    if not path.is_file():
+        print(f"train {path.name} ...", flush=True)
+        save(train(take / "labels", quiet=True), path)
+    return path
+
+
+def cached_loop(take: Path, frames: int) -> Path:
+    """``frames`` frames of the take played forwards then backwards (no jumps), mp4v."""
+    path = CACHE / f"{take.name}-loop{frames}.mp4"
+    if path.is_file():
+        return path
+    video = open_video(take / "video.mp4")
+    clip = np.concatenate([f.copy() for f, _ in video.batches(64)])
+    order = np.concatenate([np.arange(len(clip)), np.arange(len(clip) - 2, 0, -1)])
+    print(f"write {path.name} ...", flush=True)
+    with VideoSink(path, video.fps, video.size, codec="mp4v") as sink:
+        for i in range(frames):
+            sink.write(clip[order[i % len(order)]])
+    return path
+
+
+# -- timing helpers ---------------------------------------------------------------------------
+def interleaved(candidates: dict[str, Callable[[], object]], repeats: int,
+                warmup: int = 1) -> dict[str, dict[str, float]]:
+    """Time each candidate ``repeats`` times after ``warmup`` rounds, round-robin.
+
+    Round-robin rather than one candidate after the other because this machine is shared:
+    its load drifts, and every candidate should see the same drift. Per candidate: the wall
+    median and quartiles as :func:`common.measure` reports them, and the median process CPU
+    time (all threads) of the timed calls (s).
+    """
+    wall: dict[str, list[float]] = {name: [] for name in candidates}
+    cpu: dict[str, list[float]] = {name: [] for name in candidates}
+    for r in range(warmup + repeats):
+        for name, fn in candidates.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            fn()
+            if r >= warmup:
+                wall[name].append(time.perf_counter() - start)
+                cpu[name].append(time.process_time() - start_cpu)
+    out = {}
+    for name, times in wall.items():
+        q = statistics.quantiles(times, n=4) if len(times) >= 2 else [times[0]] * 3
+        out[name] = {"median": statistics.median(times), "q1": q[0], "q3": q[2],
+                     "repeats": repeats, "cpu_median": statistics.median(cpu[name])}
+    return out
+
+
+def timed(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, float]:
+    """:func:`common.measure` plus the median process CPU time of the timed calls (s)."""
+    cpu: list[float] = []
+
+    def call() -> None:
+        start = time.process_time()
+        fn()
+        cpu.append(time.process_time() - start)
+
+    result = measure(call, repeats=repeats, warmup=warmup)
+    result["cpu_median"] = statistics.median(cpu[warmup:])
+    return result
+
+
+def row(case: str, video: str, frames: int, t: dict[str, float], **more: Any) -> dict[str, Any]:
+    return {"case": case, "input": video, "frames": frames, "median_s": t["median"],
+            "q1_s": t["q1"], "q3_s": t["q3"], "cpu_s": t["cpu_median"],
+            "fps": frames / t["median"], **more}
+
+
+def decode(path: Path) -> int:
+    n = 0
+    for frames, _ in open_video(path).batches(TrackOptions().batch):
+        n += len(frames)
+    return n
+
+
+def banks_of(model: TrackModel) -> dict[str, TemplateBank]:
+    """The model's template banks by field name, in field order (their templates, concatenated,
+    are the ones ``model.layout`` indexes)."""
+    fields = (f.name for f in dataclasses.fields(model))
+    return {name: getattr(model, name) for name in fields
+            if isinstance(getattr(model, name), TemplateBank)}
+
+
+def with_opencv(model: TrackModel) -> TrackModel:
+    """The model with every template bank searched by the OpenCV loop."""
+    swapped: dict[str, Any] = {name: OpenCVBank(bank.names, bank.regions, bank.templates)
+                               for name, bank in banks_of(model).items()}
+    return dataclasses.replace(model, **swapped)
+
+
+def tracker_for(model: TrackModel) -> FaceTracker:
+    banks: list[Any] = list(banks_of(model).values())
+    return FaceTracker(*banks, model.layout)
+
+
+def track_file(path: Path, model_path: Path, csv: Path, opencv: bool) -> Any:
+    """``facetrack track VIDEO -m MODEL -o CSV`` as the CLI runs it, minus the interpreter start."""
+    model = load_model(model_path)
+    if opencv:
+        model = with_opencv(model)
+    table, attrs = track_video(path, model, TrackOptions(quiet=True))
+    write_outputs(table, attrs, csv, None)
+    return table
+
+
+def grey_frames(path: Path, model: TrackModel, count: int) -> np.ndarray:
+    """The first ``count`` frames (a multiple of GROUP) as the tracker sees them."""
+    video = open_video(path)
+    scale = model.size[1] / video.size[1]
+    out = []
+    for frames, _ in video.batches(GROUP):
+        out.append(_grey(frames, scale))
+        if sum(len(g) for g in out) >= count:
+            break
+    return np.concatenate(out)[:count]
+
+
+def sub_model(model: TrackModel, per_region: dict[str, int]) -> TrackModel:
+    """The model with ``per_region[r]`` templates of each region r: the trained ones in order
+    (neutral face first), repeated as renamed copies where a region has fewer."""
+    banks = banks_of(model)
+    offsets = np.cumsum([0] + [len(b) for b in banks.values()])
+    new_banks: dict[str, Any] = {}
+    centres: list[np.ndarray] = []
+    face_template = -1
+    for (key, bank), offset in zip(banks.items(), offsets, strict=False):
+        names, regions, pixels = [], [], []
+        for region, count in per_region.items():
+            idx = [offset + i for i, r in enumerate(bank.regions) if r == region]
+            if not idx:
+                continue
+            if model.layout.face_template in idx:
+                idx.remove(model.layout.face_template)
+                idx.insert(0, model.layout.face_template)
+                face_template = len(centres)
+            for k in range(count):
+                i = idx[k % len(idx)]
+                names.append(bank.names[i - offset] + ("" if k < len(idx) else f"#{k // len(idx)}"))
+                regions.append(region)
+                pixels.append(bank.templates[i - offset])
+                centres.append(model.layout.centres[i])
+        new_banks[key] = TemplateBank(names, regions, pixels)
+    layout = dataclasses.replace(model.layout, centres=np.array(centres),
+                                 face_template=face_template)
+    return dataclasses.replace(model, layout=layout, **new_banks)
+
+
+def reference_similarities(grey: np.ndarray, model: TrackModel) -> np.ndarray:
+    """(N, 2, 3) similarities of a tracking run of the trained banks over ``grey``."""
+    tracker = tracker_for(model)
+    return np.concatenate([tracker.track(grey[i:i + GROUP]).S
+                           for i in range(0, len(grey), GROUP)])
+
+
+def one_thread(fn: Callable[[], object]) -> None:
+    """``fn()`` with torch limited to one thread (how much do 2 threads buy on 2 cores?)."""
+    torch.set_num_threads(1)
+    try:
+        fn()
+    finally:
+        torch.set_num_threads(THREADS)
+
+
+def measure_all(tracker: FaceTracker, grey: np.ndarray, S: np.ndarray) -> None:
+    for i in range(0, len(grey), GROUP):
+        tracker.measure(grey[i:i + GROUP], S[i:i + GROUP])
+
+
+#: Runs ``facetrack`` (argv after the status file name) and copies /proc/self/status, with
+#: the RSS at exit (VmRSS) and its peak (VmHWM), to that file as the process exits.
+CHILD = """
+import atexit, sys
+from pathlib import Path
+status = Path(sys.argv.pop(1))
+atexit.register(lambda: status.write_text(Path("/proc/self/status").read_text()))
+from facetrack_cli.cli.main import main
+main()
+"""
+
+
+def track_memory(video: Path, model_path: Path, tmp: Path) -> dict[str, float]:
+    """Peak RSS (``os.wait4``'s ru_maxrss), RSS at exit (MiB) and wall time (s) of
+    ``facetrack track VIDEO -m MODEL -o CSV`` run in its own process."""
+    env = {**os.environ, "OMP_NUM_THREADS": str(THREADS)}
+    status = tmp / "status.txt"
+    cmd = [sys.executable, "-c", CHILD, str(status), "track", str(video), "-m", str(model_path),
+           "-o", str(tmp / "rss.csv"), "--force", "--quiet"]
+    start = time.perf_counter()
+    with tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err)
+        _, code, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(code)
+        if proc.returncode != 0:
+            err.seek(0)
+            raise RuntimeError(f"track failed on {video}: {err.read().decode()[-2000:]}")
+    wall = time.perf_counter() - start
+    fields = dict(line.split(":", 1) for line in status.read_text().splitlines() if ":" in line)
+    return {"peak_rss_mib": usage.ru_maxrss / 1024.0,
+            "exit_rss_mib": int(fields["VmRSS"].split()[0]) / 1024.0, "wall_s": wall}
+
+
+# -- main -----------------------------------------------------------------------------------
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="shorter inputs, fewer repeats")
+    parser.add_argument("--rss-seconds", default="60,600",
+                        help="short,long video lengths for the RSS runs (s)")
+    parser.add_argument("--rss-budget", type=float, default=None,
+                        help="scale both RSS lengths down (keeping their ratio) so the two runs "
+                             "take about this long at the measured speed (s; default 120, "
+                             "30 with --quick)")
+    args = parser.parse_args()
+    torch.set_num_threads(THREADS)
+    duration = 2.0 if args.quick else 6.0
+    repeats = 3 if args.quick else 5
+    match_frames = 4 * GROUP if args.quick else 8 * GROUP
+    short_s, long_s = (float(v) for v in args.rss_seconds.split(","))
+    budget = args.rss_budget or (30.0 if args.quick else 120.0)
+
+    takes = {size: cached_take(size, duration) for size in SIZES}
+    model_path = cached_model(takes[SIZES[0]])
+    model = load_model(model_path)
+    rows: list[dict[str, Any]] = []
+    tables: dict[tuple[int, str], Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        csv = Path(tmp) / "states.csv"
+
+        # decode vs track (torch) vs track (opencv), both sizes, round-robin
+        def run(path: Path, key: tuple[int, str]) -> None:
+            tables[key] = track_file(path, model_path, csv, opencv=key[1] == "opencv")
+
+        e2e: dict[str, Callable[[], object]] = {}
+        frames = {}
+        for w, h in SIZES:
+            path = takes[(w, h)] / "video.mp4"
+            frames[w] = decode(path)
+            e2e[f"decode {w}"] = functools.partial(decode, path)
+            for engine in ("torch", "opencv"):
+                e2e[f"{engine} {w}"] = functools.partial(run, path, (w, engine))
+        e2e_times = interleaved(e2e, repeats)
+        for w, h in SIZES:
+            for case in ("decode", "torch", "opencv"):
+                t = e2e_times[f"{case} {w}"]
+                rows.append(row("decode" if case == "decode" else f"track ({case})",
+                                f"{w}x{h} mp4v", frames[w], t,
+                                per_frame_ms=1e3 * t["median"] / frames[w]))
+
+        # the fixed costs of one video, from the last tracking run's table
+        model_run = load_model(model_path)
+        table = tables[(SIZES[0][0], "torch")]
+        fps_video = open_video(takes[SIZES[0]] / "video.mp4").fps
+        parts: dict[str, Callable[[], object]] = {
+            "part: load_model": functools.partial(load_model, model_path),
+            "part: estimate (predictive filter)": functools.partial(
+                estimate, table, model_run, TrackOptions().filter, fps_video),
+            "part: write CSV": functools.partial(write_outputs, table, {}, csv, None)}
+        for name, t in interleaved(parts, repeats).items():
+            rows.append(row(name, "320x240 table", len(table), t,
+                            per_frame_ms=1e3 * t["median"] / len(table)))
+
+        # matching only: the template count, and the NCC engine without the rest
+        grey = grey_frames(takes[SIZES[0]] / "video.mp4", model, match_frames)
+        S = reference_similarities(grey, model)
+        n_trained = sum(len(b) for b in banks_of(model).values())
+        variants = {f"{k} templates": sub_model(model, BANKS[k]) for k in BANKS}
+        variants[f"trained ({n_trained})"] = model
+        variants[f"trained ({n_trained}), opencv"] = with_opencv(model)
+        matchers: dict[str, Callable[[], object]] = {
+            name: functools.partial(measure_all, tracker_for(v), grey, S)
+            for name, v in variants.items()}
+        matchers[f"trained ({n_trained}), torch 1 thread"] = functools.partial(
+            one_thread, functools.partial(measure_all, tracker_for(model), grey, S))
+        match_times = interleaved(matchers, repeats)
+        for name, t in match_times.items():
+            rows.append(row(f"match only: {name}", "320x240 grey", len(grey), t,
+                            per_frame_ms=1e3 * t["median"] / len(grey)))
+        tracker = tracker_for(model)
+        t = timed(functools.partial(tracker.acquire, grey[0]), repeats=repeats)
+        rows.append(row("acquire (1 frame)", "320x240 grey", 1, t, per_frame_ms=1e3 * t["median"]))
+
+        # memory in video length
+        w0 = SIZES[0][0]
+        fps_track = frames[w0] / e2e_times[f"torch {w0}"]["median"]
+        scale = min(1.0, budget * fps_track / (fps_video * (short_s + long_s)))
+        scale = max(scale, MIN_SHORT_S / short_s) if not args.quick else scale
+        lengths = [max(GROUP, int(round(fps_video * s * scale))) for s in (short_s, long_s)]
+        memory = []
+        for n in lengths:
+            video = cached_loop(takes[SIZES[0]], n)
+            m = track_memory(video, model_path, Path(tmp))
+            memory.append(m)
+            rows.append({"case": "memory: facetrack track (subprocess)",
+                         "input": f"{n / fps_video:g} s 320x240 mp4v", "frames": n,
+                         "median_s": m["wall_s"], "fps": n / m["wall_s"],
+                         "peak_rss_mib": m["peak_rss_mib"], "exit_rss_mib": m["exit_rss_mib"]})
+
+    # the same scores from both engines (a check that the baseline computes the same thing)
+    a, b = tables[(SIZES[0][0], "torch")], tables[(SIZES[0][0], "opencv")]
+    cols = [c for c in a.columns if c.startswith("score.")]
+    score_diff = float(np.nanmax(np.abs(a[cols].to_numpy() - b[cols].to_numpy())))
+
+    # RSS at exit holds everything that grows with the video (the per-frame table); the
+    # peak may come earlier (acquisition, imports) and hide that growth in short runs.
+    peak = [m["peak_rss_mib"] for m in memory]
+    at_exit = [m["exit_rss_mib"] for m in memory]
+    per_frame = (at_exit[1] - at_exit[0]) / (lengths[1] - lengths[0])
+    peak_at = [max(peak[0], at_exit[0] + per_frame * (fps_video * s - lengths[0]))
+               for s in (short_s, long_s)]
+    w1 = SIZES[1][0]
+    med = {k: v["median"] for k, v in e2e_times.items()}
+    trained, opencv = (match_times[k]["median"] for k in list(variants)[2:])
+    ratios = {
+        f"track / decode speed, {w0}": med[f"decode {w0}"] / med[f"torch {w0}"],
+        f"track / decode speed, {w1}": med[f"decode {w1}"] / med[f"torch {w1}"],
+        f"torch / opencv speed (track), {w0}": med[f"opencv {w0}"] / med[f"torch {w0}"],
+        f"torch / opencv speed (track), {w1}": med[f"opencv {w1}"] / med[f"torch {w1}"],
+        "torch / opencv speed (match only)": opencv / trained,
+        "torch 2 threads / 1 thread speed (match only)":
+            match_times[f"trained ({n_trained}), torch 1 thread"]["median"] / trained,
+        "time 20 / 10 templates":
+            match_times["20 templates"]["median"] / match_times["10 templates"]["median"],
+        "time 640x480 / 320x240": med[f"torch {w1}"] / med[f"torch {w0}"],
+        f"RSS long / short, peak, measured ({lengths[1]} / {lengths[0]} frames)":
+            peak[1] / peak[0],
+        f"RSS long / short, at exit, measured ({lengths[1]} / {lengths[0]} frames)":
+            at_exit[1] / at_exit[0],
+        f"RSS long / short, peak, extrapolated to {long_s:g} / {short_s:g} s":
+            peak_at[1] / peak_at[0],
+    }
+    summary = []
+    for name, value in ratios.items():
+        target = next((v for k, v in TARGETS.items() if name.startswith(k)), None)
+        met = "" if target is None else ("yes" if COMPARE[target[0]](value, target[1]) else "NO")
+        summary.append({"ratio": name, "value": value,
+                        "target": "" if target is None else f"{target[0]} {target[1]}",
+                        "met": met})
+    notes = [
+        "Targets (DESIGN.md, issue 7):", "",
+        markdown_table(summary, ["ratio", "value", "target", "met"]), "",
+        f"Scores of the torch and OpenCV pipelines agree within {score_diff:.2g} "
+        f"(max |Δ score|, {w0}x{SIZES[0][1]} take).",
+        f"The RSS at exit grows by {1024 * per_frame:.3g} KiB per frame between the two memory "
+        "runs; the extrapolated peak is the larger of the short run's peak and its RSS at exit "
+        "grown by that slope to the requested length.",
+        f"torch threads {torch.get_num_threads()} (interop {torch.get_num_interop_threads()}), "
+        f"OpenCV threads {cv2.getNumThreads()}, OMP_NUM_THREADS="
+        f"{os.environ.get('OMP_NUM_THREADS')}; the RSS subprocesses run with "
+        f"OMP_NUM_THREADS={THREADS}.",
+    ]
+    write_results(
+        "bench_track", "facetrack track: decode vs track (torch / OpenCV), templates, memory",
+        rows, ["case", "input", "frames", "median_s", "q1_s", "q3_s", "cpu_s", "fps",
+               "per_frame_ms", "peak_rss_mib", "exit_rss_mib"],
+        notes="\n".join(notes),
+        extra={"ratios": ratios, "targets": summary, "score_max_abs_diff": score_diff,
+               "memory": {"frames": lengths, "peak_rss_mib": peak, "exit_rss_mib": at_exit,
+                          "exit_mib_per_frame": per_frame,
+                       "requested_seconds": [short_s, long_s], "scaled_by": scale},
+               "settings": {"quick": args.quick, "take_seconds": duration, "repeats": repeats,
+                            "torch_threads": torch.get_num_threads(),
+                            "torch_interop_threads": torch.get_num_interop_threads(),
+                            "cv2_threads": cv2.getNumThreads(),
+                            "banks": BANKS}})
+
+
+if __name__ == "__main__":
+    main()
