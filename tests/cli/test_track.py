@@ -1,0 +1,377 @@
+"""``facetrack track`` end to end on the fixture clip: the state files read back, accuracy
+against the clip's truth, many videos in parallel, refusals and an interrupted run."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import OpenImageIO as oiio  # noqa: N813 (its documented alias)
+import pandas as pd
+import psutil
+import pytest
+
+from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.io.bundle import load_bundle, save_bundle
+from facetrack_cli.io.states import read_exr_attributes, read_states
+from facetrack_cli.io.video import VideoSink
+
+Facetrack = Callable[..., Any]  # the `facetrack` fixture of conftest.py
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
+CLIP = FIXTURES / "clip"
+VIDEO = CLIP / "video.mp4"
+BAD = FIXTURES / "bad"
+REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
+
+#: Mean Pearson r between x.* and truth a.* over the muscles that move in the fixture clip,
+#: measured with the default (local-template) model on 2026-12-13: none 0.968, ctkf 0.885,
+#: predictive 0.881, smooth 0.828. The thresholds leave a margin of ~0.06–0.08 below that.
+MIN_MEAN_R = {"none": 0.90, "ctkf": 0.82, "predictive": 0.82, "smooth": 0.75}
+
+
+def decode_count(video: Path) -> int:
+    """How many frames OpenCV's FFmpeg backend decodes from ``video``."""
+    capture = cv2.VideoCapture(str(video), cv2.CAP_FFMPEG)
+    n = 0
+    while capture.grab():
+        n += 1
+    capture.release()
+    return n
+
+
+def frames_of(video: Path, count: int) -> list[np.ndarray]:
+    capture = cv2.VideoCapture(str(video), cv2.CAP_FFMPEG)
+    frames: list[np.ndarray] = []
+    while len(frames) < count:
+        ok, frame = capture.read()
+        assert ok
+        frames.append(frame)
+    return frames
+
+
+def mean_r(states: pd.DataFrame, truth: pd.DataFrame) -> float:
+    """Mean Pearson r of x.<m> against a.<m> over the muscles whose truth moves."""
+    moving = [m for m in MUSCLE_NAMES if truth[f"a.{m}"].std() > 0.01]
+    assert len(moving) >= 10
+    return float(np.mean([np.corrcoef(states[f"x.{m}"], truth[f"a.{m}"])[0, 1] for m in moving]))
+
+
+@pytest.fixture(scope="module")
+def truth() -> pd.DataFrame:
+    return pd.read_csv(CLIP / "truth.csv")
+
+
+@pytest.fixture(scope="module")
+def tracked(
+    tmp_path_factory: pytest.TempPathFactory, facetrack: Facetrack, clip_model: Path
+) -> tuple[Path, Path]:
+    """The fixture clip tracked once with the default filter: (CSV, EXR)."""
+    out = tmp_path_factory.mktemp("tracked")
+    csv, exr = out / "states.csv", out / "states.exr"
+    outcome = facetrack("track", VIDEO, "-m", clip_model, "-o", csv, "--exr", exr, "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    assert outcome.stdout.splitlines() == [f"wrote {csv}", f"wrote {exr}"]
+    return csv, exr
+
+
+def test_csv_columns_and_rows(tracked: tuple[Path, Path], clip_model: Path) -> None:
+    states = pd.read_csv(tracked[0])
+    templates = load_bundle(clip_model)[0]["templates"]
+    columns = list(states.columns)
+    k = len(MUSCLE_NAMES)
+    assert columns[:4] == ["frame", "timestamp", "success", "confidence"]
+    assert columns[4 : 4 + k] == [f"x.{m}" for m in MUSCLE_NAMES]
+    expected = {f"y.{m}" for m in MUSCLE_NAMES}
+    expected |= {f"score.{t}" for t in templates}
+    expected |= {f"peak.{t}.{c}" for t in templates for c in "xy"}
+    expected |= {f"roi.{r}.{c}" for r in REGIONS for c in "xywh"}
+    rest = set(columns[4 + k :])
+    assert expected <= rest
+    assert all(c.startswith("pose.") for c in rest - expected)
+    n = decode_count(VIDEO)
+    assert len(states) == n == 120
+    assert states["frame"].tolist() == list(range(n))
+    np.testing.assert_allclose(states["timestamp"], np.arange(n) / 30.0, atol=1e-3)
+    assert set(states["success"].unique()) <= {0, 1}
+    assert states["confidence"].between(0, 1).all()
+
+
+def test_tracked_rois_follow_the_truth(tracked: tuple[Path, Path], truth: pd.DataFrame) -> None:
+    states = pd.read_csv(tracked[0])
+    assert states["success"].all()
+    for region in REGIONS:  # box centres, pixels (measured mean errors ≤ 3.7 px)
+        for pos, size in (("x", "w"), ("y", "h")):
+            tracked_centre = states[f"roi.{region}.{pos}"] + states[f"roi.{region}.{size}"] / 2
+            true_centre = truth[f"roi.{region}.{pos}"] + truth[f"roi.{region}.{size}"] / 2
+            assert np.abs(tracked_centre - true_centre).mean() < 6.0, (region, pos)
+
+
+@pytest.mark.parametrize("kind", sorted(MIN_MEAN_R))
+def test_estimates_correlate_with_the_truth(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path, truth: pd.DataFrame, kind: str
+) -> None:
+    csv = tmp_path / "states.csv"
+    csv.write_text("an older run\n")  # --force replaces it
+    outcome = facetrack("track", VIDEO, "-m", clip_model, "-o", csv, "--filter", kind,
+                        "--force", "--quiet")  # fmt: skip
+    assert outcome.code == 0, outcome.stderr
+    states = pd.read_csv(csv)
+    assert states["success"].all()
+    r = mean_r(states, truth)
+    assert r > MIN_MEAN_R[kind], f"{kind}: mean r {r:.3f}"
+
+
+def test_exr_round_trip(tracked: tuple[Path, Path], clip_model: Path) -> None:
+    csv, exr = tracked
+    table = pd.read_csv(csv)
+    back = read_states(exr)
+    assert list(back.columns) == list(table.columns)
+    pd.testing.assert_frame_equal(
+        back.astype(np.float64), table.astype(np.float32).astype(np.float64), check_exact=True
+    )
+    attributes = read_exr_attributes(exr)
+    assert list(attributes["muscles"]) == list(MUSCLE_NAMES)
+
+    # an independent reader sees the same channels, values and header
+    image = oiio.ImageInput.open(str(exr))
+    assert image is not None, oiio.geterror()
+    spec = image.spec()
+    pixels = image.read_image(oiio.FLOAT)
+    image.close()
+    assert pixels is not None
+    assert (spec.width, spec.height) == (len(table), 1)
+    assert sorted(spec.channelnames) == sorted(table.columns)
+    for j, name in enumerate(spec.channelnames):
+        np.testing.assert_array_equal(pixels[0, :, j], table[name].to_numpy(np.float32))
+    fps = spec.getattribute("fps")
+    assert spec.getattribute("compression") == "zip"
+    assert [a.type for a in spec.extra_attribs if a.name == "fps"] == [oiio.TypeDesc("double")]
+    assert fps == pytest.approx(30.0)
+    assert list(spec.getattribute("muscles")) == list(MUSCLE_NAMES)
+    assert spec.getattribute("model_hash") == read_exr_attributes(exr)["model_hash"]
+    assert spec.getattribute("model_hash") == hashlib.sha256(clip_model.read_bytes()).hexdigest()
+    assert spec.getattribute("source") == str(VIDEO)
+
+
+# --- many videos ---------------------------------------------------------------------------
+
+
+def test_out_dir_with_jobs_tracks_each_video_and_keeps_going(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path, tracked: tuple[Path, Path]
+) -> None:
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    shutil.copy(VIDEO, inputs / "a.mp4")
+    shutil.copy(VIDEO, inputs / "b.mp4")
+    shutil.copy(BAD / "not_a_video.mkv", inputs / "c.mkv")
+    videos = [inputs / n for n in ("a.mp4", "b.mp4", "c.mkv")]
+    out = tmp_path / "states"
+    outcome = facetrack("track", *videos, "-m", clip_model, "--out-dir", out, "--jobs", "2",
+                        "--quiet")  # fmt: skip
+    outcome.assert_refused("1 of 3")
+    status = {line.split()[1]: line.split()[0] for line in outcome.stdout.splitlines()[:3]}
+    assert status == {str(videos[0]): "ok", str(videos[1]): "ok", str(videos[2]): "failed"}
+    failed = next(line for line in outcome.stdout.splitlines() if line.startswith("failed"))
+    assert "c.mkv" in failed and "not a video" in failed
+    assert outcome.stdout.splitlines()[-1] == "3 videos: 2 ok, 1 failed"
+    assert sorted(p.name for p in out.iterdir()) == ["a.csv", "a.exr", "b.csv", "b.exr"]
+    single = pd.read_csv(tracked[0])
+    for stem in ("a", "b"):  # the same numbers as one video tracked alone
+        pd.testing.assert_frame_equal(pd.read_csv(out / f"{stem}.csv"), single, rtol=1e-5)
+        assert len(read_states(out / f"{stem}.exr")) == len(single)
+
+    stamps = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    again = facetrack("track", *videos, "-m", clip_model, "--out-dir", out, "--jobs", "2",
+                      "--quiet")  # fmt: skip
+    again.assert_refused("1 of 3")
+    status = {line.split()[1]: line.split()[0] for line in again.stdout.splitlines()[:3]}
+    assert status == {str(videos[0]): "skipped", str(videos[1]): "skipped",
+                      str(videos[2]): "failed"}  # fmt: skip
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == stamps
+
+
+# --- refusals ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("video", "words"),
+    [
+        (BAD / "not_a_video.mkv", ["not a video"]),
+        (BAD / "zero_bytes.mkv", ["empty"]),
+        (BAD / "no_frames.mkv", ["no decodable"]),
+        (BAD / "images_empty", ["no images"]),
+        (BAD / "images_unreadable", ["frame0.png", "not an image"]),
+    ],
+)
+def test_bad_videos_are_refused(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path, video: Path, words: list[str]
+) -> None:
+    csv = tmp_path / "states.csv"
+    outcome = facetrack("track", video, "-m", clip_model, "-o", csv, "--exr",
+                        tmp_path / "states.exr", "--quiet")  # fmt: skip
+    outcome.assert_refused(video.name, *words)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_truncated_video_tracks_the_frames_that_decode(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    whole = tmp_path / "whole.mkv"
+    with VideoSink(whole, 30.0, (320, 240), codec="ffv1") as sink:
+        for frame in frames_of(VIDEO, 30):
+            sink.write(frame)
+    truncated = tmp_path / "truncated.mkv"
+    data = whole.read_bytes()
+    truncated.write_bytes(data[: int(0.55 * len(data))])
+    n = decode_count(truncated)
+    assert 0 < n < 30
+    csv = tmp_path / "states.csv"
+    outcome = facetrack("track", truncated, "-m", clip_model, "-o", csv, "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    states = pd.read_csv(csv)
+    assert len(states) == n
+    assert states["success"].all()
+
+
+@pytest.mark.parametrize(
+    ("bundle", "words"),
+    [
+        (BAD / "corrupt_bundle.ftm", ["not a zip"]),
+        (BAD / "tampered_bundle.ftm", ["SHA-256"]),
+    ],
+)
+def test_corrupt_bundles_are_refused(
+    facetrack: Facetrack, tmp_path: Path, bundle: Path, words: list[str]
+) -> None:
+    outcome = facetrack("track", VIDEO, "-m", bundle, "-o", tmp_path / "s.csv", "--quiet")
+    outcome.assert_refused(str(bundle), *words)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_bundle_that_is_not_a_model_is_refused(facetrack: Facetrack, tmp_path: Path) -> None:
+    other = tmp_path / "other.ftm"  # a sound bundle, but not of a model
+    save_bundle(other, {"kind": "something-else"}, {"a": np.zeros(3)})
+    outcome = facetrack("track", VIDEO, "-m", other, "-o", tmp_path / "s.csv", "--quiet")
+    outcome.assert_refused(str(other), "not a facetrack model")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other.ftm"]
+
+
+@pytest.mark.parametrize(
+    ("args", "option"),
+    [
+        (["-m", "{tmp}/missing.ftm", "-o", "{tmp}/s.csv"], "missing.ftm"),
+        (["-o", "{tmp}/s.csv"], "--model"),
+        (["-m", "{model}"], "-o"),
+        (["-m", "{model}", "-o", "{tmp}/s.csv", "--out-dir", "{tmp}/states"], "--out-dir"),
+        (["-m", "{model}", "--out-dir", "{tmp}/states", "--jobs", "0"], "--jobs"),
+        (["-m", "{model}", "-o", "{tmp}/s.csv", "--filter", "kalman"], "--filter"),
+    ],
+)
+def test_usage_errors(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path, args: list[str], option: str
+) -> None:
+    args = [a.format(tmp=tmp_path, model=clip_model) for a in args]
+    outcome = facetrack("track", VIDEO, *args, "--quiet")
+    assert outcome.code == 2 and "Traceback" not in outcome.stderr, outcome.stderr
+    errors = [line for line in outcome.stderr.splitlines()
+              if line.startswith(("Error:", "facetrack: error:"))]  # fmt: skip
+    assert len(errors) == 1 and option in errors[0], outcome.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_several_videos_need_out_dir(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    outcome = facetrack("track", VIDEO, VIDEO, "-m", clip_model, "-o", tmp_path / "s.csv")
+    outcome.assert_refused("--out-dir")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_output_without_force_is_refused_and_kept(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    csv = tmp_path / "states.csv"
+    csv.write_text("mine\n")
+    outcome = facetrack("track", VIDEO, "-m", clip_model, "-o", csv, "--quiet")
+    outcome.assert_refused(str(csv), "--force")
+    assert csv.read_text() == "mine\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["states.csv"]
+
+
+def test_unwritable_output_directory_is_refused(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    csv = tmp_path / "missing" / "states.csv"
+    outcome = facetrack("track", VIDEO, "-m", clip_model, "-o", csv, "--quiet")
+    outcome.assert_refused(str(tmp_path / "missing"))
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="pipeline/track.py write_outputs renames the CSV into place before the EXR is "
+    "attempted, so a failing EXR leaves the CSV of a failed run",
+)
+def test_a_failing_second_output_leaves_no_first_one(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    csv, exr = tmp_path / "states.csv", tmp_path / "missing" / "states.exr"
+    outcome = facetrack("track", VIDEO, "-m", clip_model, "-o", csv, "--exr", exr, "--quiet")
+    outcome.assert_refused(str(tmp_path / "missing"))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_output_with_an_unknown_extension_is_refused(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    out = tmp_path / "states.txt"
+    outcome = facetrack("track", VIDEO, "-m", clip_model, "-o", out, "--quiet")
+    outcome.assert_refused(str(out), ".csv or .exr")
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- interrupted -----------------------------------------------------------------------------
+
+
+def test_sigint_exits_1_in_one_line_and_writes_nothing(tmp_path: Path, clip_model: Path) -> None:
+    long = tmp_path / "long.mp4"
+    frames = frames_of(VIDEO, 120)
+    with VideoSink(long, 30.0, (320, 240), codec="mp4v") as sink:
+        for frame in frames * 10:  # 40 s of video: several seconds of tracking
+            sink.write(frame)
+    csv, exr = tmp_path / "states.csv", tmp_path / "states.exr"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(
+        [sys.executable, "-m", "facetrack_cli", "track", str(long), "-m", str(clip_model),
+         "-o", str(csv), "--exr", str(exr)],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        watched = psutil.Process(process.pid)
+        deadline = time.monotonic() + 60
+        while not any(f.path == str(long) for f in watched.open_files()):
+            assert process.poll() is None, process.communicate()
+            assert time.monotonic() < deadline, "the video was never opened"
+            time.sleep(0.05)
+        time.sleep(0.5)  # into the tracking loop
+        assert process.poll() is None, "tracking finished before the interrupt"
+        process.send_signal(signal.SIGINT)
+        stdout, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 1, (stdout, stderr)
+    assert "Traceback" not in stderr
+    assert stderr.strip().splitlines() == ["facetrack: interrupted; nothing was written"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["long.mp4"]
