@@ -106,6 +106,7 @@ class _Surface:
     triangles: np.ndarray  # (m, 3) local indices, CCW seen from outside / the camera
     uv: np.ndarray  # (n, 2)
     material: Material
+    body: np.ndarray | None = None  # (n,) share of the body's pose (0: the head's; None: all 0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,6 +132,8 @@ class FaceScene:
     cavity_weights: np.ndarray  # (k, 3) their barycentric weights
     chin_nodes: np.ndarray  # face nodes whose motion defines the jaw's rigid motion
     skirt_nodes: np.ndarray  # the rim node each skirt vertex (after the face nodes) follows
+    body_vertices: np.ndarray  # vertices (neck, torso) that follow the body's pose, partly
+    body_weight: np.ndarray  # (k, 1) their share of the body's pose (the rest: the head's)
     seed: int
     _backgrounds: dict[tuple[int, int, int], np.ndarray] = field(default_factory=dict,
                                                                  repr=False)
@@ -178,6 +181,7 @@ class FaceScene:
         hair, neck = textures.texture_colours(texture)
         surfaces.append(_head(mesh, Material.of("head", textures.head_texture(rng, hair, neck))))
         surfaces.append(_neck(mesh, Material.of("neck", textures.neck_texture(rng, neck))))
+        surfaces.append(_torso(mesh, Material.of("torso", textures.torso_texture(rng))))
 
         vstart = np.cumsum([0] + [len(s.vertices) for s in surfaces])
         tstart = np.cumsum([0] + [len(s.triangles) for s in surfaces])
@@ -185,6 +189,8 @@ class FaceScene:
         n_v, n_t = int(vstart[-1]), len(tris)
         incidence = sp.csr_matrix(
             (np.ones(3 * n_t), (tris.ravel(), np.repeat(np.arange(n_t), 3))), shape=(n_v, n_t))
+        body = np.concatenate([np.zeros(len(s.vertices)) if s.body is None else s.body
+                               for s in surfaces])
         jw = np.asarray(mesh.jaw_weight)[mesh.jaw_nodes]
         chin = np.asarray(mesh.jaw_nodes)[jw >= 0.75 * jw.max()]
         return cls(
@@ -195,7 +201,8 @@ class FaceScene:
             uv=np.vstack([s.uv for s in surfaces]).astype(np.float32),
             materials=tuple(s.material for s in surfaces), incidence=incidence,
             cavity_corners=corners, cavity_weights=weights, chin_nodes=chin,
-            skirt_nodes=skirt_nodes, seed=seed)
+            skirt_nodes=skirt_nodes, body_vertices=np.flatnonzero(body > 0),
+            body_weight=body[body > 0][:, None], seed=seed)
 
     def surface(self, name: str) -> slice:
         """Vertex slice of surface ``name``."""
@@ -257,6 +264,20 @@ class FaceScene:
         low = self.surface("teeth_lower")
         V[low] = self.vertices[low] @ R.T + t
         return V
+
+    def posed(self, V: np.ndarray, pose: Pose, camera: Camera) -> np.ndarray:
+        """Camera-frame positions (N, 3) of model-frame vertices V under a head pose.
+
+        Neck and torso take, by their ``body_weight``, the body's pose instead: the same scale
+        and shift, no rotation (the head turns on the neck; the shoulders stay).
+        """
+        R, t = pose.extrinsics(camera, self.head)
+        Vc = V @ R.T + t
+        body = Pose(scale=pose.scale, tx=pose.tx, ty=pose.ty)
+        Rb, tb = body.extrinsics(camera, self.head)
+        Vb = V[self.body_vertices]
+        Vc[self.body_vertices] += self.body_weight * (Vb @ Rb.T + tb - Vc[self.body_vertices])
+        return Vc
 
 
 class _SkinSampler:
@@ -510,7 +531,7 @@ def _teeth(mesh: FaceMesh, skin: _SkinSampler, material: Material) -> list[_Surf
 HEAD_AXES = (1.12, 1.22)
 HEAD_DEPTH = 0.07  # C, m
 HEAD_EXPONENTS = (2.5, 4.0)  # e, p
-NECK_RADIUS = (0.78, 0.05)  # x semi-axis relative to the face half width, z semi-axis (m)
+NECK_RADIUS = (0.85, 0.05)  # x semi-axis relative to the face half width, z semi-axis (m)
 
 
 def _head_frame(mesh: FaceMesh) -> tuple[float, float, float, float, float]:
@@ -575,16 +596,25 @@ def _head(mesh: FaceMesh, material: Material) -> _Surface:
     return _Surface("head", V, _orient(V, tris, outward), uv, material)
 
 
-def _neck(mesh: FaceMesh, material: Material) -> _Surface:
-    """An elliptic cylinder under the head, down past the bottom of any frame.
+#: Torso under the neck: a superellipsoid |x/A|^e + |(y − y0)/B|^e + |(z − z0)/C|^2 = 1 whose top
+#: (the base of the neck) is SHOULDER_DROP below the chin; semi-axes in metres.
+TORSO_AXES = (0.21, 0.30, 0.11)
+TORSO_EXPONENT = 3.2
+SHOULDER_DROP = 0.065
 
+
+def _neck(mesh: FaceMesh, material: Material) -> _Surface:
+    """An elliptic cylinder from behind the chin into the torso.
+
+    Its top follows the head's pose, its bottom the body's (the head turns on the neck).
     UV: u = 0.5 + azimuth / 2π, v = 0 at the top, 1 at the bottom.
     """
     A, B, _, y0, z0 = _head_frame(mesh)
     a, c = NECK_RADIUS[0] * A / HEAD_AXES[0], NECK_RADIUS[1]
     azimuth = np.linspace(-np.pi, np.pi, 33)
-    top = float(mesh.nodes[:, 1].min()) + 0.025  # 2.5 cm up behind the chin
-    heights = np.linspace(top, y0 - 3.5 * B, 7)
+    chin = float(mesh.nodes[:, 1].min())
+    top, bottom = chin + 0.025, chin - SHOULDER_DROP - 0.05  # 2.5 cm up behind the chin
+    heights = np.linspace(top, bottom, 7)
     Hh, Z = np.meshgrid(heights, azimuth, indexing="ij")
     V = np.column_stack([a * np.sin(Z).ravel(), Hh.ravel(), z0 + c * np.cos(Z).ravel()])
     uv = np.column_stack([0.5 + Z.ravel() / (2 * np.pi),
@@ -593,7 +623,39 @@ def _neck(mesh: FaceMesh, material: Material) -> _Surface:
     tris = tris[(V[tris, 2] > z0 - 0.3 * c).any(axis=1)]  # the back never shows
     centre = V[tris].mean(axis=1)
     outward = np.column_stack([centre[:, 0] / a, np.zeros(len(tris)), (centre[:, 2] - z0) / c])
-    return _Surface("neck", V, _orient(V, tris, outward), uv, material)
+    t = np.clip((chin - V[:, 1]) / (SHOULDER_DROP + 0.01), 0.0, 1.0)
+    return _Surface("neck", V, _orient(V, tris, outward), uv, material, t * t * (3 - 2 * t))
+
+
+def _torso(mesh: FaceMesh, material: Material) -> _Surface:
+    """Shoulders and chest in clothes, in the body's pose (they do not turn with the head).
+
+    UV: u = 0.5 + azimuth about the vertical axis / 2π, v = polar angle from the top / π.
+    """
+    _, _, _, _, z0 = _head_frame(mesh)
+    A, B, C = TORSO_AXES
+    e = TORSO_EXPONENT
+    yc = float(mesh.nodes[:, 1].min()) - SHOULDER_DROP - B
+    polar = np.linspace(0.0, np.pi * 0.85, 11)[1:]
+    azimuth = np.linspace(-np.pi, np.pi, 33)
+    P, Z = np.meshgrid(polar, azimuth, indexing="ij")
+    d = np.stack([np.sin(P) * np.sin(Z), np.cos(P), np.sin(P) * np.cos(Z)], -1).reshape(-1, 3)
+    d /= [A, B, C]
+    form = np.abs(d[:, 0]) ** e + np.abs(d[:, 1]) ** e + np.abs(d[:, 2]) ** 2
+    V = d * form[:, None] ** (-1.0 / 2.0) * [A, B, C]
+    V /= ((np.abs(V[:, 0] / A) ** e + np.abs(V[:, 1] / B) ** e
+           + np.abs(V[:, 2] / C) ** 2) ** (1.0 / e))[:, None]
+    V += [0.0, yc, z0]
+    uv = np.column_stack([0.5 + Z.ravel() / (2 * np.pi), P.ravel() / np.pi])
+    tris = _grid_triangles(len(polar), len(azimuth))
+    ring = np.arange(len(azimuth))
+    cap = np.stack([np.full(len(azimuth) - 1, len(V)), ring[:-1], ring[1:]], 1)
+    V = np.vstack([V, [0.0, yc + B, z0]])
+    uv = np.vstack([uv, [0.5, 0.0]])
+    tris = np.vstack([tris, cap])
+    tris = tris[(V[tris, 2] > z0 - 0.3 * C).any(axis=1)]
+    outward = (V[tris].mean(axis=1) - [0.0, yc, z0]) / [A, B, C]
+    return _Surface("torso", V, _orient(V, tris, outward), uv, material, np.ones(len(V)))
 
 
 def _vertex_normals(scene: FaceScene, V: np.ndarray) -> np.ndarray:
@@ -660,10 +722,8 @@ def render(scene: FaceScene, displacement: np.ndarray, gaze: float, pose: Pose, 
         raise ValueError(f"supersample must be >= 1, got {supersample}")
     cam = camera.scaled(supersample) if supersample > 1 else camera
     V = scene.deformed(displacement, gaze)
-    normals = _vertex_normals(scene, V)
-    R, t = pose.extrinsics(cam, scene.head)
-    Vc = V @ R.T + t
-    Nc = (normals @ R.T).astype(np.float32)
+    Vc = scene.posed(V, pose, cam)
+    Nc = _vertex_normals(scene, Vc).astype(np.float32)
     xy = cam.project(Vc)
     frag = rasterize(xy, Vc[:, 2], scene.triangles, cam.width, cam.height, cull_back=True)
 

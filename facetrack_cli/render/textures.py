@@ -589,3 +589,23 @@ def neck_texture(rng: np.random.Generator, skin: BGR, size: int = 128) -> np.nda
     shadow = 0.72 + 0.18 * np.clip(v / 0.3, 0.0, 1.0)
     img = np.asarray(skin, np.float32) * (shadow[:, None] * (1.0 + 0.04 * n))[..., None]
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+CLOTH_COLOURS: tuple[BGR, ...] = ((70, 45, 30), (60, 60, 62), (40, 60, 40), (40, 35, 95),
+                                  (28, 28, 30), (120, 110, 100))
+
+
+def torso_texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:
+    """A shirt: seeded colour, fine weave, soft folds, a darker collar; (S/2, S, 3) uint8 BGR.
+
+    UV as the torso's: u = 0.5 + azimuth / 2π about the vertical axis, v = polar angle / π.
+    """
+    W, H = size, size // 2
+    colour = np.asarray(CLOTH_COLOURS[int(rng.integers(len(CLOTH_COLOURS)))], np.float32)
+    v = (np.arange(H, dtype=np.float32) + 0.5) / H
+    weave = fractal_noise(rng, (H, W), (1.2, 3.0), (0.7, 0.5))
+    folds = fractal_noise(rng, (H, W), (24.0, 60.0), (0.6, 1.0))
+    img = colour * (1.0 + 0.05 * weave + 0.10 * np.tanh(folds))[..., None]
+    collar = np.clip((0.12 - v) / 0.03, 0.0, 1.0)[:, None, None]
+    img = img * (1.0 - 0.35 * collar)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
