@@ -377,12 +377,16 @@ def main() -> None:
     model = load_model(model_path)
     rows: list[dict[str, Any]] = []
     tables: dict[tuple[int, str], Any] = {}
+    threads_in_track: set[int] = set()
     with tempfile.TemporaryDirectory() as tmp:
         csv = Path(tmp) / "states.csv"
 
         # decode vs track (torch) vs track (opencv), both sizes, round-robin
         def run(path: Path, key: tuple[int, str]) -> None:
             tables[key] = track_file(path, model_path, csv, opencv=key[1] == "opencv")
+            # track_video picks its own torch thread count and leaves it set: record, restore
+            threads_in_track.add(torch.get_num_threads())
+            torch.set_num_threads(THREADS)
 
         e2e: dict[str, Callable[[], object]] = {}
         frames = {}
@@ -497,7 +501,8 @@ def main() -> None:
         f"The RSS at exit grows by {1024 * per_frame:.3g} KiB per frame between the two memory "
         "runs; the extrapolated peak is the larger of the short run's peak and its RSS at exit "
         "grown by that slope to the requested length.",
-        f"torch threads {torch.get_num_threads()} (interop {torch.get_num_interop_threads()}), "
+        f"torch threads {torch.get_num_threads()} (interop {torch.get_num_interop_threads()}; "
+        f"track_video itself ran with {sorted(threads_in_track)}), "
         f"OpenCV threads {cv2.getNumThreads()}, OMP_NUM_THREADS="
         f"{os.environ.get('OMP_NUM_THREADS')}; the RSS subprocesses run with "
         f"OMP_NUM_THREADS={THREADS}.",
@@ -513,6 +518,7 @@ def main() -> None:
                        "requested_seconds": [short_s, long_s], "scaled_by": scale},
                "settings": {"quick": args.quick, "take_seconds": duration, "repeats": repeats,
                             "torch_threads": torch.get_num_threads(),
+                            "torch_threads_in_track_video": sorted(threads_in_track),
                             "torch_interop_threads": torch.get_num_interop_threads(),
                             "cv2_threads": cv2.getNumThreads(),
                             "banks": BANKS}})
