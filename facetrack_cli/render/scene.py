@@ -1,20 +1,34 @@
-"""The face scene: skin, eyeballs, eye sockets and mouth interior, lit and rendered.
+"""The face scene: skin, eyes, mouth interior, head and body, lit and rendered.
+
+Surfaces (all rendered by the same rasterizer, one material each):
+
+* **face** — the FEM face mesh, plus a *skirt* of three rings past its outline that rounds the
+  edge off toward the head; textured by the mesh's frontal UV (procedural or photo);
+* **eyeballs** — sphere caps (sclera, iris, pupil) behind the lid openings, turning with the
+  gaze; **sockets** — flat patches behind the openings' corners (conjunctiva);
+* **mouth** — a dark cavity bowl behind the lips, and upper and lower rows of teeth on a
+  dental arch; visible when the lips part;
+* **head** — a superellipsoid (hair, temples, jaw sides) behind the face; **neck** and a shirted
+  **torso** below it.
 
 One frame (`render`):
 
-1. Deform: skin nodes + displacement; eyeballs turned by the gaze about the vertical axis
-   through their centres (gaze 1 → 25° toward +x); the mouth cavity follows the skin it lies
-   behind (barycentric weights into the rest skin); the lower teeth follow the jaw as the rigid
-   motion fitted (Kabsch) to the chin nodes' displacement; upper teeth and sockets are
-   skull-fixed.
-2. Pose: rigid head pose into the camera frame (`camera.Pose`), per-vertex normals recomputed
-   from the deformed surfaces (area-weighted) and rotated with it.
+1. Deform: skin nodes + displacement (the skirt follows its rim nodes); eyeballs turned by the
+   gaze about the vertical axis through their centres (gaze 1 → 25° toward +x); the mouth
+   cavity follows the skin it lies behind (barycentric weights into the rest skin); the lower
+   teeth follow the jaw as the rigid motion fitted (Kabsch) to the chin nodes' displacement;
+   upper teeth, sockets and head are skull-fixed.
+2. Pose: the rigid head pose into the camera frame (`camera.Pose`); the torso takes the body's
+   pose (same scale and shift, no rotation), the neck blends from the head's pose at its top to
+   the body's at its base. Per-vertex normals are recomputed from the posed surfaces
+   (area-weighted).
 3. Rasterize all surfaces at ``supersample``× the resolution in one z-buffered pass
    (`rasterizer.rasterize`, back faces culled).
 4. Shade: texture (bilinear, from the mip level matching the on-screen texel density) ×
    Lambert I = ambient + (1 − ambient)·max(0, n·l), plus a Blinn–Phong highlight on the eyes
-   (the catch light) and a faint sheen on the skin; then gain and bias (grey levels) over the
-   whole frame, a static textured background behind, and area-averaged down to the output size.
+   (the catch light) and a faint sheen on skin and teeth; then gain and bias (grey levels) over
+   the whole frame, a static textured background behind, and area-averaged down to the output
+   size.
 """
 
 from __future__ import annotations

@@ -257,3 +257,18 @@ def test_degrade_blur_and_noise() -> None:
     assert degrade(np.full((4, 4), 254, np.uint8), 50.0, 0, np.random.default_rng(0)).max() <= 255
     with pytest.raises(ValueError):
         degrade(flat, -1.0, 0.0, np.random.default_rng(0))
+
+
+def test_shoulders_stay_when_the_head_turns(mesh: FaceMesh, scene: FaceScene) -> None:
+    # Zoomed out so the torso shows: rolling the head changes the face, not the shoulders.
+    pose, rolled = Pose(scale=0.55), Pose(scale=0.55, roll=25.0, yaw=15.0)
+    a = grey(render(scene, still(mesh), 0.0, pose, Light(), CAM))
+    b = grey(render(scene, still(mesh), 0.0, rolled, Light(), CAM))
+    x, y, w, h = (int(v) for v in project_rois(scene, still(mesh), 0.0, pose, CAM)["face"])
+    head = np.abs(a - b)[y:y + h, x:x + w].mean()
+    shoulders = np.abs(a - b)[200:, :].mean()
+    assert head > 10 and shoulders < 0.1 * head
+    torso = scene.surface("torso")
+    Vc = scene.posed(scene.vertices, rolled, CAM)
+    np.testing.assert_allclose(Vc[torso], scene.posed(scene.vertices, pose, CAM)[torso],
+                               atol=1e-12)
