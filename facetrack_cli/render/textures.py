@@ -406,7 +406,13 @@ def photo_texture(image: np.ndarray, landmarks: np.ndarray, size: int = 1024) ->
         raise ValueError("landmarks: the first eye must be left of the second in the image")
     target = np.array([UV_LANDMARKS[k] for k in ("eye_r", "eye_l", "mouth")]) * size - 0.5
     A = cv2.getAffineTransform(P.astype(np.float32), target.astype(np.float32))
-    return cv2.warpAffine(image, A, (size, size), flags=cv2.INTER_AREA | cv2.INTER_LINEAR,
+    # A large photo shrinks onto the texture: halve it first (pyrDown low-passes) until the
+    # warp enlarges or shrinks by at most 2, so bilinear sampling does not alias.
+    while abs(np.linalg.det(A[:, :2])) < 0.25 and min(image.shape[:2]) > 16:
+        image = cv2.pyrDown(image)
+        P = (P + 0.5) / 2.0 - 0.5
+        A = cv2.getAffineTransform(P.astype(np.float32), target.astype(np.float32))
+    return cv2.warpAffine(image, A, (size, size), flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_REFLECT)
 
 

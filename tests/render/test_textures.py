@@ -163,3 +163,12 @@ def test_iris_colour_read_from_the_eyes(mesh: FaceMesh) -> None:
     painted = textures.procedural_texture(mesh, np.random.default_rng(5), size=SIZE)
     assert min(np.linalg.norm(np.subtract(textures.iris_colour(painted), c))
                for c in textures.IRIS_COLOURS) < 12
+
+
+def test_large_photo_is_low_passed_not_aliased() -> None:
+    # A 1-pixel checkerboard photo 8× larger than the texture: its average grey, not moiré.
+    photo = ((np.indices((2048, 2048)).sum(axis=0) % 2) * 255).astype(np.uint8)
+    photo = np.repeat(photo[..., None], 3, axis=2)
+    marks = np.array([[700.0, 800.0], [1350.0, 800.0], [1024.0, 1500.0]])
+    tex = textures.photo_texture(photo, marks, size=256)
+    assert abs(tex.mean() - 127.5) < 3 and tex.std() < 8
