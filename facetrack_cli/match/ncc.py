@@ -25,9 +25,10 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Any
 
+import cv2
+import numpy as np
 import torch
 from torch import Tensor, nn
-from torch.nn.functional import pad
 
 #: A window whose standard deviation is below this fraction of its frame's (or a template whose
 #: standard deviation is below this fraction of its largest magnitude) is flat and scores 0.
@@ -45,7 +46,7 @@ def as_float_tensor(x: Any, ndim: int, name: str) -> Tensor:
         raise ValueError(f"{name}: expected {ndim} dimensions, got shape {tuple(t.shape)}")
     if t.is_complex() or t.dtype == torch.bool:
         raise ValueError(f"{name}: expected real numbers, got {t.dtype}")
-    return t.to(torch.float32)
+    return t.to(torch.float32).contiguous()
 
 
 def next_fast_len(n: int) -> int:
@@ -111,54 +112,64 @@ def pair_spectrum(normalized: Tensor, fft_size: tuple[int, int]) -> Tensor:
                          spectra[0::2].imag + spectra[1::2].real)
 
 
-def window_energy(images: Tensor, h: int, w: int, reference_var: Tensor | None = None) -> Tensor:
-    """Reciprocal norms 1 / sqrt(Σ (f − f̄)²) of every h×w window, 0 where the window is flat.
+def inverse_window_norms(images: Tensor, template_size: tuple[int, int],
+                         reference_var: Tensor) -> Tensor:
+    """Reciprocal norms 1 / sqrt(Σ (f − f̄)²) of every h×w window, exactly 0 where flat.
 
-    Integral images of f and f² (Lewis 1995, eq. 10), in float64 on images centred on their
-    mean, give each window's sum S₁ and sum of squares S₂; Σ (f − f̄)² = S₂ − S₁² / n, n = h·w.
+    Integral images of f and f² in float64 (Lewis 1995, eq. 10) give each window's sum S₁ and
+    sum of squares S₂, and Σ (f − f̄)² = S₂ − S₁² / n with n = h·w.  The images are stacked
+    into one tall image for a single ``cv2.integral2`` call, several times faster here than
+    torch's ``cumsum`` (the stacking only adds the sums of the images above, which cancel in
+    each window's four-corner difference).
 
     Parameters
     ----------
-    images : Tensor (N, 1, H, W) float32
-        Frames, or windows cut from frames.
-    h, w : int
-        Window height and width (pixels).
-    reference_var : Tensor (N, 1, 1) float64, optional
-        Intensity variance that defines "flat" for each image (default: the image's own; pass
-        the frame's when ``images`` are windows cut from it).
+    images : Tensor (N, H, W) float32, contiguous
+        Frames, or windows cut from frames, best centred on their frame's mean (keeps the
+        float64 sums well conditioned).
+    template_size : (int, int)
+        (h, w) window height and width, pixels.
+    reference_var : Tensor (N,) float64
+        Intensity variance that defines "flat" for each image (its frame's variance).
 
     Returns
     -------
-    Tensor (N, 1, H − h + 1, W − w + 1) float32
-        1 / sqrt(S₂ − S₁²/n), exactly 0 where S₂ − S₁²/n ≤ n · FLAT_RTOL² · reference_var.
+    Tensor (N, H − h + 1, W − w + 1) float32
+        1 / sqrt(S₂ − S₁²/n), or 0 where S₂ − S₁²/n ≤ n · FLAT_RTOL² · reference_var: rsqrt(inf)
+        is 0, so flat windows never give NaN or inf.
     """
-    N, _, H, W = images.shape
+    N, H, W = images.shape
+    h, w = template_size
     n = h * w
-    f = images[:, 0].to(torch.float64)
-    f = f - f.mean(dim=(-2, -1), keepdim=True)
-    sums = torch.zeros(N, 2, H, W + 1, dtype=torch.float64)
-    sums[:, 0, :, 1:] = f
-    torch.square(f, out=sums[:, 1, :, 1:])
-    rows = sums.cumsum_(-1)
-    rows = rows[..., w:] - rows[..., :-w]
-    cols = pad(rows, (0, 0, 1, 0)).cumsum_(-2)
-    s = cols[:, :, h:] - cols[:, :, :-h]
-    energy = torch.addcmul(s[:, 1], s[:, 0], s[:, 0], value=-1.0 / n)
-    if reference_var is None:
-        reference_var = sums[:, 1, :, -1].sum(-1).div_(H * W)[:, None, None]
-    # rsqrt(inf) = 0: flat windows score exactly 0, never NaN or inf.
-    energy.masked_fill_(energy <= n * FLAT_RTOL**2 * reference_var, float("inf"))
-    return energy.to(torch.float32).rsqrt_()[:, None]
+    Ho, Wo = H - h + 1, W - w + 1
+    sums, squares = cv2.integral2(images.numpy().reshape(N * H, W), sdepth=cv2.CV_64F,
+                                  sqdepth=cv2.CV_64F)
+
+    def box(integral: np.ndarray) -> np.ndarray:
+        rows = integral[:, w:] - integral[:, :-w]  # (N·H + 1, Wo)
+        return rows[1:].reshape(N, H, Wo)[:, h - 1:] - rows[:-1].reshape(N, H, Wo)[:, :Ho]
+
+    # numpy: these small float64 steps cost less in numpy than in torch dispatch.
+    s1, energy = box(sums), box(squares)
+    s1 *= s1
+    energy -= s1 / n
+    flat = energy <= (n * FLAT_RTOL**2) * reference_var.numpy()[:, None, None]
+    np.putmask(energy, flat, np.inf)
+    inverse = energy.astype(np.float32)
+    np.sqrt(inverse, out=inverse)
+    return torch.from_numpy(np.reciprocal(inverse, out=inverse))
 
 
-def frame_variance(frames: Tensor) -> Tensor:
-    """Intensity variance (N, 1, 1) float64 of each frame (N, 1, H, W): the flatness reference.
+def frame_moments(frames: Tensor) -> tuple[Tensor, Tensor]:
+    """Mean (B,) float32 and variance (B,) float64 of each frame (B, 1, H, W).
 
-    Two passes in float32 (mean, then mean square deviation): a threshold needs no more, and
-    ``torch.var`` is several times slower here.
+    The variance defines "flat" (``FLAT_RTOL``); ``cv2.meanStdDev`` is exact (double sums) and
+    several times faster here than ``torch.var``.
     """
-    centred = frames - frames.mean(dim=(-2, -1), keepdim=True)
-    return centred.square_().mean(dim=(-2, -1)).to(torch.float64)[:, :, None]
+    moments = [cv2.meanStdDev(frame[0].numpy()) for frame in frames]
+    mean = torch.tensor([float(m[0][0, 0]) for m in moments], dtype=torch.float32)
+    std = torch.tensor([float(m[1][0, 0]) for m in moments], dtype=torch.float64)
+    return mean, std.square_()
 
 
 def ncc_into(frames: Tensor, spectrum: Tensor, template_size: tuple[int, int],
@@ -189,11 +200,13 @@ def ncc_into(frames: Tensor, spectrum: Tensor, template_size: tuple[int, int],
     pairs = max(1, min(T2, CHUNK_BYTES // (P * Q * 8)))
     chunk = max(1, CHUNK_BYTES // (T2 * P * Q * 8))
     for b in range(0, B, chunk):
-        part = frames[b:b + chunk]
+        mean, variance = frame_moments(frames[b:b + chunk])
+        # The numerator ignores the frame mean (Σ t' = 0); removing it keeps float32 FFTs and
+        # the float64 sums accurate for frames with a large offset.
+        part = frames[b:b + chunk] - mean[:, None, None, None]
         c = part.shape[0]
-        inv_norm = window_energy(part, h, w)[:, :, None]
-        # The numerator ignores the frame mean (Σ t' = 0); removing it keeps float32 FFTs exact.
-        spec = torch.fft.fft2(part - part.mean(dim=(-2, -1), keepdim=True), s=(P, Q))
+        inv_norm = inverse_window_norms(part[:, 0], (h, w), variance)[:, None, None]
+        spec = torch.fft.fft2(part, s=(P, Q))
         for k in range(0, T2, pairs):
             z = torch.fft.ifft2(spec * spectrum[k:k + pairs])
             re_im = torch.view_as_real(z).permute(0, 1, 4, 2, 3)[..., :Ho, :Wo]

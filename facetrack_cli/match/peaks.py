@@ -11,6 +11,7 @@ independently; on a map border (or where the samples are not a strict peak) the 
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -43,21 +44,25 @@ def subpixel_peak(scores: Tensor) -> tuple[Tensor, Tensor]:
     if scores.ndim != 4 or 0 in scores.shape:
         raise ValueError(f"scores: expected a non-empty (B, T, h, w) tensor, "
                          f"got shape {tuple(scores.shape)}")
-    B, T, h, w = scores.shape
-    flat = scores.to(torch.float32).reshape(B, T, h * w)
-    s0, index = flat.max(dim=-1)
-    iy = index // w
-    position = torch.stack((index - iy * w, iy), dim=-1)  # (B, T, 2): x, y
+    # numpy on the tensor's memory: these maps are small, and numpy's per-call overhead is a
+    # fraction of torch's, which dominates here (benchmarks/bench_ncc.py, batch 1).
+    s = scores.detach().to(torch.float32).numpy()
+    B, T, h, w = s.shape
+    flat = s.reshape(B, T, h * w)
+    index = flat.argmax(axis=-1)[..., None]
+    s0 = np.take_along_axis(flat, index, axis=-1)  # (B, T, 1)
+    iy, ix = np.divmod(index[..., 0], w)
+    position = np.stack((ix, iy), axis=-1)  # (B, T, 2): x, y
     # A neighbour off the map is replaced by the peak itself: zero curvature, so no offset.
-    inside = (position > 0) & (position < torch.tensor([w - 1, h - 1]))
-    step = torch.tensor([1, w]) * inside
-    around = flat.gather(-1, torch.cat((index[..., None] - step, index[..., None] + step), -1))
+    step = np.array([1, w]) * ((position > 0) & (position < np.array([w - 1, h - 1])))
+    around = np.take_along_axis(flat, np.concatenate((index - step, index + step), axis=-1),
+                                axis=-1)
     minus, plus = around[..., :2], around[..., 2:]
-    peak = s0[..., None]
-    curvature = minus - 2.0 * peak + plus
+    curvature = minus - 2 * s0 + plus
     strict = curvature < 0
-    d = torch.where(strict, (minus - plus) / torch.where(strict, 2.0 * curvature, -1.0), 0.0)
-    d = d.clamp_(-0.5, 0.5)
+    d = np.where(strict, (minus - plus) / np.where(strict, 2 * curvature, -1), 0).clip(-0.5, 0.5)
     gain = (0.5 * (plus - minus) + 0.5 * curvature * d) * d
-    values = torch.maximum((s0 + gain.sum(-1)).clamp_(max=1.0), s0)
-    return values, position.to(torch.float32) + d
+    peak = s0[..., 0]
+    values = np.maximum(np.minimum(peak + gain.sum(axis=-1), 1), peak)
+    return (torch.from_numpy(values.astype(np.float32)),
+            torch.from_numpy((position + d).astype(np.float32)))

@@ -11,8 +11,9 @@ every score is a true NCC of frame pixels and equals the full-frame :func:`~face
 ncc.ncc` at the same placement; windows larger than the frame are refused.
 
 Windows of every (frame, template) pair are cut in one gather and correlated with their own
-template by batched FFT (faster than grouped ``conv2d`` for windows of 40–110 px here,
-benchmarks/bench_ncc.py); window norms come from float64 integral images as in ``ncc``.
+template by batched complex FFT, two frames per transform (faster here than grouped ``conv2d``
+and than real FFTs for windows of 40–110 px); window norms come from float64 integral images
+as in ``ncc``.
 """
 
 from __future__ import annotations
@@ -23,11 +24,12 @@ import torch
 from torch import Tensor, nn
 
 from facetrack_cli.match.ncc import (
+    CHUNK_BYTES,
     as_float_tensor,
-    frame_variance,
+    frame_moments,
+    inverse_window_norms,
     next_fast_len,
     normalize_templates,
-    window_energy,
 )
 from facetrack_cli.match.peaks import subpixel_peak
 
@@ -148,7 +150,7 @@ class WindowMatcher(nn.Module):
         self.fft_size = (next_fast_len(self.window[0]), next_fast_len(self.window[1]))
         self.register_buffer("normalized", normalize_templates(t))
         self.register_buffer("spectrum",
-                             torch.fft.rfft2(self.normalized[:, 0], s=self.fft_size).conj())
+                             torch.fft.fft2(self.normalized[:, 0], s=self.fft_size).conj())
 
     @property
     def template_size(self) -> tuple[int, int]:
@@ -184,16 +186,47 @@ class WindowMatcher(nn.Module):
             raise ValueError(f"frames: expected shape (B, 1, H ≥ {wh}, W ≥ {ww}) for templates "
                              f"{h}×{w} searched ±({sx}, {sy}), got {tuple(f.shape)}")
         origins = window_origins(c, (h, w), (sx, sy), (H, W))
-        windows = gather_windows(f, origins, (wh, ww)).view(B * T, 1, wh, ww)
-        reference = frame_variance(f).repeat_interleave(T, dim=0)
-        inv_norm = window_energy(windows, h, w, reference).view(B, T, 2 * sy + 1, 2 * sx + 1)
-        centred = windows - windows.mean(dim=(-2, -1), keepdim=True)
-        spec = torch.fft.rfft2(centred.view(B, T, wh, ww), s=self.fft_size) * self.spectrum
-        num = torch.fft.irfft2(spec, s=self.fft_size)[..., :2 * sy + 1, :2 * sx + 1]
-        scores = torch.mul(num, inv_norm).clamp_(-1.0, 1.0)
+        mean, variance = frame_moments(f)
+        scores = torch.empty(B + B % 2, T, 2 * sy + 1, 2 * sx + 1)
+        P, Q = self.fft_size
+        step = 2 * max(1, CHUNK_BYTES // (T * P * Q * 8))
+        for b in range(0, B, step):
+            part = slice(b, min(b + step, B))
+            self._correlate(f[part], origins[part], mean[part], variance[part],
+                            scores[b:b + step])
+        scores = scores[:B]
         values, xy = subpixel_peak(scores)
         offset = torch.tensor([(w - 1) / 2, (h - 1) / 2])
         return WindowMatch(scores, origins, values, origins.to(torch.float32) + xy + offset)
+
+
+    def _correlate(self, frames: Tensor, origins: Tensor, mean: Tensor, variance: Tensor,
+                   out: Tensor) -> None:
+        """Scores of a chunk of b frames into ``out`` (b + b % 2, T, 2 sy + 1, 2 sx + 1).
+
+        Frames are correlated in pairs: window b₁ + i·window b₂ share one complex FFT, and
+        IFFT(FFT(w₁ + i w₂) · conj T) = c₁ + i c₂ since both correlations are real (the same
+        trick as ``ncc``, here across frames).  An odd frame is paired with a flat window.
+        """
+        (h, w), (wh, ww) = self.template_size, self.window
+        T = origins.shape[1]
+        windows = gather_windows(frames, origins, (wh, ww)).sub_(mean[:, None, None, None])
+        b = len(windows)
+        inv_norm = inverse_window_norms(windows.view(b * T, wh, ww), (h, w),
+                                        variance.repeat_interleave(T))
+        inv_norm = inv_norm.view(b, T, *inv_norm.shape[1:])
+        if b % 2:
+            windows = torch.cat((windows, windows.new_zeros(1, *windows.shape[1:])))
+            inv_norm = torch.cat((inv_norm, inv_norm.new_zeros(1, *inv_norm.shape[1:])))
+        n = len(windows)
+        pairs = windows.view(n // 2, 2, T, wh, ww)
+        z = torch.fft.ifft2(torch.fft.fft2(torch.complex(pairs[:, 0], pairs[:, 1]),
+                                           s=self.fft_size) * self.spectrum)
+        gh, gw = inv_norm.shape[-2:]
+        re_im = torch.view_as_real(z)[:, :, :gh, :gw].permute(0, 4, 1, 2, 3)
+        scores = out.view(n // 2, 2, T, gh, gw)
+        torch.mul(re_im, inv_norm.view(n // 2, 2, T, gh, gw), out=scores)
+        scores.clamp_(-1.0, 1.0)
 
 
 def windowed_ncc(frames: Tensor, templates: Tensor, centres: Tensor,
