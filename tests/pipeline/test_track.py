@@ -1,0 +1,176 @@
+"""``pipeline.track``: chunking changes no row; other resolutions; videos without a face."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from facetrack_cli.errors import FacetrackError
+from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.io.video import VideoSink
+from facetrack_cli.pipeline.synth import SynthOptions, synthesize
+from facetrack_cli.pipeline.track import TrackOptions, load_model, measure_video, track_video
+from facetrack_cli.pipeline.train import save, train
+
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
+CLIP = FIXTURES / "clip"
+VIDEO = CLIP / "video.mp4"
+REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
+
+
+def clip_frames(count: int) -> list[np.ndarray]:
+    capture = cv2.VideoCapture(str(VIDEO), cv2.CAP_FFMPEG)
+    frames: list[np.ndarray] = []
+    while len(frames) < count:
+        ok, frame = capture.read()
+        assert ok
+        frames.append(frame)
+    return frames
+
+
+def write_video(path: Path, frames: list[np.ndarray]) -> Path:
+    h, w = frames[0].shape[:2]
+    with VideoSink(path, 30.0, (w, h), codec="ffv1") as sink:
+        for frame in frames:
+            sink.write(frame)
+    return path
+
+
+def centre_errors(states: pd.DataFrame, truth: pd.DataFrame, region: str) -> np.ndarray:
+    """Mean |tracked − true| ROI centre, (x, y) pixels."""
+    errors = []
+    for pos, size in (("x", "w"), ("y", "h")):
+        tracked = states[f"roi.{region}.{pos}"] + states[f"roi.{region}.{size}"] / 2
+        true = truth[f"roi.{region}.{pos}"] + truth[f"roi.{region}.{size}"] / 2
+        errors.append(float(np.abs(tracked - true).mean()))
+    return np.array(errors)
+
+
+@pytest.fixture(scope="module")
+def clip_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The default model on the fixture clip's labels (shared with tests/cli, same file name)."""
+    path = tmp_path_factory.getbasetemp() / "clip-model.ftm"
+    if not path.exists():
+        save(train(CLIP / "labels", quiet=True), path)
+    return path
+
+
+def test_chunk_size_does_not_change_the_rows(clip_model: Path) -> None:
+    model = load_model(clip_model)
+    one, fps_one = measure_video(VIDEO, model, TrackOptions(batch=1, quiet=True))
+    many, fps_many = measure_video(VIDEO, model, TrackOptions(batch=32, quiet=True))
+    assert fps_one == fps_many == 30.0
+    assert len(one) == 120
+    pd.testing.assert_frame_equal(one, many, check_exact=True)
+    for kind in ("ctkf", "smooth"):
+        a, attrs = track_video(VIDEO, model, TrackOptions(filter=kind, batch=1, quiet=True))
+        b, _ = track_video(VIDEO, model, TrackOptions(filter=kind, batch=32, quiet=True))
+        pd.testing.assert_frame_equal(a, b, check_exact=True)
+        assert attrs["filter"] == kind and attrs["fps"] == 30.0
+
+
+# --- another resolution --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def vga_take(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("vga") / "take"
+    options = SynthOptions(seed=7, duration=0.6, size=(640, 480), labels_per_expression=1)
+    synthesize(out, options, quiet=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def half_size_model(tmp_path_factory: pytest.TempPathFactory, vga_take: Path) -> Path:
+    """A model trained at 320×240: the take's 640×480 labels halved (INTER_AREA, ROIs / 2)."""
+    folder = tmp_path_factory.mktemp("labels320")
+    labels = pd.read_csv(vga_take / "labels" / "labels.csv")
+    for name in labels["image"]:
+        image = cv2.imread(str(vga_take / "labels" / name))
+        assert image is not None
+        cv2.imwrite(str(folder / name), cv2.resize(image, (320, 240), interpolation=cv2.INTER_AREA))
+    roi = [c for c in labels.columns if c.startswith("roi.")]
+    labels[roi] = labels[roi] / 2
+    labels.to_csv(folder / "labels.csv", index=False)
+    path = folder.parent / "model320.ftm"
+    save(train(folder, quiet=True), path)
+    return path
+
+
+def test_a_model_trained_at_half_the_size_tracks_the_full_size_video(
+    vga_take: Path, half_size_model: Path
+) -> None:
+    model = load_model(half_size_model)
+    assert model.size == (320, 240)
+    states, _ = track_video(vga_take / "video.mkv", model, TrackOptions(filter="none", quiet=True))
+    truth = pd.read_csv(vga_take / "truth.csv")
+    assert len(states) == len(truth) == 18
+    assert states["success"].mean() >= 0.9
+    for region in REGIONS:  # ROIs come back in the video's own pixels
+        assert (centre_errors(states, truth, region) < 6.0).all(), region
+        ratio = (states[f"roi.{region}.w"] / truth[f"roi.{region}.w"]).mean()
+        assert 0.7 < ratio < 1.5, (region, ratio)
+    jaw = np.corrcoef(states["y.jaw_open"], truth["a.jaw_open"])[0, 1]
+    assert jaw > 0.8
+
+
+def test_another_aspect_ratio_is_refused(tmp_path: Path, clip_model: Path) -> None:
+    video = write_video(tmp_path / "wide.mkv", [np.full((180, 320, 3), 128, np.uint8)] * 3)
+    with pytest.raises(FacetrackError, match="aspect ratio") as caught:
+        track_video(video, load_model(clip_model), TrackOptions(quiet=True))
+    assert str(video) in str(caught.value) and "320x180" in str(caught.value)
+
+
+# --- no face -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("content", ["grey", "noise"])
+@pytest.mark.parametrize("kind", ["none", "predictive", "smooth"])
+def test_a_video_without_a_face_gives_failed_rows(
+    tmp_path: Path, clip_model: Path, content: str, kind: str
+) -> None:
+    rng = np.random.default_rng(5)
+    frames = [
+        np.full((240, 320, 3), 128, np.uint8)
+        if content == "grey"
+        else rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)
+        for _ in range(12)
+    ]
+    video = write_video(tmp_path / f"{content}.mkv", frames)
+    states, _ = track_video(video, load_model(clip_model), TrackOptions(filter=kind, quiet=True))
+    assert len(states) == 12
+    assert (states["success"] == 0).all()
+    assert (states["confidence"] < 0.3).all()
+    for prefix in ("x", "y"):
+        assert states[[f"{prefix}.{m}" for m in MUSCLE_NAMES]].isna().all().all()
+
+
+def test_a_face_that_leaves_and_returns_is_found_again(tmp_path: Path, clip_model: Path) -> None:
+    face = clip_frames(60)
+    grey = [np.full((240, 320, 3), 128, np.uint8)] * 15
+    video = write_video(tmp_path / "gap.mkv", face[:30] + grey + face[30:])
+    states, _ = track_video(video, load_model(clip_model), TrackOptions(quiet=True))
+    success = states["success"].to_numpy()
+    assert success[:30].all() and not success[30:45].any() and success[45:].all()
+    x = states[[f"x.{m}" for m in MUSCLE_NAMES]].to_numpy()
+    assert np.isnan(x[30:45]).all() and np.isfinite(x[:30]).all() and np.isfinite(x[45:]).all()
+    assert states["confidence"][30:45].max() < states["confidence"][45:].min()
+
+
+def test_an_image_folder_tracks_like_the_video(tmp_path: Path, clip_model: Path) -> None:
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    frames = clip_frames(20)
+    for i, frame in enumerate(frames):  # numbered naturally: 1, 2, ..., 10, 11 ...
+        cv2.imwrite(str(folder / f"frame{i + 1}.png"), frame)
+    model = load_model(clip_model)
+    from_folder, fps = measure_video(folder, model, TrackOptions(quiet=True))
+    video = write_video(tmp_path / "same.mkv", frames)  # FFV1 is lossless: the same pixels
+    from_video, _ = measure_video(video, model, TrackOptions(quiet=True))
+    assert fps == 30.0
+    columns = [c for c in from_video.columns if c != "timestamp"]
+    pd.testing.assert_frame_equal(from_folder[columns], from_video[columns], check_exact=True)
