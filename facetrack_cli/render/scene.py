@@ -545,7 +545,7 @@ def _teeth(mesh: FaceMesh, skin: _SkinSampler, material: Material) -> list[_Surf
 HEAD_AXES = (1.12, 1.22)
 HEAD_DEPTH = 0.07  # C, m
 HEAD_EXPONENTS = (2.5, 4.0)  # e, p
-NECK_RADIUS = (0.85, 0.05)  # x semi-axis relative to the face half width, z semi-axis (m)
+NECK_RADIUS = (0.72, 0.05)  # x semi-axis relative to the face half width, z semi-axis (m)
 
 
 def _head_frame(mesh: FaceMesh) -> tuple[float, float, float, float, float]:

@@ -339,10 +339,10 @@ def procedural_texture(mesh: FaceMesh, rng: np.random.Generator, size: int = 102
     S = size
     k = S / 1024.0
     mottle = fractal_noise(rng, (S, S), (256 * k, 96 * k, 40 * k), (0.5, 0.6, 0.5))
-    pores = fractal_noise(rng, (S, S), (12 * k, 5 * k, 2.2 * k), (0.6, 0.8, 0.7))
+    pores = fractal_noise(rng, (S, S), (12 * k, 5 * k, 2.2 * k), (0.7, 0.8, 0.5))
     redness = fractal_noise(rng, (S, S), (64 * k,), (1.0,))
     base = np.empty((S, S, 3), dtype=np.float32)
-    lum = 1.0 + 0.035 * mottle + 0.05 * pores
+    lum = 1.0 + 0.035 * mottle + 0.042 * pores
     for c in range(3):
         base[..., c] = tone[c] * lum
     flush = np.log1p(np.exp(1.5 * redness)) / 1.5  # soft-plus: red patches, never green
