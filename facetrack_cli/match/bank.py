@@ -150,9 +150,9 @@ class TemplateBank:
         """
         f = self._frames(frames)
         B, _, H, W = f.shape
-        c = torch.as_tensor(np.asarray(centres, dtype=np.float64))
+        c = np.asarray(centres, dtype=np.float64)
         if c.ndim == 2:
-            c = c.expand(B, *c.shape)
+            c = np.broadcast_to(c, (B, *c.shape))
         if tuple(c.shape) != (B, len(self), 2):
             raise ValueError(f"centres: expected shape ({B}, {len(self)}, 2) or "
                              f"({len(self)}, 2), got {tuple(np.shape(centres))}")
@@ -166,7 +166,7 @@ class TemplateBank:
             key = (size, fit)
             if key not in self._windowed:
                 self._windowed[key] = WindowMatcher(self._stack(size), fit)
-            found = self._windowed[key](f, c[:, torch.from_numpy(idx)])
+            found = self._windowed[key](f, c[:, idx])
             scores[:, idx] = found.values.numpy()
             peaks[:, idx] = found.peaks.numpy()
         return scores, peaks

@@ -8,9 +8,9 @@ zero-mean template and f̄ the mean of the frame window under it (Lewis 1995, eq
     γ(u, v) = Σ t'(i, j) f(u + i, v + j) / ( ‖t'‖ · sqrt(Σ (f(u + i, v + j) − f̄)²) ).
 
 Because Σ t' = 0 the numerator is a plain cross-correlation of the frame with t', done here by
-FFT for all templates at once; the window norms in the denominator come from float64 integral
-images (Lewis 1995, eq. 10), shared by every template of one size.  Windows whose standard
-deviation is below ``FLAT_RTOL`` times their frame's score exactly 0.
+FFT (float32) for all templates at once; the window norms in the denominator come from float64
+integral images (Lewis 1995, eq. 10; ``cv2.integral2``), shared by every template of one size.
+Windows whose standard deviation is below ``FLAT_RTOL`` times their frame's score exactly 0.
 
 Two real correlations share one complex inverse FFT: with T_a, T_b the spectra of two templates
 and F the frame's, IFFT(F · (conj T_a + i conj T_b)) = c_a + i c_b, since both correlations c
@@ -33,6 +33,9 @@ from torch import Tensor, nn
 #: A window whose standard deviation is below this fraction of its frame's (or a template whose
 #: standard deviation is below this fraction of its largest magnitude) is flat and scores 0.
 FLAT_RTOL = 1e-4
+
+#: Window norms of whole frames are computed this many output rows at a time (cache).
+ENERGY_BAND = 128
 
 #: Frames and template pairs are processed in chunks whose complex spectra take about this many
 #: bytes: bigger chunks fall out of cache and run slower per frame.
@@ -205,7 +208,10 @@ def ncc_into(frames: Tensor, spectrum: Tensor, template_size: tuple[int, int],
         # the float64 sums accurate for frames with a large offset.
         part = frames[b:b + chunk] - mean[:, None, None, None]
         c = part.shape[0]
-        inv_norm = inverse_window_norms(part[:, 0], (h, w), variance)[:, None, None]
+        # In bands of rows: the float64 intermediates of a whole large frame fall out of cache.
+        bands = [inverse_window_norms(part[:, 0, y:y + ENERGY_BAND + h - 1], (h, w), variance)
+                 for y in range(0, Ho, ENERGY_BAND)]
+        inv_norm = (bands[0] if len(bands) == 1 else torch.cat(bands, dim=1))[:, None, None]
         spec = torch.fft.fft2(part, s=(P, Q))
         for k in range(0, T2, pairs):
             z = torch.fft.ifft2(spec * spectrum[k:k + pairs])

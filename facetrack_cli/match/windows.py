@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -55,13 +56,13 @@ class WindowMatch(NamedTuple):
     peaks: Tensor
 
 
-def window_origins(centres: Tensor, template_size: tuple[int, int], search: tuple[int, int],
-                   frame_size: tuple[int, int]) -> Tensor:
+def window_origins(centres: Tensor | np.ndarray, template_size: tuple[int, int],
+                   search: tuple[int, int], frame_size: tuple[int, int]) -> Tensor:
     """Top-left corners (x, y) of the search windows, shifted inside the frame.
 
     Parameters
     ----------
-    centres : Tensor (B, T, 2) float
+    centres : array or Tensor (B, T, 2) float
         Expected template centres (x, y), frame pixels.
     template_size : (int, int)
         (h, w).
@@ -81,10 +82,11 @@ def window_origins(centres: Tensor, template_size: tuple[int, int], search: tupl
     [[[6, 0]]]
     """
     (h, w), (sx, sy), (H, W) = template_size, search, frame_size
-    half = centres.new_tensor([(w - 1) / 2 + sx, (h - 1) / 2 + sy])
-    corner = torch.round(centres.to(torch.float64) - half.to(torch.float64)).to(torch.int64)
-    high = torch.tensor([W - w - 2 * sx, H - h - 2 * sy])
-    return torch.minimum(corner.clamp(min=0), high)
+    # numpy (half to even, as torch.round): a handful of tiny steps, cheaper than torch calls.
+    corner = np.rint(np.asarray(centres, dtype=np.float64)
+                     - [(w - 1) / 2 + sx, (h - 1) / 2 + sy]).astype(np.int64)
+    corner = np.clip(corner, 0, [W - w - 2 * sx, H - h - 2 * sy])
+    return torch.from_numpy(np.ascontiguousarray(corner))
 
 
 def gather_windows(frames: Tensor, origins: Tensor, window: tuple[int, int]) -> Tensor:
@@ -107,7 +109,8 @@ def gather_windows(frames: Tensor, origins: Tensor, window: tuple[int, int]) -> 
     B, T = origins.shape[:2]
     patches = frames[:, 0].unfold(1, wh, 1).unfold(2, ww, 1)  # view (B, H', W', wh, ww)
     b = torch.arange(B)[:, None].expand(B, T)
-    return patches[b, origins[..., 1], origins[..., 0]]
+    # The result's layout follows the index tensors': make it C-ordered for the reshapes after.
+    return patches[b, origins[..., 1], origins[..., 0]].contiguous()
 
 
 class WindowMatcher(nn.Module):
@@ -163,7 +166,7 @@ class WindowMatcher(nn.Module):
         Parameters
         ----------
         frames : Tensor (B, 1, H, W) float32
-        centres : Tensor (B, T, 2) or (T, 2) float
+        centres : array or Tensor (B, T, 2) or (T, 2) float
             Expected template centres (x, y) in frame pixels; (T, 2) applies to every frame.
 
         Returns
@@ -173,13 +176,13 @@ class WindowMatcher(nn.Module):
         f = as_float_tensor(frames, 4, "frames")
         B, _, H, W = f.shape
         T = self.normalized.shape[0]
-        c = torch.as_tensor(centres, dtype=torch.float64)
+        c = np.asarray(centres, dtype=np.float64)
         if c.ndim == 2:
-            c = c.expand(B, *c.shape)
-        if tuple(c.shape) != (B, T, 2):
+            c = np.broadcast_to(c, (B, *c.shape))
+        if c.shape != (B, T, 2):
             raise ValueError(f"centres: expected shape ({B}, {T}, 2) or ({T}, 2), "
-                             f"got {tuple(torch.as_tensor(centres).shape)}")
-        if not bool(torch.isfinite(c).all()):
+                             f"got {np.shape(centres)}")
+        if not np.isfinite(c).all():
             raise ValueError("centres: contain NaN or infinite values")
         (h, w), (wh, ww), (sx, sy) = self.template_size, self.window, self.search
         if f.shape[1] != 1 or B == 0 or wh > H or ww > W:
@@ -240,7 +243,7 @@ def windowed_ncc(frames: Tensor, templates: Tensor, centres: Tensor,
     frames : Tensor (B, 1, H, W) float32
     templates : Tensor (T, 1, h, w) float32
         Templates of one size.
-    centres : Tensor (B, T, 2) or (T, 2) float
+    centres : array or Tensor (B, T, 2) or (T, 2) float
         Expected template centres (x, y), frame pixels.
     search : (int, int)
         (sx, sy) search half-widths, pixels; the window must fit in the frame.

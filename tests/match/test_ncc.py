@@ -153,7 +153,7 @@ def test_matcher_module_agrees_with_function_and_caches_per_size() -> None:
     assert len(matcher._spectra) == 2
 
 
-def test_small_chunks_and_step_iteration_equal_one_pass(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_chunks_bands_and_steps_equal_one_pass(monkeypatch: pytest.MonkeyPatch) -> None:
     rng = np.random.default_rng(8)
     frames = np.stack([p[:100, :120] for p in photos().values()])
     templates = torch.from_numpy(crops(frames[1], (18, 14), 5, rng)[0])[:, None]
@@ -161,6 +161,7 @@ def test_small_chunks_and_step_iteration_equal_one_pass(monkeypatch: pytest.Monk
     whole = NCCMatcher(templates)(f)
     stepped = torch.cat([s.clone() for _, s in NCCMatcher(templates).chunks(f, 2)])
     monkeypatch.setattr(ncc_module, "CHUNK_BYTES", 1)  # one frame and one template pair at a time
+    monkeypatch.setattr(ncc_module, "ENERGY_BAND", 7)  # window norms 7 rows at a time
     torch.testing.assert_close(NCCMatcher(templates)(f), whole, atol=1e-6, rtol=0)
     torch.testing.assert_close(stepped, whole, atol=1e-6, rtol=0)
 
