@@ -27,7 +27,9 @@ Facetrack = Callable[..., Any]  # the `facetrack` fixture of conftest.py
 SYNTH_FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "synth"
 REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 ROI_COLUMNS = [f"roi.{r}.{k}" for r in REGIONS for k in "xywh"]
-TINY = ("--duration", "0.6", "--size", "160x120", "--labels-per-expression", "1", "--quiet")
+#: A tiny take; the head rolls a little so that the seed shows in every frame.
+TINY = ("--duration", "0.6", "--size", "160x120", "--labels-per-expression", "1", "--pose-roll",
+        "3", "--quiet")  # fmt: skip
 TINY_FRAMES = 18  # round(0.6 s × 30 frames/s)
 #: Pixel centres of the image-left eye, image-right eye and mouth of skimage.data.astronaut(),
 #: read off the photo (irises at (204, 101) and (246, 103), the middle of the lips' parting).
@@ -217,7 +219,9 @@ def test_same_options_and_seed_give_the_same_take(take_pair: tuple[Path, Path]) 
 
 
 def test_another_seed_gives_another_take(take: Path, other_seed: Path) -> None:
-    assert (take / "truth.csv").read_bytes() != (other_seed / "truth.csv").read_bytes()
+    first, second = pd.read_csv(take / "truth.csv"), pd.read_csv(other_seed / "truth.csv")
+    assert not np.allclose(first["pose.roll"], second["pose.roll"])
+    assert np.abs(first["pose.roll"]).max() <= 3.0
     a, b = decode(take / "video.mkv"), decode(other_seed / "video.mkv")
     assert a.shape == b.shape and not np.array_equal(a, b)
 
