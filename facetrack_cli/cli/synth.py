@@ -52,7 +52,20 @@ def _amplitude(name: str, help_text: str) -> Callable[[FC], FC]:
     required=True,
     help="Output folder (video, truth.csv, labels/, meta.json).",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random draw.")
+@click.option(
+    "--seed",
+    type=int,
+    default=0,
+    show_default=True,
+    help="Seed of the timeline, conditions, noise and label poses.",
+)
+@click.option(
+    "--face",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Which procedural face (skin, brows, eyes, background).",
+)
 @click.option("--duration", type=float, default=20.0, show_default=True, help="Seconds of video.")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frames per second.")
 @click.option(
@@ -109,6 +122,7 @@ def _amplitude(name: str, help_text: str) -> Callable[[FC], FC]:
 def synth(
     out: Path,
     seed: int,
+    face: int,
     duration: float,
     fps: float,
     size: tuple[int, int],
@@ -153,6 +167,7 @@ def synth(
     )
     options = SynthOptions(
         seed=seed,
+        face=face,
         duration=duration,
         fps=fps,
         size=size,

@@ -51,6 +51,7 @@ class SynthOptions:
     """Everything that decides a synthetic take (recorded in meta.json)."""
 
     seed: int = 0
+    face: int = 0
     duration: float = 20.0
     fps: float = 30.0
     size: tuple[int, int] = (320, 240)
@@ -210,15 +211,15 @@ def synthesize(
 
     # One generator per purpose so that, for one seed, changing an option of one part
     # (say the texture) leaves the other parts' random draws as they were.
-    seeds = np.random.SeedSequence(options.seed).spawn(5)
-    rng_timeline, rng_texture, rng_conditions, rng_noise, rng_labels = (
-        np.random.default_rng(s) for s in seeds
-    )
+    seeds = np.random.SeedSequence(options.seed).spawn(4)
+    rng_timeline, rng_conditions, rng_noise, rng_labels = (np.random.default_rng(s) for s in seeds)
 
     timeline = resolve_timeline(options.timeline, options.duration, rng_timeline)
     model = build_face_model(resolution=options.mesh_resolution)
-    texture = load_texture(options, model, rng_texture)
-    scene = FaceScene.from_mesh(model.mesh, texture)
+    # The face (skin, brows, irises, background) has its own seed: takes of one face
+    # differ in timeline, conditions and noise, not in who is in them.
+    texture = load_texture(options, model, np.random.default_rng(options.face))
+    scene = FaceScene.from_mesh(model.mesh, texture, seed=options.face)
     width, height = options.size
     camera = Camera(width, height)
 

@@ -29,6 +29,7 @@ from facetrack_cli.io.bundle import bundle_hash, load_bundle
 from facetrack_cli.io.states import write_states
 from facetrack_cli.io.video import VideoSource, open_video
 from facetrack_cli.kalman.filters import make_filter
+from facetrack_cli.kalman.model import DEFAULT_RATE_TAU
 from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank
 from facetrack_cli.match.tracker import GROUP, ROI_REGIONS, FaceLayout, FaceTracker
@@ -37,6 +38,12 @@ from facetrack_cli.progress import progress
 FILTERS = ("none", "ctkf", "predictive", "smooth")
 #: Floor of the measurement noise standard deviation (activation units).
 MIN_NOISE = 0.01
+#: RMS rate of change of the activations the filters' prior allows (1/s). Blinks close
+#: in about 0.1 s and visemes change in 0.1–0.2 s (rates of 5–10 /s). On synthetic takes
+#: this gave the lowest error for the causal filters and the smoother alike; a slower
+#: prior (0.75 /s) lagged by 0.6 frame and raised the RMSE by half, because the RBF
+#: observations' error is mostly slow bias, which no prior removes, not white noise.
+ACTIVATION_RATE = 7.5
 
 
 @dataclass
@@ -252,7 +259,8 @@ def estimate(table: pd.DataFrame, model: TrackModel, kind: str, fps: float) -> n
     # the leave-one-out error is the measurement noise; a perfect fit must not make the
     # filter trust Y(t) blindly
     noise = np.maximum(np.nan_to_num(model.loo, nan=MIN_NOISE), MIN_NOISE)
-    estimator = make_filter(kind, model.dynamics, noise, 1.0 / fps)
+    q = 2.0 * ACTIVATION_RATE**2 / DEFAULT_RATE_TAU  # white-noise intensity of the rate
+    estimator = make_filter(kind, model.dynamics, noise, 1.0 / fps, q_intensity=q)
     X = estimator.update(Y, valid)
     if kind == "smooth":
         X = np.asarray(estimator.finish())

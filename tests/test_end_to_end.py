@@ -1,0 +1,109 @@
+"""synth → train → track → eval on a short take, with thresholds set from measurements.
+
+The model is trained on the labels of one still take and tracks another take of the
+same face (another seed and timeline) with head motion, a light change and noise.
+The thresholds are the values measured when they were set, minus a margin (each is
+noted beside it), so a regression in any stage shows here.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from facetrack_cli.cli.main import cli
+
+# Measured when set (this machine, 2026-12-13): predictive r 0.966, RMSE 0.040, lag +0.08
+# frames; smooth r 0.975, RMSE 0.032, lag −0.01; raw observations (none) RMSE 0.038.
+MIN_R_PREDICTIVE = 0.93
+MAX_RMSE_PREDICTIVE = 0.06
+MIN_R_SMOOTH = 0.94
+
+TRAIN = ["--duration", "8", "--seed", "11", "--labels-per-expression", "2", "--quiet"]
+TEST = [
+    "--duration",
+    "8",
+    "--seed",
+    "12",
+    "--timeline",
+    "default",
+    "--pose-scale",
+    "0.08",
+    "--pose-roll",
+    "8",
+    "--pose-shift",
+    "0.03",
+    "--light-gain",
+    "0.15",
+    "--noise",
+    "1.5",
+    "--labels-per-expression",
+    "1",
+    "--quiet",
+]
+
+
+def run(*args: str) -> str:
+    result = CliRunner().invoke(cli, list(args), catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    return result.output
+
+
+@pytest.fixture(scope="module")
+def takes(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("e2e")
+    run("synth", "--out", str(root / "train"), *TRAIN)
+    run("synth", "--out", str(root / "test"), *TEST)
+    run("train", str(root / "train" / "labels"), "-o", str(root / "face.ftm"), "--quiet")
+    return root
+
+
+def scores(root: Path, kind: str) -> dict[str, float]:
+    states = root / f"{kind}.csv"
+    report = root / f"{kind}.json"
+    run(
+        "track",
+        str(root / "test" / "video.mkv"),
+        "-m",
+        str(root / "face.ftm"),
+        "-o",
+        str(states),
+        "--filter",
+        kind,
+        "--quiet",
+        "--force",
+    )
+    run(
+        "eval",
+        str(states),
+        "--truth",
+        str(root / "test" / "truth.csv"),
+        "--json",
+        str(report),
+        "--quiet",
+    )
+    summary: dict[str, float] = json.loads(report.read_text())["summary"]
+    return summary
+
+
+def test_predictive_filter_is_accurate_and_at_most_a_frame_late(takes: Path) -> None:
+    s = scores(takes, "predictive")
+    assert s["success_rate"] == 1.0
+    assert s["mean_r"] >= MIN_R_PREDICTIVE
+    assert s["mean_rmse"] <= MAX_RMSE_PREDICTIVE
+    assert abs(s["median_lag_frames"]) <= 1.0
+
+
+def test_smoother_has_no_lag(takes: Path) -> None:
+    s = scores(takes, "smooth")
+    assert s["mean_r"] >= MIN_R_SMOOTH
+    assert abs(s["median_lag_frames"]) <= 0.5
+
+
+def test_smoothing_lowers_the_error_of_the_raw_observations(takes: Path) -> None:
+    raw = scores(takes, "none")
+    smooth = scores(takes, "smooth")
+    assert smooth["mean_rmse"] < raw["mean_rmse"]
