@@ -378,6 +378,35 @@ def test_bad_values_are_refused_in_one_line(
     assert_nothing_written(tmp_path)
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="cli/synth.py, pipeline/synth.py: non-finite numbers pass the checks (nan <= 0 is "
+    "False): round(nan) raises ValueError, a NaN pose writes NaN truth; SeedSequence(-1) raises",
+)
+@pytest.mark.parametrize(
+    ("args", "option"),
+    [
+        (["--duration", "nan"], "--duration"),
+        (["--duration", "inf"], "--duration"),
+        (["--fps", "nan"], "--fps"),
+        (["--pose-roll", "nan"], "--pose-roll"),
+        (["--noise", "inf"], "--noise"),
+        (["--seed", "-1"], "--seed"),
+    ],
+)
+@pytest.mark.usefixtures("fast_model")
+def test_non_finite_and_negative_numbers_are_refused(
+    facetrack: Facetrack, tmp_path: Path, args: list[str], option: str
+) -> None:
+    tiny = ["--duration", "0.2", "--size", "64x48", "--labels-per-expression", "1", "--quiet"]
+    outcome = facetrack("synth", "--out", tmp_path / "take", *tiny, *args)
+    assert outcome.code in (1, 2) and "Traceback" not in outcome.stderr, outcome.stderr
+    errors = [line for line in outcome.stderr.splitlines()
+              if line.startswith(("Error:", "facetrack: error:"))]  # fmt: skip
+    assert len(errors) == 1 and option in errors[0], outcome.stderr
+    assert_nothing_written(tmp_path)
+
+
 @pytest.mark.parametrize(
     ("name", "problem"),
     [

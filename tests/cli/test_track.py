@@ -200,6 +200,19 @@ def test_out_dir_with_jobs_tracks_each_video_and_keeps_going(
     assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == stamps
 
 
+def test_out_dir_refuses_videos_whose_outputs_collide(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    for folder in ("one", "two"):
+        (tmp_path / folder).mkdir()
+        shutil.copy(VIDEO, tmp_path / folder / "take.mp4")
+    out = tmp_path / "states"
+    outcome = facetrack("track", tmp_path / "one" / "take.mp4", tmp_path / "two" / "take.mp4",
+                        "-m", clip_model, "--out-dir", out, "--quiet")  # fmt: skip
+    outcome.assert_refused("stem")
+    assert not out.exists() or list(out.iterdir()) == []
+
+
 # --- refusals ------------------------------------------------------------------------------
 
 
@@ -211,6 +224,7 @@ def test_out_dir_with_jobs_tracks_each_video_and_keeps_going(
         (BAD / "no_frames.mkv", ["no decodable"]),
         (BAD / "images_empty", ["no images"]),
         (BAD / "images_unreadable", ["frame0.png", "not an image"]),
+        (BAD / "images_mixed_sizes", ["frame10.png", "same size"]),
     ],
 )
 def test_bad_videos_are_refused(

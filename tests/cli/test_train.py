@@ -232,6 +232,22 @@ def test_bad_region_maps_are_refused(
     assert not (tmp_path / "face.ftm").exists()
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="cli/train.py --smoothing is FloatRange(min=0), which lets nan and inf through to "
+    "interp/rbf.py's ValueError (a traceback)",
+)
+@pytest.mark.parametrize("value", ["nan", "inf"])
+def test_non_finite_smoothing_is_a_usage_error(
+    facetrack: Facetrack, tmp_path: Path, value: str
+) -> None:
+    outcome = facetrack("train", LABELS, "-o", tmp_path / "face.ftm", "--smoothing", value,
+                        "--quiet")  # fmt: skip
+    assert outcome.code == 2 and "Traceback" not in outcome.stderr, outcome.stderr
+    assert "--smoothing" in outcome.stderr.strip().splitlines()[-1]
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_missing_labels_folder_is_a_usage_error(facetrack: Facetrack, tmp_path: Path) -> None:
     outcome = facetrack("train", tmp_path / "nowhere", "-o", tmp_path / "face.ftm")
     assert outcome.code == 2 and "Traceback" not in outcome.stderr
