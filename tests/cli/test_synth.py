@@ -115,6 +115,17 @@ def other_seed(
 
 
 @pytest.fixture(scope="module")
+def other_face(
+    tmp_path_factory: pytest.TempPathFactory, facetrack: Facetrack, fast_model: None
+) -> Path:
+    """The seed of ``take`` with another procedural face."""
+    out = tmp_path_factory.mktemp("face1") / "take"
+    outcome = facetrack("synth", "--out", out, "--seed", "3", "--face", "1", *TINY)
+    assert outcome.code == 0, outcome.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
 def astronaut(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("photo") / "astronaut.png"
     cv2.imwrite(str(path), cv2.cvtColor(skimage.data.astronaut(), cv2.COLOR_RGB2BGR))
@@ -196,7 +207,7 @@ def test_labels_hold_an_apex_render_of_every_facial_action(take: Path) -> None:
 def test_meta_records_the_options_and_seed(take: Path) -> None:
     meta = json.loads((take / "meta.json").read_text())
     options = meta["options"]
-    assert options["seed"] == 3
+    assert options["seed"] == 3 and options["face"] == 0
     assert options["duration"] == 0.6 and options["fps"] == 30.0
     assert options["size"] == [160, 120]
     assert options["timeline"] == "default" and options["texture"] == "procedural"
@@ -224,6 +235,17 @@ def test_another_seed_gives_another_take(take: Path, other_seed: Path) -> None:
     assert np.abs(first["pose.roll"]).max() <= 3.0
     a, b = decode(take / "video.mkv"), decode(other_seed / "video.mkv")
     assert a.shape == b.shape and not np.array_equal(a, b)
+
+
+def test_another_face_changes_the_pixels_not_the_truth(take: Path, other_face: Path) -> None:
+    first, second = pd.read_csv(take / "truth.csv"), pd.read_csv(other_face / "truth.csv")
+    same = [c for c in first.columns if not c.startswith("q.")]
+    pd.testing.assert_frame_equal(first[same], second[same], check_exact=True)
+    q = [c for c in first.columns if c.startswith("q.")]
+    np.testing.assert_allclose(first[q], second[q], atol=1e-7)
+    a, b = decode(take / "video.mkv"), decode(other_face / "video.mkv")
+    assert np.abs(a.astype(np.int16) - b).mean() > 2.0
+    assert json.loads((other_face / "meta.json").read_text())["options"]["face"] == 1
 
 
 def test_force_replaces_a_non_empty_out(other_seed: Path) -> None:
