@@ -60,9 +60,10 @@ TARGET_SECONDS, TARGET_FPS, TARGET_SIZE, BUDGET_S = 60.0, 30.0, (320, 240), 60.0
 
 
 def timed_loop(model: FaceModel, scene: FaceScene, options: SynthOptions, frames: int,
-               out: Path) -> dict[str, float]:
-    """One pass of synthesize's per-frame loop over ``frames`` frames: mean seconds per frame
-    of each step."""
+               out: Path, count: int | None = None) -> dict[str, float]:
+    """One pass of synthesize's per-frame loop for a take of ``frames`` frames, stopped after
+    ``count`` of them (default all): mean seconds per frame of each step."""
+    count = frames if count is None else count
     seeds = np.random.SeedSequence(options.seed).spawn(5)
     rng_timeline, _, rng_conditions, rng_noise, _ = (np.random.default_rng(s) for s in seeds)
     duration = frames / options.fps
@@ -74,7 +75,7 @@ def timed_loop(model: FaceModel, scene: FaceScene, options: SynthOptions, frames
     clock = time.perf_counter
     with VideoSink(out, options.fps, options.size, codec=options.codec) as sink:
         states = simulate_iter(model, activations, 1.0 / options.fps, substeps=options.substeps)
-        for i in range(frames):
+        for i in range(count):
             t0 = clock()
             state = next(states)
             t1 = clock()
@@ -97,7 +98,7 @@ def timed_loop(model: FaceModel, scene: FaceScene, options: SynthOptions, frames
             for step, seconds in zip(STEPS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4),
                                      strict=True):
                 spent[step] += seconds
-    return {step: seconds / frames for step, seconds in spent.items()}
+    return {step: seconds / count for step, seconds in spent.items()}
 
 
 def per_frame(model: FaceModel, scene: FaceScene, sizes: tuple[tuple[int, int], ...],
@@ -112,8 +113,8 @@ def per_frame(model: FaceModel, scene: FaceScene, sizes: tuple[tuple[int, int], 
         for size in sizes:
             options = SynthOptions(size=size)
             video = tmp / VIDEO_NAMES[options.codec]
-            result = timed_loop(model, scene, options, frames if r else max(4, frames // 4),
-                                video)
+            result = timed_loop(model, scene, options, frames, video,
+                                count=frames if r else max(4, frames // 4))
             if r:
                 passes[size].append(result)
     out: dict[tuple[int, int], dict[str, Any]] = {}

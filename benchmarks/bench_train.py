@@ -9,10 +9,10 @@ One synth label set with 8 renders per facial action (17 actions → 136 frames)
 once and cached under ``benchmarks/.cache/``; the sets of 1, 2 and 4 labels per action are
 its first renders of each action (the first one is the canonical, unposed view), copied into
 folders of their own. ``train`` (default options) is timed on each set, median of several
-calls after a warm-up. One extra call per set runs under ``cProfile`` for the split into
-phases: the cumulative time of each phase's function when called by ``train`` (the label
-images are read by a comprehension inside ``train``, so ``load_image`` counts from any
-caller); what no phase covers is "other".
+calls after a warm-up, the sets taking turns. One extra call per set runs under ``cProfile``
+for the split into phases: the cumulative time of each phase's function when called by
+``train`` (the label images are read by a comprehension inside ``train``, so ``load_image``
+counts from any caller); what no phase covers is "other".
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from common import measure, write_results  # noqa: E402
+from common import write_results  # noqa: E402
 
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize  # noqa: E402
 from facetrack_cli.pipeline.train import train  # noqa: E402
@@ -121,29 +121,31 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="1 and 2 labels per action only")
     args = parser.parse_args()
     torch.set_num_threads(THREADS)
-    repeats = 3 if args.quick else 5
+    repeats = 2 if args.quick else 3
     sets = label_sets(args.quick)
     train(sets[min(sets)], quiet=True)  # warm-up: imports, caches
+    # The sets take turns call by call so that the drifting load of this shared machine
+    # weighs on every size alike.
+    wall: dict[int, list[float]] = {k: [] for k in sets}
+    cpu: dict[int, list[float]] = {k: [] for k in sets}
+    templates = {}
+    for _ in range(repeats):
+        for k, folder in sets.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            result = train(folder, quiet=True)
+            wall[k].append(time.perf_counter() - start)
+            cpu[k].append(time.process_time() - start_cpu)
+            templates[k] = len(result.manifest["templates"])
     rows = []
     for k, folder in sets.items():
         frames = len(pd.read_csv(folder / "labels.csv"))
-        cpu: list[float] = []
-        templates: list[int] = []
-
-        def call(f: Path = folder, cpu: list[float] = cpu, templates: list[int] = templates
-                 ) -> None:
-            start = time.process_time()
-            result = train(f, quiet=True)
-            cpu.append(time.process_time() - start)
-            templates.append(len(result.manifest["templates"]))
-
-        t = measure(call, repeats=repeats, warmup=0)
+        q = statistics.quantiles(wall[k], n=4)
         phases = phase_times(folder)
         row: dict[str, Any] = {
-            "labels_per_action": k, "frames": frames,
-            "templates": templates[-1],
-            "median_s": t["median"], "q1_s": t["q1"], "q3_s": t["q3"],
-            "cpu_s": statistics.median(cpu), "ms_per_frame": 1e3 * t["median"] / frames}
+            "labels_per_action": k, "frames": frames, "templates": templates[k],
+            "median_s": statistics.median(wall[k]), "q1_s": q[0], "q3_s": q[2],
+            "cpu_s": statistics.median(cpu[k]),
+            "ms_per_frame": 1e3 * statistics.median(wall[k]) / frames}
         row.update({f"{p}_s": v for p, v in phases.items() if p != "total"})
         row["profiled_s"] = phases["total"]
         rows.append(row)
