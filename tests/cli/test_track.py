@@ -33,10 +33,11 @@ VIDEO = CLIP / "video.mp4"
 BAD = FIXTURES / "bad"
 REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 
-#: Mean Pearson r between x.* and truth a.* over the muscles that move in the fixture clip,
-#: measured with the default (local-template) model on 2026-12-13: none 0.968, ctkf 0.885,
-#: predictive 0.881, smooth 0.828. The thresholds leave a margin of ~0.06–0.08 below that.
-MIN_MEAN_R = {"none": 0.90, "ctkf": 0.82, "predictive": 0.82, "smooth": 0.75}
+#: Mean Pearson r between x.* and truth a.* over the muscles that move in the fixture clip
+#: (all 17), measured with the default (local-template) model on the fixture of 2026-12-13
+#: (renderer of 59998e1): none 0.945, ctkf 0.943, predictive 0.940, smooth 0.931. The
+#: thresholds leave a margin of 0.05–0.06 below that.
+MIN_MEAN_R = {"none": 0.89, "ctkf": 0.89, "predictive": 0.88, "smooth": 0.87}
 
 
 def decode_count(video: Path) -> int:
