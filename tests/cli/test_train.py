@@ -129,6 +129,30 @@ def test_inspect_prints_the_manifest_and_draws_a_sheet(
     assert image.std() > 0
 
 
+@pytest.mark.parametrize(
+    ("bundle", "words"),
+    [
+        (BAD / "corrupt_bundle.ftm", ["not a zip"]),
+        (BAD / "tampered_bundle.ftm", ["SHA-256"]),
+    ],
+)
+def test_inspect_refuses_corrupt_bundles(
+    facetrack: Facetrack, tmp_path: Path, bundle: Path, words: list[str]
+) -> None:
+    outcome = facetrack("inspect", bundle, "--sheet", tmp_path / "x.png")
+    outcome.assert_refused(str(bundle), *words)
+    assert outcome.stdout == "" and list(tmp_path.iterdir()) == []
+
+
+def test_inspect_refuses_a_sheet_in_a_missing_folder(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    sheet = tmp_path / "missing" / "x.png"
+    outcome = facetrack("inspect", clip_model, "--sheet", sheet)
+    outcome.assert_refused(str(sheet), "does not exist")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_local_templates_feed_no_full_face_network(
     bundle: tuple[dict[str, Any], dict[str, np.ndarray]],
 ) -> None:
