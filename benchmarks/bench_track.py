@@ -17,8 +17,8 @@ Side by side in one run, on the same mp4v files (320×240 and 640×480, one take
   frames at the similarities of a reference run, for banks of 10 and 20 templates (subsets
   and copies of the trained ones), the trained bank, and the trained bank through OpenCV;
 - acquisition: one full-frame multi-scale search (``FaceTracker.acquire``);
-- peak RSS of ``facetrack track`` in a subprocess (``os.wait4``) on a short and a 10× longer
-  video, made by looping the take forwards and backwards through ``VideoSink``.
+- peak RSS (VmHWM) and RSS at exit of ``facetrack track`` in a subprocess on a 1-minute and a
+  10-minute video, made by looping the take forwards and backwards through ``VideoSink``.
 
 Times are medians after a warm-up; the ``cpu_s`` column is process CPU time (all threads),
 less sensitive than wall time to other load on a shared machine.
@@ -334,23 +334,25 @@ main()
 
 
 def track_memory(video: Path, model_path: Path, tmp: Path) -> dict[str, float]:
-    """Peak RSS (``os.wait4``'s ru_maxrss), RSS at exit (MiB) and wall time (s) of
-    ``facetrack track VIDEO -m MODEL -o CSV`` run in its own process."""
+    """Peak RSS and RSS at exit (MiB) and wall time (s) of
+    ``facetrack track VIDEO -m MODEL -o CSV`` run in its own process.
+
+    The peak is the child's own VmHWM, not ``ru_maxrss`` from ``wait4``/RUSAGE_CHILDREN:
+    Linux carries the high-water mark of the forking process (this one, with its cached
+    frames and models) over the child's exec, so ``ru_maxrss`` reads the parent's size.
+    """
     env = {**os.environ, "OMP_NUM_THREADS": str(THREADS)}
     status = tmp / "status.txt"
     cmd = [sys.executable, "-c", CHILD, str(status), "track", str(video), "-m", str(model_path),
            "-o", str(tmp / "rss.csv"), "--force", "--quiet"]
     start = time.perf_counter()
-    with tempfile.TemporaryFile() as err:
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err)
-        _, code, usage = os.wait4(proc.pid, 0)
-        proc.returncode = os.waitstatus_to_exitcode(code)
-        if proc.returncode != 0:
-            err.seek(0)
-            raise RuntimeError(f"track failed on {video}: {err.read().decode()[-2000:]}")
+    done = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                          check=False)
     wall = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"track failed on {video}: {done.stderr.decode()[-2000:]}")
     fields = dict(line.split(":", 1) for line in status.read_text().splitlines() if ":" in line)
-    return {"peak_rss_mib": usage.ru_maxrss / 1024.0,
+    return {"peak_rss_mib": int(fields["VmHWM"].split()[0]) / 1024.0,
             "exit_rss_mib": int(fields["VmRSS"].split()[0]) / 1024.0, "wall_s": wall}
 
 
