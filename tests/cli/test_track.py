@@ -154,12 +154,11 @@ def test_exr_round_trip(tracked: tuple[Path, Path], clip_model: Path) -> None:
     assert sorted(spec.channelnames) == sorted(table.columns)
     for j, name in enumerate(spec.channelnames):
         np.testing.assert_array_equal(pixels[0, :, j], table[name].to_numpy(np.float32))
-    fps = spec.getattribute("fps")
     assert spec.getattribute("compression") == "zip"
     assert [a.type for a in spec.extra_attribs if a.name == "fps"] == [oiio.TypeDesc("double")]
-    assert fps == pytest.approx(30.0)
+    assert spec.getattribute("fps") == pytest.approx(30.0)
     assert list(spec.getattribute("muscles")) == list(MUSCLE_NAMES)
-    assert spec.getattribute("model_hash") == read_exr_attributes(exr)["model_hash"]
+    assert spec.getattribute("model_hash") == attributes["model_hash"]
     assert spec.getattribute("model_hash") == hashlib.sha256(clip_model.read_bytes()).hexdigest()
     assert spec.getattribute("source") == str(VIDEO)
 
