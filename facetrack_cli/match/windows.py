@@ -25,7 +25,6 @@ import torch
 from torch import Tensor, nn
 
 from facetrack_cli.match.ncc import (
-    CHUNK_BYTES,
     as_float_tensor,
     frame_moments,
     inverse_window_norms,
@@ -33,6 +32,10 @@ from facetrack_cli.match.ncc import (
     normalize_templates,
 )
 from facetrack_cli.match.peaks import subpixel_peak
+
+#: Frame pairs are correlated in chunks whose complex spectra take about this many bytes (the
+#: best of 0.25–4 MB measured here; larger chunks fall out of cache).
+WINDOW_CHUNK_BYTES = 1 << 20
 
 
 class WindowMatch(NamedTuple):
@@ -192,7 +195,7 @@ class WindowMatcher(nn.Module):
         mean, variance = frame_moments(f)
         scores = torch.empty(B + B % 2, T, 2 * sy + 1, 2 * sx + 1)
         P, Q = self.fft_size
-        step = 2 * max(1, CHUNK_BYTES // (T * P * Q * 8))
+        step = 2 * max(1, WINDOW_CHUNK_BYTES // (T * P * Q * 8))
         for b in range(0, B, step):
             part = slice(b, min(b + step, B))
             self._correlate(f[part], origins[part], mean[part], variance[part],
@@ -201,7 +204,6 @@ class WindowMatcher(nn.Module):
         values, xy = subpixel_peak(scores)
         offset = torch.tensor([(w - 1) / 2, (h - 1) / 2])
         return WindowMatch(scores, origins, values, origins.to(torch.float32) + xy + offset)
-
 
     def _correlate(self, frames: Tensor, origins: Tensor, mean: Tensor, variance: Tensor,
                    out: Tensor) -> None:

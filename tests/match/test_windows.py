@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from skimage import color, data
 
+import facetrack_cli.match.windows as windows_module
 from facetrack_cli.match.ncc import ncc
 from facetrack_cli.match.peaks import subpixel_peak
 from facetrack_cli.match.windows import WindowMatcher, window_origins, windowed_ncc
@@ -101,6 +102,18 @@ def test_batched_equals_one_by_one_and_shared_centres_broadcast() -> None:
     shared = windowed_ncc(ft, tt, torch.from_numpy(centres[0]), (10, 6))
     repeated = windowed_ncc(ft, tt, torch.from_numpy(np.stack([centres[0]] * 2)), (10, 6))
     assert torch.equal(shared.scores, repeated.scores) and torch.equal(shared.peaks, repeated.peaks)
+
+
+def test_frame_pairs_in_small_chunks_equal_one_pass(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(2)
+    f = torch.from_numpy(np.concatenate([frames(), frames()[::-1], frames()[:1]]))[:, None]
+    templates = f[0, None, :, 60:84, 70:90].repeat(3, 1, 1, 1) + torch.rand(3, 1, 24, 20)
+    centres = torch.from_numpy(rng.uniform([30, 30], [170, 130], (5, 3, 2)))
+    whole = windowed_ncc(f, templates, centres, (9, 7))
+    monkeypatch.setattr(windows_module, "WINDOW_CHUNK_BYTES", 1)  # two frames per chunk
+    chunked = windowed_ncc(f, templates, centres, (9, 7))
+    for a, b in zip(whole, chunked, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
 
 
 def test_module_agrees_with_function_over_repeated_calls() -> None:

@@ -1,0 +1,214 @@
+"""Is facetrack's NCC faster than an OpenCV matchTemplate loop on the same work, and equal to it?
+
+Run from the repository root: ``python benchmarks/bench_ncc.py``. Writes
+``benchmarks/results/bench_ncc.{json,md}``.
+
+Side by side in one run, on the same frames, templates and windows: facetrack's template bank
+(``TemplateBank.match_full`` / ``.match``: NCC, peak and sub-pixel refinement of every template
+in every frame), the same work as a loop of ``cv2.matchTemplate(TM_CCOEFF_NORMED)`` +
+``cv2.minMaxLoc``, and ``skimage.feature.match_template`` + argmax.  Frames are a photograph
+(skimage's astronaut, grey) at 320×240 and 640×480, moving by a few pixels from frame to frame;
+templates are 48×32 (w×h) crops of the first frame with noise added; the windowed search is
+±16 px, i.e. 80×64 windows.  Times are medians after a warm-up, in ms per frame; torch and
+OpenCV both use 2 threads, OpenMP threads wait passively unless ``OMP_WAIT_POLICY`` says
+otherwise.  Targets (issue 7): ≥ 1.5× the OpenCV loop windowed, ≥ 3× full frame.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+# Idle OpenMP threads sleep instead of spinning. Must precede the torch import. On this shared
+# 2-core machine spinning threads starve each other: torch's 2-thread path ran 3–9× slower.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from skimage import color, data  # noqa: E402
+from skimage.feature import match_template  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from common import measure, write_results  # noqa: E402
+
+from facetrack_cli.match.bank import TemplateBank  # noqa: E402
+from facetrack_cli.match.ncc import NCCMatcher  # noqa: E402
+
+THREADS = 2
+SIZES = ((320, 240), (640, 480))
+TEMPLATE_COUNTS = (10, 20)
+BATCHES = (1, 8, 32)
+TEMPLATE_WH = (48, 32)
+SEARCH = (16, 16)
+TARGETS = {"full": 3.0, "windowed": 1.5}
+
+
+def photo_frames(size: tuple[int, int], n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` grey float32 frames (n, H, W) of a photograph drifting by up to ±6 px."""
+    W, H = size
+    grey = (color.rgb2gray(data.astronaut()) * 255).astype(np.float32)
+    big = cv2.resize(grey, (W + 16, H + 16), interpolation=cv2.INTER_AREA)
+    shifts = rng.integers(0, 13, (n, 2))
+    return np.stack([big[y:y + H, x:x + W] for x, y in shifts])
+
+
+def make_templates(frame: np.ndarray, count: int, rng: np.random.Generator
+                   ) -> tuple[list[np.ndarray], np.ndarray]:
+    """``count`` noisy 48×32 crops of ``frame`` and their centres (count, 2) in it."""
+    w, h = TEMPLATE_WH
+    H, W = frame.shape
+    margin = 24
+    xs = rng.integers(margin, W - w - margin, count)
+    ys = rng.integers(margin, H - h - margin, count)
+    templates = [np.ascontiguousarray(frame[y:y + h, x:x + w]
+                                      + rng.normal(0, 4, (h, w)).astype(np.float32))
+                 for x, y in zip(xs, ys, strict=True)]
+    return templates, np.column_stack([xs + (w - 1) / 2, ys + (h - 1) / 2])
+
+
+def cv2_full(frames: np.ndarray, templates: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Peak score (B, T) and peak top-left corner (B, T, 2) of each template over each whole
+    frame, OpenCV loop."""
+    scores = np.empty((len(frames), len(templates)))
+    corners = np.empty((len(frames), len(templates), 2))
+    for b, frame in enumerate(frames):
+        for t, template in enumerate(templates):
+            _, scores[b, t], _, corners[b, t] = cv2.minMaxLoc(
+                cv2.matchTemplate(frame, template, cv2.TM_CCOEFF_NORMED))
+    return scores, corners
+
+
+def window_corners(centres: np.ndarray, frame_shape: tuple[int, int]) -> np.ndarray:
+    """Window corners (B, T, 2) int, as facetrack places them (shifted inside the frame)."""
+    (w, h), (sx, sy), (H, W) = TEMPLATE_WH, SEARCH, frame_shape
+    corner = np.round(centres - [(w - 1) / 2 + sx, (h - 1) / 2 + sy]).astype(int)
+    return np.minimum(np.maximum(corner, 0), [W - w - 2 * sx, H - h - 2 * sy])
+
+
+def cv2_windowed(frames: np.ndarray, templates: list[np.ndarray], centres: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Peak score and top-left corner of each template in its window, OpenCV loop (window
+    placement included)."""
+    (w, h), (sx, sy) = TEMPLATE_WH, SEARCH
+    origins = window_corners(centres, frames.shape[1:])
+    scores = np.empty((len(frames), len(templates)))
+    corners = np.empty((len(frames), len(templates), 2))
+    for b, frame in enumerate(frames):
+        for t, template in enumerate(templates):
+            x, y = origins[b, t]
+            window = frame[y:y + h + 2 * sy, x:x + w + 2 * sx]
+            _, scores[b, t], _, loc = cv2.minMaxLoc(
+                cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED))
+            corners[b, t] = (x + loc[0], y + loc[1])
+    return scores, corners
+
+
+def skimage_loop(frames: np.ndarray, templates: list[np.ndarray],
+                 corners: np.ndarray | None = None) -> None:
+    """skimage.feature.match_template + argmax, whole frames or windows."""
+    (w, h), (sx, sy) = TEMPLATE_WH, SEARCH
+    for b, frame in enumerate(frames):
+        for t, template in enumerate(templates):
+            if corners is not None:
+                x, y = corners[b, t]
+                frame_or_window = frame[y:y + h + 2 * sy, x:x + w + 2 * sx]
+            else:
+                frame_or_window = frame
+            np.argmax(match_template(frame_or_window, template))
+
+
+def agreement(ours: tuple[np.ndarray, np.ndarray], opencv: tuple[np.ndarray, np.ndarray]
+              ) -> dict[str, Any]:
+    """How far facetrack's peaks are from OpenCV's: score and position (same peak, > 1 px off)."""
+    (w, h) = TEMPLATE_WH
+    corner = ours[1] - [(w - 1) / 2, (h - 1) / 2]  # template centre → top-left corner
+    moved = np.abs(corner - opencv[1]).max(axis=-1) > 1
+    return {"max_score_diff": float(np.abs(ours[0] - opencv[0]).max()),
+            "median_score_diff": float(np.median(np.abs(ours[0] - opencv[0]))),
+            "peaks_moved": f"{int(moved.sum())}/{moved.size}"}
+
+
+def ms_per_frame(stats: dict[str, float], batch: int) -> dict[str, float]:
+    return {k: stats[k] * 1e3 / batch for k in ("median", "q1", "q3")}
+
+
+def run_case(mode: str, frames: np.ndarray, templates: list[np.ndarray], centres: np.ndarray,
+             bank: TemplateBank, matcher: NCCMatcher, repeats: int) -> dict[str, Any]:
+    """One row: facetrack, OpenCV and (batch 1) skimage on the same frames and templates."""
+    batch = len(frames)
+    frames_t = torch.from_numpy(frames)[:, None]
+    corners = window_corners(centres, frames.shape[1:])
+    maps = None
+    if mode == "full":
+        ours = measure(lambda: bank.match_full(frames), repeats)
+        maps = measure(lambda: matcher(frames_t), repeats)
+        opencv = measure(lambda: cv2_full(frames, templates), repeats)
+        check = agreement(bank.match_full(frames), cv2_full(frames, templates))
+    else:
+        ours = measure(lambda: bank.match(frames, centres, SEARCH), repeats)
+        opencv = measure(lambda: cv2_windowed(frames, templates, centres), repeats)
+        check = agreement(bank.match(frames, centres, SEARCH),
+                          cv2_windowed(frames, templates, centres))
+    sk = None
+    if batch == 1:  # skimage has no batching: its per-frame time is the same at any batch
+        sk = measure(lambda: skimage_loop(frames, templates,
+                                          corners if mode == "windowed" else None), 3)
+    ft_ms, cv_ms = ms_per_frame(ours, batch), ms_per_frame(opencv, batch)
+    row = {"mode": mode, "frame": f"{frames.shape[2]}x{frames.shape[1]}",
+           "templates": len(templates), "batch": batch, "facetrack_ms": ft_ms["median"],
+           "facetrack_iqr_ms": ft_ms["q3"] - ft_ms["q1"],
+           "ncc_maps_ms": ms_per_frame(maps, batch)["median"] if maps else "",
+           "opencv_ms": cv_ms["median"], "opencv_iqr_ms": cv_ms["q3"] - cv_ms["q1"],
+           "skimage_ms": ms_per_frame(sk, batch)["median"] if sk else "",
+           "speedup_vs_opencv": cv_ms["median"] / ft_ms["median"], "target": TARGETS[mode],
+           **check}
+    row["met"] = "yes" if row["speedup_vs_opencv"] >= row["target"] else "no"
+    return row
+
+
+def main() -> None:
+    torch.set_num_threads(THREADS)
+    cv2.setNumThreads(THREADS)
+    rng = np.random.default_rng(0)
+    rows: list[dict[str, Any]] = []
+    for size in SIZES:
+        all_frames = photo_frames(size, max(BATCHES), rng)
+        for count in TEMPLATE_COUNTS:
+            templates, truth = make_templates(all_frames[0], count, rng)
+            bank = TemplateBank([f"t{i}" for i in range(count)], ["face"] * count, templates)
+            matcher = NCCMatcher(torch.from_numpy(np.stack(templates))[:, None])
+            for batch in BATCHES:
+                frames = np.ascontiguousarray(all_frames[:batch])
+                centres = truth[None] + rng.uniform(-4, 4, (batch, count, 2))
+                repeats = 7 if batch * count * size[0] < 200_000 else 4
+                for mode in ("full", "windowed"):
+                    row = run_case(mode, frames, templates, centres, bank, matcher, repeats)
+                    rows.append(row)
+                    print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()},
+                          flush=True)
+    columns = ["mode", "frame", "templates", "batch", "facetrack_ms", "ncc_maps_ms", "opencv_ms",
+               "skimage_ms", "speedup_vs_opencv", "target", "met", "median_score_diff",
+               "max_score_diff", "peaks_moved"]
+    notes = ("ms per frame, medians after a warm-up (IQR in the JSON). facetrack_ms: "
+             "TemplateBank.match_full / .match (NCC + peak + sub-pixel refinement); ncc_maps_ms: "
+             "NCCMatcher returning every full-frame score map; opencv_ms: cv2.matchTemplate "
+             "TM_CCOEFF_NORMED + minMaxLoc per template; skimage_ms: match_template + argmax "
+             f"(batch 1 only). torch threads {THREADS}, OpenCV threads {THREADS}, "
+             f"OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}. "
+             "Score diffs: |peak score − OpenCV's| (facetrack's peak is sub-pixel interpolated, "
+             "so a little higher); peaks_moved: (frame, template) pairs whose peaks are > 1 px "
+             "apart — where OpenCV's float32 sums report a spurious peak near 1 in an almost "
+             "flat (std ~1e-3 grey level) window that facetrack scores 0.")
+    write_results("bench_ncc", "NCC engine vs OpenCV and skimage (same frames and templates)",
+                  rows, columns, notes, extra={"torch_threads": torch.get_num_threads(),
+                                               "cv2_threads": cv2.getNumThreads(),
+                                               "omp_wait_policy": os.environ["OMP_WAIT_POLICY"],
+                                               "template_wh": TEMPLATE_WH, "search": SEARCH})
+
+
+if __name__ == "__main__":
+    main()
