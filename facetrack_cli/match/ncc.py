@@ -167,12 +167,15 @@ def frame_moments(frames: Tensor) -> tuple[Tensor, Tensor]:
     """Mean (B,) float32 and variance (B,) float64 of each frame (B, 1, H, W).
 
     The variance defines "flat" (``FLAT_RTOL``); ``cv2.meanStdDev`` is exact (double sums) and
-    several times faster here than ``torch.var``.
+    several times faster here than ``torch.var``.  A frame holding NaN or inf (whose moments
+    are not finite) is refused with ValueError.
     """
-    moments = [cv2.meanStdDev(frame[0].numpy()) for frame in frames]
-    mean = torch.tensor([float(m[0][0, 0]) for m in moments], dtype=torch.float32)
-    std = torch.tensor([float(m[1][0, 0]) for m in moments], dtype=torch.float64)
-    return mean, std.square_()
+    moments = np.array([cv2.meanStdDev(frame[0].numpy()) for frame in frames]).reshape(-1, 2)
+    if not np.isfinite(moments).all():
+        bad = int(np.flatnonzero(~np.isfinite(moments).all(axis=1))[0])
+        raise ValueError(f"frames: frame {bad} contains NaN or infinite values")
+    return (torch.from_numpy(moments[:, 0].astype(np.float32)),
+            torch.from_numpy(np.square(moments[:, 1])))
 
 
 def ncc_into(frames: Tensor, spectrum: Tensor, template_size: tuple[int, int],

@@ -194,6 +194,10 @@ def test_refuses_bad_shapes() -> None:
         ncc(frame, torch.zeros(1, 2, 3, 3))
     with pytest.raises(ValueError, match="NaN"):
         ncc(frame, torch.full((1, 1, 3, 3), float("nan")))
+    bad = torch.rand(3, 1, 10, 10)
+    bad[1, 0, 4, 4] = float("inf")
+    with pytest.raises(ValueError, match="frame 1"):
+        ncc(bad, torch.rand(1, 1, 3, 3))
 
 
 def test_next_fast_len_is_the_smallest_7_smooth_size() -> None:

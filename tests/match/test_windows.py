@@ -156,6 +156,8 @@ def test_refuses_windows_larger_than_the_frame_and_bad_inputs() -> None:
         windowed_ncc(f, t, torch.zeros(2, 1, 2), (2, 2))
     with pytest.raises(ValueError, match="centres"):
         windowed_ncc(f, t, torch.full((1, 1, 2), float("nan")), (2, 2))
+    with pytest.raises(ValueError, match="frame 0"):
+        windowed_ncc(torch.full((1, 1, 30, 40), float("nan")), t, torch.zeros(1, 1, 2), (2, 2))
 
 
 @settings(max_examples=30, deadline=None)
