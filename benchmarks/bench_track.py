@@ -13,9 +13,11 @@ Side by side in one run, on the same mp4v files (320×240 and 640×480, one take
 - track (opencv): the same, with the template bank's windowed search replaced by a loop of
   ``cv2.matchTemplate`` (TM_CCOEFF_NORMED) over every frame, template and window, the peaks
   refined by the same ``subpixel_peak``;
-- matching only: ``FaceTracker.measure`` (both passes of the windowed search) on decoded grey
+- matching only: ``FaceTracker.measure`` (every pass of the windowed search) on decoded grey
   frames at the similarities of a reference run, for banks of 10 and 20 templates (subsets
-  and copies of the trained ones), the trained bank, and the trained bank through OpenCV;
+  and copies of the trained ones), the trained bank, and the trained bank through OpenCV,
+  with torch on the threads ``track_video`` uses, and the trained bank on 2 threads;
+- parts of one run: bundle load, the filter (``estimate``) and CSV writing;
 - acquisition: one full-frame multi-scale search (``FaceTracker.acquire``);
 - peak RSS (VmHWM) and RSS at exit of ``facetrack track`` in a subprocess on a 1-minute and a
   10-minute video, made by looping the take forwards and backwards through ``VideoSink``.
@@ -307,9 +309,9 @@ def reference_similarities(grey: np.ndarray, model: TrackModel) -> np.ndarray:
                            for i in range(0, len(grey), GROUP)])
 
 
-def one_thread(fn: Callable[[], object]) -> None:
-    """``fn()`` with torch limited to one thread (how much do 2 threads buy on 2 cores?)."""
-    torch.set_num_threads(1)
+def with_threads(n: int, fn: Callable[[], object]) -> None:
+    """``fn()`` with torch on ``n`` threads (then back to THREADS)."""
+    torch.set_num_threads(n)
     try:
         fn()
     finally:
@@ -419,24 +421,29 @@ def main() -> None:
             rows.append(row(name, "320x240 table", len(table), t,
                             per_frame_ms=1e3 * t["median"] / len(table)))
 
-        # matching only: the template count, and the NCC engine without the rest
+        # matching only: the template count, and the NCC engine without the rest, with torch
+        # on as many threads as track_video gives it (and once on THREADS)
         grey = grey_frames(takes[SIZES[0]] / "video.mp4", model, match_frames)
         S = reference_similarities(grey, model)
         n_trained = sum(len(b) for b in banks_of(model).values())
+        track_threads = min(threads_in_track)
         variants = {f"{k} templates": sub_model(model, BANKS[k]) for k in BANKS}
         variants[f"trained ({n_trained})"] = model
         variants[f"trained ({n_trained}), opencv"] = with_opencv(model)
         matchers: dict[str, Callable[[], object]] = {
-            name: functools.partial(measure_all, tracker_for(v), grey, S)
+            name: functools.partial(with_threads, track_threads,
+                                    functools.partial(measure_all, tracker_for(v), grey, S))
             for name, v in variants.items()}
-        matchers[f"trained ({n_trained}), torch 1 thread"] = functools.partial(
-            one_thread, functools.partial(measure_all, tracker_for(model), grey, S))
+        threads_case = f"trained ({n_trained}), torch {THREADS} threads"
+        matchers[threads_case] = functools.partial(
+            with_threads, THREADS, functools.partial(measure_all, tracker_for(model), grey, S))
         match_times = interleaved(matchers, repeats)
         for name, t in match_times.items():
             rows.append(row(f"match only: {name}", "320x240 grey", len(grey), t,
                             per_frame_ms=1e3 * t["median"] / len(grey)))
         tracker = tracker_for(model)
-        t = timed(functools.partial(tracker.acquire, grey[0]), repeats=repeats)
+        t = timed(functools.partial(with_threads, track_threads,
+                                    functools.partial(tracker.acquire, grey[0])), repeats=repeats)
         rows.append(row("acquire (1 frame)", "320x240 grey", 1, t, per_frame_ms=1e3 * t["median"]))
 
         # memory in video length
@@ -476,8 +483,8 @@ def main() -> None:
         f"torch / opencv speed (track), {w0}": med[f"opencv {w0}"] / med[f"torch {w0}"],
         f"torch / opencv speed (track), {w1}": med[f"opencv {w1}"] / med[f"torch {w1}"],
         "torch / opencv speed (match only)": opencv / trained,
-        "torch 2 threads / 1 thread speed (match only)":
-            match_times[f"trained ({n_trained}), torch 1 thread"]["median"] / trained,
+        f"torch {THREADS} / {track_threads} threads speed (match only)":
+            trained / match_times[threads_case]["median"],
         "time 20 / 10 templates":
             match_times["20 templates"]["median"] / match_times["10 templates"]["median"],
         "time 640x480 / 320x240": med[f"torch {w1}"] / med[f"torch {w0}"],
@@ -485,9 +492,10 @@ def main() -> None:
             peak[1] / peak[0],
         f"RSS long / short, at exit, measured ({lengths[1]} / {lengths[0]} frames)":
             at_exit[1] / at_exit[0],
-        f"RSS long / short, peak, extrapolated to {long_s:g} / {short_s:g} s":
-            peak_at[1] / peak_at[0],
     }
+    if scale < 1:  # the runs were shortened: what the requested lengths would give
+        ratios[f"RSS long / short, peak, extrapolated to {long_s:g} / {short_s:g} s"] = (
+            peak_at[1] / peak_at[0])
     summary = []
     for name, value in ratios.items():
         target = next((v for k, v in TARGETS.items() if name.startswith(k)), None)
@@ -501,8 +509,8 @@ def main() -> None:
         f"Scores of the torch and OpenCV pipelines agree within {score_diff:.2g} "
         f"(max |Δ score|, {w0}x{SIZES[0][1]} take).",
         f"The RSS at exit grows by {1024 * per_frame:.3g} KiB per frame between the two memory "
-        "runs; the extrapolated peak is the larger of the short run's peak and its RSS at exit "
-        "grown by that slope to the requested length.",
+        "runs (when the runs had to be shortened, the extrapolated peak is the larger of the "
+        "short run's peak and its RSS at exit grown by that slope to the requested length).",
         f"torch threads {torch.get_num_threads()} (interop {torch.get_num_interop_threads()}; "
         f"track_video itself ran with {sorted(threads_in_track)}), "
         f"OpenCV threads {cv2.getNumThreads()}, OMP_NUM_THREADS="
