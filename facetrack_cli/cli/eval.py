@@ -10,23 +10,61 @@ import click
 
 @click.command("eval")
 @click.argument("states", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--truth", "truth_path", required=True,
-              type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="truth.csv of the same take, from facetrack synth.")
-@click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Write the report as JSON.")
-@click.option("--markdown", "markdown_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Write the report as markdown (embedding --plots if given).")
-@click.option("--plots", "plots_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=None, help="Folder (created) for estimate-vs-truth and lag PNGs.")
-@click.option("--reference", type=click.Choice(["a", "q"]), default="a", show_default=True,
-              help="Truth to score x.* against: a = activations (the paper's state), "
-                   "q = deformation state. Every pair found is in the JSON either way.")
-@click.option("--max-lag", "max_lag", type=click.IntRange(min=1), default=30, show_default=True,
-              help="Lag search range, in frames either way.")
+@click.option(
+    "--truth",
+    "truth_path",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="truth.csv of the same take, from facetrack synth.",
+)
+@click.option(
+    "--json",
+    "json_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the report as JSON.",
+)
+@click.option(
+    "--markdown",
+    "markdown_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the report as markdown (embedding --plots if given).",
+)
+@click.option(
+    "--plots",
+    "plots_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Folder (created) for estimate-vs-truth and lag PNGs.",
+)
+@click.option(
+    "--reference",
+    type=click.Choice(["a", "q"]),
+    default="a",
+    show_default=True,
+    help="Truth to score x.* against: a = activations (the paper's state), "
+    "q = deformation state. Every pair found is in the JSON either way.",
+)
+@click.option(
+    "--max-lag",
+    "max_lag",
+    type=click.IntRange(min=1),
+    default=30,
+    show_default=True,
+    help="Lag search range, in frames either way.",
+)
 @click.option("--quiet", is_flag=True, help="Print nothing; only write the files asked for.")
-def eval_(states: Path, truth_path: Path, json_path: Path | None, markdown_path: Path | None,
-          plots_dir: Path | None, reference: str, max_lag: int, quiet: bool) -> None:
+def eval_(
+    states: Path,
+    truth_path: Path,
+    json_path: Path | None,
+    markdown_path: Path | None,
+    plots_dir: Path | None,
+    reference: str,
+    max_lag: int,
+    quiet: bool,
+) -> None:
     """Score tracked states against ground truth: accuracy and lag per muscle.
 
     Compares the filtered estimate x.* (and the RBF observations y.* when present) with the
@@ -54,9 +92,15 @@ def eval_(states: Path, truth_path: Path, json_path: Path | None, markdown_path:
     if states.suffix.lower() == ".exr":
         stored = read_exr_attributes(states).get("fps")
         fps = float(stored[0]) if stored is not None else None
-    report = evaluate(read_states(states), read_truth(truth_path), reference=reference,
-                      max_lag_frames=max_lag, fps=fps, states_name=str(states),
-                      truth_name=str(truth_path))
+    report = evaluate(
+        read_states(states),
+        read_truth(truth_path),
+        reference=reference,
+        max_lag_frames=max_lag,
+        fps=fps,
+        states_name=str(states),
+        truth_name=str(truth_path),
+    )
     document = json.dumps(report.to_dict(), indent=2, allow_nan=False) + "\n"
 
     written: list[Path] = []
@@ -86,4 +130,3 @@ def _check_parent(target: Path) -> None:
         raise FacetrackError(f"{target}: directory {parent} does not exist")
     if not os.access(parent, os.W_OK):
         raise FacetrackError(f"{target}: directory {parent} is not writable")
-

@@ -22,7 +22,11 @@ def inspect(model: Path, sheet: Path | None) -> None:
     Example:
       facetrack inspect face.ftm --sheet templates.png
     """
+    from facetrack_cli.io.atomic import check_target
     from facetrack_cli.pipeline.inspect import describe, write_sheet
+
+    if sheet is not None:
+        check_target(sheet, (".png",))
 
     click.echo(describe(model))
     if sheet is not None:

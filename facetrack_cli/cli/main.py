@@ -18,16 +18,27 @@ from facetrack_cli.errors import FacetrackError
 # name -> ("module", "attribute", "one-line help"); the help is repeated here so the
 # listing in ``facetrack --help`` needs no import.
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
-    "model": ("facetrack_cli.cli.model", "model",
-              "Inspect and verify the finite-element face model."),
-    "synth": ("facetrack_cli.cli.synth", "synth",
-              "Render video with exact ground truth from the face model."),
-    "train": ("facetrack_cli.cli.train", "train",
-              "Learn templates and RBF networks from labeled frames."),
-    "inspect": ("facetrack_cli.cli.inspect", "inspect",
-                "Print a model bundle's manifest; draw its templates."),
-    "track": ("facetrack_cli.cli.track", "track",
-              "Track muscle states in video: CSV and EXR out."),
+    "model": (
+        "facetrack_cli.cli.model",
+        "model",
+        "Inspect and verify the finite-element face model.",
+    ),
+    "synth": (
+        "facetrack_cli.cli.synth",
+        "synth",
+        "Render video with exact ground truth from the face model.",
+    ),
+    "train": (
+        "facetrack_cli.cli.train",
+        "train",
+        "Learn templates and RBF networks from labeled frames.",
+    ),
+    "inspect": (
+        "facetrack_cli.cli.inspect",
+        "inspect",
+        "Print a model bundle's manifest; draw its templates.",
+    ),
+    "track": ("facetrack_cli.cli.track", "track", "Track muscle states in video: CSV and EXR out."),
     "eval": ("facetrack_cli.cli.eval", "eval_", "Score tracked states against ground truth."),
 }
 

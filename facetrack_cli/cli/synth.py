@@ -54,7 +54,7 @@ def _amplitude(name: str, help_text: str) -> Callable[[FC], FC]:
 )
 @click.option(
     "--seed",
-    type=int,
+    type=click.IntRange(min=0),
     default=0,
     show_default=True,
     help="Seed of the timeline, conditions, noise and label poses.",

@@ -80,6 +80,7 @@ def track(
       facetrack track videos/*.mkv -m face.ftm --out-dir states/ --jobs 2
     """
     from facetrack_cli.errors import FacetrackError, UsageProblem
+    from facetrack_cli.io.atomic import check_target
     from facetrack_cli.pipeline.batch import track_many
     from facetrack_cli.pipeline.track import TrackOptions, track_one
 
@@ -89,9 +90,13 @@ def track(
             raise UsageProblem("several videos need --out-dir DIR (one CSV per video)")
         if output is None and exr is None:
             raise UsageProblem("give -o STATES.csv and/or --exr STATES.exr, or --out-dir DIR")
-        for target in (output, exr, overlay):
-            if target is not None and target.exists() and not force:
+        kinds = ((output, (".csv", ".exr")), (exr, (".exr",)), (overlay, (".mp4",)))
+        for target, suffixes in kinds:
+            if target is None:
+                continue
+            if target.exists() and not force:
                 raise UsageProblem(f"{target} exists (use --force to overwrite)")
+            check_target(target, suffixes)
         track_one(videos[0], model_path, options, csv=output, exr=exr, overlay=overlay)
         for target in (output, exr, overlay):
             if target is not None:

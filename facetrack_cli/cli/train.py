@@ -7,6 +7,12 @@ from pathlib import Path
 import click
 
 
+def _finite(value: float) -> float:
+    if value != value:  # NaN passes FloatRange's comparisons
+        raise click.BadParameter("must be a number, got nan")
+    return value
+
+
 @click.command("train")
 @click.argument("labels_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option(
@@ -26,9 +32,10 @@ import click
 )
 @click.option(
     "--smoothing",
-    type=click.FloatRange(min=0.0),
+    type=click.FloatRange(min=0.0, max=1e6),
     default=0.0,
     show_default=True,
+    callback=lambda ctx, param, value: _finite(value),
     help="RBF smoothing (0 interpolates the training frames exactly).",
 )
 @click.option(
@@ -37,6 +44,7 @@ import click
     default=None,
     help="JSON {region: [muscles]} (default: brows, eyes, mouth).",
 )
+@click.option("--force", is_flag=True, help="Overwrite an existing bundle.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def train(
     labels_dir: Path,
@@ -44,6 +52,7 @@ def train(
     templates: str,
     smoothing: float,
     region_map: Path | None,
+    force: bool,
     quiet: bool,
 ) -> None:
     """Learn templates and RBF networks from labeled frames.
@@ -52,8 +61,14 @@ def train(
     Example:
       facetrack train take1/labels -o face.ftm --templates both
     """
+    from facetrack_cli.errors import UsageProblem
+    from facetrack_cli.io.atomic import check_target
     from facetrack_cli.pipeline.train import save
     from facetrack_cli.pipeline.train import train as run
+
+    if output.exists() and not force:
+        raise UsageProblem(f"{output} exists (use --force to overwrite)")
+    check_target(output, (".ftm",))
 
     result = run(
         labels_dir,

@@ -284,7 +284,8 @@ def _blink_track(start: float, end: float, rng: np.random.Generator) -> Track:
         keyframes += _ramp(t, _vector(str(kind)), *_BLINK)
         t += length + rng.uniform(1.0, 3.5)
     if len(keyframes) == 1:
-        blink = min(length, end - start)
+        # strictly inside [start, end], so the keyframe times stay increasing
+        blink = min(length, 0.9 * (end - start))
         t0 = 0.5 * (start + end - blink)
         keyframes += _ramp(t0, _vector("eyes_closed"), *(blink * np.array(_BLINK) / length))
     return Track.from_keyframes(keyframes)

@@ -91,7 +91,9 @@ class FaceModel:
 
 def _eigenvalues(K_ff: sp.spmatrix, M_ff: sp.spmatrix, k: int) -> np.ndarray:
     """The k smallest ω² of K φ = ω² M φ by shift-invert Lanczos about 0, (rad/s)², sorted."""
-    w = eigsh(K_ff, k=k, M=M_ff, sigma=0.0, which="LM", return_eigenvectors=False)
+    # a fixed start vector: ARPACK's default one is random, and so would be the damping
+    v0 = np.ones(K_ff.shape[0])
+    w = eigsh(K_ff, k=k, M=M_ff, sigma=0.0, which="LM", v0=v0, return_eigenvectors=False)
     return np.sort(np.asarray(w))
 
 

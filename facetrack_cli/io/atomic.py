@@ -15,6 +15,15 @@ from pathlib import Path
 from facetrack_cli.errors import FacetrackError
 
 
+def check_target(target: str | os.PathLike[str], suffixes: tuple[str, ...] = ()) -> None:
+    """Refuse, before any work is done, an output whose folder is missing or not
+    writable, or whose extension is not one of ``suffixes`` (when given)."""
+    target = Path(target)
+    if suffixes and target.suffix.lower() not in suffixes:
+        raise FacetrackError(f"{target}: expected a {' or '.join(suffixes)} file name")
+    _check_parent(target)
+
+
 def _check_parent(target: Path) -> None:
     parent = target.parent
     if not parent.is_dir():
@@ -48,8 +57,9 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
     _check_parent(target)
     ext = target.suffix if suffix is None else suffix
     try:
-        fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".part{ext}",
-                                    dir=target.parent)
+        fd, name = tempfile.mkstemp(
+            prefix=f".{target.stem}.", suffix=f".part{ext}", dir=target.parent
+        )
     except OSError as exc:
         raise FacetrackError(f"{target}: cannot write ({exc.strerror})") from None
     os.close(fd)

@@ -51,12 +51,13 @@ def track_many(
     force: bool = False,
 ) -> list[VideoResult]:
     """Track each video into ``out_dir``; complete outputs are skipped unless ``force``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
     stems = [outputs_for(v, out_dir)[0].stem for v in videos]
-    if len(set(stems)) != len(stems):
+    repeated = sorted({s for s in stems if stems.count(s) > 1})
+    if repeated:
         raise FacetrackError(
-            "two videos share a file stem; their outputs would collide in --out-dir"
+            f"--out-dir: videos share the file stem '{repeated[0]}'; their outputs would collide"
         )
+    out_dir.mkdir(parents=True, exist_ok=True)
     todo, results = [], {}
     for v in videos:
         csv, exr = outputs_for(v, out_dir)

@@ -55,8 +55,9 @@ def _numeric(table: pd.DataFrame, column: str, name: str) -> np.ndarray:
     return values
 
 
-def _on_grid(table: pd.DataFrame, frames: np.ndarray, grid: np.ndarray, columns: list[str],
-             name: str) -> np.ndarray:
+def _on_grid(
+    table: pd.DataFrame, frames: np.ndarray, grid: np.ndarray, columns: list[str], name: str
+) -> np.ndarray:
     """Columns of ``table`` as an array (len(grid), len(columns)), NaN for absent frames."""
     out = np.full((grid.size, len(columns)), np.nan)
     rows = np.searchsorted(grid, frames)
@@ -143,12 +144,14 @@ def evaluate(
     truth_frames = _frames(truth, truth_name)
     main_muscles = muscle_columns(states, estimate)
     if not main_muscles:
-        raise FacetrackError(f"{states_name}: missing columns {estimate}.* "
-                             f"({MEANING[estimate]}, one per muscle)")
+        raise FacetrackError(
+            f"{states_name}: missing columns {estimate}.* ({MEANING[estimate]}, one per muscle)"
+        )
     truth_muscles = muscle_columns(truth, reference)
     if not truth_muscles:
-        raise FacetrackError(f"{truth_name}: missing columns {reference}.* "
-                             f"({MEANING[reference]}, one per muscle)")
+        raise FacetrackError(
+            f"{truth_name}: missing columns {reference}.* ({MEANING[reference]}, one per muscle)"
+        )
     if not set(main_muscles) & set(truth_muscles):
         raise FacetrackError(
             f"{states_name}: no muscles in common with {truth_name} "
@@ -188,10 +191,13 @@ def evaluate(
             continue
         X = _on_grid(states, state_frames, grid, [f"{e}.{m}" for m in names], states_name)
         T = _on_grid(truth, truth_frames, grid, [f"{r}.{m}" for m in names], truth_name)
-        muscles = {m: compare(X[:, j], T[:, j], valid=valid, fps=fps, max_lag_frames=K)
-                   for j, m in enumerate(names)}
+        muscles = {
+            m: compare(X[:, j], T[:, j], valid=valid, fps=fps, max_lag_frames=K)
+            for j, m in enumerate(names)
+        }
         static = tuple(
-            m for j, m in enumerate(names)
+            m
+            for j, m in enumerate(names)
             if is_flat(T[valid, j]) or np.ptp(T[valid, j]) < moving_threshold
         )
         summary = summarize(muscles, set(names) - set(static), rate, int(in_both.sum()))
@@ -222,8 +228,9 @@ def evaluate(
     return Report(comparisons, primary.key, grid, timestamps, valid, config)
 
 
-def _timestamps(truth: pd.DataFrame, frames: np.ndarray, grid: np.ndarray, fps: float | None,
-                name: str) -> np.ndarray:
+def _timestamps(
+    truth: pd.DataFrame, frames: np.ndarray, grid: np.ndarray, fps: float | None, name: str
+) -> np.ndarray:
     """Seconds for each grid frame: the truth's timestamps, filled in by frame/fps."""
     if "timestamp" in truth.columns:
         t = _on_grid(truth, frames, grid, ["timestamp"], name)[:, 0]

@@ -68,8 +68,13 @@ class Gauge:
 
 
 GAUGES = (
-    Gauge("brow", ("frontalis_inner_r", "frontalis_outer_r"),
-          ("frontalis_inner_l", "frontalis_outer_l"), "brows", "brows"),
+    Gauge(
+        "brow",
+        ("frontalis_inner_r", "frontalis_outer_r"),
+        ("frontalis_inner_l", "frontalis_outer_l"),
+        "brows",
+        "brows",
+    ),
     Gauge("frown", ("corrugator_r",), ("corrugator_l",), "brows", "brows"),
     Gauge("lid", ("orbicularis_oculi_r",), ("orbicularis_oculi_l",), "eye_r", "eye_l"),
     Gauge("sneer", ("levator_labii_r",), ("levator_labii_l",), "mouth", "mouth"),
@@ -154,8 +159,9 @@ def best_templates(
         S = scores[:, cols]
         scored = np.isfinite(S).any(axis=1)
         j = np.argmax(np.where(np.isfinite(S), S, -np.inf), axis=1)
-        actions = np.array([names[cols[i]].split(".", 1)[-1] for i in range(len(cols))],
-                           dtype=object)
+        actions = np.array(
+            [names[cols[i]].split(".", 1)[-1] for i in range(len(cols))], dtype=object
+        )
         best[scored, k] = actions[j[scored]]
         best_score[scored, k] = S[scored, j[scored]]
     return best, best_score
@@ -223,8 +229,15 @@ class FaceRenderer:
         a = activations_of(x)
         if self._last is None or not np.array_equal(self._last[0], a):
             displacement = static_response(self.face, a)  # K u = F a (paper eq. 1, static)
-            image = render(self.scene, displacement, float(a[GAZE]), Pose(), Light(),
-                           self.camera, supersample=1)
+            image = render(
+                self.scene,
+                displacement,
+                float(a[GAZE]),
+                Pose(),
+                Light(),
+                self.camera,
+                supersample=1,
+            )
             self._last = (a, image)
         return self._last[1].copy()
 
@@ -250,8 +263,9 @@ class Style:
         (_, capital), _ = cv2.getTextSize("H", cv2.FONT_HERSHEY_PLAIN, 1.0, 1)
         return 0.7 * self.line / capital
 
-    def text(self, image: np.ndarray, text: str, origin: tuple[int, int],
-             colour: tuple[int, int, int]) -> None:
+    def text(
+        self, image: np.ndarray, text: str, origin: tuple[int, int], colour: tuple[int, int, int]
+    ) -> None:
         """Text with a one-pixel dark outline, legible over skin and background alike.
 
         (The outline is the text stamped at the 4 neighbouring offsets: a thicker stroke
@@ -259,10 +273,19 @@ class Style:
         """
         x, y = origin
         for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-            cv2.putText(image, text, (x + dx, y + dy), cv2.FONT_HERSHEY_PLAIN, self.font_scale,
-                        (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(image, text, origin, cv2.FONT_HERSHEY_PLAIN, self.font_scale, colour, 1,
-                    cv2.LINE_AA)
+            cv2.putText(
+                image,
+                text,
+                (x + dx, y + dy),
+                cv2.FONT_HERSHEY_PLAIN,
+                self.font_scale,
+                (0, 0, 0),
+                1,
+                cv2.LINE_AA,
+            )
+        cv2.putText(
+            image, text, origin, cv2.FONT_HERSHEY_PLAIN, self.font_scale, colour, 1, cv2.LINE_AA
+        )
 
     def text_width(self, text: str) -> int:
         (w, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_PLAIN, self.font_scale, 1)
@@ -284,8 +307,9 @@ def draw_tracking(image: np.ndarray, frames: Frames, i: int, style: Style) -> No
         action = frames.best[i, k] or "-"
         score = frames.best_score[i, k]
         value = f"{score:.2f}" if np.isfinite(score) else "-"
-        style.text(image, f"{action} {value}", (2 * t, (k + 1) * style.line),
-                   REGION_COLOURS[region])
+        style.text(
+            image, f"{action} {value}", (2 * t, (k + 1) * style.line), REGION_COLOURS[region]
+        )
     ok = bool(frames.success[i])
     confidence = frames.confidence[i]
     status = f"{'ok' if ok else 'LOST'} conf {confidence:.2f}"
@@ -311,8 +335,10 @@ def gauge_bars(x: np.ndarray) -> list[tuple[str, list[tuple[float, str]]]]:
     out: list[tuple[str, list[tuple[float, str]]]] = []
     for gauge in GAUGES:
         bars = []
-        for muscles, region, sign in ((gauge.left, gauge.left_region, -1.0),
-                                      (gauge.right, gauge.right_region, 1.0)):
+        for muscles, region, sign in (
+            (gauge.left, gauge.left_region, -1.0),
+            (gauge.right, gauge.right_region, 1.0),
+        ):
             value = float(np.mean([x[index[m]] for m in muscles]))
             if np.isfinite(value):
                 bars.append((sign * float(np.clip(value, 0.0, 1.0)), region))
@@ -331,8 +357,9 @@ def draw_gauges(image: np.ndarray, x: np.ndarray, style: Style) -> None:
     row_h = style.line
     x0, y0 = style.thickness, max(0, (h - row_h * len(gauges)) // 2)
     centre = x0 + label_w + 3 + half
-    cv2.rectangle(image, (x0 - 1, y0 - 1), (centre + half + 1, y0 + row_h * len(gauges)),
-                  GAUGE_BACKGROUND, -1)
+    cv2.rectangle(
+        image, (x0 - 1, y0 - 1), (centre + half + 1, y0 + row_h * len(gauges)), GAUGE_BACKGROUND, -1
+    )
     for r, (label, bars) in enumerate(gauges):
         top = y0 + r * row_h + 1
         bottom = top + max(1, row_h - 3)
@@ -342,12 +369,18 @@ def draw_gauges(image: np.ndarray, x: np.ndarray, style: Style) -> None:
             length = round(fraction * half)
             if length:
                 step = 1 if length > 0 else -1  # the bar starts beside the centre line
-                cv2.rectangle(image, (centre + step, top), (centre + length, bottom),
-                              REGION_COLOURS[region], -1)
+                cv2.rectangle(
+                    image,
+                    (centre + step, top),
+                    (centre + length, bottom),
+                    REGION_COLOURS[region],
+                    -1,
+                )
 
 
-def compose(frame: np.ndarray, frames: Frames, i: int, renderer: FaceRenderer,
-            style: Style) -> np.ndarray:
+def compose(
+    frame: np.ndarray, frames: Frames, i: int, renderer: FaceRenderer, style: Style
+) -> np.ndarray:
     """One preview frame (H, 2W, 3) uint8: the annotated input beside the tracked face."""
     left = frame.copy()
     draw_tracking(left, frames, i, style)
@@ -356,8 +389,9 @@ def compose(frame: np.ndarray, frames: Frames, i: int, renderer: FaceRenderer,
     return np.concatenate([left, right], axis=1)
 
 
-def write_overlay(video: Path, table: pd.DataFrame, model: TrackModel, overlay: Path,
-                  quiet: bool) -> None:
+def write_overlay(
+    video: Path, table: pd.DataFrame, model: TrackModel, overlay: Path, quiet: bool
+) -> None:
     """Write the tracking preview of ``video`` to ``overlay`` (mp4v, written atomically).
 
     Parameters

@@ -103,10 +103,10 @@ def resolve_timeline(name_or_path: str, duration: float, rng: np.random.Generato
     )
 
 
-def load_texture(options: SynthOptions, model: FaceModel, rng: np.random.Generator) -> np.ndarray:
-    """The face texture in UV space: procedural, or a photo aligned by its landmarks."""
+def read_photo(options: SynthOptions) -> tuple[np.ndarray, np.ndarray] | None:
+    """The photo texture and its (3, 2) landmarks, checked; None for the procedural face."""
     if options.texture == "procedural":
-        return procedural_texture(model.mesh, rng)
+        return None
     path = Path(options.texture)
     if not path.is_file():
         raise FacetrackError(f"--texture: {path}: no such file")
@@ -119,9 +119,19 @@ def load_texture(options: SynthOptions, model: FaceModel, rng: np.random.Generat
         )
     landmarks = np.asarray(options.texture_landmarks, dtype=np.float64).reshape(3, 2)
     h, w = image.shape[:2]
-    if np.any(landmarks < 0) or np.any(landmarks[:, 0] > w - 1) or np.any(landmarks[:, 1] > h - 1):
+    inside = np.isfinite(landmarks).all() and (landmarks >= 0).all()
+    if not inside or (landmarks[:, 0] > w - 1).any() or (landmarks[:, 1] > h - 1).any():
         raise UsageProblem(f"--texture-landmarks: a landmark lies outside {path} ({w}x{h} pixels)")
-    return photo_texture(image, landmarks)
+    return image, landmarks
+
+
+def load_texture(
+    photo: tuple[np.ndarray, np.ndarray] | None, model: FaceModel, rng: np.random.Generator
+) -> np.ndarray:
+    """The face texture in UV space: procedural, or the photo aligned by its landmarks."""
+    if photo is None:
+        return procedural_texture(model.mesh, rng)
+    return photo_texture(*photo)
 
 
 def _roi_columns(rois: dict[str, tuple[float, float, float, float]]) -> dict[str, float]:
@@ -194,10 +204,13 @@ def synthesize(
     out : destination folder; refused when non-empty unless ``force``.
     options : the take's settings (see :class:`SynthOptions`).
     """
-    if options.duration <= 0:
-        raise UsageProblem(f"--duration: must be positive, got {options.duration}")
-    if options.fps <= 0:
-        raise UsageProblem(f"--fps: must be positive, got {options.fps}")
+    if not (np.isfinite(options.duration) and options.duration > 0):
+        raise UsageProblem(f"--duration: must be a positive number, got {options.duration}")
+    if not (np.isfinite(options.fps) and options.fps > 0):
+        raise UsageProblem(f"--fps: must be a positive number, got {options.fps}")
+    for name, value in options.conditions.to_dict().items():
+        if not np.isfinite(value):
+            raise UsageProblem(f"--{name.replace('_', '-')}: must be a finite number, got {value}")
     if options.codec not in VIDEO_NAMES:
         raise UsageProblem(f"--codec: unknown codec '{options.codec}' (ffv1 or mp4v)")
     n_frames = frame_count(options.duration, options.fps)
@@ -215,10 +228,11 @@ def synthesize(
     rng_timeline, rng_conditions, rng_noise, rng_labels = (np.random.default_rng(s) for s in seeds)
 
     timeline = resolve_timeline(options.timeline, options.duration, rng_timeline)
+    photo = read_photo(options)  # refuse a bad texture before the model is built
     model = build_face_model(resolution=options.mesh_resolution)
     # The face (skin, brows, irises, background) has its own seed: takes of one face
     # differ in timeline, conditions and noise, not in who is in them.
-    texture = load_texture(options, model, np.random.default_rng(options.face))
+    texture = load_texture(photo, model, np.random.default_rng(options.face))
     scene = FaceScene.from_mesh(model.mesh, texture, seed=options.face)
     width, height = options.size
     camera = Camera(width, height)

@@ -9,6 +9,7 @@ only the per-frame output rows (a few hundred float32 values) are kept.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import activation_bounds
 from facetrack_cli.interp.rbf import LocalNetworks
+from facetrack_cli.io.atomic import atomic_path
 from facetrack_cli.io.bundle import bundle_hash, load_bundle
 from facetrack_cli.io.states import write_states
 from facetrack_cli.io.video import VideoSource, open_video
@@ -330,11 +332,11 @@ def _table(
 def write_outputs(
     table: pd.DataFrame, attrs: dict[str, Any], csv: Path | None, exr: Path | None
 ) -> None:
-    """Write the CSV and/or EXR state files (each atomically)."""
-    if csv is not None:
-        write_states(csv, table, attrs)
-    if exr is not None:
-        write_states(exr, table, attrs)
+    """Write the CSV and/or EXR state files: both land, or neither does."""
+    with contextlib.ExitStack() as stack:
+        for target in (csv, exr):
+            if target is not None:
+                write_states(stack.enter_context(atomic_path(target)), table, attrs)
 
 
 def track_one(

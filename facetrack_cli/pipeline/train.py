@@ -44,6 +44,12 @@ LOCAL = ("brows", "eye_l", "eye_r", "mouth")
 #: not read that fall as a change of expression.
 AUGMENTATIONS = ((0.0, 0.0), (3.0, 0.0), (1.5, 0.8))
 AUGMENT_SEED = 0
+#: Which template regions feed the networks in each ``--templates`` mode.
+FEATURES = {
+    "local": lambda region: region != "face",
+    "full": lambda region: region == "face",
+    "both": lambda region: True,
+}
 #: Templates whose pixels correlate above this with a kept one add nothing.
 DUPLICATE_NCC = 0.995
 #: Margin added around each region box (fraction of its size) so that the moving
@@ -167,20 +173,20 @@ def build_templates(
     neutral: int,
     boxes: dict[str, tuple[float, float, float, float]],
     region_map: dict[str, list[str]],
-    mode: str,
 ) -> tuple[list[str], list[str], list[np.ndarray]]:
     """Template names ('<region>.<action>'), regions and pixels from the canonical views."""
     names, regions, pixels = [], [], []
-    wanted = list(LOCAL) if mode in ("local", "both") else []
-    wanted.append("face")
-    for region in wanted:
+    # Every ``--templates`` mode builds every template: the local ones also align the
+    # face (the tracker's anchors) and the neutral face one acquires it; the mode only
+    # picks which scores feed the networks (FEATURES).
+    ordered = sorted(groups.items(), key=lambda item: neutral not in item[1])  # neutral first
+    for region in (*LOCAL, "face"):
         kept: list[np.ndarray] = []
-        for action, members in groups.items():
+        for action, members in ordered:
             is_neutral = neutral in members
-            if region == "face":
-                if mode == "local" and not is_neutral:
-                    continue
-            elif not (is_neutral or _moves(labels, members[0], region_map.get(region, []))):
+            if region != "face" and not (
+                is_neutral or _moves(labels, members[0], region_map.get(region, []))
+            ):
                 continue
             if region == "face":  # matched at half resolution (see match.tracker)
                 x, y, w, h = boxes[region]
@@ -189,7 +195,7 @@ def build_templates(
                 )
             else:
                 crop = extract_template(canon_images[action], boxes[region])
-            if any(_ncc_same_size(crop, k) > DUPLICATE_NCC for k in kept):
+            if not is_neutral and any(_ncc_same_size(crop, k) > DUPLICATE_NCC for k in kept):
                 continue
             kept.append(crop)
             names.append(f"{region}.{action}")
@@ -206,7 +212,7 @@ def train(
     quiet: bool = False,
 ) -> TrainResult:
     """Learn a model bundle's contents from ``labels_dir`` (see the module docstring)."""
-    if templates not in ("local", "full", "both"):
+    if templates not in FEATURES:
         raise FacetrackError(f"--templates: unknown mode '{templates}' (local, full or both)", 2)
     region_map = (
         load_region_map(region_map_path, MUSCLE_NAMES) if region_map_path else DEFAULT_REGION_MAP
@@ -228,7 +234,7 @@ def train(
     canon_images = {action: canon[members[0]] for action, members in groups.items()}
     canon_images[_action_of(groups, canonical)] = canon[canonical]
     names, regions, pixels = build_templates(
-        canon_images, labels, groups, canonical, boxes, region_map, templates
+        canon_images, labels, groups, canonical, boxes, region_map
     )
     n_local = regions.index("face")
     local = TemplateBank(names[:n_local], regions[:n_local], pixels[:n_local])
@@ -256,8 +262,7 @@ def train(
         per_variant.append(scores)
     bar.close()
 
-    feature_regions = [r for r in regions if templates != "local" or r != "face"]
-    use = [i for i, r in enumerate(regions) if r in feature_regions]
+    use = [i for i, r in enumerate(regions) if FEATURES[templates](r)]
     # The networks learn from every variant; the leave-one-out error (the filter's
     # measurement noise) is taken on the labeled frames as they are, where leaving one
     # out cannot be undone by its own noisy copies.
@@ -303,7 +308,7 @@ def train(
         "face_template": face_template,
         "rbf": {"kernel": "linear", "degree": 1, "smoothing": smoothing},
         "loo_error": {m: float(v) for m, v in zip(MUSCLE_NAMES, loo, strict=True)},
-        "labels": {"folder": str(labels_dir), "frames": len(images), "actions": len(groups)},
+        "labels": {"folder": Path(labels_dir).name, "frames": len(images), "actions": len(groups)},
         "trained_with": __version__,
     }
     summary = _summary(manifest)

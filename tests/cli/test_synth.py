@@ -216,10 +216,6 @@ def test_meta_records_the_options_and_seed(take: Path) -> None:
     assert meta["muscles"] == list(MUSCLE_NAMES)
 
 
-@pytest.mark.xfail(
-    reason="fem/model.py _eigenvalues: eigsh without v0/rng starts from OS entropy, so the "
-    "Rayleigh coefficients, D and q differ in the last digits from run to run"
-)
 def test_same_options_and_seed_give_the_same_take(take_pair: tuple[Path, Path]) -> None:
     first, second = take_pair
     assert (first / "truth.csv").read_bytes() == (second / "truth.csv").read_bytes()
@@ -262,11 +258,6 @@ def test_mp4v_writes_video_mp4(photo_take: Path) -> None:
     assert decode(photo_take / "video.mp4").shape == (6, 240, 320, 3)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="fem/expressions.py _blink_track: a blink squeezed into a short tail starts at the "
-    "track's first keyframe time (ValueError 'keyframe times must be strictly increasing')",
-)
 @pytest.mark.usefixtures("fast_model")
 def test_default_timeline_fits_a_half_second_take(facetrack: Facetrack, tmp_path: Path) -> None:
     outcome = facetrack("synth", "--out", tmp_path / "take", "--duration", "0.5",
@@ -400,11 +391,6 @@ def test_bad_values_are_refused_in_one_line(
     assert_nothing_written(tmp_path)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="cli/synth.py, pipeline/synth.py: non-finite numbers pass the checks (nan <= 0 is "
-    "False): round(nan) raises ValueError, a NaN pose writes NaN truth; SeedSequence(-1) raises",
-)
 @pytest.mark.parametrize(
     ("args", "option"),
     [

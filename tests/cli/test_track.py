@@ -331,11 +331,6 @@ def test_unwritable_output_directory_is_refused(
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="pipeline/track.py write_outputs renames the CSV into place before the EXR is "
-    "attempted, so a failing EXR leaves the CSV of a failed run",
-)
 def test_a_failing_second_output_leaves_no_first_one(
     facetrack: Facetrack, tmp_path: Path, clip_model: Path
 ) -> None:

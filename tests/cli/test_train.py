@@ -164,11 +164,6 @@ def test_local_templates_feed_no_full_face_network(
     assert not [k for k in arrays if k.startswith("rbf.face.")]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="pipeline/train.py build_templates drops face.neutral as a near-duplicate of an "
-    "earlier full-face template; names.index('face.neutral') then raises ValueError",
-)
 def test_both_adds_full_face_templates_to_the_features(
     facetrack: Facetrack, tmp_path: Path
 ) -> None:
@@ -180,11 +175,6 @@ def test_both_adds_full_face_templates_to_the_features(
     assert regions == {*LOCAL, "face"}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="pipeline/train.py: with --templates full the local bank is empty "
-    "(names[:regions.index('face')] == []) and TemplateBank raises ValueError",
-)
 def test_full_uses_full_face_templates_only(facetrack: Facetrack, tmp_path: Path) -> None:
     model = tmp_path / "full.ftm"
     outcome = facetrack("train", LABELS, "-o", model, "--templates", "full", "--quiet")
@@ -256,11 +246,6 @@ def test_bad_region_maps_are_refused(
     assert not (tmp_path / "face.ftm").exists()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="cli/train.py --smoothing is FloatRange(min=0), which lets nan and inf through to "
-    "interp/rbf.py's ValueError (a traceback)",
-)
 @pytest.mark.parametrize("value", ["nan", "inf"])
 def test_non_finite_smoothing_is_a_usage_error(
     facetrack: Facetrack, tmp_path: Path, value: str
