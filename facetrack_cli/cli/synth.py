@@ -113,7 +113,7 @@ def _amplitude(name: str, help_text: str) -> Callable[[FC], FC]:
 @click.option(
     "--labels-per-expression",
     type=click.IntRange(min=1),
-    default=4,
+    default=6,
     show_default=True,
     help="Training renders per facial action.",
 )

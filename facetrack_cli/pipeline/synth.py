@@ -43,6 +43,9 @@ from facetrack_cli.render.textures import photo_texture, procedural_texture
 
 ROI_REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 GAZE = MUSCLE_NAMES.index("gaze_x")
+#: Spread of the label renders' head turn (yaw ±, pitch ± half) and light azimuth, degrees.
+LABEL_TURN = 8.0
+LABEL_LIGHT_SWING = 25.0
 VIDEO_NAMES = {"ffv1": "video.mkv", "mp4v": "video.mp4"}
 
 
@@ -60,7 +63,7 @@ class SynthOptions:
     texture_landmarks: tuple[float, ...] | None = None
     conditions: Conditions = field(default_factory=Conditions)
     codec: str = "ffv1"
-    labels_per_expression: int = 4
+    labels_per_expression: int = 6
     mesh_resolution: float = 1.0
     substeps: int = 4
 
@@ -143,18 +146,28 @@ def _roi_columns(rois: dict[str, tuple[float, float, float, float]]) -> dict[str
 
 
 def _label_pose(rng: np.random.Generator, index: int) -> tuple[Pose, Light]:
-    """Slight pose and light variation for label renders; the first one is canonical."""
+    """Pose and light variation for label renders; the first one is canonical.
+
+    Scale, roll and shift are undone by the tracker's similarity alignment; head turns
+    (yaw, pitch) and the light's direction change the face's appearance, so the labels
+    spread over a few degrees of them and the networks learn that those changes are
+    not expressions.
+    """
     if index == 0:
         return Pose(), Light()
     pose = Pose(
         scale=1.0 + rng.uniform(-0.03, 0.03),
-        roll=rng.uniform(-2.0, 2.0),
-        yaw=rng.uniform(-2.0, 2.0),
-        pitch=rng.uniform(-2.0, 2.0),
+        roll=rng.uniform(-3.0, 3.0),
+        yaw=rng.uniform(-LABEL_TURN, LABEL_TURN),
+        pitch=rng.uniform(-LABEL_TURN / 2, LABEL_TURN / 2),
         tx=rng.uniform(-0.01, 0.01),
         ty=rng.uniform(-0.01, 0.01),
     )
-    light = Light(gain=1.0 + rng.uniform(-0.08, 0.08), bias=rng.uniform(-6.0, 6.0))
+    light = Light(
+        gain=1.0 + rng.uniform(-0.08, 0.08),
+        bias=rng.uniform(-6.0, 6.0),
+        azimuth_deg=rng.uniform(-LABEL_LIGHT_SWING, LABEL_LIGHT_SWING),
+    )
     return pose, light
 
 
