@@ -124,34 +124,43 @@ def main() -> None:
     repeats = 2 if args.quick else 3
     sets = label_sets(args.quick)
     train(sets[min(sets)], quiet=True)  # warm-up: imports, caches
-    # The sets take turns call by call so that the drifting load of this shared machine
-    # weighs on every size alike.
-    wall: dict[int, list[float]] = {k: [] for k in sets}
-    cpu: dict[int, list[float]] = {k: [] for k in sets}
+    # Each set with torch on THREADS threads (what `facetrack train` gets on this machine),
+    # and the largest once more on 1 thread. The candidates take turns call by call so that
+    # the drifting load of this shared machine weighs on every one alike.
+    candidates = [(k, THREADS) for k in sets] + [(max(sets), 1)]
+    wall: dict[tuple[int, int], list[float]] = {c: [] for c in candidates}
+    cpu: dict[tuple[int, int], list[float]] = {c: [] for c in candidates}
     templates = {}
     for _ in range(repeats):
-        for k, folder in sets.items():
+        for k, threads in candidates:
+            torch.set_num_threads(threads)
             start, start_cpu = time.perf_counter(), time.process_time()
-            result = train(folder, quiet=True)
-            wall[k].append(time.perf_counter() - start)
-            cpu[k].append(time.process_time() - start_cpu)
+            result = train(sets[k], quiet=True)
+            wall[k, threads].append(time.perf_counter() - start)
+            cpu[k, threads].append(time.process_time() - start_cpu)
             templates[k] = len(result.manifest["templates"])
     rows = []
-    for k, folder in sets.items():
+    for k, threads in candidates:
+        torch.set_num_threads(threads)
+        folder = sets[k]
         frames = len(pd.read_csv(folder / "labels.csv"))
-        q = statistics.quantiles(wall[k], n=4)
+        runs = wall[k, threads]
+        q = statistics.quantiles(runs, n=4)
         phases = phase_times(folder)
         row: dict[str, Any] = {
             "labels_per_action": k, "frames": frames, "templates": templates[k],
-            "median_s": statistics.median(wall[k]), "q1_s": q[0], "q3_s": q[2],
-            "cpu_s": statistics.median(cpu[k]),
-            "ms_per_frame": 1e3 * statistics.median(wall[k]) / frames}
+            "torch_threads": threads, "median_s": statistics.median(runs), "q1_s": q[0],
+            "q3_s": q[2], "cpu_s": statistics.median(cpu[k, threads]),
+            "ms_per_frame": 1e3 * statistics.median(runs) / frames}
         row.update({f"{p}_s": v for p, v in phases.items() if p != "total"})
         row["profiled_s"] = phases["total"]
         rows.append(row)
+    torch.set_num_threads(THREADS)
+    one_thread = rows[-1]
+    rows_at = rows[:-1]
 
-    counts = np.array([r["frames"] for r in rows], dtype=float)
-    times = np.array([r["median_s"] for r in rows])
+    counts = np.array([r["frames"] for r in rows_at], dtype=float)
+    times = np.array([r["median_s"] for r in rows_at])
     slope, intercept = np.polyfit(counts, times, 1)
     growth = {"time_ratio_max_over_min": times[-1] / times[0],
               "frame_ratio_max_over_min": counts[-1] / counts[0],
@@ -161,24 +170,29 @@ def main() -> None:
     for r in rows:
         parts = ", ".join(f"{p} {100 * r[f'{p}_s'] / r['profiled_s']:.0f} %"
                           for p in (*PHASES, "other"))
-        shares.append(f"- {r['frames']} frames: {parts}")
+        shares.append(f"- {r['frames']} frames, {r['torch_threads']} thread(s): {parts}")
     notes = [
         f"Train time ×{growth['time_ratio_max_over_min']:.2f} for labeled frames "
         f"×{growth['frame_ratio_max_over_min']:.0f}; a line through the medians gives "
         f"{growth['fixed_seconds']:.3g} s fixed + {1e3 * growth['seconds_per_frame']:.3g} ms per "
         f"frame (log-log exponent {growth['loglog_exponent']:.2f}; 1 = linear).", "",
+        f"{one_thread['frames']} frames with torch on 1 thread: {one_thread['median_s']:.3g} s "
+        f"vs {rows_at[-1]['median_s']:.3g} s on {THREADS} "
+        f"(×{rows_at[-1]['median_s'] / one_thread['median_s']:.2f}).", "",
         "Share of a profiled call (cProfile; the `*_s` columns, whose sum is `profiled_s`):",
         *shares, "",
         "Phases: labels = read_labels + load_image; templates = canonical warp, region boxes, "
         "template crops; scores = FaceTracker.measure on every labeled frame; rbf_fit = "
         "LocalNetworks.fit; loo = leave-one-out refits (loo_error); face_model = "
         "build_face_model (for the reduced dynamics stored in the bundle).",
-        f"torch threads {torch.get_num_threads()}; medians of {repeats} calls after a warm-up.",
+        f"torch threads {THREADS} unless the row says otherwise; medians of {repeats} calls "
+        "after a warm-up.",
     ]
     write_results(
         "bench_train", "facetrack train: time vs labeled frames",
-        rows, ["labels_per_action", "frames", "templates", "median_s", "q1_s", "q3_s", "cpu_s",
-               "ms_per_frame", *(f"{p}_s" for p in (*PHASES, "other")), "profiled_s"],
+        rows, ["labels_per_action", "frames", "templates", "torch_threads", "median_s", "q1_s",
+               "q3_s", "cpu_s", "ms_per_frame", *(f"{p}_s" for p in (*PHASES, "other")),
+               "profiled_s"],
         notes="\n".join(notes),
         extra={"growth": growth, "settings": {"quick": args.quick, "repeats": repeats,
                                               "torch_threads": torch.get_num_threads()}})
