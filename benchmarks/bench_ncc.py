@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from common import measure, write_results  # noqa: E402
 
 from facetrack_cli.match.bank import TemplateBank  # noqa: E402
-from facetrack_cli.match.ncc import NCCMatcher  # noqa: E402
+from facetrack_cli.match.ncc import FLAT_RTOL, NCCMatcher  # noqa: E402
 
 THREADS = 2
 SIZES = ((320, 240), (640, 480))
@@ -121,15 +121,23 @@ def skimage_loop(frames: np.ndarray, templates: list[np.ndarray],
             np.argmax(match_template(frame_or_window, template))
 
 
-def agreement(ours: tuple[np.ndarray, np.ndarray], opencv: tuple[np.ndarray, np.ndarray]
-              ) -> dict[str, Any]:
-    """How far facetrack's peaks are from OpenCV's: score and position (same peak, > 1 px off)."""
-    (w, h) = TEMPLATE_WH
+def agreement(frames: np.ndarray, ours: tuple[np.ndarray, np.ndarray],
+              opencv: tuple[np.ndarray, np.ndarray]) -> dict[str, Any]:
+    """How far facetrack's peaks are from OpenCV's, in score and position.
+
+    ``peaks_moved`` counts (frame, template) pairs whose peaks are more than 1 px apart, and
+    in brackets how many of those are OpenCV peaks on a flat window (std below FLAT_RTOL of the
+    frame's), where OpenCV's float32 sums report a spurious score (often exactly 1) that the
+    float64 reference (skimage) and facetrack score 0.
+    """
+    w, h = TEMPLATE_WH
     corner = ours[1] - [(w - 1) / 2, (h - 1) / 2]  # template centre → top-left corner
-    moved = np.abs(corner - opencv[1]).max(axis=-1) > 1
-    return {"max_score_diff": float(np.abs(ours[0] - opencv[0]).max()),
-            "median_score_diff": float(np.median(np.abs(ours[0] - opencv[0]))),
-            "peaks_moved": f"{int(moved.sum())}/{moved.size}"}
+    moved = np.argwhere(np.abs(corner - opencv[1]).max(axis=-1) > 1)
+    flat = sum(frames[b, y:y + h, x:x + w].std() <= FLAT_RTOL * frames[b].std()
+               for b, t in moved for x, y in [opencv[1][b, t].astype(int)])
+    diff = np.abs(ours[0] - opencv[0])
+    return {"max_score_diff": float(diff.max()), "median_score_diff": float(np.median(diff)),
+            "peaks_moved": f"{len(moved)}/{diff.size} ({flat} flat)"}
 
 
 def ms_per_frame(stats: dict[str, float], batch: int) -> dict[str, float]:
@@ -147,11 +155,11 @@ def run_case(mode: str, frames: np.ndarray, templates: list[np.ndarray], centres
         ours = measure(lambda: bank.match_full(frames), repeats)
         maps = measure(lambda: matcher(frames_t), repeats)
         opencv = measure(lambda: cv2_full(frames, templates), repeats)
-        check = agreement(bank.match_full(frames), cv2_full(frames, templates))
+        check = agreement(frames, bank.match_full(frames), cv2_full(frames, templates))
     else:
         ours = measure(lambda: bank.match(frames, centres, SEARCH), repeats)
         opencv = measure(lambda: cv2_windowed(frames, templates, centres), repeats)
-        check = agreement(bank.match(frames, centres, SEARCH),
+        check = agreement(frames, bank.match(frames, centres, SEARCH),
                           cv2_windowed(frames, templates, centres))
     sk = None
     if batch == 1:  # skimage has no batching: its per-frame time is the same at any batch
@@ -201,8 +209,8 @@ def main() -> None:
              f"OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}. "
              "Score diffs: |peak score − OpenCV's| (facetrack's peak is sub-pixel interpolated, "
              "so a little higher); peaks_moved: (frame, template) pairs whose peaks are > 1 px "
-             "apart — where OpenCV's float32 sums report a spurious peak near 1 in an almost "
-             "flat (std ~1e-3 grey level) window that facetrack scores 0.")
+             "apart, and how many of those are OpenCV peaks on a flat window (its float32 sums "
+             "give a spurious score, often 1.0, where skimage's float64 and facetrack give 0).")
     write_results("bench_ncc", "NCC engine vs OpenCV and skimage (same frames and templates)",
                   rows, columns, notes, extra={"torch_threads": torch.get_num_threads(),
                                                "cv2_threads": cv2.getNumThreads(),
