@@ -225,8 +225,8 @@ class WindowMatcher(nn.Module):
             inv_norm = torch.cat((inv_norm, inv_norm.new_zeros(1, *inv_norm.shape[1:])))
         n = len(windows)
         pairs = windows.view(n // 2, 2, T, wh, ww)
-        z = torch.fft.ifft2(torch.fft.fft2(torch.complex(pairs[:, 0], pairs[:, 1]),
-                                           s=self.fft_size) * self.spectrum)
+        spec = torch.fft.fft2(torch.complex(pairs[:, 0], pairs[:, 1]), s=self.fft_size)
+        z = torch.fft.ifft2(spec.mul_(self.spectrum))
         gh, gw = inv_norm.shape[-2:]
         re_im = torch.view_as_real(z)[:, :, :gh, :gw].permute(0, 4, 1, 2, 3)
         scores = out.view(n // 2, 2, T, gh, gw)
