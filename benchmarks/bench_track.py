@@ -199,7 +199,8 @@ def interleaved(candidates: dict[str, Callable[[], object]], repeats: int,
     for name, times in wall.items():
         q = statistics.quantiles(times, n=4) if len(times) >= 2 else [times[0]] * 3
         out[name] = {"median": statistics.median(times), "q1": q[0], "q3": q[2],
-                     "repeats": repeats, "cpu_median": statistics.median(cpu[name])}
+                     "min": min(times), "repeats": repeats,
+                     "cpu_median": statistics.median(cpu[name])}
     return out
 
 
@@ -219,7 +220,7 @@ def timed(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, 
 
 def row(case: str, video: str, frames: int, t: dict[str, float], **more: Any) -> dict[str, Any]:
     return {"case": case, "input": video, "frames": frames, "median_s": t["median"],
-            "q1_s": t["q1"], "q3_s": t["q3"], "cpu_s": t["cpu_median"],
+            "q1_s": t["q1"], "q3_s": t["q3"], "min_s": t.get("min", ""), "cpu_s": t["cpu_median"],
             "fps": frames / t["median"], **more}
 
 
@@ -519,7 +520,7 @@ def main() -> None:
     ]
     write_results(
         "bench_track", "facetrack track: decode vs track (torch / OpenCV), templates, memory",
-        rows, ["case", "input", "frames", "median_s", "q1_s", "q3_s", "cpu_s", "fps",
+        rows, ["case", "input", "frames", "median_s", "q1_s", "q3_s", "min_s", "cpu_s", "fps",
                "per_frame_ms", "peak_rss_mib", "exit_rss_mib"],
         notes="\n".join(notes),
         extra={"ratios": ratios, "targets": summary, "score_max_abs_diff": score_diff,

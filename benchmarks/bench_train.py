@@ -121,7 +121,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="1 and 2 labels per action only")
     args = parser.parse_args()
     torch.set_num_threads(THREADS)
-    repeats = 2 if args.quick else 3
+    repeats = 3 if args.quick else 5
     sets = label_sets(args.quick)
     train(sets[min(sets)], quiet=True)  # warm-up: imports, caches
     # Each set with torch on THREADS threads (what `facetrack train` gets on this machine),
@@ -150,7 +150,7 @@ def main() -> None:
         row: dict[str, Any] = {
             "labels_per_action": k, "frames": frames, "templates": templates[k],
             "torch_threads": threads, "median_s": statistics.median(runs), "q1_s": q[0],
-            "q3_s": q[2], "cpu_s": statistics.median(cpu[k, threads]),
+            "q3_s": q[2], "min_s": min(runs), "cpu_s": statistics.median(cpu[k, threads]),
             "ms_per_frame": 1e3 * statistics.median(runs) / frames}
         row.update({f"{p}_s": v for p, v in phases.items() if p != "total"})
         row["profiled_s"] = phases["total"]
@@ -191,7 +191,7 @@ def main() -> None:
     write_results(
         "bench_train", "facetrack train: time vs labeled frames",
         rows, ["labels_per_action", "frames", "templates", "torch_threads", "median_s", "q1_s",
-               "q3_s", "cpu_s", "ms_per_frame", *(f"{p}_s" for p in (*PHASES, "other")),
+               "q3_s", "min_s", "cpu_s", "ms_per_frame", *(f"{p}_s" for p in (*PHASES, "other")),
                "profiled_s"],
         notes="\n".join(notes),
         extra={"growth": growth, "settings": {"quick": args.quick, "repeats": repeats,
