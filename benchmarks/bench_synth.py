@@ -43,6 +43,7 @@ from facetrack_cli.pipeline.synth import (  # noqa: E402
     SynthOptions,
     _roi_columns,
     load_texture,
+    read_photo,
     resolve_timeline,
     synthesize,
     write_labels,
@@ -64,8 +65,8 @@ def timed_loop(model: FaceModel, scene: FaceScene, options: SynthOptions, frames
     """One pass of synthesize's per-frame loop for a take of ``frames`` frames, stopped after
     ``count`` of them (default all): mean seconds per frame of each step."""
     count = frames if count is None else count
-    seeds = np.random.SeedSequence(options.seed).spawn(5)
-    rng_timeline, _, rng_conditions, rng_noise, _ = (np.random.default_rng(s) for s in seeds)
+    seeds = np.random.SeedSequence(options.seed).spawn(4)  # as synthesize spawns them
+    rng_timeline, rng_conditions, rng_noise, _ = (np.random.default_rng(s) for s in seeds)
     duration = frames / options.fps
     times = np.arange(frames) / options.fps
     activations = resolve_timeline(options.timeline, duration, rng_timeline).activations(times)
@@ -131,11 +132,11 @@ def one_off(options: SynthOptions, repeats: int, tmp: Path
             ) -> tuple[dict[str, dict[str, float]], FaceModel, FaceScene]:
     """Times of the per-take setup: face model, texture + scene, label renders."""
     model = build_face_model(resolution=options.mesh_resolution)
-    seeds = np.random.SeedSequence(options.seed).spawn(5)
+    seeds = np.random.SeedSequence(options.seed).spawn(4)
 
     def texture_and_scene() -> FaceScene:
-        texture = load_texture(options, model, np.random.default_rng(seeds[1]))
-        return FaceScene.from_mesh(model.mesh, texture)
+        texture = load_texture(read_photo(options), model, np.random.default_rng(options.face))
+        return FaceScene.from_mesh(model.mesh, texture, seed=options.face)
 
     scene = texture_and_scene()
     camera = Camera(*options.size)
@@ -144,7 +145,7 @@ def one_off(options: SynthOptions, repeats: int, tmp: Path
     def labels() -> None:
         count[0] += 1
         write_labels(tmp / f"labels{count[0]}", model, scene, camera, options,
-                     np.random.default_rng(seeds[4]), quiet=True)
+                     np.random.default_rng(seeds[3]), quiet=True)
 
     parts: dict[str, Callable[[], object]] = {
         "face model (build_face_model)": lambda: build_face_model(options.mesh_resolution),
