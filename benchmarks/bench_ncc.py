@@ -10,12 +10,14 @@ in every frame), the same work as a loop of ``cv2.matchTemplate(TM_CCOEFF_NORMED
 (skimage's astronaut, grey) at 320×240 and 640×480, moving by a few pixels from frame to frame;
 templates are 48×32 (w×h) crops of the first frame with noise added; the windowed search is
 ±16 px, i.e. 80×64 windows.  Times are medians after a warm-up, in ms per frame; torch and
-OpenCV both use 2 threads, OpenMP threads wait passively unless ``OMP_WAIT_POLICY`` says
-otherwise.  Targets (issue 7): ≥ 1.5× the OpenCV loop windowed, ≥ 3× full frame.
+OpenCV use the same thread count, 2 then 1 (``--threads``; ``facetrack track`` matches on one
+thread while another decodes), and OpenMP threads wait passively unless ``OMP_WAIT_POLICY``
+says otherwise.  Targets (issue 7): ≥ 1.5× the OpenCV loop windowed, ≥ 3× full frame.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from pathlib import Path
@@ -38,7 +40,7 @@ from common import measure, write_results  # noqa: E402
 from facetrack_cli.match.bank import TemplateBank  # noqa: E402
 from facetrack_cli.match.ncc import FLAT_RTOL, NCCMatcher  # noqa: E402
 
-THREADS = 2
+THREADS = (2, 1)
 SIZES = ((320, 240), (640, 480))
 TEMPLATE_COUNTS = (10, 20)
 BATCHES = (1, 8, 32)
@@ -145,8 +147,9 @@ def ms_per_frame(stats: dict[str, float], batch: int) -> dict[str, float]:
 
 
 def run_case(mode: str, frames: np.ndarray, templates: list[np.ndarray], centres: np.ndarray,
-             bank: TemplateBank, matcher: NCCMatcher, repeats: int) -> dict[str, Any]:
-    """One row: facetrack, OpenCV and (batch 1) skimage on the same frames and templates."""
+             bank: TemplateBank, matcher: NCCMatcher, repeats: int, with_skimage: bool
+             ) -> dict[str, Any]:
+    """One row: facetrack, OpenCV and (if asked) skimage on the same frames and templates."""
     batch = len(frames)
     frames_t = torch.from_numpy(frames)[:, None]
     corners = window_corners(centres, frames.shape[1:])
@@ -162,11 +165,12 @@ def run_case(mode: str, frames: np.ndarray, templates: list[np.ndarray], centres
         check = agreement(frames, bank.match(frames, centres, SEARCH),
                           cv2_windowed(frames, templates, centres))
     sk = None
-    if batch == 1:  # skimage has no batching: its per-frame time is the same at any batch
+    if with_skimage:
         sk = measure(lambda: skimage_loop(frames, templates,
                                           corners if mode == "windowed" else None), 3)
     ft_ms, cv_ms = ms_per_frame(ours, batch), ms_per_frame(opencv, batch)
-    row = {"mode": mode, "frame": f"{frames.shape[2]}x{frames.shape[1]}",
+    row = {"threads": torch.get_num_threads(), "mode": mode,
+           "frame": f"{frames.shape[2]}x{frames.shape[1]}",
            "templates": len(templates), "batch": batch, "facetrack_ms": ft_ms["median"],
            "facetrack_iqr_ms": ft_ms["q3"] - ft_ms["q1"],
            "ncc_maps_ms": ms_per_frame(maps, batch)["median"] if maps else "",
@@ -179,41 +183,51 @@ def run_case(mode: str, frames: np.ndarray, templates: list[np.ndarray], centres
 
 
 def main() -> None:
-    torch.set_num_threads(THREADS)
-    cv2.setNumThreads(THREADS)
-    rng = np.random.default_rng(0)
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--threads", default=",".join(map(str, THREADS)),
+                        help="comma-separated torch/OpenCV thread counts to run (default 2,1)")
+    parser.add_argument("--quick", action="store_true", help="320x240, batches 1 and 8 only")
+    args = parser.parse_args()
+    thread_counts = [int(t) for t in args.threads.split(",")]
+    sizes, batches = (SIZES[:1], BATCHES[:2]) if args.quick else (SIZES, BATCHES)
     rows: list[dict[str, Any]] = []
-    for size in SIZES:
-        all_frames = photo_frames(size, max(BATCHES), rng)
-        for count in TEMPLATE_COUNTS:
-            templates, truth = make_templates(all_frames[0], count, rng)
-            bank = TemplateBank([f"t{i}" for i in range(count)], ["face"] * count, templates)
-            matcher = NCCMatcher(torch.from_numpy(np.stack(templates))[:, None])
-            for batch in BATCHES:
-                frames = np.ascontiguousarray(all_frames[:batch])
-                centres = truth[None] + rng.uniform(-4, 4, (batch, count, 2))
-                repeats = 7 if batch * count * size[0] < 200_000 else 4
-                for mode in ("full", "windowed"):
-                    row = run_case(mode, frames, templates, centres, bank, matcher, repeats)
-                    rows.append(row)
-                    print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()},
-                          flush=True)
-    columns = ["mode", "frame", "templates", "batch", "facetrack_ms", "ncc_maps_ms", "opencv_ms",
-               "skimage_ms", "speedup_vs_opencv", "target", "met", "median_score_diff",
+    for threads in thread_counts:
+        torch.set_num_threads(threads)
+        cv2.setNumThreads(threads)
+        rng = np.random.default_rng(0)  # the same frames, templates and centres at each count
+        for size in sizes:
+            all_frames = photo_frames(size, max(batches), rng)
+            for count in TEMPLATE_COUNTS:
+                templates, truth = make_templates(all_frames[0], count, rng)
+                bank = TemplateBank([f"t{i}" for i in range(count)], ["face"] * count, templates)
+                matcher = NCCMatcher(torch.from_numpy(np.stack(templates))[:, None])
+                for batch in batches:
+                    frames = np.ascontiguousarray(all_frames[:batch])
+                    centres = truth[None] + rng.uniform(-4, 4, (batch, count, 2))
+                    repeats = 7 if batch * count * size[0] < 200_000 else 4
+                    # skimage has no batching or threads: one measurement (batch 1) suffices.
+                    with_skimage = batch == 1 and threads == thread_counts[0]
+                    for mode in ("full", "windowed"):
+                        row = run_case(mode, frames, templates, centres, bank, matcher, repeats,
+                                       with_skimage)
+                        rows.append(row)
+                        print({k: (round(v, 3) if isinstance(v, float) else v)
+                               for k, v in row.items()}, flush=True)
+    columns = ["threads", "mode", "frame", "templates", "batch", "facetrack_ms", "ncc_maps_ms",
+               "opencv_ms", "skimage_ms", "speedup_vs_opencv", "target", "met", "median_score_diff",
                "max_score_diff", "peaks_moved"]
     notes = ("ms per frame, medians after a warm-up (IQR in the JSON). facetrack_ms: "
              "TemplateBank.match_full / .match (NCC + peak + sub-pixel refinement); ncc_maps_ms: "
              "NCCMatcher returning every full-frame score map; opencv_ms: cv2.matchTemplate "
              "TM_CCOEFF_NORMED + minMaxLoc per template; skimage_ms: match_template + argmax "
-             f"(batch 1 only). torch threads {THREADS}, OpenCV threads {THREADS}, "
+             "(batch 1 only). threads: torch and OpenCV threads of the row, "
              f"OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}. "
              "Score diffs: |peak score − OpenCV's| (facetrack's peak is sub-pixel interpolated, "
              "so a little higher); peaks_moved: (frame, template) pairs whose peaks are > 1 px "
              "apart, and how many of those are OpenCV peaks on a flat window (its float32 sums "
              "give a spurious score, often 1.0, where skimage's float64 and facetrack give 0).")
     write_results("bench_ncc", "NCC engine vs OpenCV and skimage (same frames and templates)",
-                  rows, columns, notes, extra={"torch_threads": torch.get_num_threads(),
-                                               "cv2_threads": cv2.getNumThreads(),
+                  rows, columns, notes, extra={"thread_counts": thread_counts,
                                                "omp_wait_policy": os.environ["OMP_WAIT_POLICY"],
                                                "template_wh": TEMPLATE_WH, "search": SEARCH})
 
