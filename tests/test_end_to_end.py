@@ -16,13 +16,13 @@ from click.testing import CliRunner
 
 from facetrack_cli.cli.main import cli
 
-# Measured when set (this machine, 2026-12-13): predictive r 0.966, RMSE 0.040, lag +0.08
-# frames; smooth r 0.975, RMSE 0.032, lag −0.01; raw observations (none) RMSE 0.038.
+# Measured when set (this machine, 2026-12-13): predictive r 0.966, RMSE 0.041, lag +0.08
+# frames; smooth r 0.975, RMSE 0.034, lag −0.00; raw observations (none) RMSE 0.038.
 MIN_R_PREDICTIVE = 0.93
 MAX_RMSE_PREDICTIVE = 0.06
 MIN_R_SMOOTH = 0.94
 
-TRAIN = ["--duration", "8", "--seed", "11", "--labels-per-expression", "2", "--quiet"]
+TRAIN = ["--duration", "8", "--seed", "11", "--quiet"]
 TEST = [
     "--duration",
     "8",

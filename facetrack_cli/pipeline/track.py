@@ -40,6 +40,12 @@ from facetrack_cli.progress import progress
 FILTERS = ("none", "ctkf", "predictive", "smooth")
 #: Floor of the measurement noise standard deviation (activation units).
 MIN_NOISE = 0.01
+#: Share of the leave-one-out error the filters take as white measurement noise. The
+#: leave-one-out error measures interpolation between labeled expressions, much of it
+#: slow bias that filtering cannot remove; taken whole it made the filters smooth too
+#: much. Measured on two synthetic takes (RMSE of smooth / predictive): at 1.0,
+#: 0.037 / 0.045 and 0.037 / 0.046; at 0.5, 0.034 / 0.041 and 0.039 / 0.046.
+NOISE_FRACTION = 0.5
 #: RMS rate of change of the activations the filters' prior allows (1/s). Blinks close
 #: in about 0.1 s and visemes change in 0.1–0.2 s (rates of 5–10 /s). On synthetic takes
 #: this gave the lowest error for the causal filters and the smoother alike; a slower
@@ -260,7 +266,7 @@ def estimate(table: pd.DataFrame, model: TrackModel, kind: str, fps: float) -> n
     valid = table["success"].to_numpy().astype(bool)
     # the leave-one-out error is the measurement noise; a perfect fit must not make the
     # filter trust Y(t) blindly
-    noise = np.maximum(np.nan_to_num(model.loo, nan=MIN_NOISE), MIN_NOISE)
+    noise = np.maximum(np.nan_to_num(NOISE_FRACTION * model.loo, nan=MIN_NOISE), MIN_NOISE)
     q = 2.0 * ACTIVATION_RATE**2 / DEFAULT_RATE_TAU  # white-noise intensity of the rate
     estimator = make_filter(kind, model.dynamics, noise, 1.0 / fps, q_intensity=q)
     X = estimator.update(Y, valid)
