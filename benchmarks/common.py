@@ -71,7 +71,7 @@ def measure(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> dict
 
 
 def markdown_table(rows: list[dict[str, Any]], columns: list[str]) -> str:
-    """A GitHub markdown table of ``rows`` restricted to ``columns`` (floats to 4 significant digits)."""
+    """A GitHub markdown table of ``rows`` over ``columns`` (floats to 4 significant digits)."""
 
     def cell(v: Any) -> str:
         if isinstance(v, float):
