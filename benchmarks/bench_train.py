@@ -160,22 +160,27 @@ def main() -> None:
     rows_at = rows[:-1]
 
     counts = np.array([r["frames"] for r in rows_at], dtype=float)
-    times = np.array([r["median_s"] for r in rows_at])
-    slope, intercept = np.polyfit(counts, times, 1)
-    growth = {"time_ratio_max_over_min": times[-1] / times[0],
-              "frame_ratio_max_over_min": counts[-1] / counts[0],
-              "seconds_per_frame": float(slope), "fixed_seconds": float(intercept),
-              "loglog_exponent": float(np.polyfit(np.log(counts), np.log(times), 1)[0])}
+    growth = {}
+    for statistic in ("median_s", "min_s"):
+        times = np.array([r[statistic] for r in rows_at])
+        slope, intercept = np.polyfit(counts, times, 1)
+        growth[statistic] = {
+            "time_ratio_max_over_min": times[-1] / times[0],
+            "frame_ratio_max_over_min": counts[-1] / counts[0],
+            "seconds_per_frame": float(slope), "fixed_seconds": float(intercept),
+            "loglog_exponent": float(np.polyfit(np.log(counts), np.log(times), 1)[0])}
+    fits = [f"Train time ({name}) ×{g['time_ratio_max_over_min']:.2f} for labeled frames "
+            f"×{g['frame_ratio_max_over_min']:.0f}; a line through them gives "
+            f"{g['fixed_seconds']:.3g} s fixed + {1e3 * g['seconds_per_frame']:.3g} ms per frame "
+            f"(log-log exponent {g['loglog_exponent']:.2f}; 1 = linear)."
+            for name, g in (("medians", growth["median_s"]), ("fastest calls", growth["min_s"]))]
     shares = []
     for r in rows:
         parts = ", ".join(f"{p} {100 * r[f'{p}_s'] / r['profiled_s']:.0f} %"
                           for p in (*PHASES, "other"))
         shares.append(f"- {r['frames']} frames, {r['torch_threads']} thread(s): {parts}")
     notes = [
-        f"Train time ×{growth['time_ratio_max_over_min']:.2f} for labeled frames "
-        f"×{growth['frame_ratio_max_over_min']:.0f}; a line through the medians gives "
-        f"{growth['fixed_seconds']:.3g} s fixed + {1e3 * growth['seconds_per_frame']:.3g} ms per "
-        f"frame (log-log exponent {growth['loglog_exponent']:.2f}; 1 = linear).", "",
+        *fits, "",
         f"{one_thread['frames']} frames with torch on 1 thread: {one_thread['median_s']:.3g} s "
         f"vs {rows_at[-1]['median_s']:.3g} s on {THREADS} "
         f"(×{rows_at[-1]['median_s'] / one_thread['median_s']:.2f}).", "",
