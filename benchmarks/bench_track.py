@@ -10,9 +10,10 @@ Side by side in one run, on the same mp4v files (320×240 and 640×480, one take
 
 - decode: ``open_video(path).batches(16)`` alone;
 - track (torch): load the bundle, ``track_video`` with the default filter, write the CSV;
-- track (opencv): the same, with the template bank's windowed search replaced by a loop of
+- track (opencv): the same, with every template bank's windowed search (the model's and
+  the one the tracker builds for its coarse pass) replaced by a loop of
   ``cv2.matchTemplate`` (TM_CCOEFF_NORMED) over every frame, template and window, the peaks
-  refined by the same ``subpixel_peak``;
+  refined by the same ``subpixel_peak``; acquisition stays on the torch full-frame NCC;
 - matching only: ``FaceTracker.measure`` (every pass of the windowed search) on decoded grey
   frames at the similarities of a reference run, for banks of 10 and 20 templates (subsets
   and copies of the trained ones), the trained bank, and the trained bank through OpenCV,
@@ -29,6 +30,7 @@ less sensitive than wall time to other load on a shared machine.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -42,6 +44,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import cv2
 import numpy as np
@@ -53,6 +56,7 @@ sys.path.insert(0, str(ROOT))
 from common import markdown_table, measure, write_results  # noqa: E402
 
 from facetrack_cli.io.video import VideoSink, open_video  # noqa: E402
+from facetrack_cli.match import tracker as tracker_module  # noqa: E402
 from facetrack_cli.match.bank import TemplateBank  # noqa: E402
 from facetrack_cli.match.peaks import subpixel_peak  # noqa: E402
 from facetrack_cli.match.tracker import GROUP, FaceTracker  # noqa: E402
@@ -246,9 +250,18 @@ def with_opencv(model: TrackModel) -> TrackModel:
     return dataclasses.replace(model, **swapped)
 
 
-def tracker_for(model: TrackModel) -> FaceTracker:
+def opencv_trackers(enabled: bool) -> contextlib.AbstractContextManager[object]:
+    """While active, the banks a FaceTracker builds for itself (its coarse pass's anchors)
+    are OpenCVBanks too, so that no pass of the OpenCV pipeline uses the torch NCC."""
+    if not enabled:
+        return contextlib.nullcontext()
+    return mock.patch.object(tracker_module, "TemplateBank", OpenCVBank)
+
+
+def tracker_for(model: TrackModel, opencv: bool = False) -> FaceTracker:
     banks: list[Any] = list(banks_of(model).values())
-    return FaceTracker(*banks, model.layout)
+    with opencv_trackers(opencv):
+        return FaceTracker(*banks, model.layout)
 
 
 def track_file(path: Path, model_path: Path, csv: Path, opencv: bool) -> Any:
@@ -256,7 +269,8 @@ def track_file(path: Path, model_path: Path, csv: Path, opencv: bool) -> Any:
     model = load_model(model_path)
     if opencv:
         model = with_opencv(model)
-    table, attrs = track_video(path, model, TrackOptions(quiet=True))
+    with opencv_trackers(opencv):
+        table, attrs = track_video(path, model, TrackOptions(quiet=True))
     write_outputs(table, attrs, csv, None)
     return table
 
@@ -428,12 +442,13 @@ def main() -> None:
         S = reference_similarities(grey, model)
         n_trained = sum(len(b) for b in banks_of(model).values())
         track_threads = min(threads_in_track)
+        opencv_case = f"trained ({n_trained}), opencv"
         variants = {f"{k} templates": sub_model(model, BANKS[k]) for k in BANKS}
         variants[f"trained ({n_trained})"] = model
-        variants[f"trained ({n_trained}), opencv"] = with_opencv(model)
+        variants[opencv_case] = with_opencv(model)
         matchers: dict[str, Callable[[], object]] = {
-            name: functools.partial(with_threads, track_threads,
-                                    functools.partial(measure_all, tracker_for(v), grey, S))
+            name: functools.partial(with_threads, track_threads, functools.partial(
+                measure_all, tracker_for(v, opencv=name == opencv_case), grey, S))
             for name, v in variants.items()}
         threads_case = f"trained ({n_trained}), torch {THREADS} threads"
         matchers[threads_case] = functools.partial(
