@@ -23,6 +23,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import torch
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError
@@ -249,6 +250,8 @@ def train(
     layout = FaceLayout(size=(w, h), centres=centres, boxes=boxes, face_template=face_template)
     tracker = FaceTracker(local, face, layout)
 
+    # small per-window tensors: one torch thread is faster than two (as in track)
+    torch.set_num_threads(1)
     rng = np.random.default_rng(AUGMENT_SEED)
     bar = progress(total=len(images) * len(AUGMENTATIONS), desc="scores", unit="image", quiet=quiet)
     per_variant = []
