@@ -45,11 +45,12 @@ def _static_gain_case() -> VerificationCase:
 def verification_table(quick: bool = False) -> tuple[str, bool]:
     """The verification cases as an aligned text table, and whether all passed."""
     cases = [*run_verification(quick=quick), _static_gain_case()]
-    header = f"{'case':<48} {'value':>12} {'expected':>12} {'error':>10} {'tol':>8}  result"
+    width = max(len(c.name) for c in cases)
+    header = f"{'case':<{width}} {'value':>12} {'expected':>12} {'error':>10} {'tol':>8}  result"
     rows = [header, "-" * len(header)]
     for c in cases:
         rows.append(
-            f"{c.name:<48} {c.value:>12.6g} {c.expected:>12.6g} {c.error:>10.2e} "
+            f"{c.name:<{width}} {c.value:>12.6g} {c.expected:>12.6g} {c.error:>10.2e} "
             f"{c.tolerance:>8.1e}  {'ok' if c.passed else 'FAIL'}"
         )
     return "\n".join(rows), all(c.passed for c in cases)
