@@ -488,8 +488,8 @@ def main() -> None:
     peak = [m["peak_rss_mib"] for m in memory]
     at_exit = [m["exit_rss_mib"] for m in memory]
     per_frame = (at_exit[1] - at_exit[0]) / (lengths[1] - lengths[0])
-    peak_at = [max(peak[0], at_exit[0] + per_frame * (fps_video * s - lengths[0]))
-               for s in (short_s, long_s)]
+    peak_at = [p + per_frame * (fps_video * s - n)
+               for p, s, n in zip(peak, (short_s, long_s), lengths, strict=True)]
     w1 = SIZES[1][0]
     med = {k: v["median"] for k, v in e2e_times.items()}
     trained, opencv = (match_times[k]["median"] for k in list(variants)[2:])
@@ -525,8 +525,8 @@ def main() -> None:
         f"Scores of the torch and OpenCV pipelines agree within {score_diff:.2g} "
         f"(max |Δ score|, {w0}x{SIZES[0][1]} take).",
         f"The RSS at exit grows by {1024 * per_frame:.3g} KiB per frame between the two memory "
-        "runs (when the runs had to be shortened, the extrapolated peak is the larger of the "
-        "short run's peak and its RSS at exit grown by that slope to the requested length).",
+        "runs (when the runs had to be shortened, each run's peak is extrapolated along that "
+        "slope to the requested length).",
         f"torch threads {torch.get_num_threads()} (interop {torch.get_num_interop_threads()}; "
         f"track_video itself ran with {sorted(threads_in_track)}), "
         f"OpenCV threads {cv2.getNumThreads()}, OMP_NUM_THREADS="
