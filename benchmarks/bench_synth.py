@@ -11,8 +11,10 @@ The per-frame loop of ``pipeline.synth.synthesize`` is run with a timer around e
 row — at 320×240 and 640×480, default options (default timeline, still evenly lit head).
 Each size runs the loop several times after a warm-up run; a step's figure is the median
 over runs of its mean time per frame. The one-off costs of a take (face model, texture and
-scene, the label renders) are timed too, and ``synthesize`` itself on a short take checks
-the sum of the parts. A 60 s take is extrapolated as one-off costs + 1800 × per-frame cost.
+scene, the label renders, the Newmark factorization before frame 0) are timed too, and
+``synthesize`` itself on a short take checks the sum of the parts. A 60 s take is
+extrapolated two ways: one-off costs + 1800 × the per-frame cost, and the short take's
+measured time + the per-frame cost of the frames it lacks.
 """
 
 from __future__ import annotations
@@ -63,7 +65,8 @@ TARGET_SECONDS, TARGET_FPS, TARGET_SIZE, BUDGET_S = 60.0, 30.0, (320, 240), 60.0
 def timed_loop(model: FaceModel, scene: FaceScene, options: SynthOptions, frames: int,
                out: Path, count: int | None = None) -> dict[str, float]:
     """One pass of synthesize's per-frame loop for a take of ``frames`` frames, stopped after
-    ``count`` of them (default all): mean seconds per frame of each step."""
+    ``count`` of them (default all): mean seconds per frame of each step, and ``fem_setup``,
+    the one-off cost of the integrator (factorization, initial state) before frame 0."""
     count = frames if count is None else count
     seeds = np.random.SeedSequence(options.seed).spawn(4)  # as synthesize spawns them
     rng_timeline, rng_conditions, rng_noise, _ = (np.random.default_rng(s) for s in seeds)
@@ -76,9 +79,12 @@ def timed_loop(model: FaceModel, scene: FaceScene, options: SynthOptions, frames
     clock = time.perf_counter
     with VideoSink(out, options.fps, options.size, codec=options.codec) as sink:
         states = simulate_iter(model, activations, 1.0 / options.fps, substeps=options.substeps)
+        start = clock()
+        first = next(states)  # builds and factorizes the Newmark integrator: once per take
+        fem_setup = clock() - start
         for i in range(count):
             t0 = clock()
-            state = next(states)
+            state = first if i == 0 else next(states)
             t1 = clock()
             pose = Pose(scale=track.scale[i], roll=track.roll[i], yaw=track.yaw[i],
                         pitch=track.pitch[i], tx=track.tx[i], ty=track.ty[i])
@@ -99,7 +105,10 @@ def timed_loop(model: FaceModel, scene: FaceScene, options: SynthOptions, frames
             for step, seconds in zip(STEPS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4),
                                      strict=True):
                 spent[step] += seconds
-    return {step: seconds / count for step, seconds in spent.items()}
+    # frame 0 is the rest state (no time step): the FEM's cost per frame is over the others
+    per_frame = {step: seconds / (max(count - 1, 1) if step == "fem" else count)
+                 for step, seconds in spent.items()}
+    return {**per_frame, "fem_setup": fem_setup}
 
 
 def per_frame(model: FaceModel, scene: FaceScene, sizes: tuple[tuple[int, int], ...],
@@ -121,8 +130,8 @@ def per_frame(model: FaceModel, scene: FaceScene, sizes: tuple[tuple[int, int], 
     out: dict[tuple[int, int], dict[str, Any]] = {}
     for size, results in passes.items():
         out[size] = {}
-        for step in (*STEPS, "total"):
-            values = [sum(p.values()) if step == "total" else p[step] for p in results]
+        for step in (*STEPS, "total", "fem_setup"):
+            values = [sum(p[k] for k in STEPS) if step == "total" else p[step] for p in results]
             q = statistics.quantiles(values, n=4) if len(values) >= 2 else [values[0]] * 3
             out[size][step] = {"median": statistics.median(values), "q1": q[0], "q3": q[2]}
     return out
@@ -172,6 +181,7 @@ def main() -> None:
         base = SynthOptions()
         setup, model, scene = one_off(base, repeats, tmp)
         steps = per_frame(model, scene, SIZES, frames, runs, tmp)
+        setup["FEM integrator (factorization)"] = steps[TARGET_SIZE]["fem_setup"]
         for size in SIZES:
             total = steps[size]["total"]["median"]
             fps[size] = 1.0 / total
@@ -198,8 +208,11 @@ def main() -> None:
                  "predicted_s": predicted_check})
     n_target = round(TARGET_SECONDS * TARGET_FPS)
     predicted = fixed + n_target * steps[size]["total"]["median"]
+    from_take = whole["median"] + (n_target - n_check) * steps[size]["total"]["median"]
     rows.append({"size": "320x240", "part": f"extrapolated: {TARGET_SECONDS:g} s take "
-                 f"({n_target} frames)", "predicted_s": predicted})
+                 f"({n_target} frames), from the parts", "predicted_s": predicted})
+    rows.append({"size": "320x240", "part": f"extrapolated: {TARGET_SECONDS:g} s take "
+                 f"({n_target} frames), from the {check_s:g} s take", "predicted_s": from_take})
 
     summary = []
     for s in SIZES:
@@ -210,10 +223,11 @@ def main() -> None:
     ratio_640 = steps[SIZES[1]]["total"]["median"] / steps[SIZES[0]]["total"]["median"]
     notes = [
         markdown_table(summary, ["size", "frames/s", *(f"{k} %" for k in STEPS)]), "",
-        f"60 s, 30 fps, 320x240 take: {predicted:.3g} s predicted (one-off {fixed:.3g} s + "
-        f"{n_target} × {1e3 * steps[size]['total']['median']:.3g} ms); goal well under "
-        f"{BUDGET_S:g} s on 2 cores → {'met' if predicted < BUDGET_S else 'NOT met'} "
-        f"(×{predicted / BUDGET_S:.2f} of the budget).",
+        f"60 s, 30 fps, 320x240 take: {predicted:.3g} s predicted from the parts (one-off "
+        f"{fixed:.3g} s + {n_target} × {1e3 * steps[size]['total']['median']:.3g} ms), "
+        f"{from_take:.3g} s from the {check_s:g} s take; goal well under {BUDGET_S:g} s on "
+        f"2 cores → {'met' if max(predicted, from_take) < BUDGET_S else 'NOT met'} "
+        f"(×{max(predicted, from_take) / BUDGET_S:.2f} of the budget).",
         f"synthesize on a {check_s:g} s take: {whole['median']:.3g} s measured vs "
         f"{predicted_check:.3g} s from the parts (the rest is truth.csv, meta.json and the "
         "atomic folder).",
@@ -228,6 +242,7 @@ def main() -> None:
                "seconds", "q1_s", "q3_s", "predicted_s"],
         notes="\n".join(notes),
         extra={"summary": summary, "fixed_s": fixed, "predicted_60s_take_s": predicted,
+               "predicted_60s_take_from_short_take_s": from_take,
                "target": {"seconds": TARGET_SECONDS, "fps": TARGET_FPS, "size": TARGET_SIZE,
                           "budget_s": BUDGET_S},
                "ratio_640_over_320": ratio_640,
