@@ -46,6 +46,8 @@ MIN_NOISE = 0.01
 #: much. Measured on two synthetic takes (RMSE of smooth / predictive): at 1.0,
 #: 0.037 / 0.045 and 0.037 / 0.046; at 0.5, 0.034 / 0.041 and 0.039 / 0.046.
 NOISE_FRACTION = 0.5
+#: Frames below this confidence do not update the filters (they are predicted).
+MIN_CONFIDENCE = 0.5
 #: RMS rate of change of the activations the filters' prior allows (1/s). Blinks close
 #: in about 0.1 s and visemes change in 0.1–0.2 s (rates of 5–10 /s). On synthetic takes
 #: this gave the lowest error for the causal filters and the smoother alike; a slower
@@ -263,17 +265,21 @@ def estimate(table: pd.DataFrame, model: TrackModel, kind: str, fps: float) -> n
     if kind not in FILTERS:
         raise FacetrackError(f"--filter: unknown filter '{kind}'", 2)
     Y = table[[f"y.{m}" for m in model.muscles]].to_numpy(np.float64)
-    valid = table["success"].to_numpy().astype(bool)
+    # Frames the tracker itself doubts are predicted through rather than taken in: a
+    # momentary mislocation (confidence well under the usual 0.7–1) would otherwise
+    # pass straight into the estimate.
+    success = table["success"].to_numpy().astype(bool)
+    valid = success & (table["confidence"].to_numpy() >= MIN_CONFIDENCE)
     # the leave-one-out error is the measurement noise; a perfect fit must not make the
     # filter trust Y(t) blindly
     noise = np.maximum(np.nan_to_num(NOISE_FRACTION * model.loo, nan=MIN_NOISE), MIN_NOISE)
     q = 2.0 * ACTIVATION_RATE**2 / DEFAULT_RATE_TAU  # white-noise intensity of the rate
     estimator = make_filter(kind, model.dynamics, noise, 1.0 / fps, q_intensity=q)
-    X = estimator.update(Y, valid)
+    X = estimator.update(Y, success if kind == "none" else valid)
     if kind == "smooth":
         X = np.asarray(estimator.finish())
     X = np.asarray(X, dtype=np.float32)
-    return np.where(valid[:, None], X, np.nan)
+    return np.where(success[:, None], X, np.nan)
 
 
 def with_estimates(table: pd.DataFrame, X: np.ndarray, muscles: list[str]) -> pd.DataFrame:
