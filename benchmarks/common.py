@@ -35,7 +35,7 @@ def cpu_model() -> str:
 
 def machine_metadata() -> dict[str, Any]:
     """CPU, cores, Python, library versions and thread settings of this run."""
-    libs = {}
+    libs: dict[str, str | None] = {}
     for lib in LIBRARIES:
         try:
             libs[lib] = version(lib)
