@@ -8,12 +8,17 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import os
 import sys
 
 import click
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError
+
+# Before torch is imported by any command: OpenMP threads that spin while waiting stall
+# each other on a 2-core machine that is also decoding video (measured 3–9× slower).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # name -> ("module", "attribute", "one-line help"); the help is repeated here so the
 # listing in ``facetrack --help`` needs no import.
