@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -13,3 +15,20 @@ FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 def fixtures_dir() -> Path:
     """The committed fixtures folder (small inputs, good and deliberately broken)."""
     return FIXTURES
+
+
+@pytest.fixture
+def unwritable_dir(tmp_path: Path) -> Path:
+    """A directory mkstemp cannot create files in, even for root (/sys) where possible."""
+    if os.geteuid() != 0:
+        locked = tmp_path / "locked"
+        locked.mkdir()
+        locked.chmod(0o500)
+        return locked
+    try:
+        fd, name = tempfile.mkstemp(dir="/sys")
+    except OSError:
+        return Path("/sys")
+    os.close(fd)
+    os.unlink(name)
+    pytest.skip("no unwritable directory available to root here")

@@ -5,8 +5,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 
@@ -44,20 +42,6 @@ def sample_manifest() -> dict:
         "n_frames": np.int64(40),
     }
 
-def unwritable_directory(tmp_path: Path) -> Path:
-    """A directory mkstemp cannot create files in (for root, /sys if it refuses)."""
-    if os.geteuid() != 0:
-        locked = tmp_path / "locked"
-        locked.mkdir()
-        locked.chmod(0o500)
-        return locked
-    try:
-        fd, name = tempfile.mkstemp(dir="/sys")
-    except OSError:
-        return Path("/sys")
-    os.close(fd)
-    os.unlink(name)
-    pytest.skip("no unwritable directory available to root here")
 
 
 def rewrite(source: Path, target: Path, replace: dict[str, bytes | None]) -> None:
@@ -252,7 +236,7 @@ def test_missing_and_unreadable_paths(tmp_path: Path) -> None:
         bundle_hash(tmp_path / "folder.ftm")
 
 
-def test_save_refuses_an_unwritable_directory(tmp_path: Path) -> None:
-    target = unwritable_directory(tmp_path) / "m.ftm"
+def test_save_refuses_an_unwritable_directory(unwritable_dir: Path) -> None:
+    target = unwritable_dir / "m.ftm"
     with pytest.raises(FacetrackError, match=str(target)):
         save_bundle(target, {}, {"a": np.zeros(2)})

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -45,20 +43,6 @@ def bits(values: np.ndarray) -> np.ndarray:
     """float32 bit patterns, so NaN and -0.0 compare exactly."""
     return np.ascontiguousarray(values, dtype=np.float32).view(np.uint32)
 
-def unwritable_directory(tmp_path: Path) -> Path:
-    """A directory mkstemp cannot create files in (for root, /sys if it refuses)."""
-    if os.geteuid() != 0:
-        locked = tmp_path / "locked"
-        locked.mkdir()
-        locked.chmod(0o500)
-        return locked
-    try:
-        fd, name = tempfile.mkstemp(dir="/sys")
-    except OSError:
-        return Path("/sys")
-    os.close(fd)
-    os.unlink(name)
-    pytest.skip("no unwritable directory available to root here")
 
 
 ATTRS = {"fps": 29.97, "source": "take.mkv", "model_hash": "ab12", "muscles": MUSCLES}
@@ -265,7 +249,7 @@ def test_read_refusals(tmp_path: Path, fixtures_dir: Path) -> None:
 
 
 @pytest.mark.parametrize("name", ["s.csv", "s.exr"])
-def test_write_refuses_an_unwritable_directory(tmp_path: Path, name: str) -> None:
-    target = unwritable_directory(tmp_path) / name
+def test_write_refuses_an_unwritable_directory(unwritable_dir: Path, name: str) -> None:
+    target = unwritable_dir / name
     with pytest.raises(FacetrackError, match=str(target)):
         write_states(target, pd.DataFrame({"frame": [0]}))

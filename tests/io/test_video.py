@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import cv2
@@ -47,21 +45,6 @@ def opencv_frames(path: Path) -> np.ndarray:
     return np.stack(frames)
 
 
-@pytest.fixture
-def unwritable_dir(tmp_path: Path) -> Path:
-    """A directory that mkstemp cannot create files in, even for root if possible."""
-    if os.geteuid() != 0:
-        locked = tmp_path / "locked"
-        locked.mkdir()
-        locked.chmod(0o500)
-        return locked
-    try:
-        fd, name = tempfile.mkstemp(dir="/sys")
-    except OSError:
-        return Path("/sys")
-    os.close(fd)
-    os.unlink(name)
-    pytest.skip("no unwritable directory available to root here")
 
 
 def test_ffv1_round_trip_is_bit_exact(tmp_path: Path) -> None:
