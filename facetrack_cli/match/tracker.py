@@ -35,6 +35,7 @@ from facetrack_cli.match.peaks import subpixel_peak
 #: Weight of each region's best peak in the similarity fit: the eyes are the most
 #: rigid landmarks; brows and mouth move with expressions.
 ANCHOR_WEIGHTS = {"eye_l": 1.0, "eye_r": 1.0, "face": 1.0, "brows": 0.4, "mouth": 0.3}
+#: Regions whose boxes are exported (the ``roi.*`` columns of labels, truth and states).
 ROI_REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 #: Frames measured together: each group is predicted from the groups before it.
 GROUP = 8

@@ -33,6 +33,7 @@ from facetrack_cli.fem.expressions import (
 from facetrack_cli.fem.model import FaceModel, build_face_model, static_response
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.atomic import atomic_dir
+from facetrack_cli.io.labels import REGIONS as ROI_REGIONS
 from facetrack_cli.io.video import VideoSink
 from facetrack_cli.progress import progress
 from facetrack_cli.render.camera import Camera, Pose
@@ -41,7 +42,6 @@ from facetrack_cli.render.degrade import degrade
 from facetrack_cli.render.scene import FaceScene, Light, project_rois, render
 from facetrack_cli.render.textures import photo_texture, procedural_texture
 
-ROI_REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 GAZE = MUSCLE_NAMES.index("gaze_x")
 #: Spread of the label renders' head turn (yaw ±, pitch ± half) and light azimuth, degrees.
 LABEL_TURN = 8.0
