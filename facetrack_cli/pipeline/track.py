@@ -115,6 +115,7 @@ def load_model(path: Path) -> TrackModel:
         feature_index = np.array(
             [manifest["templates"].index(n) for n in manifest["feature_templates"]], dtype=np.int64
         )
+        loo = arrays["loo_error"]
     except (KeyError, ValueError) as exc:
         raise FacetrackError(f"{path}: incomplete model bundle ({exc})") from None
     return TrackModel(
@@ -126,7 +127,7 @@ def load_model(path: Path) -> TrackModel:
         networks=networks,
         feature_index=feature_index,
         dynamics=prefixed["dynamics"],
-        loo=arrays["loo_error"],
+        loo=loo,
         muscles=list(manifest["muscles"]),
         hash=bundle_hash(path),
     )
