@@ -1,6 +1,6 @@
 """How does ``facetrack train`` time grow with the number of labeled frames, and where does
-it go: reading labels, canonical views and templates, training scores, RBF fit,
-leave-one-out, the face model's reduced dynamics?
+it go: reading labels, canonical views and templates, augmented copies, training scores,
+RBF fit, leave-one-out, the face model's reduced dynamics?
 
 Run from the repository root: ``.venv/bin/python benchmarks/bench_train.py [--quick]``.
 Writes ``benchmarks/results/bench_train.{json,md}``.
@@ -48,6 +48,7 @@ PHASES: dict[str, tuple[tuple[str, str], ...]] = {
     "labels": (("io/labels.py", "read_labels"), ("io/labels.py", "load_image")),
     "templates": (("match/align.py", "warp_to_canonical"), ("pipeline/train.py", "_region_boxes"),
                   ("pipeline/train.py", "build_templates")),
+    "augment": (("pipeline/train.py", "degrade_grey"),),
     "scores": (("match/tracker.py", "measure"),),
     "rbf_fit": (("interp/rbf.py", "fit"),),
     "loo": (("interp/rbf.py", "loo_error"),),
@@ -187,7 +188,8 @@ def main() -> None:
         "Share of a profiled call (cProfile; the `*_s` columns, whose sum is `profiled_s`):",
         *shares, "",
         "Phases: labels = read_labels + load_image; templates = canonical warp, region boxes, "
-        "template crops; scores = FaceTracker.measure on every labeled frame; rbf_fit = "
+        "template crops; augment = the noisy and blurred copies of the labeled frames; "
+        "scores = FaceTracker.measure on every labeled frame and copy; rbf_fit = "
         "LocalNetworks.fit; loo = leave-one-out refits (loo_error); face_model = "
         "build_face_model (for the reduced dynamics stored in the bundle).",
         f"torch threads {THREADS} unless the row says otherwise; medians of {repeats} calls "
