@@ -160,6 +160,8 @@ def cached_model(take: Path) -> Path:
     training, matching or bundle code changes."""
     path = CACHE / f"{take.name}-{source_hash(TRAIN_SOURCES)}.ftm"
     if not path.is_file():
+        for stale in CACHE.glob(f"{take.name}-*.ftm"):
+            stale.unlink()
         print(f"train {path.name} ...", flush=True)
         save(train(take / "labels", quiet=True), path)
     return path
