@@ -21,6 +21,8 @@ of 4 fewer pixels, most of the cost otherwise).
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
@@ -41,6 +43,22 @@ ROI_REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 GROUP = 8
 #: Full-face templates live on this pyramid level (1 = half resolution).
 FACE_LEVEL = 1
+
+
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run the block on one torch thread, restoring the count afterwards.
+
+    Matching works on many small tensors, where a second intra-op thread costs more in
+    synchronization than it gains (measured 15–40× slower on a loaded 2-core machine);
+    the other core is better spent decoding video.
+    """
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 @dataclass(frozen=True)
@@ -117,7 +135,7 @@ class FaceTracker:
         # Pass 1 only has to find the face: one template per local region (its first,
         # the neutral one when there is one) at half resolution.
         anchors = [self._anchor(idx) for idx in self._local_regions.values()]
-        self._coarse = TemplateBank(
+        self._coarse = type(local)(
             [local.names[i] for i in anchors],
             [local.regions[i] for i in anchors],
             [cv2.pyrDown(local.templates[i]) for i in anchors],

@@ -20,7 +20,6 @@ from typing import Any
 import cv2
 import numpy as np
 import pandas as pd
-import torch
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError
@@ -34,7 +33,13 @@ from facetrack_cli.kalman.filters import make_filter
 from facetrack_cli.kalman.model import DEFAULT_RATE_TAU
 from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank
-from facetrack_cli.match.tracker import GROUP, ROI_REGIONS, FaceLayout, FaceTracker
+from facetrack_cli.match.tracker import (
+    GROUP,
+    ROI_REGIONS,
+    FaceLayout,
+    FaceTracker,
+    one_torch_thread,
+)
 from facetrack_cli.progress import progress
 
 FILTERS = ("none", "ctkf", "predictive", "smooth")
@@ -227,38 +232,45 @@ def measure_video(
     """Scores V, peaks, ROIs, pose and observations Y for every frame; and the fps."""
     video = open_video(video_path)
     scale = resolution_scale(video, model)
-    # Matching works on small tensors, where a second torch thread costs more in
-    # synchronization than it gains; the second core decodes instead (prefetch).
-    torch.set_num_threads(1)
     tracker = FaceTracker(model.local, model.face, model.layout)
     bounds = activation_bounds(model.muscles)
     chunks: list[dict[str, np.ndarray]] = []
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
-    for frames, stamps in regroup(prefetch(video.batches(options.batch)), GROUP):
-        m = tracker.track(_grey(frames, scale))
-        # Y(t) observes bounded controls: an extrapolating network is held to the range
-        Y = np.clip(model.networks.predict(m.scores[:, model.feature_index]), *bounds)
-        rois = tracker.rois(m.S)
-        s, angle, tx, ty = align.decompose(m.S)
-        chunks.append(
-            {
-                "timestamp": np.asarray(stamps, dtype=np.float64),
-                "success": m.success.astype(np.int64),
-                "confidence": m.confidence.astype(np.float32),
-                "y": np.where(m.success[:, None], Y, np.nan).astype(np.float32),
-                "score": m.scores.astype(np.float32),
-                "peak": (m.peaks / scale).astype(np.float32),
-                "roi": (np.concatenate([rois[r] for r in ROI_REGIONS], axis=1) / scale).astype(
-                    np.float32
-                ),
-                "pose": np.stack([s, angle, tx / scale, ty / scale], axis=1).astype(np.float32),
-            }
-        )
-        bar.update(len(frames))
+    # one torch thread for matching; the second core decodes ahead (prefetch)
+    with one_torch_thread():
+        for frames, stamps in regroup(prefetch(video.batches(options.batch)), GROUP):
+            chunks.append(_measure_group(tracker, model, frames, stamps, scale, bounds))
+            bar.update(len(frames))
     bar.close()
     if not chunks:
         raise FacetrackError(f"{video_path}: no frames decoded")
     return _table(chunks, model.muscles, model.manifest["templates"]), float(video.fps)
+
+
+def _measure_group(
+    tracker: FaceTracker,
+    model: TrackModel,
+    frames: np.ndarray,
+    stamps: np.ndarray,
+    scale: float,
+    bounds: tuple[np.ndarray, np.ndarray],
+) -> dict[str, np.ndarray]:
+    """One group's row values: scores, observations, peaks, ROIs and pose."""
+    m = tracker.track(_grey(frames, scale))
+    # Y(t) observes bounded controls: an extrapolating network is held to the range
+    Y = np.clip(model.networks.predict(m.scores[:, model.feature_index]), *bounds)
+    rois = tracker.rois(m.S)
+    s, angle, tx, ty = align.decompose(m.S)
+    return {
+        "timestamp": np.asarray(stamps, dtype=np.float64),
+        "success": m.success.astype(np.int64),
+        "confidence": m.confidence.astype(np.float32),
+        "y": np.where(m.success[:, None], Y, np.nan).astype(np.float32),
+        "score": m.scores.astype(np.float32),
+        "peak": (m.peaks / scale).astype(np.float32),
+        "roi": (np.concatenate([rois[r] for r in ROI_REGIONS], axis=1) / scale).astype(np.float32),
+        "pose": np.stack([s, angle, tx / scale, ty / scale], axis=1).astype(np.float32),
+    }
 
 
 def estimate(table: pd.DataFrame, model: TrackModel, kind: str, fps: float) -> np.ndarray:

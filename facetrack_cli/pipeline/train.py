@@ -23,7 +23,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-import torch
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError
@@ -36,7 +35,7 @@ from facetrack_cli.io.bundle import save_bundle
 from facetrack_cli.io.labels import LabelSet, read_labels
 from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank, extract_template
-from facetrack_cli.match.tracker import ROI_REGIONS, FaceLayout, FaceTracker
+from facetrack_cli.match.tracker import ROI_REGIONS, FaceLayout, FaceTracker, one_torch_thread
 from facetrack_cli.progress import progress
 
 LOCAL = ("brows", "eye_l", "eye_r", "mouth")
@@ -250,19 +249,19 @@ def train(
     layout = FaceLayout(size=(w, h), centres=centres, boxes=boxes, face_template=face_template)
     tracker = FaceTracker(local, face, layout)
 
-    # small per-window tensors: one torch thread is faster than two (as in track)
-    torch.set_num_threads(1)
     rng = np.random.default_rng(AUGMENT_SEED)
     bar = progress(total=len(images) * len(AUGMENTATIONS), desc="scores", unit="image", quiet=quiet)
     per_variant = []
-    for noise, blur in AUGMENTATIONS:
-        variant = degrade_grey(stack, noise, blur, rng)
-        scores = np.empty((len(images), len(names)))
-        for start in range(0, len(images), 16):
-            stop = min(start + 16, len(images))
-            scores[start:stop] = tracker.measure(variant[start:stop], S_labels[start:stop]).scores
-            bar.update(stop - start)
-        per_variant.append(scores)
+    with one_torch_thread():
+        for noise, blur in AUGMENTATIONS:
+            variant = degrade_grey(stack, noise, blur, rng)
+            scores = np.empty((len(images), len(names)))
+            for start in range(0, len(images), 16):
+                stop = min(start + 16, len(images))
+                m = tracker.measure(variant[start:stop], S_labels[start:stop])
+                scores[start:stop] = m.scores
+                bar.update(stop - start)
+            per_variant.append(scores)
     bar.close()
 
     use = [i for i, r in enumerate(regions) if FEATURES[templates](r)]
