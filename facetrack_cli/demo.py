@@ -28,7 +28,7 @@ STEPS = (
             "--seed",
             "2",
             "--timeline",
-            "random",
+            "default",
             "--pose-scale",
             "0.1",
             "--pose-roll",
