@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from scipy.integrate import solve_ivp
+from support.models import tissue_arrays
 
 from facetrack_cli.kalman.ctkf import (
     ContinuousKalmanFilter,
@@ -20,21 +21,12 @@ from facetrack_cli.kalman.model import ContinuousModel, from_reduced
 DT = 1 / 30
 
 
-def spd(rng: np.random.Generator, eigenvalues: np.ndarray) -> np.ndarray:
-    """A random symmetric matrix with the given eigenvalues."""
-    V, _ = np.linalg.qr(rng.standard_normal((len(eigenvalues),) * 2))
-    return V @ np.diag(eigenvalues) @ V.T
-
-
 def face_like(
     seed: int, k: int = 3, mass: float = 1e-3, rate_tau: float | None = 0.3
 ) -> ContinuousModel:
     """Random muscle-basis model; ``mass`` 1e-3 gives tissue lag ~30 ms, 1e-8 modes at ~10⁴/s."""
     rng = np.random.default_rng(seed)
-    M = spd(rng, mass * rng.uniform(1, 3, k))
-    K = spd(rng, rng.uniform(1, 3, k))
-    D = 2e-4 * K + 1.0 * M if mass < 1e-5 else 0.03 * K + 2.0 * M
-    arrays = {"M_r": M, "D_r": D, "K_r": K, "B_r": K}
+    arrays = tissue_arrays(rng, k, mass)
     return from_reduced(arrays, rng.uniform(0.02, 0.1, k), rate_tau=rate_tau)
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from scipy.integrate import quad_vec, solve_ivp
+from support.models import tissue_arrays
 
 from facetrack_cli.kalman.discrete import (
     DiscreteModel,
@@ -21,19 +22,10 @@ from facetrack_cli.kalman.model import ContinuousModel, from_reduced
 DT = 1 / 30
 
 
-def spd(rng: np.random.Generator, eigenvalues: np.ndarray) -> np.ndarray:
-    """A random symmetric matrix with the given eigenvalues."""
-    V, _ = np.linalg.qr(rng.standard_normal((len(eigenvalues),) * 2))
-    return V @ np.diag(eigenvalues) @ V.T
-
-
 def face_like(seed: int, k: int = 2, mass: float = 1e-3) -> ContinuousModel:
     """Random muscle-basis model; ``mass`` 1e-3 gives tissue lag ~30 ms, 1e-8 modes at ~10⁴/s."""
     rng = np.random.default_rng(seed)
-    M = spd(rng, mass * rng.uniform(1, 3, k))
-    K = spd(rng, rng.uniform(1, 3, k))
-    D = 2e-4 * K + 1.0 * M if mass < 1e-5 else 0.03 * K + 2.0 * M
-    return from_reduced({"M_r": M, "D_r": D, "K_r": K, "B_r": K}, np.full(k, 0.05))
+    return from_reduced(tissue_arrays(rng, k, mass), np.full(k, 0.05))
 
 
 def lyapunov_ode(A: np.ndarray, Q: np.ndarray, dt: float) -> np.ndarray:

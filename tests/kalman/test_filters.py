@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg as sla
+from support.models import spd
 
 from facetrack_cli.kalman.ctkf import riccati_gain, riccati_residual
 from facetrack_cli.kalman.discrete import SteadyKalmanFilter, discretize
@@ -20,12 +21,6 @@ from facetrack_cli.kalman.model import from_reduced
 DT = 1 / 30
 K_MUSCLES = 3
 SIGMA = 0.05
-
-
-def spd(rng: np.random.Generator, eigenvalues: np.ndarray) -> np.ndarray:
-    """A random symmetric matrix with the given eigenvalues."""
-    V, _ = np.linalg.qr(rng.standard_normal((len(eigenvalues),) * 2))
-    return V @ np.diag(eigenvalues) @ V.T
 
 
 def face_arrays(seed: int, k: int = K_MUSCLES) -> dict[str, np.ndarray]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg as sla
+from support.models import spd
 
 from facetrack_cli.kalman.model import (
     ACTIVATION_STD,
@@ -12,12 +13,6 @@ from facetrack_cli.kalman.model import (
     ContinuousModel,
     from_reduced,
 )
-
-
-def spd(rng: np.random.Generator, eigenvalues: np.ndarray) -> np.ndarray:
-    """A random symmetric matrix with the given eigenvalues."""
-    V, _ = np.linalg.qr(rng.standard_normal((len(eigenvalues),) * 2))
-    return V @ np.diag(eigenvalues) @ V.T
 
 
 def random_reduced(rng: np.random.Generator, k: int) -> dict[str, np.ndarray]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sla
+from support.models import tissue_arrays
 
 from facetrack_cli.kalman.discrete import DiscreteModel, discretize
 from facetrack_cli.kalman.model import from_reduced
@@ -12,19 +13,10 @@ from facetrack_cli.kalman.smoother import RTSSmoother
 DT = 1 / 30
 
 
-def spd(rng: np.random.Generator, eigenvalues: np.ndarray) -> np.ndarray:
-    """A random symmetric matrix with the given eigenvalues."""
-    V, _ = np.linalg.qr(rng.standard_normal((len(eigenvalues),) * 2))
-    return V @ np.diag(eigenvalues) @ V.T
-
-
 def face_like(seed: int, k: int = 2, mass: float = 1e-3) -> DiscreteModel:
     """Random muscle-basis model at 30 frames/s; ``mass`` 1e-8 puts modes at ~10⁴/s."""
     rng = np.random.default_rng(seed)
-    M = spd(rng, mass * rng.uniform(1, 3, k))
-    K = spd(rng, rng.uniform(1, 3, k))
-    D = 2e-4 * K + 1.0 * M if mass < 1e-5 else 0.03 * K + 2.0 * M
-    arrays = {"M_r": M, "D_r": D, "K_r": K, "B_r": K}
+    arrays = tissue_arrays(rng, k, mass)
     return discretize(from_reduced(arrays, np.full(k, 0.05)), DT)
 
 
