@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from scipy.integrate import quad_vec, solve_ivp
-from support.models import tissue_arrays
+from support.models import simulate, tissue_arrays
 
 from facetrack_cli.kalman.discrete import (
     DiscreteModel,
@@ -128,20 +128,6 @@ def test_dare_residual_is_zero(mass: float) -> None:
     assert dare_residual(dm, gain.P_pred) < 1e-12
     closed_loop = (np.eye(dm.A.shape[0]) - gain.K @ dm.C) @ dm.A
     assert np.max(np.abs(np.linalg.eigvals(closed_loop))) < 1
-
-
-def simulate(dm: DiscreteModel, N: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """States and measurements of the discrete model itself, x₀ ~ N(0, stationary)."""
-    n, k = dm.A.shape[0], dm.C.shape[0]
-    P0 = sla.solve_discrete_lyapunov(dm.A, dm.Q)
-    Lq, Lp = (np.linalg.cholesky(M + 1e-15 * np.eye(n)) for M in (dm.Q, P0))
-    x = Lp @ rng.standard_normal(n)
-    X, Y = np.empty((N, n)), np.empty((N, k))
-    for i in range(N):
-        X[i] = x
-        Y[i] = dm.C @ x + np.sqrt(np.diag(dm.R)) * rng.standard_normal(k)
-        x = dm.A @ x + Lq @ rng.standard_normal(n)
-    return X, Y
 
 
 def textbook_kalman(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sla
-from support.models import tissue_arrays
+from support.models import simulate, tissue_arrays
 
 from facetrack_cli.kalman.discrete import DiscreteModel, discretize
 from facetrack_cli.kalman.model import from_reduced
@@ -18,20 +18,6 @@ def face_like(seed: int, k: int = 2, mass: float = 1e-3) -> DiscreteModel:
     rng = np.random.default_rng(seed)
     arrays = tissue_arrays(rng, k, mass)
     return discretize(from_reduced(arrays, np.full(k, 0.05)), DT)
-
-
-def simulate(dm: DiscreteModel, N: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """States and measurements of the discrete model itself, x₀ ~ N(0, stationary)."""
-    n, k = dm.A.shape[0], dm.C.shape[0]
-    P0 = sla.solve_discrete_lyapunov(dm.A, dm.Q)
-    Lq, Lp = (np.linalg.cholesky(M + 1e-15 * np.eye(n)) for M in (dm.Q, P0))
-    x = Lp @ rng.standard_normal(n)
-    X, Y = np.empty((N, n)), np.empty((N, k))
-    for i in range(N):
-        X[i] = x
-        Y[i] = dm.C @ x + np.sqrt(np.diag(dm.R)) * rng.standard_normal(k)
-        x = dm.A @ x + Lq @ rng.standard_normal(n)
-    return X, Y
 
 
 def textbook_rts(dm: DiscreteModel, Y: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, ...]:
