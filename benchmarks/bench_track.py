@@ -10,10 +10,9 @@ Side by side in one run, on the same mp4v files (320×240 and 640×480, one take
 
 - decode: ``open_video(path).batches(16)`` alone;
 - track (torch): load the bundle, ``track_video`` with the default filter, write the CSV;
-- track (opencv): the same, with every template bank's windowed search (the model's and
-  the one the tracker builds for its coarse pass) replaced by a loop of
-  ``cv2.matchTemplate`` (TM_CCOEFF_NORMED) over every frame, template and window, the peaks
-  refined by the same ``subpixel_peak``; acquisition stays on the torch full-frame NCC;
+- track (opencv): the same, with the score maps of every pass's region search replaced by a
+  loop of ``cv2.matchTemplate`` (TM_CCOEFF_NORMED) over every frame, template and window, the
+  peaks refined by the same ``subpixel_peak``; acquisition stays on the torch full-frame NCC;
 - matching only: ``FaceTracker.measure`` (every pass of the windowed search) on decoded grey
   frames at the similarities of a reference run, for banks of 10 and 20 templates (subsets
   and copies of the trained ones), the trained bank, and the trained bank through OpenCV,
@@ -58,9 +57,8 @@ from common import markdown_table, measure, write_results  # noqa: E402
 from facetrack_cli.io.video import VideoSink, open_video  # noqa: E402
 from facetrack_cli.match import tracker as tracker_module  # noqa: E402
 from facetrack_cli.match.bank import TemplateBank  # noqa: E402
-from facetrack_cli.match.peaks import subpixel_peak  # noqa: E402
+from facetrack_cli.match.regions import RegionSearch  # noqa: E402
 from facetrack_cli.match.tracker import GROUP, FaceTracker  # noqa: E402
-from facetrack_cli.match.windows import window_origins  # noqa: E402
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize  # noqa: E402
 from facetrack_cli.pipeline.track import (  # noqa: E402
     TrackModel,
@@ -99,39 +97,31 @@ TARGETS = {
 }
 
 
-class OpenCVBank(TemplateBank):
-    """A :class:`TemplateBank` whose windowed search loops ``cv2.matchTemplate``.
+class OpenCVRegionSearch(RegionSearch):
+    """A :class:`RegionSearch` whose score maps come from a loop of ``cv2.matchTemplate``.
 
-    The windows are placed exactly as the torch search places them
-    (:func:`~facetrack_cli.match.windows.window_origins`) and the peaks are refined by the
-    same :func:`~facetrack_cli.match.peaks.subpixel_peak`, so only the NCC engine differs.
+    The windows are the torch search's own and the peaks are refined by the same
+    :func:`~facetrack_cli.match.peaks.subpixel_peak`, so only the NCC engine differs.
     """
 
-    def match(self, frames: Any, centres: Any, search: tuple[int, int]
-              ) -> tuple[np.ndarray, np.ndarray]:
-        f = np.ascontiguousarray(frames, dtype=np.float32)
-        B, H, W = f.shape
-        c = np.asarray(centres, dtype=np.float64)
-        if c.ndim == 2:
-            c = np.broadcast_to(c, (B, *c.shape))
-        sx, sy = (int(v) for v in search)
-        scores = np.empty((B, len(self)), np.float32)
-        peaks = np.empty((B, len(self), 2), np.float32)
-        for (h, w), idx in self.groups.items():
-            fx, fy = min(sx, (W - w) // 2), min(sy, (H - h) // 2)
-            origins = window_origins(torch.from_numpy(np.ascontiguousarray(c[:, idx])), (h, w),
-                                     (fx, fy), (H, W)).numpy()
-            maps = np.empty((B, len(idx), 2 * fy + 1, 2 * fx + 1), np.float32)
-            for b in range(B):
-                for j, t in enumerate(idx):
-                    x0, y0 = origins[b, j]
-                    window = f[b, y0:y0 + h + 2 * fy, x0:x0 + w + 2 * fx]
-                    maps[b, j] = cv2.matchTemplate(window, self.templates[t],
-                                                   cv2.TM_CCOEFF_NORMED)
-            values, xy = subpixel_peak(torch.from_numpy(maps))
-            scores[:, idx] = values.numpy()
-            peaks[:, idx] = origins + xy.numpy() + np.array([(w - 1) / 2, (h - 1) / 2])
-        return scores, peaks
+    def __init__(self, bank: TemplateBank, centres: np.ndarray, search: int,
+                 canvas: tuple[int, int]) -> None:
+        super().__init__(bank, centres, search, canvas)
+        self._templates = [[bank.templates[t] for t in self.order[w.start:w.start + len(w.weights)]]
+                           for w in self.windows]
+
+    def maps(self, images: np.ndarray) -> torch.Tensor:
+        f = np.ascontiguousarray(images, dtype=np.float32)
+        s = self.search
+        out = np.empty((f.shape[0], len(self), 2 * s + 1, 2 * s + 1), np.float32)
+        for win, templates in zip(self.windows, self._templates, strict=True):
+            (x0, y0), (h, w) = win.origin, win.template_size
+            for b in range(f.shape[0]):
+                window = f[b, y0:y0 + h + 2 * s, x0:x0 + w + 2 * s]
+                for j, template in enumerate(templates):
+                    out[b, win.start + j] = cv2.matchTemplate(window, template,
+                                                              cv2.TM_CCOEFF_NORMED)
+        return torch.from_numpy(out)
 
 
 # -- inputs ---------------------------------------------------------------------------------
@@ -245,19 +235,12 @@ def banks_of(model: TrackModel) -> dict[str, TemplateBank]:
             if isinstance(getattr(model, name), TemplateBank)}
 
 
-def with_opencv(model: TrackModel) -> TrackModel:
-    """The model with every template bank searched by the OpenCV loop."""
-    swapped: dict[str, Any] = {name: OpenCVBank(bank.names, bank.regions, bank.templates)
-                               for name, bank in banks_of(model).items()}
-    return dataclasses.replace(model, **swapped)
-
-
 def opencv_trackers(enabled: bool) -> contextlib.AbstractContextManager[object]:
-    """While active, the banks a FaceTracker builds for itself (its coarse pass's anchors)
-    are OpenCVBanks too, so that no pass of the OpenCV pipeline uses the torch NCC."""
+    """While active, the searches a FaceTracker builds (every pass's) are OpenCV loops, so that
+    no windowed search of the OpenCV pipeline uses the torch NCC."""
     if not enabled:
         return contextlib.nullcontext()
-    return mock.patch.object(tracker_module, "TemplateBank", OpenCVBank)
+    return mock.patch.object(tracker_module, "RegionSearch", OpenCVRegionSearch)
 
 
 def tracker_for(model: TrackModel, opencv: bool = False) -> FaceTracker:
@@ -269,8 +252,6 @@ def tracker_for(model: TrackModel, opencv: bool = False) -> FaceTracker:
 def track_file(path: Path, model_path: Path, csv: Path, opencv: bool) -> Any:
     """``facetrack track VIDEO -m MODEL -o CSV`` as the CLI runs it, minus the interpreter start."""
     model = load_model(model_path)
-    if opencv:
-        model = with_opencv(model)
     with opencv_trackers(opencv):
         table, attrs = track_video(path, model, TrackOptions(quiet=True))
     write_outputs(table, attrs, csv, None)
@@ -447,7 +428,7 @@ def main() -> None:
         opencv_case = f"trained ({n_trained}), opencv"
         variants = {f"{k} templates": sub_model(model, BANKS[k]) for k in BANKS}
         variants[f"trained ({n_trained})"] = model
-        variants[opencv_case] = with_opencv(model)
+        variants[opencv_case] = model
         matchers: dict[str, Callable[[], object]] = {
             name: functools.partial(with_threads, track_threads, functools.partial(
                 measure_all, tracker_for(v, opencv=name == opencv_case), grey, S))

@@ -4,15 +4,19 @@ The face is acquired in a frame by a coarse-to-fine, multi-scale, multi-angle
 full-frame correlation search with the neutral full-face template. From then on
 each batch of frames is measured in two passes:
 
-1. every frame is warped into the canonical face frame with the similarity
-   extrapolated from the previous frames, and every template is searched in a
-   window around its trained position (batched over frames and templates);
-2. the per-region best peaks give each frame's residual similarity (weighted least
-   squares); the frames are warped again with the corrected similarity and searched
-   in a small window. Its peak scores are V(t) (paper §3.1).
+1. every frame is warped into the canonical face frame (a crop of it that holds
+   every search window) with the similarity extrapolated from the previous
+   frames, and one anchor template per region is searched around its trained
+   position at half resolution;
+2. the anchors' peaks give each frame's residual similarity (weighted least
+   squares); the frames are warped again with the corrected similarity and every
+   template is searched in a small window. Its peak scores are V(t) (paper §3.1),
+   and each region's best peak corrects the similarity once more for the next batch.
 
 Because templates are always matched in the canonical frame, distance (scale) and
-head roll change the scores far less than they would with fixed templates.
+head roll change the scores far less than they would with fixed templates; and
+because the search windows are then fixed, the templates of a region share one
+window (:class:`~facetrack_cli.match.regions.RegionSearch`).
 
 Local templates (brows, eyes, mouth) are matched at full resolution; full-face
 templates, which see global appearance and are large, at half resolution (a factor
@@ -33,6 +37,7 @@ from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank
 from facetrack_cli.match.ncc import ncc
 from facetrack_cli.match.peaks import subpixel_peak
+from facetrack_cli.match.regions import RegionSearch
 
 #: Weight of each region's best peak in the similarity fit: the eyes are the most
 #: rigid landmarks; brows and mouth move with expressions.
@@ -43,6 +48,8 @@ ROI_REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 GROUP = 8
 #: Full-face templates live on this pyramid level (1 = half resolution).
 FACE_LEVEL = 1
+#: Canonical pixels around the search windows in the crop that frames are warped into.
+CROP_MARGIN = 4
 
 
 @contextlib.contextmanager
@@ -141,10 +148,48 @@ class FaceTracker:
             [cv2.pyrDown(local.templates[i]) for i in anchors],
         )
         self._coarse_index = np.array(anchors)
+        self._plan_searches()
         self._history: list[np.ndarray] = []  # the last two good similarities
         self._gap = 0  # frames since the last of them
         # the neutral full-face template, half resolution like the face bank
         self._face = face.templates[layout.face_template - self.n_local].astype(np.float32)
+
+    def _plan_searches(self) -> None:
+        """The canonical crop every pass warps into, and each pass's fixed-window search.
+
+        The crop covers every search window (both passes, both resolutions) with a margin
+        for the pyramid filter; its corner is even so that half-resolution pixel j of the
+        crop is canonical pixel 2j + corner.
+        """
+        c = self.layout.centres
+        n = self.n_local
+        r_coarse, r_face = max(1, self.search // 2), max(1, self.refine // 2)
+        boxes = []  # full-resolution (x0, y0, x1, y1) of every window
+        for bank, centres, r, level in (
+            (self._coarse, c[self._coarse_index], r_coarse, 1),
+            (self.local, c[:n], self.refine, 0),
+            (self.face, c[n:], r_face, 1),
+        ):
+            for t, template in enumerate(bank.templates):
+                h, w = template.shape
+                half = np.array([(w - 1) / 2 + r + 1, (h - 1) / 2 + r + 1]) * 2**level
+                boxes.append(np.concatenate([centres[t] - half, centres[t] + half]))
+        lo = np.floor(np.min(boxes, axis=0)[:2]) - CROP_MARGIN
+        hi = np.ceil(np.max(boxes, axis=0)[2:]) + CROP_MARGIN
+        corner = 2 * np.floor(lo / 2)
+        size = 2 * np.ceil((hi - corner) / 2)
+        self._corner = corner
+        self._crop = (int(size[0]), int(size[1]))
+        half_canvas = (self._crop[0] // 2, self._crop[1] // 2)
+        self._coarse_search = RegionSearch(
+            self._coarse, (c[self._coarse_index] - corner) / 2, r_coarse, half_canvas)
+        self._local_search = RegionSearch(self.local, c[:n] - corner, self.refine, self._crop)
+        self._face_search = RegionSearch(self.face, (c[n:] - corner) / 2, r_face, half_canvas)
+
+    def _warp(self, frames: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """Frames sampled on the canonical crop: canonical pixel corner + q at crop pixel q."""
+        shift = np.array([[1.0, 0.0, self._corner[0]], [0.0, 1.0, self._corner[1]]])
+        return align.warp_to_canonical(frames, align.compose(S, shift), self._crop)
 
     # -- acquisition ---------------------------------------------------------------------
     def acquire(
@@ -196,23 +241,13 @@ class FaceTracker:
         return S, score
 
     # -- measurement ---------------------------------------------------------------------
-    def _match(
-        self, frames: np.ndarray, S: np.ndarray, radius: int, with_face: bool
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Scores (B, T), canonical peaks (B, T, 2); the face entries NaN unless ``with_face``."""
-        canon = align.warp_to_canonical(frames, S, self.layout.size)
-        B, T = frames.shape[0], len(self.layout.centres)
-        n = self.n_local
-        scores = np.full((B, T), np.nan)
-        peaks = np.full((B, T, 2), np.nan)
-        centres = np.repeat(self.layout.centres[None], B, axis=0)
-        s, p = self.local.match(canon, centres[:, :n], search=(radius, radius))
-        scores[:, :n], peaks[:, :n] = s, p
-        if with_face:
-            half = np.stack([cv2.pyrDown(c) for c in canon])
-            r = max(1, radius // 2)
-            s, p = self.face.match(half, centres[:, n:] / 2.0, search=(r, r))
-            scores[:, n:], peaks[:, n:] = s, 2.0 * np.asarray(p, dtype=np.float64)
+    def _match(self, frames: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pass 2: scores (B, T) and canonical peaks (B, T, 2) of every template (local first)."""
+        crop = self._warp(frames, S)
+        s_local, p_local = self._local_search(crop)
+        s_face, p_face = self._face_search(np.stack([cv2.pyrDown(c) for c in crop]))
+        scores = np.concatenate([s_local, s_face], axis=1).astype(np.float64)
+        peaks = np.concatenate([p_local, 2.0 * p_face], axis=1) + self._corner
         return scores, peaks
 
     def _anchor(self, idx: np.ndarray) -> int:
@@ -222,24 +257,20 @@ class FaceTracker:
 
     def _coarse_correction(self, frames: np.ndarray, S: np.ndarray) -> np.ndarray:
         """Pass 1: residual similarity from the anchors, searched ±search px at half resolution."""
-        canon = align.warp_to_canonical(frames, S, self.layout.size)
-        half = np.stack([cv2.pyrDown(c) for c in canon])
+        half = np.stack([cv2.pyrDown(c) for c in self._warp(frames, S)])
+        s, p = self._coarse_search(half)
         B = frames.shape[0]
-        centres = np.repeat(self.layout.centres[None, self._coarse_index] / 2.0, B, axis=0)
-        r = max(1, self.search // 2)
-        s, p = self._coarse.match(half, centres, search=(r, r))
         src = np.repeat(self.layout.centres[None, self._coarse_index], B, axis=0)
-        dst = 2.0 * np.asarray(p, dtype=np.float64)
+        dst = 2.0 * p + self._corner
         region = [self._coarse.regions[k] for k in range(len(self._coarse))]
         w = np.array([ANCHOR_WEIGHTS[r] for r in region])[None] * np.clip(s, 0.0, 1.0) ** 2
         return align.fit_similarity(src, dst, np.where(s > 0.2, w, 0.0))
 
-    def _correction(self, scores: np.ndarray, peaks: np.ndarray, with_face: bool) -> np.ndarray:
+    def _correction(self, scores: np.ndarray, peaks: np.ndarray) -> np.ndarray:
         """Residual similarity (canonical → canonical) from each region's best peak."""
         B = scores.shape[0]
         src, dst, weight = [], [], []
-        regions = self._region_index if with_face else self._local_regions
-        for region, idx in regions.items():
+        for region, idx in self._region_index.items():
             best = idx[np.argmax(scores[:, idx], axis=1)]
             src.append(self.layout.centres[best])
             dst.append(peaks[np.arange(B), best])
@@ -250,8 +281,8 @@ class FaceTracker:
     def measure(self, frames: np.ndarray, S0: np.ndarray) -> Measurement:
         """Two-pass measurement of (B, H, W) float32 frames from predicted S0 (B, 2, 3)."""
         S1 = align.compose(S0, self._coarse_correction(frames, S0))
-        scores, peaks = self._match(frames, S1, self.refine, with_face=True)
-        S2 = align.compose(S1, self._correction(scores, peaks, with_face=True))
+        scores, peaks = self._match(frames, S1)
+        S2 = align.compose(S1, self._correction(scores, peaks))
         frame_peaks = align.apply(S1, peaks)
         quality = self._quality(scores)
         scale = align.decompose(S2)[0]

@@ -10,10 +10,16 @@ Near the image border a window is *shifted* (not shrunk, not padded) to lie insi
 every score is a true NCC of frame pixels and equals the full-frame :func:`~facetrack_cli.match.
 ncc.ncc` at the same placement; windows larger than the frame are refused.
 
-Windows of every (frame, template) pair are cut in one gather and correlated with their own
-template by batched complex FFT, two frames per transform (faster here than grouped ``conv2d``
-and than real FFTs for windows of 40–110 px); window norms come from float64 integral images
-as in ``ncc``.
+Templates whose windows coincide in every frame (the templates of one face region, searched
+around one centre) share one window: it is cut, normalized and transformed once.  Two engines
+compute the correlations, chosen by a cost model (:func:`direct_is_cheaper`):
+
+- *direct*: ``conv2d`` of each window with the templates that share it (oneDNN's direct
+  convolution), best for the small searches of tracking (a ±3 px search is 49 placements);
+- *fft*: batched complex FFT, two frames per transform (faster than grouped ``conv2d`` and than
+  real FFTs for large searches of windows of 40–110 px).
+
+Window norms come from float64 integral images as in ``ncc``, once per distinct window.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 from torch import Tensor, nn
+from torch.nn import functional
 
 from facetrack_cli.match.ncc import (
     as_float_tensor,
@@ -36,6 +43,32 @@ from facetrack_cli.match.peaks import subpixel_peak
 #: Frame pairs are correlated in chunks whose complex spectra take about this many bytes (the
 #: best of 0.25–4 MB measured here; larger chunks fall out of cache).
 WINDOW_CHUNK_BYTES = 1 << 20
+
+#: Engines of :class:`WindowMatcher`.
+METHODS = ("auto", "direct", "fft")
+
+#: Multiply-adds of the direct engine that cost as much as one complex FFT point·log₂ of the
+#: FFT engine: direct wins below this ratio (measured crossover 3–8 on one thread, 8 frames of
+#: 8 templates of 16–86 px searched ±1–16 px, lower when no two templates share a window).
+DIRECT_COST_RATIO = 4.0
+
+
+def direct_is_cheaper(template_size: tuple[int, int], search: tuple[int, int],
+                      fft_size: tuple[int, int]) -> bool:
+    """Whether the direct engine beats the FFT engine for one (frame, template) window.
+
+    Direct: (2 sx + 1)(2 sy + 1) placements × h·w multiply-adds. FFT: a forward and an inverse
+    complex transform of P × Q points shared by two frames, ∝ P·Q·log₂(P·Q).
+
+    >>> direct_is_cheaper((45, 75), (3, 3), (54, 81))
+    True
+    >>> direct_is_cheaper((32, 48), (16, 16), (64, 80))
+    False
+    """
+    (h, w), (sx, sy), (P, Q) = template_size, search, fft_size
+    direct = (2 * sx + 1) * (2 * sy + 1) * h * w
+    fft = P * Q * np.log2(max(P * Q, 2))
+    return bool(direct < DIRECT_COST_RATIO * fft)
 
 
 class WindowMatch(NamedTuple):
@@ -125,6 +158,9 @@ class WindowMatcher(nn.Module):
         Templates of one size.
     search : (int, int)
         (sx, sy): search half-widths in pixels (≥ 0).
+    method : {"auto", "direct", "fft"}
+        Correlation engine (module docstring); ``"auto"`` asks :func:`direct_is_cheaper`.
+        Both give the same scores within float32 rounding.
 
     Examples
     --------
@@ -139,8 +175,10 @@ class WindowMatcher(nn.Module):
     normalized: Tensor
     spectrum: Tensor
 
-    def __init__(self, templates: Tensor, search: tuple[int, int]) -> None:
+    def __init__(self, templates: Tensor, search: tuple[int, int], method: str = "auto") -> None:
         super().__init__()
+        if method not in METHODS:
+            raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
         t = as_float_tensor(templates, 4, "templates")
         if t.shape[1] != 1 or 0 in t.shape:
             raise ValueError(f"templates: expected shape (T, 1, h, w), got {tuple(t.shape)}")
@@ -155,15 +193,21 @@ class WindowMatcher(nn.Module):
         # Valid correlations need an FFT no smaller than the window (see ncc.ncc_into).
         self.fft_size = (next_fast_len(self.window[0]), next_fast_len(self.window[1]))
         self.register_buffer("normalized", normalize_templates(t))
-        self.register_buffer("spectrum",
-                             torch.fft.fft2(self.normalized[:, 0], s=self.fft_size).conj())
+        if method == "auto":
+            method = "direct" if direct_is_cheaper((h, w), self.search, self.fft_size) else "fft"
+        #: The engine in use, ``"direct"`` or ``"fft"``.
+        self.method = method
+        spectrum = torch.fft.fft2(self.normalized[:, 0], s=self.fft_size).conj() \
+            if method == "fft" else torch.empty(0, dtype=torch.complex64)
+        self.register_buffer("spectrum", spectrum)
 
     @property
     def template_size(self) -> tuple[int, int]:
         """(h, w) of the templates, pixels."""
         return int(self.normalized.shape[2]), int(self.normalized.shape[3])
 
-    def forward(self, frames: Tensor, centres: Tensor) -> WindowMatch:
+    def forward(self, frames: Tensor, centres: Tensor,
+                moments: tuple[Tensor, Tensor] | None = None) -> WindowMatch:
         """Search every template around its centre in every frame.
 
         Parameters
@@ -171,6 +215,9 @@ class WindowMatcher(nn.Module):
         frames : Tensor (B, 1, H, W) float32
         centres : array or Tensor (B, T, 2) or (T, 2) float
             Expected template centres (x, y) in frame pixels; (T, 2) applies to every frame.
+        moments : (Tensor (B,), Tensor (B,)), optional
+            :func:`~facetrack_cli.match.ncc.frame_moments` of ``frames``, when the caller
+            already has them (several matchers on the same frames).
 
         Returns
         -------
@@ -192,18 +239,53 @@ class WindowMatcher(nn.Module):
             raise ValueError(f"frames: expected shape (B, 1, H ≥ {wh}, W ≥ {ww}) for templates "
                              f"{h}×{w} searched ±({sx}, {sy}), got {tuple(f.shape)}")
         origins = window_origins(c, (h, w), (sx, sy), (H, W))
-        mean, variance = frame_moments(f)
-        scores = torch.empty(B + B % 2, T, 2 * sy + 1, 2 * sx + 1)
-        P, Q = self.fft_size
-        step = 2 * max(1, WINDOW_CHUNK_BYTES // (T * P * Q * 8))
-        for b in range(0, B, step):
-            part = slice(b, min(b + step, B))
-            self._correlate(f[part], origins[part], mean[part], variance[part],
-                            scores[b:b + step])
-        scores = scores[:B]
+        mean, variance = frame_moments(f) if moments is None else moments
+        if self.method == "direct":
+            scores = self._direct(f, origins, mean, variance)
+        else:
+            scores = torch.empty(B + B % 2, T, 2 * sy + 1, 2 * sx + 1)
+            P, Q = self.fft_size
+            step = 2 * max(1, WINDOW_CHUNK_BYTES // (T * P * Q * 8))
+            for b in range(0, B, step):
+                part = slice(b, min(b + step, B))
+                self._correlate(f[part], origins[part], mean[part], variance[part],
+                                scores[b:b + step])
+            scores = scores[:B]
         values, xy = subpixel_peak(scores)
         offset = torch.tensor([(w - 1) / 2, (h - 1) / 2])
         return WindowMatch(scores, origins, values, origins.to(torch.float32) + xy + offset)
+
+    def _direct(self, frames: Tensor, origins: Tensor, mean: Tensor, variance: Tensor) -> Tensor:
+        """Scores (B, T, 2 sy + 1, 2 sx + 1) by direct convolution, one window per distinct origin.
+
+        Templates whose windows have the same origin in every frame share the window: its
+        norms are computed once and one ``conv2d`` correlates it with all of them.  When no
+        two templates share a window, one depthwise ``conv2d`` does every pair.
+        """
+        (h, w), (wh, ww), (sx, sy) = self.template_size, self.window, self.search
+        B, T = origins.shape[:2]
+        per_template = np.ascontiguousarray(origins.numpy().transpose(1, 0, 2))
+        window_of: dict[bytes, int] = {}
+        owner = np.array([window_of.setdefault(row.tobytes(), len(window_of))
+                          for row in per_template])
+        first = np.array([owner.tolist().index(u) for u in range(len(window_of))])
+        U = len(first)
+        windows = gather_windows(frames, origins[:, torch.from_numpy(first)], (wh, ww))
+        windows.sub_(mean[:, None, None, None])
+        gh, gw = 2 * sy + 1, 2 * sx + 1
+        inv_norm = inverse_window_norms(windows.view(B * U, wh, ww), (h, w),
+                                        variance.repeat_interleave(U)).view(B, U, gh, gw)
+        scores = torch.empty(B, T, gh, gw)
+        if U == T:  # every template has its own window
+            order = torch.from_numpy(first)
+            numerator = functional.conv2d(windows, self.normalized[order], groups=T)
+            scores[:, order] = numerator.mul_(inv_norm)
+        else:
+            for u in range(U):
+                members = torch.from_numpy(np.flatnonzero(owner == u))
+                numerator = functional.conv2d(windows[:, u:u + 1], self.normalized[members])
+                scores[:, members] = numerator.mul_(inv_norm[:, u:u + 1])
+        return scores.clamp_(-1.0, 1.0)
 
     def _correlate(self, frames: Tensor, origins: Tensor, mean: Tensor, variance: Tensor,
                    out: Tensor) -> None:
@@ -235,7 +317,7 @@ class WindowMatcher(nn.Module):
 
 
 def windowed_ncc(frames: Tensor, templates: Tensor, centres: Tensor,
-                 search: tuple[int, int]) -> WindowMatch:
+                 search: tuple[int, int], method: str = "auto") -> WindowMatch:
     """NCC of each template in a window around its expected centre, in every frame.
 
     One-call form of :class:`WindowMatcher`.
@@ -249,10 +331,12 @@ def windowed_ncc(frames: Tensor, templates: Tensor, centres: Tensor,
         Expected template centres (x, y), frame pixels.
     search : (int, int)
         (sx, sy) search half-widths, pixels; the window must fit in the frame.
+    method : {"auto", "direct", "fft"}
+        Correlation engine (:class:`WindowMatcher`).
 
     Returns
     -------
     WindowMatch
         Score maps, window origins, sub-pixel peak values and template-centre positions.
     """
-    return WindowMatcher(templates, search)(frames, centres)
+    return WindowMatcher(templates, search, method)(frames, centres)

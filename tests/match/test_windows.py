@@ -15,7 +15,7 @@ from skimage import color, data
 import facetrack_cli.match.windows as windows_module
 from facetrack_cli.match.ncc import ncc
 from facetrack_cli.match.peaks import subpixel_peak
-from facetrack_cli.match.windows import WindowMatcher, window_origins, windowed_ncc
+from facetrack_cli.match.windows import METHODS, WindowMatcher, window_origins, windowed_ncc
 
 
 @cache
@@ -37,11 +37,11 @@ def textured(img: np.ndarray, size: tuple[int, int], fraction: float = 0.05) -> 
 
 
 def check_against_full_frame(f: np.ndarray, templates: np.ndarray, centres: np.ndarray,
-                             search: tuple[int, int]) -> None:
+                             search: tuple[int, int], method: str = "auto") -> None:
     """Windowed scores equal the full-frame NCC at the same placements (within the NCC's float32
     accuracy, 1e-4 on textured windows); so do the peaks."""
     ft, tt = torch.from_numpy(f)[:, None], torch.from_numpy(templates)[:, None]
-    found = windowed_ncc(ft, tt, torch.from_numpy(centres), search)
+    found = windowed_ncc(ft, tt, torch.from_numpy(centres), search, method)
     full = ncc(ft, tt)
     (h, w), (sx, sy) = templates.shape[1:], search
     B, T = centres.shape[:2]
@@ -61,7 +61,8 @@ def check_against_full_frame(f: np.ndarray, templates: np.ndarray, centres: np.n
                 torch.testing.assert_close(found.peaks[b, t], centre, atol=2e-3, rtol=0)
 
 
-def test_equals_full_frame_on_photographs_including_borders() -> None:
+@pytest.mark.parametrize("method", METHODS)
+def test_equals_full_frame_on_photographs_including_borders(method: str) -> None:
     rng = np.random.default_rng(0)
     f = frames()
     h, w = 40, 28
@@ -70,7 +71,31 @@ def test_equals_full_frame_on_photographs_including_borders() -> None:
     truth = np.array([[x + (w - 1) / 2, y + (h - 1) / 2] for x, y in corners])
     centres = np.stack([truth + rng.uniform(-6, 6, truth.shape) for _ in range(2)])
     centres[1, 0] = (-30.0, 500.0)  # far outside: the window is moved inside the frame
-    check_against_full_frame(f, templates, centres, (12, 9))
+    check_against_full_frame(f, templates, centres, (12, 9), method)
+
+
+@pytest.mark.parametrize("method", ["direct", "fft"])
+def test_templates_sharing_a_window_score_as_if_searched_alone(method: str) -> None:
+    f = frames()
+    # two regions of three templates each, every template of a region around one centre
+    corners = [(40, 20), (42, 22), (38, 19), (120, 90), (118, 92), (121, 88)]
+    templates = np.stack([f[1, y:y + 24, x:x + 30] for x, y in corners])
+    centres = np.repeat(np.array([[54.5, 31.5], [134.5, 101.5]]), 3, axis=0)
+    ft, tt = torch.from_numpy(f)[:, None], torch.from_numpy(templates)[:, None]
+    together = windowed_ncc(ft, tt, torch.from_numpy(centres), (4, 4), method)
+    for t in range(len(templates)):
+        alone = windowed_ncc(ft, tt[t:t + 1], torch.from_numpy(centres[t:t + 1]), (4, 4), "fft")
+        torch.testing.assert_close(together.scores[:, t], alone.scores[:, 0], atol=2e-6, rtol=0)
+        torch.testing.assert_close(together.peaks[:, t], alone.peaks[:, 0], atol=1e-4, rtol=0)
+    check_against_full_frame(f, templates, np.stack([centres] * 2), (4, 4), method)
+
+
+def test_auto_method_follows_the_cost_model() -> None:
+    t = torch.rand(2, 1, 45, 75)
+    assert WindowMatcher(t, (3, 3)).method == "direct"
+    assert WindowMatcher(t, (16, 16)).method == "fft"
+    with pytest.raises(ValueError, match="method"):
+        WindowMatcher(t, (3, 3), "conv")
 
 
 def test_perfect_match_found_at_the_template_centre() -> None:
@@ -128,12 +153,13 @@ def test_module_agrees_with_function_over_repeated_calls() -> None:
             assert torch.equal(x, y)
 
 
-def test_flat_region_scores_zero_not_nan() -> None:
+@pytest.mark.parametrize("method", ["direct", "fft"])
+def test_flat_region_scores_zero_not_nan(method: str) -> None:
     f = frames()[:1].copy()
     f[0, :60, :80] = 3.0
     templates = np.stack([frames()[1, 20:40, 20:36]])
     found = windowed_ncc(torch.from_numpy(f)[:, None], torch.from_numpy(templates)[:, None],
-                         torch.tensor([[[30.0, 25.0]]]), (5, 5))
+                         torch.tensor([[[30.0, 25.0]]]), (5, 5), method)
     assert torch.isfinite(found.scores).all() and (found.scores == 0).all()
     assert found.values[0, 0] == 0
 
@@ -165,8 +191,10 @@ def test_refuses_windows_larger_than_the_frame_and_bad_inputs() -> None:
        T=st.integers(1, 3), seed=st.integers(0, 2**32 - 1))
 def test_random_sizes_equal_full_frame(h: int, w: int, sx: int, sy: int, T: int,
                                        seed: int) -> None:
+    """Both engines, whatever the cost model would pick."""
     rng = np.random.default_rng(seed)
     f = frames()[:, :80, :90]
     templates = rng.normal(0, 1, (T, h, w)).astype(np.float32)
     centres = rng.uniform(-10, 100, (2, T, 2))
-    check_against_full_frame(np.ascontiguousarray(f), templates, centres, (sx, sy))
+    for method in ("direct", "fft"):
+        check_against_full_frame(np.ascontiguousarray(f), templates, centres, (sx, sy), method)

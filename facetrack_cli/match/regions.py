@@ -1,0 +1,147 @@
+"""Templates searched in fixed windows of the canonical face frame, one window per region.
+
+Once a frame is warped into the canonical face frame (:mod:`~facetrack_cli.match.align`), every
+template is searched around its trained centre, which is the same in every frame, and every
+template of one face region (the brow templates of all expressions, say) shares that centre.
+So the search windows are fixed slices of the canonical image, and the templates of a region
+share one: it is cut, centred and normalized once, and one direct convolution (oneDNN's
+``conv2d``) correlates it with all of the region's templates in every frame of a batch.
+
+For the ±1–6 px searches of tracking (9–169 placements) the direct convolution does fewer
+operations than an FFT, and one call per region instead of one per (template, size) removes
+most of the per-call cost (``benchmarks/bench_track.py``).
+
+The score is the NCC of :mod:`~facetrack_cli.match.ncc` (OpenCV's ``TM_CCOEFF_NORMED``), with
+the window norms from float64 integral images and flat windows scoring exactly 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.nn import functional
+
+from facetrack_cli.match.bank import TemplateBank
+from facetrack_cli.match.ncc import frame_moments, inverse_window_norms, normalize_templates
+from facetrack_cli.match.peaks import subpixel_peak
+
+
+@dataclass(frozen=True)
+class SharedWindow:
+    """One search window and the templates (all of one size) searched in it.
+
+    Attributes
+    ----------
+    origin : (x, y) top-left canvas pixel of the window.
+    template_size : (h, w) of its templates.
+    start : position of its first template among :attr:`RegionSearch.order`.
+    weights : Tensor (G, 1, h, w) float32, the zero-mean unit-norm templates.
+    """
+
+    origin: tuple[int, int]
+    template_size: tuple[int, int]
+    start: int
+    weights: Tensor
+
+
+class RegionSearch:
+    """Every template of a bank searched ± ``search`` px around a fixed centre of a canvas.
+
+    Parameters
+    ----------
+    bank : TemplateBank
+        The templates.
+    centres : array (T, 2) float
+        Expected template centres (x, y) on the canvas, in bank order; the window of a
+        template holds every placement whose top-left corner is within ``search`` px of
+        round(centre − ((w − 1)/2, (h − 1)/2)), as in
+        :func:`~facetrack_cli.match.windows.window_origins`.
+    search : int
+        Search half-width (≥ 0), the same along x and y.
+    canvas : (int, int)
+        (width, height) of the images to be searched; every window must lie inside.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> image = rng.random((40, 60), dtype=np.float32)
+    >>> bank = TemplateBank(["a", "b"], ["eye", "eye"], [image[10:20, 20:32], image[11:21, 20:32]])
+    >>> search = RegionSearch(bank, np.array([[26.5, 15.5], [26.5, 15.5]]), 3, (60, 40))
+    >>> scores, peaks = search(image[None])
+    >>> np.round(scores, 3).tolist(), np.round(peaks, 1).tolist()
+    ([[1.0, 1.0]], [[[25.5, 14.5], [25.5, 15.5]]])
+    """
+
+    def __init__(self, bank: TemplateBank, centres: np.ndarray, search: int,
+                 canvas: tuple[int, int]) -> None:
+        c = np.asarray(centres, dtype=np.float64)
+        if c.shape != (len(bank), 2) or not np.isfinite(c).all():
+            raise ValueError(f"centres: expected finite ({len(bank)}, 2), got {c.shape}")
+        if int(search) < 0:
+            raise ValueError(f"search: expected a half-width >= 0, got {search}")
+        self.search = int(search)
+        self.canvas = (int(canvas[0]), int(canvas[1]))
+        W, H = self.canvas
+        s = self.search
+        groups: dict[tuple[int, int, int, int], list[int]] = {}
+        for t, template in enumerate(bank.templates):
+            h, w = template.shape
+            x0 = int(np.rint(c[t, 0] - (w - 1) / 2)) - s
+            y0 = int(np.rint(c[t, 1] - (h - 1) / 2)) - s
+            if x0 < 0 or y0 < 0 or x0 + w + 2 * s > W or y0 + h + 2 * s > H:
+                raise ValueError(f"template {bank.names[t]!r}: its ±{s} px window at "
+                                 f"({x0}, {y0}) does not lie inside the {W}×{H} canvas")
+            groups.setdefault((h, w, x0, y0), []).append(t)
+        windows: list[SharedWindow] = []
+        order: list[int] = []
+        for (h, w, x0, y0), members in groups.items():
+            stack = torch.from_numpy(np.stack([bank.templates[t] for t in members]))[:, None]
+            windows.append(SharedWindow((x0, y0), (h, w), len(order),
+                                        normalize_templates(stack)))
+            order.extend(members)
+        #: The distinct windows, each with its templates.
+        self.windows = windows
+        #: Bank index of each score map row: maps are filled window by window.
+        self.order = np.array(order)
+        self._inverse = np.argsort(self.order)
+        # template centre of placement (0, 0) of each map row: window corner + half the template
+        self._offset = np.array([[win.origin[0] + (win.template_size[1] - 1) / 2,
+                                  win.origin[1] + (win.template_size[0] - 1) / 2]
+                                 for win in windows for _ in range(len(win.weights))])
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def maps(self, images: np.ndarray) -> Tensor:
+        """NCC maps (B, T, 2s + 1, 2s + 1) of (B, H, W) float32 images, rows in :attr:`order`."""
+        f = np.ascontiguousarray(images, dtype=np.float32)
+        if f.ndim != 3 or f.shape[0] == 0 or (f.shape[2], f.shape[1]) != self.canvas:
+            raise ValueError(f"images: expected (B, {self.canvas[1]}, {self.canvas[0]}), "
+                             f"got {f.shape}")
+        B, s = f.shape[0], self.search
+        mean, variance = frame_moments(torch.from_numpy(f)[:, None])
+        centre = mean.numpy()[:, None, None]
+        out = torch.empty(B, len(self.order), 2 * s + 1, 2 * s + 1)
+        for win in self.windows:
+            (x0, y0), (h, w) = win.origin, win.template_size
+            # centred on the frame mean: exact for the NCC (Σ t' = 0), and keeps the float64
+            # sums and the float32 convolution well conditioned
+            cut = torch.from_numpy(f[:, y0:y0 + h + 2 * s, x0:x0 + w + 2 * s] - centre)
+            inv_norm = inverse_window_norms(cut, (h, w), variance)
+            numerator = functional.conv2d(cut[:, None], win.weights)
+            torch.mul(numerator, inv_norm[:, None],
+                      out=out[:, win.start:win.start + len(win.weights)])
+        return out.clamp_(-1.0, 1.0)
+
+    def __call__(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Peak scores (B, T) float32 and template centres at the peaks (B, T, 2) float64.
+
+        Centres are canvas pixels (x, y), sub-pixel (:func:`~facetrack_cli.match.peaks.
+        subpixel_peak`); both in bank order.
+        """
+        values, xy = subpixel_peak(self.maps(images))
+        peaks = xy.numpy().astype(np.float64) + self._offset
+        return values.numpy()[:, self._inverse], peaks[:, self._inverse]

@@ -1,0 +1,111 @@
+"""Fixed-window region search against OpenCV's matchTemplate and the windowed NCC."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from skimage import color, data
+
+from facetrack_cli.match.bank import TemplateBank
+from facetrack_cli.match.peaks import subpixel_peak
+from facetrack_cli.match.regions import RegionSearch
+from facetrack_cli.match.windows import windowed_ncc
+
+
+@cache
+def images() -> np.ndarray:
+    """Three photographs as float32 grey (3, 120, 160), shifted copies of one another."""
+    grey = (color.rgb2gray(data.astronaut()) * 255).astype(np.float32)
+    base = cv2.resize(grey, (180, 140), interpolation=cv2.INTER_AREA)
+    return np.stack([base[dy:dy + 120, dx:dx + 160] for dx, dy in ((5, 5), (7, 4), (3, 8))])
+
+
+def face_like_bank() -> tuple[TemplateBank, np.ndarray]:
+    """Two 'regions' of three templates each (one size per region) and a lone template."""
+    f = images()[0]
+    boxes = {"eye": [(30, 40, 28, 20), (31, 41, 28, 20), (29, 39, 28, 20)],
+             "mouth": [(80, 70, 40, 24), (82, 71, 40, 24), (79, 72, 40, 24)],
+             "brow": [(60, 20, 36, 12)]}
+    centres = {"eye": (43.5, 49.5), "mouth": (99.5, 81.5), "brow": (77.5, 25.5)}
+    names, regions, templates, c = [], [], [], []
+    for region, bs in boxes.items():
+        for k, (x, y, w, h) in enumerate(bs):
+            names.append(f"{region}{k}")
+            regions.append(region)
+            templates.append(f[y:y + h, x:x + w] + np.float32(k))  # distinct offsets: no effect
+            c.append(centres[region])
+    # interleave the regions so that bank order differs from window order
+    order = [0, 3, 6, 1, 4, 2, 5]
+    bank = TemplateBank([names[i] for i in order], [regions[i] for i in order],
+                        [templates[i] for i in order])
+    return bank, np.array([c[i] for i in order])
+
+
+def test_scores_equal_opencv_match_template_in_each_window() -> None:
+    bank, centres = face_like_bank()
+    f = images()
+    search = RegionSearch(bank, centres, 4, (160, 120))
+    assert len(search.windows) == 3  # one per region: its templates share it
+    maps = search.maps(f).numpy()
+    for row, t in enumerate(search.order):
+        template = bank.templates[t]
+        h, w = template.shape
+        x0 = int(np.rint(centres[t, 0] - (w - 1) / 2)) - 4
+        y0 = int(np.rint(centres[t, 1] - (h - 1) / 2)) - 4
+        for b in range(len(f)):
+            window = f[b, y0:y0 + h + 8, x0:x0 + w + 8]
+            expected = cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED)
+            np.testing.assert_allclose(maps[b, row], expected, atol=2e-4)
+
+
+def test_peaks_and_values_equal_the_windowed_ncc_in_bank_order() -> None:
+    bank, centres = face_like_bank()
+    f = images()
+    scores, peaks = RegionSearch(bank, centres, 4, (160, 120))(f)
+    assert scores.shape == (3, len(bank)) and peaks.shape == (3, len(bank), 2)
+    for t, template in enumerate(bank.templates):
+        t_ = torch.from_numpy(template.copy())[None, None]
+        found = windowed_ncc(torch.from_numpy(f)[:, None], t_, torch.from_numpy(centres[t:t + 1]),
+                             (4, 4), "fft")
+        np.testing.assert_allclose(scores[:, t], found.values[:, 0].numpy(), atol=2e-5)
+        np.testing.assert_allclose(peaks[:, t], found.peaks[:, 0].numpy(), atol=2e-3)
+
+
+def test_finds_a_known_shift_at_the_template_centre() -> None:
+    f = images()
+    template = f[0, 50:74, 60:90]
+    bank = TemplateBank(["t"], ["r"], [template])
+    # frame 1 is frame 0 moved by (−2, +1) px: so is the template's centre
+    scores, peaks = RegionSearch(bank, np.array([[74.5, 61.5]]), 3, (160, 120))(f[:2])
+    np.testing.assert_allclose(scores[:, 0], 1.0, atol=1e-5)
+    np.testing.assert_allclose(peaks[:, 0], [[74.5, 61.5], [72.5, 62.5]], atol=0.05)
+    value, xy = subpixel_peak(torch.from_numpy(
+        cv2.matchTemplate(f[1], template, cv2.TM_CCOEFF_NORMED))[None, None])
+    np.testing.assert_allclose(peaks[1, 0], xy[0, 0].numpy() + [14.5, 11.5], atol=0.05)
+
+
+def test_flat_windows_score_zero() -> None:
+    f = images()[:1].copy()
+    f[0, 30:80, 40:100] = 7.0
+    bank = TemplateBank(["t"], ["r"], [images()[0, 10:30, 10:40]])
+    scores, _ = RegionSearch(bank, np.array([[70.0, 55.0]]), 3, (160, 120))(f)
+    assert scores[0, 0] == 0.0
+
+
+def test_refuses_windows_off_the_canvas_and_bad_images() -> None:
+    bank, centres = face_like_bank()
+    with pytest.raises(ValueError, match="canvas"):
+        RegionSearch(bank, centres, 40, (160, 120))
+    with pytest.raises(ValueError, match="centres"):
+        RegionSearch(bank, centres[:2], 4, (160, 120))
+    with pytest.raises(ValueError, match="search"):
+        RegionSearch(bank, centres, -1, (160, 120))
+    search = RegionSearch(bank, centres, 4, (160, 120))
+    with pytest.raises(ValueError, match="images"):
+        search(images()[:, :100])
+    with pytest.raises(ValueError, match="frame 0"):
+        search(np.full((1, 120, 160), np.nan, np.float32))
