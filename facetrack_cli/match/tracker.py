@@ -343,14 +343,33 @@ class FaceTracker:
         return m
 
     def _recover(self, frames: np.ndarray, m: Measurement) -> Measurement:
-        """Re-acquire frame by frame after the first failure of a batch."""
-        first = int(np.flatnonzero(~m.success)[0])
-        for b in range(first, frames.shape[0]):
+        """Re-acquire the face at the first failure of a batch and measure on from there.
+
+        The frames after a successful re-acquisition are measured together from its
+        similarity (one acquisition per lost stretch, not per frame); a frame where the
+        re-acquired face still fails is left failed and the next one is tried.
+        """
+        B = frames.shape[0]
+        b = int(np.flatnonzero(~m.success)[0])
+        while b < B:
             S, _ = self.acquire(frames[b])
-            one = self.measure(frames[b : b + 1], S[None])
-            for name in ("scores", "peaks", "S", "success", "confidence"):
-                getattr(m, name)[b] = getattr(one, name)[0]
+            self._replace(m, b, self.measure(frames[b:b + 1], S[None]))
+            if not m.success[b]:
+                b += 1
+                continue
+            if b + 1 < B:
+                self._replace(m, b + 1, self.measure(frames[b + 1:],
+                                                     np.repeat(m.S[b:b + 1], B - b - 1, axis=0)))
+            failed = np.flatnonzero(~m.success[b + 1:])
+            b = b + 1 + int(failed[0]) if failed.size else B
         return m
+
+    @staticmethod
+    def _replace(m: Measurement, start: int, part: Measurement) -> None:
+        """Overwrite frames ``start : start + len(part)`` of ``m`` with ``part``."""
+        stop = start + len(part.success)
+        for name in ("scores", "peaks", "S", "success", "confidence"):
+            getattr(m, name)[start:stop] = getattr(part, name)
 
     def rois(self, S: np.ndarray) -> dict[str, np.ndarray]:
         """Region boxes (B, 4) as x, y, w, h in frame pixels: canonical boxes mapped by S."""

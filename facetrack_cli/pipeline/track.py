@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from queue import Empty, Queue
@@ -146,10 +146,13 @@ class TrackOptions:
 
 
 def prefetch(
-    batches: Iterable[tuple[np.ndarray, np.ndarray]], depth: int = 2
+    batches: Iterable[tuple[np.ndarray, np.ndarray]],
+    convert: Callable[[np.ndarray], np.ndarray],
+    depth: int = 2,
 ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """Decode ahead in a background thread (OpenCV releases the GIL while decoding), so
-    that on two cores decoding and matching overlap. Batches are copied because the
+    """Decode ahead in a background thread, so that on two cores decoding and matching
+    overlap: OpenCV releases the GIL while decoding and in ``convert`` (the grey
+    conversion), which runs there too. ``convert`` must return new arrays, as the
     reader reuses its buffer."""
     queue: Queue[tuple[np.ndarray, np.ndarray] | BaseException | None] = Queue(maxsize=depth)
     stop = threading.Event()
@@ -159,7 +162,7 @@ def prefetch(
             for frames, stamps in batches:
                 if stop.is_set():
                     return
-                queue.put((frames.copy(), np.array(stamps)))
+                queue.put((convert(frames), np.array(stamps)))
             queue.put(None)
         except BaseException as exc:  # handed to the consumer, raised there
             queue.put(exc)
@@ -185,7 +188,8 @@ def regroup(
 ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Re-chunk a stream of (frames, timestamps) batches into groups of exactly ``size``
     frames (the last one may be shorter), so results do not depend on the read size.
-    The batches must not be overwritten afterwards (see :func:`prefetch`)."""
+    The batches must not be overwritten afterwards (see :func:`prefetch`); a group that
+    lies within one batch is a view of it."""
     frames_buf: list[np.ndarray] = []
     stamps_buf: list[np.ndarray] = []
     pending = 0
@@ -193,12 +197,16 @@ def regroup(
         frames_buf.append(frames)
         stamps_buf.append(np.asarray(stamps))
         pending += len(frames)
-        while pending >= size:
-            f = np.concatenate(frames_buf)
-            t = np.concatenate(stamps_buf)
-            yield f[:size], t[:size]
-            frames_buf, stamps_buf = [f[size:]], [t[size:]]
-            pending -= size
+        if pending < size:
+            continue
+        f = frames_buf[0] if len(frames_buf) == 1 else np.concatenate(frames_buf)
+        t = stamps_buf[0] if len(stamps_buf) == 1 else np.concatenate(stamps_buf)
+        start = 0
+        while pending - start >= size:
+            yield f[start:start + size], t[start:start + size]
+            start += size
+        frames_buf, stamps_buf = [f[start:]], [t[start:]]
+        pending -= start
     if pending:
         yield np.concatenate(frames_buf), np.concatenate(stamps_buf)
 
@@ -238,7 +246,8 @@ def measure_video(
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
     # one torch thread for matching; the second core decodes ahead (prefetch)
     with one_torch_thread():
-        for frames, stamps in regroup(prefetch(video.batches(options.batch)), GROUP):
+        grey = prefetch(video.batches(options.batch), lambda frames: _grey(frames, scale))
+        for frames, stamps in regroup(grey, GROUP):
             chunks.append(_measure_group(tracker, model, frames, stamps, scale, bounds))
             bar.update(len(frames))
     bar.close()
@@ -255,8 +264,8 @@ def _measure_group(
     scale: float,
     bounds: tuple[np.ndarray, np.ndarray],
 ) -> dict[str, np.ndarray]:
-    """One group's row values: scores, observations, peaks, ROIs and pose."""
-    m = tracker.track(_grey(frames, scale))
+    """One group's row values from its grey frames: scores, observations, peaks, ROIs, pose."""
+    m = tracker.track(frames)
     # Y(t) observes bounded controls: an extrapolating network is held to the range
     Y = np.clip(model.networks.predict(m.scores[:, model.feature_index]), *bounds)
     rois = tracker.rois(m.S)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -13,7 +14,14 @@ from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.video import VideoSink
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize
-from facetrack_cli.pipeline.track import TrackOptions, load_model, measure_video, track_video
+from facetrack_cli.pipeline.track import (
+    TrackOptions,
+    load_model,
+    measure_video,
+    prefetch,
+    regroup,
+    track_video,
+)
 from facetrack_cli.pipeline.train import save, train
 
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
@@ -48,6 +56,44 @@ def centre_errors(states: pd.DataFrame, truth: pd.DataFrame, region: str) -> np.
         true = truth[f"roi.{region}.{pos}"] + truth[f"roi.{region}.{size}"] / 2
         errors.append(float(np.abs(tracked - true).mean()))
     return np.array(errors)
+
+
+def numbered_batches(sizes: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Batches of (n, 2, 3) frames whose pixels hold their frame number, and timestamps."""
+    out, start = [], 0
+    for n in sizes:
+        idx = np.arange(start, start + n)
+        out.append((np.broadcast_to(idx[:, None, None], (n, 2, 3)).copy(), idx / 30.0))
+        start += n
+    return out
+
+
+@pytest.mark.parametrize("sizes", [[8, 8, 8], [3, 5, 1, 15, 2], [20], [1] * 11, [16, 4]])
+def test_regroup_gives_groups_of_exactly_the_size_in_order(sizes: list[int]) -> None:
+    groups = list(regroup(numbered_batches(sizes), 8))
+    total = sum(sizes)
+    assert [len(f) for f, _ in groups] == [8] * (total // 8) + ([total % 8] if total % 8 else [])
+    frames = np.concatenate([f for f, _ in groups])
+    stamps = np.concatenate([t for _, t in groups])
+    np.testing.assert_array_equal(frames[:, 0, 0], np.arange(total))
+    np.testing.assert_array_equal(stamps, np.arange(total) / 30.0)
+
+
+def test_prefetch_converts_in_order_and_hands_errors_over() -> None:
+    batches = numbered_batches([4, 4, 2])
+    got = list(prefetch(iter(batches), lambda f: f.astype(np.float32) * 2))
+    assert [g.dtype for g, _ in got] == [np.float32] * 3
+    np.testing.assert_array_equal(np.concatenate([g for g, _ in got])[:, 0, 0],
+                                  2 * np.arange(10))
+
+    def failing() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        yield batches[0]
+        raise OSError("disk gone")
+
+    stream = prefetch(failing(), lambda f: f.copy())
+    next(stream)
+    with pytest.raises(OSError, match="disk gone"):
+        next(stream)
 
 
 @pytest.fixture(scope="module")
