@@ -6,7 +6,8 @@ Run from the repository root: ``.venv/bin/python benchmarks/bench_track.py [--qu
 Writes ``benchmarks/results/bench_track.{json,md}``. Inputs are made by facetrack's own
 ``synth`` and ``train`` and cached under ``benchmarks/.cache/`` (delete it to regenerate).
 
-Side by side in one run, on the same mp4v files (320×240 and 640×480, one take):
+Side by side in one run, on the same mp4v files (320×240 and 640×480: a 6 s take looped
+forwards and backwards to one minute):
 
 - decode: ``open_video(path).batches(16)`` alone;
 - track (torch): load the bundle, ``track_video`` with the default filter, write the CSV;
@@ -82,6 +83,8 @@ TRAIN_SOURCES = ("facetrack_cli/pipeline/train.py", "facetrack_cli/match/*.py",
 #: Shortest "short" memory run (s of video): the allocators take a few hundred frames to
 #: settle, so shorter runs overstate the growth per frame.
 MIN_SHORT_S = 10.0
+#: Frames of the end-to-end runs (decode vs track): 60 s at 30 frames/s.
+E2E_FRAMES = 1800
 #: Templates per region of the two banks compared for the cost of the template count.
 BANKS = {
     10: {"brows": 2, "eye_l": 2, "eye_r": 2, "mouth": 3, "face": 1},
@@ -371,6 +374,9 @@ def main() -> None:
     duration = 2.0 if args.quick else 6.0
     repeats = 3 if args.quick else 5
     match_frames = 4 * GROUP if args.quick else 8 * GROUP
+    # a minute of video (the take looped), so that the fixed costs of a run (bundle load,
+    # first acquisition, filter set-up) weigh as they do on real inputs
+    e2e_frames = 10 * GROUP * 4 if args.quick else E2E_FRAMES
     short_s, long_s = (float(v) for v in args.rss_seconds.split(","))
     budget = args.rss_budget or (30.0 if args.quick else 120.0)
 
@@ -379,21 +385,17 @@ def main() -> None:
     model = load_model(model_path)
     rows: list[dict[str, Any]] = []
     tables: dict[tuple[int, str], Any] = {}
-    threads_in_track: set[int] = set()
     with tempfile.TemporaryDirectory() as tmp:
         csv = Path(tmp) / "states.csv"
 
         # decode vs track (torch) vs track (opencv), both sizes, round-robin
         def run(path: Path, key: tuple[int, str]) -> None:
             tables[key] = track_file(path, model_path, csv, opencv=key[1] == "opencv")
-            # track_video picks its own torch thread count and leaves it set: record, restore
-            threads_in_track.add(torch.get_num_threads())
-            torch.set_num_threads(THREADS)
 
         e2e: dict[str, Callable[[], object]] = {}
         frames = {}
         for w, h in SIZES:
-            path = takes[(w, h)] / "video.mp4"
+            path = cached_loop(takes[(w, h)], e2e_frames)
             frames[w] = decode(path)
             e2e[f"decode {w}"] = functools.partial(decode, path)
             for engine in ("torch", "opencv"):
@@ -424,7 +426,7 @@ def main() -> None:
         grey = grey_frames(takes[SIZES[0]] / "video.mp4", model, match_frames)
         S = reference_similarities(grey, model)
         n_trained = sum(len(b) for b in banks_of(model).values())
-        track_threads = min(threads_in_track)
+        track_threads = 1  # measure_video matches under one_torch_thread()
         opencv_case = f"trained ({n_trained}), opencv"
         variants = {f"{k} templates": sub_model(model, BANKS[k]) for k in BANKS}
         variants[f"trained ({n_trained})"] = model
@@ -511,7 +513,7 @@ def main() -> None:
         "runs (when the runs had to be shortened, each run's peak is extrapolated along that "
         "slope to the requested length).",
         f"torch threads {torch.get_num_threads()} (interop {torch.get_num_interop_threads()}; "
-        f"track_video itself ran with {sorted(threads_in_track)}), "
+        f"matching in track_video runs on {track_threads}, decoding in a thread of its own), "
         f"OpenCV threads {cv2.getNumThreads()}, OMP_NUM_THREADS="
         f"{os.environ.get('OMP_NUM_THREADS')}; the RSS subprocesses run with "
         f"OMP_NUM_THREADS={THREADS}.",
@@ -527,7 +529,7 @@ def main() -> None:
                        "requested_seconds": [short_s, long_s], "scaled_by": scale},
                "settings": {"quick": args.quick, "take_seconds": duration, "repeats": repeats,
                             "torch_threads": torch.get_num_threads(),
-                            "torch_threads_in_track_video": sorted(threads_in_track),
+                            "torch_threads_in_track_video": track_threads,
                             "torch_interop_threads": torch.get_num_interop_threads(),
                             "cv2_threads": cv2.getNumThreads(),
                             "banks": BANKS}})

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import contextlib
 import threading
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from queue import Empty, Queue
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -242,7 +243,7 @@ def measure_video(
     scale = resolution_scale(video, model)
     tracker = FaceTracker(model.local, model.face, model.layout)
     bounds = activation_bounds(model.muscles)
-    chunks: list[dict[str, np.ndarray]] = []
+    chunks: list[Rows] = []
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
     # one torch thread for matching; the second core decodes ahead (prefetch)
     with one_torch_thread():
@@ -263,23 +264,28 @@ def _measure_group(
     stamps: np.ndarray,
     scale: float,
     bounds: tuple[np.ndarray, np.ndarray],
-) -> dict[str, np.ndarray]:
-    """One group's row values from its grey frames: scores, observations, peaks, ROIs, pose."""
+) -> Rows:
+    """One group's rows from its grey frames: confidence, observations, scores, peaks,
+    ROIs and pose side by side (:func:`value_columns`), as one float32 block."""
     m = tracker.track(frames)
+    B = len(frames)
     # Y(t) observes bounded controls: an extrapolating network is held to the range
     Y = np.clip(model.networks.predict(m.scores[:, model.feature_index]), *bounds)
     rois = tracker.rois(m.S)
     s, angle, tx, ty = align.decompose(m.S)
-    return {
-        "timestamp": np.asarray(stamps, dtype=np.float64),
-        "success": m.success.astype(np.int64),
-        "confidence": m.confidence.astype(np.float32),
-        "y": np.where(m.success[:, None], Y, np.nan).astype(np.float32),
-        "score": m.scores.astype(np.float32),
-        "peak": (m.peaks / scale).astype(np.float32),
-        "roi": (np.concatenate([rois[r] for r in ROI_REGIONS], axis=1) / scale).astype(np.float32),
-        "pose": np.stack([s, angle, tx / scale, ty / scale], axis=1).astype(np.float32),
-    }
+    values = np.concatenate(
+        [
+            m.confidence[:, None],
+            np.where(m.success[:, None], Y, np.nan),
+            m.scores,
+            m.peaks.reshape(B, -1) / scale,
+            np.concatenate([rois[r] for r in ROI_REGIONS], axis=1) / scale,
+            np.stack([s, angle, tx / scale, ty / scale], axis=1),
+        ],
+        axis=1,
+        dtype=np.float32,
+    )
+    return Rows(np.asarray(stamps, dtype=np.float64), m.success.astype(np.int64), values)
 
 
 def estimate(table: pd.DataFrame, model: TrackModel, kind: str, fps: float) -> np.ndarray:
@@ -330,37 +336,50 @@ def track_video(
     return with_estimates(table, X, model.muscles), attrs
 
 
-def _table(
-    chunks: list[dict[str, np.ndarray]], muscles: list[str], templates: list[str]
-) -> pd.DataFrame:
-    def cat(key: str) -> np.ndarray:
-        return np.concatenate([c[key] for c in chunks])
+class Rows(NamedTuple):
+    """Rows of the state table for a run of frames (see :func:`_table`)."""
 
-    n = sum(len(c["timestamp"]) for c in chunks)
-    columns: dict[str, np.ndarray] = {
-        "frame": np.arange(n, dtype=np.int64),
-        "timestamp": cat("timestamp"),
-        "success": cat("success"),
-        "confidence": cat("confidence"),
-    }
-    Y = cat("y")
-    for j, m in enumerate(muscles):
-        columns[f"y.{m}"] = Y[:, j]
-    scores = cat("score")
-    for j, t in enumerate(templates):
-        columns[f"score.{t}"] = scores[:, j]
-    peaks = cat("peak")
-    for j, t in enumerate(templates):
-        columns[f"peak.{t}.x"] = peaks[:, j, 0]
-        columns[f"peak.{t}.y"] = peaks[:, j, 1]
-    rois = cat("roi")
-    for k, region in enumerate(ROI_REGIONS):
-        for i, c in enumerate("xywh"):
-            columns[f"roi.{region}.{c}"] = rois[:, 4 * k + i]
-    pose = cat("pose")
-    for i, c in enumerate(("scale", "roll", "tx", "ty")):
-        columns[f"pose.{c}"] = pose[:, i]
-    return pd.DataFrame(columns)
+    timestamp: np.ndarray  # (B,) float64
+    success: np.ndarray  # (B,) int64
+    values: np.ndarray  # (B, len(value_columns(...))) float32
+
+
+def value_columns(muscles: list[str], templates: list[str]) -> list[str]:
+    """The float32 columns of a state table, in order, after ``frame, timestamp, success``."""
+    return [
+        "confidence",
+        *(f"y.{m}" for m in muscles),
+        *(f"score.{t}" for t in templates),
+        *(f"peak.{t}.{c}" for t in templates for c in "xy"),
+        *(f"roi.{r}.{c}" for r in ROI_REGIONS for c in "xywh"),
+        *(f"pose.{c}" for c in ("scale", "roll", "tx", "ty")),
+    ]
+
+
+def _table(chunks: list[Rows], muscles: list[str], templates: list[str]) -> pd.DataFrame:
+    """The per-frame table from the groups' rows, which are released as they are copied:
+    the table's float32 values are one block, held once (memory flat in video length
+    but for that block)."""
+    columns = value_columns(muscles, templates)
+    n = sum(len(c.timestamp) for c in chunks)
+    # column-major: each column (an EXR channel) is contiguous, written without a copy
+    values = np.empty((n, len(columns)), np.float32, order="F")
+    stamps = np.empty(n)
+    success = np.empty(n, np.int64)
+    pending = deque(chunks)
+    chunks.clear()
+    start = 0
+    while pending:
+        rows = pending.popleft()
+        stop = start + len(rows.timestamp)
+        values[start:stop], stamps[start:stop], success[start:stop] = (
+            rows.values, rows.timestamp, rows.success)
+        start = stop
+    table = pd.DataFrame(values, columns=columns, copy=False)
+    table.insert(0, "frame", np.arange(n, dtype=np.int64))
+    table.insert(1, "timestamp", stamps)
+    table.insert(2, "success", success)
+    return table
 
 
 def write_outputs(
