@@ -9,7 +9,9 @@ in every frame), the same work as a loop of ``cv2.matchTemplate(TM_CCOEFF_NORMED
 ``cv2.minMaxLoc``, and ``skimage.feature.match_template`` + argmax.  Frames are a photograph
 (skimage's astronaut, grey) at 320×240 and 640×480, moving by a few pixels from frame to frame;
 templates are 48×32 (w×h) crops of the first frame with noise added; the windowed search is
-±16 px, i.e. 80×64 windows.  Times are medians after a warm-up, in ms per frame; torch and
+±16 px, i.e. 80×64 windows, each template around its own centre; the region search is the
+tracker's (``RegionSearch``): the templates fall into 5 regions whose members share a centre,
+searched ±3 px.  Times are medians after a warm-up, in ms per frame; torch and
 OpenCV use the same thread count, 2 then 1 (``--threads``; ``facetrack track`` matches on one
 thread while another decodes), and OpenMP threads wait passively unless ``OMP_WAIT_POLICY``
 says otherwise.  Targets (issue 7): ≥ 1.5× the OpenCV loop windowed, ≥ 3× full frame.
@@ -39,6 +41,7 @@ from common import measure, write_results  # noqa: E402
 
 from facetrack_cli.match.bank import TemplateBank  # noqa: E402
 from facetrack_cli.match.ncc import FLAT_RTOL, NCCMatcher  # noqa: E402
+from facetrack_cli.match.regions import RegionSearch  # noqa: E402
 
 THREADS = (2, 1)
 SIZES = ((320, 240), (640, 480))
@@ -46,7 +49,10 @@ TEMPLATE_COUNTS = (10, 20)
 BATCHES = (1, 8, 32)
 TEMPLATE_WH = (48, 32)
 SEARCH = (16, 16)
-TARGETS = {"full": 3.0, "windowed": 1.5}
+#: The tracker's search: templates of a region share a centre, searched ±3 px.
+REGIONS = 5
+REGION_SEARCH = 3
+TARGETS = {"full": 3.0, "windowed": 1.5, "region": 1.5}
 
 
 def photo_frames(size: tuple[int, int], n: int, rng: np.random.Generator) -> np.ndarray:
@@ -109,6 +115,29 @@ def cv2_windowed(frames: np.ndarray, templates: list[np.ndarray], centres: np.nd
     return scores, corners
 
 
+def region_centres(centres: np.ndarray) -> np.ndarray:
+    """(T, 2) centres with template t searched around the first template of region t % REGIONS."""
+    return centres[np.arange(len(centres)) % REGIONS]
+
+
+def cv2_region(frames: np.ndarray, templates: list[np.ndarray], centres: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Peak score and top-left corner of each template searched ±REGION_SEARCH px around its
+    (T, 2) centre, OpenCV loop over frames and templates."""
+    (w, h), s = TEMPLATE_WH, REGION_SEARCH
+    origins = np.rint(centres - [(w - 1) / 2, (h - 1) / 2]).astype(int) - s
+    scores = np.empty((len(frames), len(templates)))
+    corners = np.empty((len(frames), len(templates), 2))
+    for b, frame in enumerate(frames):
+        for t, template in enumerate(templates):
+            x, y = origins[t]
+            window = frame[y:y + h + 2 * s, x:x + w + 2 * s]
+            _, scores[b, t], _, loc = cv2.minMaxLoc(
+                cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED))
+            corners[b, t] = (x + loc[0], y + loc[1])
+    return scores, corners
+
+
 def skimage_loop(frames: np.ndarray, templates: list[np.ndarray],
                  corners: np.ndarray | None = None) -> None:
     """skimage.feature.match_template + argmax, whole frames or windows."""
@@ -159,6 +188,12 @@ def run_case(mode: str, frames: np.ndarray, templates: list[np.ndarray], centres
         maps = measure(lambda: matcher(frames_t), repeats)
         opencv = measure(lambda: cv2_full(frames, templates), repeats)
         check = agreement(frames, bank.match_full(frames), cv2_full(frames, templates))
+    elif mode == "region":
+        shared = region_centres(centres[0])
+        search = RegionSearch(bank, shared, REGION_SEARCH, (frames.shape[2], frames.shape[1]))
+        ours = measure(lambda: search(frames), repeats)
+        opencv = measure(lambda: cv2_region(frames, templates, shared), repeats)
+        check = agreement(frames, search(frames), cv2_region(frames, templates, shared))
     else:
         ours = measure(lambda: bank.match(frames, centres, SEARCH), repeats)
         opencv = measure(lambda: cv2_windowed(frames, templates, centres), repeats)
@@ -207,9 +242,9 @@ def main() -> None:
                     repeats = 7 if batch * count * size[0] < 200_000 else 4
                     # skimage has no batching or threads: one measurement (batch 1) suffices.
                     with_skimage = batch == 1 and threads == thread_counts[0]
-                    for mode in ("full", "windowed"):
+                    for mode in ("full", "windowed", "region"):
                         row = run_case(mode, frames, templates, centres, bank, matcher, repeats,
-                                       with_skimage)
+                                       with_skimage and mode != "region")
                         rows.append(row)
                         print({k: (round(v, 3) if isinstance(v, float) else v)
                                for k, v in row.items()}, flush=True)
@@ -217,7 +252,10 @@ def main() -> None:
                "opencv_ms", "skimage_ms", "speedup_vs_opencv", "target", "met", "median_score_diff",
                "max_score_diff", "peaks_moved"]
     notes = ("ms per frame, medians after a warm-up (IQR in the JSON). facetrack_ms: "
-             "TemplateBank.match_full / .match (NCC + peak + sub-pixel refinement); ncc_maps_ms: "
+             "TemplateBank.match_full / .match (NCC + peak + sub-pixel refinement; windowed: "
+             f"each template ±{SEARCH[0]} px around its own centre), RegionSearch for mode "
+             f"region (the tracker's search: the templates of each of {REGIONS} regions share "
+             f"one centre, ±{REGION_SEARCH} px); ncc_maps_ms: "
              "NCCMatcher returning every full-frame score map; opencv_ms: cv2.matchTemplate "
              "TM_CCOEFF_NORMED + minMaxLoc per template; skimage_ms: match_template + argmax "
              "(batch 1 only). threads: torch and OpenCV threads of the row, "
@@ -229,7 +267,9 @@ def main() -> None:
     write_results("bench_ncc", "NCC engine vs OpenCV and skimage (same frames and templates)",
                   rows, columns, notes, extra={"thread_counts": thread_counts,
                                                "omp_wait_policy": os.environ["OMP_WAIT_POLICY"],
-                                               "template_wh": TEMPLATE_WH, "search": SEARCH})
+                                               "template_wh": TEMPLATE_WH, "search": SEARCH,
+                                               "regions": REGIONS,
+                                               "region_search": REGION_SEARCH})
 
 
 if __name__ == "__main__":

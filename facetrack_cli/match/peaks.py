@@ -48,21 +48,23 @@ def subpixel_peak(scores: Tensor) -> tuple[Tensor, Tensor]:
     # fraction of torch's, which dominates here (benchmarks/bench_ncc.py, batch 1).
     s = scores.detach().to(torch.float32).numpy()
     B, T, h, w = s.shape
-    flat = s.reshape(B, T, h * w)
-    index = flat.argmax(axis=-1)[..., None]
-    s0 = np.take_along_axis(flat, index, axis=-1)  # (B, T, 1)
-    iy, ix = np.divmod(index[..., 0], w)
-    position = np.stack((ix, iy), axis=-1)  # (B, T, 2): x, y
+    flat = s.reshape(B * T, h * w)
+    rows = np.arange(B * T)
+    index = flat.argmax(axis=-1)
+    s0 = flat[rows, index]
+    iy, ix = np.divmod(index, w)
     # A neighbour off the map is replaced by the peak itself: zero curvature, so no offset.
-    step = np.array([1, w]) * ((position > 0) & (position < np.array([w - 1, h - 1])))
-    around = np.take_along_axis(flat, np.concatenate((index - step, index + step), axis=-1),
-                                axis=-1)
-    minus, plus = around[..., :2], around[..., 2:]
+    dx = ((ix > 0) & (ix < w - 1)).astype(np.int64)
+    dy = ((iy > 0) & (iy < h - 1)).astype(np.int64) * w
+    minus = np.stack((flat[rows, index - dx], flat[rows, index - dy]), axis=-1)
+    plus = np.stack((flat[rows, index + dx], flat[rows, index + dy]), axis=-1)
+    s0 = s0[:, None]
     curvature = minus - 2 * s0 + plus
     strict = curvature < 0
     d = np.where(strict, (minus - plus) / np.where(strict, 2 * curvature, -1), 0).clip(-0.5, 0.5)
     gain = (0.5 * (plus - minus) + 0.5 * curvature * d) * d
-    peak = s0[..., 0]
-    values = np.maximum(np.minimum(peak + gain.sum(axis=-1), 1), peak)
+    peak = s0[:, 0]
+    values = np.maximum(np.minimum(peak + gain.sum(axis=-1), 1), peak).reshape(B, T)
+    position = (np.stack((ix, iy), axis=-1) + d).reshape(B, T, 2)
     return (torch.from_numpy(values.astype(np.float32)),
-            torch.from_numpy((position + d).astype(np.float32)))
+            torch.from_numpy(position.astype(np.float32)))
