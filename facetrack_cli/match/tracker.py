@@ -48,6 +48,9 @@ ROI_REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 GROUP = 8
 #: Full-face templates live on this pyramid level (1 = half resolution).
 FACE_LEVEL = 1
+#: Relative scales and angle offsets (degrees) of a re-acquisition near the last good pose.
+NEAR_SCALES = np.array([0.9, 1.0, 1.1])
+NEAR_ANGLES = (-10.0, 0.0, 10.0)
 #: Canonical pixels around the search windows in the crop that frames are warped into.
 CROP_MARGIN = 4
 
@@ -347,13 +350,14 @@ class FaceTracker:
 
         The frames after a successful re-acquisition are measured together from its
         similarity (one acquisition per lost stretch, not per frame); a frame where the
-        re-acquired face still fails is left failed and the next one is tried.
+        re-acquired face still fails is left failed and the next one is tried. Each
+        re-acquisition looks near the pose of the last good frame before the batch first.
         """
         B = frames.shape[0]
         b = int(np.flatnonzero(~m.success)[0])
+        last = self._history[-1] if self._history else None
         while b < B:
-            S, _ = self.acquire(frames[b])
-            self._replace(m, b, self.measure(frames[b:b + 1], S[None]))
+            self._replace(m, b, self._reacquire(frames[b], last))
             if not m.success[b]:
                 b += 1
                 continue
@@ -363,6 +367,19 @@ class FaceTracker:
             failed = np.flatnonzero(~m.success[b + 1:])
             b = b + 1 + int(failed[0]) if failed.size else B
         return m
+
+    def _reacquire(self, frame: np.ndarray, last: np.ndarray | None) -> Measurement:
+        """Acquire and measure one frame: first at scales and angles near the last good
+        similarity (a ninth of the full search), then, if that fails, everywhere."""
+        if last is not None:
+            scale, angle = (float(v) for v in align.decompose(last)[:2])
+            S, _ = self.acquire(frame, scales=scale * NEAR_SCALES,
+                                angles=tuple(angle + a for a in NEAR_ANGLES))
+            near = self.measure(frame[None], S[None])
+            if near.success[0]:
+                return near
+        S, _ = self.acquire(frame)
+        return self.measure(frame[None], S[None])
 
     @staticmethod
     def _replace(m: Measurement, start: int, part: Measurement) -> None:

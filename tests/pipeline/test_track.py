@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.video import VideoSink
+from facetrack_cli.match.tracker import FaceTracker
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize
 from facetrack_cli.pipeline.track import (
     TrackOptions,
@@ -205,6 +207,35 @@ def test_a_face_that_leaves_and_returns_is_found_again(tmp_path: Path, clip_mode
     x = states[[f"x.{m}" for m in MUSCLE_NAMES]].to_numpy()
     assert np.isnan(x[30:45]).all() and np.isfinite(x[:30]).all() and np.isfinite(x[45:]).all()
     assert states["confidence"][30:45].max() < states["confidence"][45:].min()
+
+
+def test_a_brief_loss_is_recovered_near_the_last_pose(
+    tmp_path: Path, clip_model: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    face = clip_frames(40)
+    grey = [np.full((240, 320, 3), 128, np.uint8)] * 2
+    video = write_video(tmp_path / "blink.mkv", face[:20] + grey + face[20:])
+    searched: list[int] = []  # scales tried by each acquisition
+    acquire = FaceTracker.acquire
+
+    def counting(self: FaceTracker, frame: np.ndarray, scales: np.ndarray | None = None,
+                 **kw: Any) -> tuple[np.ndarray, float]:
+        searched.append(11 if scales is None else len(scales))
+        return acquire(self, frame, scales, **kw)
+
+    monkeypatch.setattr(FaceTracker, "acquire", counting)
+    states, _ = track_video(video, load_model(clip_model), TrackOptions(quiet=True))
+    success = states["success"].to_numpy()
+    assert success[:20].all() and not success[20:22].any() and success[22:].all()
+    # the first acquisition searches everywhere; the lost frames try near the last pose
+    # first, fail, and search everywhere; the face's return is found near the last pose
+    assert searched == [11, 3, 11, 3, 11, 3]
+    # and tracked as well as without the loss (ROI centres within 0.5 px of it)
+    plain, _ = track_video(VIDEO, load_model(clip_model), TrackOptions(quiet=True))
+    after = states.iloc[22:].reset_index(drop=True)
+    unbroken = plain.iloc[20:40].reset_index(drop=True)
+    for region in REGIONS:
+        assert (centre_errors(after, unbroken, region) < 0.5).all(), region
 
 
 def test_an_image_folder_tracks_like_the_video(tmp_path: Path, clip_model: Path) -> None:
