@@ -9,11 +9,19 @@ every facial action for ``facetrack train``) and ``meta.json``.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import multiprocessing
+import os
+import pickle
 import platform
+import queue
+import traceback
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib.metadata import version
 from pathlib import Path
+from types import TracebackType
 
 import cv2
 import numpy as np
@@ -21,7 +29,7 @@ import pandas as pd
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
-from facetrack_cli.fem.dynamics import simulate_iter
+from facetrack_cli.fem.dynamics import SimulationFrame, simulate_iter
 from facetrack_cli.fem.expressions import (
     BUILTIN_TIMELINES,
     LIBRARY,
@@ -37,7 +45,7 @@ from facetrack_cli.io.labels import REGIONS as ROI_REGIONS
 from facetrack_cli.io.video import VideoSink
 from facetrack_cli.progress import progress
 from facetrack_cli.render.camera import Camera, Pose
-from facetrack_cli.render.conditions import Conditions, condition_track
+from facetrack_cli.render.conditions import Conditions, ConditionTrack, condition_track
 from facetrack_cli.render.degrade import degrade
 from facetrack_cli.render.scene import FaceScene, Light, project_rois, render
 from facetrack_cli.render.textures import photo_texture, procedural_texture
@@ -47,6 +55,14 @@ GAZE = MUSCLE_NAMES.index("gaze_x")
 LABEL_TURN = 8.0
 LABEL_LIGHT_SWING = 25.0
 VIDEO_NAMES = {"ffv1": "video.mkv", "mp4v": "video.mp4"}
+#: How many frames the FEM process may run ahead of the renderer (about 50 kB each).
+FEM_AHEAD = 8
+#: Seconds between checks that the other process of a take is still there.
+POLL_S = 1.0
+#: The FEM process's environment: one BLAS thread. Its work is serial (SuperLU's solves), and
+#: idle BLAS threads spin, on the core the renderer needs.
+FEM_ENVIRONMENT = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                          "MKL_NUM_THREADS")}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -145,6 +161,26 @@ def _roi_columns(rois: dict[str, tuple[float, float, float, float]]) -> dict[str
     return cols
 
 
+def frame_conditions(track: ConditionTrack, i: int) -> tuple[Pose, Light]:
+    """The head pose and the light of frame ``i`` of a take."""
+    pose = Pose(scale=track.scale[i], roll=track.roll[i], yaw=track.yaw[i],
+                pitch=track.pitch[i], tx=track.tx[i], ty=track.ty[i])  # fmt: skip
+    return pose, Light(gain=track.gain[i], bias=track.bias[i], azimuth_deg=track.azimuth[i])
+
+
+def truth_row(
+    i: int, timestamp: float, a: np.ndarray, state: SimulationFrame, track: ConditionTrack,
+    scene: FaceScene, pose: Pose, camera: Camera,
+) -> dict[str, float]:  # fmt: skip
+    """Row ``i`` of truth.csv: frame, timestamp, a.*, q.*, pose.*, light.*, roi.*."""
+    row: dict[str, float] = {"frame": i, "timestamp": timestamp}
+    row.update({f"a.{m}": v for m, v in zip(MUSCLE_NAMES, a, strict=True)})
+    row.update({f"q.{m}": v for m, v in zip(MUSCLE_NAMES, state.q, strict=True)})
+    row.update({k: float(v[i]) for k, v in track.columns().items()})
+    row.update(_roi_columns(project_rois(scene, state.displacement, state.gaze, pose, camera)))
+    return row
+
+
 def _label_pose(rng: np.random.Generator, index: int) -> tuple[Pose, Light]:
     """Pose and light variation for label renders; the first one is canonical.
 
@@ -207,15 +243,164 @@ def write_labels(
     pd.DataFrame(rows).to_csv(folder / "labels.csv", index=False, float_format="%.6f")
 
 
+class _RemoteTraceback(Exception):
+    """The traceback of an error raised in the FEM process, as the cause of its re-raise."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+@dataclass(frozen=True)
+class _Failure:
+    """An exception of the FEM process, sent to the parent to be raised there."""
+
+    error: BaseException
+    trace: str
+
+    @classmethod
+    def of(cls, error: BaseException) -> _Failure:
+        try:
+            pickle.dumps(error)
+        except Exception:  # an exception that cannot travel is sent as its text
+            error = RuntimeError(f"{type(error).__name__}: {error}")
+        return cls(error, traceback.format_exc())
+
+
+def _simulate_into(work: multiprocessing.Queue, frames: multiprocessing.Queue) -> None:
+    """Body of the FEM process: take (model, activations, dt, substeps) from ``work`` and put
+    every frame of `simulate_iter` on ``frames``, then None.
+
+    An exception (a KeyboardInterrupt too) is put on ``frames`` as a `_Failure` instead. The
+    process gives up once its parent is gone, so a killed take leaves no process behind.
+    """
+    parent = multiprocessing.parent_process()
+
+    def parent_gone() -> bool:
+        if parent is None or parent.is_alive():
+            return False
+        frames.cancel_join_thread()  # what is still queued has no reader: do not wait for one
+        return True
+
+    def put(item: SimulationFrame | _Failure | None) -> bool:
+        while True:
+            try:
+                frames.put(item, timeout=POLL_S)
+                return True
+            except queue.Full:
+                if parent_gone():
+                    return False
+
+    try:
+        while True:
+            try:
+                model, activations, dt, substeps = work.get(timeout=POLL_S)
+                break
+            except queue.Empty:
+                if parent_gone():
+                    return
+        for state in simulate_iter(model, activations, dt, substeps=substeps):
+            if not put(state):
+                return
+        put(None)
+    except BaseException as exc:
+        put(_Failure.of(exc))
+
+
+@contextlib.contextmanager
+def _environment(values: dict[str, str]) -> Iterator[None]:
+    """Set environment variables for the duration of the block."""
+    saved = {name: os.environ.get(name) for name in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                del os.environ[name]
+            else:
+                os.environ[name] = value
+
+
+class FemProcess:
+    """`simulate_iter` computed ahead in a second process, so that the FEM integration of
+    later frames runs on one core while this one renders and encodes the earlier ones.
+
+    A context manager: iterate it inside the ``with`` block. The frames are the very arrays
+    `simulate_iter` yields in this process (same code, same libraries, sent losslessly), so a
+    take's bytes do not depend on where its FEM ran. An exception in the FEM process is
+    raised again here (its traceback as the cause); a process that dies without one raises a
+    FacetrackError; leaving the block early (an error, Ctrl-C) ends the process.
+
+    The process is spawned, not forked, so it imports the ``__main__`` module again: a script
+    that calls this must guard its work with ``if __name__ == "__main__":``.
+    """
+
+    def __init__(self, model: FaceModel, activations: np.ndarray, dt: float, substeps: int):
+        context = multiprocessing.get_context("spawn")  # no fork of a threaded process
+        self._work: multiprocessing.Queue = context.Queue()
+        self._frames: multiprocessing.Queue = context.Queue(maxsize=FEM_AHEAD)
+        self._process = context.Process(
+            target=_simulate_into, args=(self._work, self._frames), name="facetrack-fem",
+            daemon=True,
+        )  # fmt: skip
+        self._task = (model, activations, dt, substeps)
+
+    def __enter__(self) -> FemProcess:
+        with _environment(FEM_ENVIRONMENT):  # a spawned process inherits os.environ
+            self._process.start()
+        # The model goes through a queue, not as an argument of the process: the queue's
+        # thread writes it while the new process starts up, where start() would wait.
+        self._work.put(self._task)
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:  # fmt: skip
+        if exc_type is None:
+            self._process.join(timeout=10 * POLL_S)
+        if self._process.is_alive():
+            self._process.terminate()
+        self._process.join()
+        self._work.cancel_join_thread()  # a process that died before reading its task
+        self._work.close()
+        self._frames.close()
+
+    def __iter__(self) -> Iterator[SimulationFrame]:
+        while (item := self._get()) is not None:
+            if isinstance(item, _Failure):
+                raise item.error from _RemoteTraceback(item.trace)
+            yield item
+
+    def _get(self) -> SimulationFrame | _Failure | None:
+        while True:
+            try:
+                return self._frames.get(timeout=POLL_S)
+            except queue.Empty:
+                if not self._process.is_alive():
+                    break
+        try:  # what it sent just before it ended
+            return self._frames.get(timeout=POLL_S)
+        except queue.Empty:
+            raise FacetrackError(
+                "the FEM simulation process ended unexpectedly "
+                f"(exit code {self._process.exitcode})"
+            ) from None
+
+
 def synthesize(
-    out: Path, options: SynthOptions, *, force: bool = False, quiet: bool = False
-) -> SynthResult:
+    out: Path, options: SynthOptions, *, force: bool = False, quiet: bool = False,
+    fem_process: bool = True,
+) -> SynthResult:  # fmt: skip
     """Render a take into ``out`` (written atomically as a whole folder).
 
     Parameters
     ----------
     out : destination folder; refused when non-empty unless ``force``.
     options : the take's settings (see :class:`SynthOptions`).
+    fem_process : integrate the FEM in a second process, ahead of the rendering
+        (`FemProcess`); False integrates it here, between the frames. The bytes written
+        are the same either way.
     """
     if not (np.isfinite(options.duration) and options.duration > 0):
         raise UsageProblem(f"--duration: must be a positive number, got {options.duration}")
@@ -243,48 +428,35 @@ def synthesize(
     timeline = resolve_timeline(options.timeline, options.duration, rng_timeline)
     photo = read_photo(options)  # refuse a bad texture before the model is built
     model = build_face_model(resolution=options.mesh_resolution)
-    # The face (skin, brows, irises, background) has its own seed: takes of one face
-    # differ in timeline, conditions and noise, not in who is in them.
-    texture = load_texture(photo, model, np.random.default_rng(options.face))
-    scene = FaceScene.from_mesh(model.mesh, texture, seed=options.face)
-    width, height = options.size
-    camera = Camera(width, height)
-
     times = np.arange(n_frames) / options.fps
     activations = timeline.activations(times)
     track = condition_track(options.conditions, times, rng_conditions)
     dt = 1.0 / options.fps
 
-    with atomic_dir(out, replace=force) as tmp:
-        video_path = tmp / VIDEO_NAMES[options.codec]
-        rows = []
-        bar = progress(total=n_frames, desc="synth", quiet=quiet)
-        with VideoSink(video_path, options.fps, (width, height), codec=options.codec) as sink:
-            frames = simulate_iter(model, activations, dt, substeps=options.substeps)
-            for i, state in enumerate(frames):
-                pose = Pose(
-                    scale=track.scale[i],
-                    roll=track.roll[i],
-                    yaw=track.yaw[i],
-                    pitch=track.pitch[i],
-                    tx=track.tx[i],
-                    ty=track.ty[i],
-                )
-                light = Light(gain=track.gain[i], bias=track.bias[i], azimuth_deg=track.azimuth[i])
+    with contextlib.ExitStack() as stack:
+        states: Iterator[SimulationFrame]
+        if fem_process:  # started first, to integrate while the scene is built
+            fem = stack.enter_context(FemProcess(model, activations, dt, options.substeps))
+            states = iter(fem)
+        else:
+            states = simulate_iter(model, activations, dt, substeps=options.substeps)
+        # The face (skin, brows, irises, background) has its own seed: takes of one face
+        # differ in timeline, conditions and noise, not in who is in them.
+        texture = load_texture(photo, model, np.random.default_rng(options.face))
+        scene = FaceScene.from_mesh(model.mesh, texture, seed=options.face)
+        camera = Camera(*options.size)
+        tmp = stack.enter_context(atomic_dir(out, replace=force))
+        with VideoSink(tmp / VIDEO_NAMES[options.codec], options.fps, options.size,
+                       codec=options.codec) as sink:  # fmt: skip
+            rows = []
+            for i, state in enumerate(progress(states, total=n_frames, desc="synth", quiet=quiet)):
+                pose, light = frame_conditions(track, i)
                 image = render(scene, state.displacement, state.gaze, pose, light, camera)
                 sink.write(
                     degrade(image, options.conditions.noise, options.conditions.blur, rng_noise)
                 )
-                row: dict[str, float] = {"frame": i, "timestamp": times[i]}
-                row.update({f"a.{m}": v for m, v in zip(MUSCLE_NAMES, activations[i], strict=True)})
-                row.update({f"q.{m}": v for m, v in zip(MUSCLE_NAMES, state.q, strict=True)})
-                row.update({k: float(v[i]) for k, v in track.columns().items()})
-                row.update(
-                    _roi_columns(project_rois(scene, state.displacement, state.gaze, pose, camera))
-                )
-                rows.append(row)
-                bar.update(1)
-        bar.close()
+                rows.append(truth_row(i, times[i], activations[i], state, track, scene, pose,
+                                      camera))  # fmt: skip
         truth = pd.DataFrame(rows)
         truth["frame"] = truth["frame"].astype(np.int64)
         truth.to_csv(tmp / "truth.csv", index=False, float_format="%.9g")
