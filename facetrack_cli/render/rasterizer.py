@@ -80,15 +80,16 @@ class Fragments:
 def _barycentric_planes(x: np.ndarray, y: np.ndarray, area2: np.ndarray) -> np.ndarray:
     """Planes of the screen barycentrics, (3, 3, T): ``λ_k = P[k,0] px + P[k,1] py + P[k,2]``.
 
-    x, y : (T, 3) vertex pixel coordinates; area2 : (T,) twice the signed screen area.
-    λ_k is the signed area of (p, v_i, v_j), (i, j) = (k+1, k+2) mod 3, over that of the triangle.
+    x, y : (3, T) vertex pixel coordinates, one row per corner; area2 : (T,) twice the signed
+    screen area. λ_k is the signed area of (p, v_i, v_j), (i, j) = (k+1, k+2) mod 3, over that of
+    the triangle.
     """
-    P = np.empty((3, 3, x.shape[0]))
+    P = np.empty((3, 3, x.shape[1]))
     for k in range(3):
         i, j = (k + 1) % 3, (k + 2) % 3
-        P[k, 0] = (y[:, i] - y[:, j]) / area2
-        P[k, 1] = (x[:, j] - x[:, i]) / area2
-        P[k, 2] = (x[:, i] * y[:, j] - x[:, j] * y[:, i]) / area2
+        P[k, 0] = (y[i] - y[j]) / area2
+        P[k, 1] = (x[j] - x[i]) / area2
+        P[k, 2] = (x[i] * y[j] - x[j] * y[i]) / area2
     return P
 
 
@@ -167,18 +168,22 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, triangles: np.ndarray, width: i
     if width < 1 or height < 1:
         raise ValueError(f"image size must be positive, got {width}x{height}")
 
-    x, y, w = xy[triangles, 0], xy[triangles, 1], depth[triangles]
-    area2 = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
-    keep = (np.abs(area2) > 1e-9) & (w.min(axis=1) > NEAR) & np.isfinite(area2)
+    # Corner-major (3, M): one contiguous row per corner, so that the per-triangle minima and
+    # maxima are elementwise over rows, not reductions over axes of length 3 (much slower).
+    corners = triangles.T
+    x, y, w = xy[:, 0][corners], xy[:, 1][corners], depth[corners]
+    area2 = (x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0])
+    keep = (np.abs(area2) > 1e-9) & (np.minimum(np.minimum(w[0], w[1]), w[2]) > NEAR)
+    keep &= np.isfinite(area2)
     if cull_back:
         keep &= area2 < 0.0
-    xlo = np.maximum(np.ceil(x.min(axis=1)), 0.0)
-    xhi = np.minimum(np.floor(x.max(axis=1)), width - 1.0)
-    ylo = np.maximum(np.ceil(y.min(axis=1)), 0.0)
-    yhi = np.minimum(np.floor(y.max(axis=1)), height - 1.0)
+    xlo = np.maximum(np.ceil(np.minimum(np.minimum(x[0], x[1]), x[2])), 0.0)
+    xhi = np.minimum(np.floor(np.maximum(np.maximum(x[0], x[1]), x[2])), width - 1.0)
+    ylo = np.maximum(np.ceil(np.minimum(np.minimum(y[0], y[1]), y[2])), 0.0)
+    yhi = np.minimum(np.floor(np.maximum(np.maximum(y[0], y[1]), y[2])), height - 1.0)
     keep &= (xlo <= xhi) & (ylo <= yhi)
     ids = np.flatnonzero(keep)
-    x, y, inv_w, area2 = x[ids], y[ids], 1.0 / w[ids], area2[ids]
+    x, y, inv_w, area2 = x[:, ids], y[:, ids], 1.0 / w[:, ids], area2[ids]
     P = _barycentric_planes(x, y, area2)
     tri, x0, row, count = _row_spans(P, xlo[ids], xhi[ids], ylo[ids], yhi[ids])
 
@@ -187,9 +192,9 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, triangles: np.ndarray, width: i
         a, b, c = (plane * scale).take(tri, axis=1)
         return (a * x0 + b * row + c).astype(np.float32), a.astype(np.float32)
 
-    iz0, izx = along_span(np.einsum("kct,tk->ct", P, inv_w), np.ones(1))
-    n1_0, n1x = along_span(P[1], inv_w[:, 1])
-    n2_0, n2x = along_span(P[2], inv_w[:, 2])
+    iz0, izx = along_span(np.einsum("kct,kt->ct", P, inv_w), np.ones(1))
+    n1_0, n1x = along_span(P[1], inv_w[1])
+    n2_0, n2x = along_span(P[2], inv_w[2])
 
     # Fragments: the pixels of every span.
     first = (np.cumsum(count) - count).astype(np.int32)

@@ -140,6 +140,7 @@ class FaceScene:
     triangles: np.ndarray  # (M, 3)
     corners: np.ndarray  # (3, M) the triangles' corners, one contiguous row per corner
     uv: np.ndarray  # (N, 2) float32
+    uv_area: np.ndarray  # (n_surfaces,) twice the UV area each surface's triangles cover
     materials: tuple[Material, ...]
     incidence: sp.csr_matrix  # (N, M): vertex normals = incidence @ triangle normals
     cavity_corners: np.ndarray  # (k, 3) face nodes under each cavity vertex
@@ -205,6 +206,8 @@ class FaceScene:
             (np.ones(3 * n_t), (tris.ravel(), np.repeat(np.arange(n_t), 3))), shape=(n_v, n_t))
         body = np.concatenate([np.zeros(len(s.vertices)) if s.body is None else s.body
                                for s in surfaces])
+        uv = np.vstack([s.uv for s in surfaces]).astype(np.float32)
+        uv_area = _doubled_areas(uv.astype(np.float64), tris.T)
         jw = np.asarray(mesh.jaw_weight)[mesh.jaw_nodes]
         chin = np.asarray(mesh.jaw_nodes)[jw >= 0.75 * jw.max()]
         return cls(
@@ -212,7 +215,8 @@ class FaceScene:
             names=tuple(s.name for s in surfaces), vertex_start=vstart, surface_start=tstart,
             vertices=np.vstack([s.vertices for s in surfaces]), triangles=tris.astype(np.int64),
             corners=np.ascontiguousarray(tris.T.astype(np.int64)),
-            uv=np.vstack([s.uv for s in surfaces]).astype(np.float32),
+            uv=uv, uv_area=np.array([uv_area[a:b].sum()
+                                     for a, b in zip(tstart[:-1], tstart[1:], strict=True)]),
             materials=tuple(s.material for s in surfaces), incidence=incidence,
             cavity_corners=corners, cavity_weights=weights, chin_nodes=chin,
             skirt_nodes=skirt_nodes, body_vertices=np.flatnonzero(body > 0),
@@ -680,15 +684,18 @@ def _vertex_normals(scene: FaceScene, V: np.ndarray) -> np.ndarray:
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-30)
 
 
-def _mip_level(material: Material, xy: np.ndarray, uv: np.ndarray, tris: np.ndarray) -> int:
-    """Pyramid level whose texel spacing best matches the screen pixel spacing (≥ 1 texel)."""
-    p, t = xy[tris], uv[tris].astype(np.float64)
-    screen = np.abs((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
-                    - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))
-    tex = np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
-                 - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+def _doubled_areas(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Twice the unsigned area of every triangle, (M,), of 2-D points (N, 2); corners (3, M)."""
+    x, y = points[:, 0][corners], points[:, 1][corners]
+    return np.abs((x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0]))
+
+
+def _mip_level(material: Material, screen_area: float, uv_area: float) -> int:
+    """Pyramid level whose texel spacing best matches the screen pixel spacing (≥ 1 texel),
+    for a surface of ``screen_area`` pixels² whose texture covers ``uv_area`` of the UV square.
+    """
     h, w = material.pyramid[0].shape[:2]
-    ratio = math.sqrt(max(float(tex.sum()) * h * w, 1e-30) / max(float(screen.sum()), 1e-30))
+    ratio = math.sqrt(max(uv_area * h * w, 1e-30) / max(screen_area, 1e-30))
     return int(np.clip(math.floor(math.log2(max(ratio, 1.0))), 0, len(material.pyramid) - 1))
 
 
@@ -755,12 +762,13 @@ def render(scene: FaceScene, displacement: np.ndarray, gaze: float, pose: Pose, 
     n_dot_l = np.maximum((nx * L[0] + ny * L[1] + nz * L[2]) * inv_len, 0.0)
     colour = np.empty((3, frag.pixel.size), np.float32)
     bounds = np.searchsorted(frag.triangle, scene.surface_start)
+    screen_area = _doubled_areas(xy, scene.corners)
     for k, mat in enumerate(scene.materials):
         lo, hi = int(bounds[k]), int(bounds[k + 1])
         if lo == hi:
             continue
         tri = slice(int(scene.surface_start[k]), int(scene.surface_start[k + 1]))
-        level = _mip_level(mat, xy, scene.uv, scene.triangles[tri])
+        level = _mip_level(mat, float(screen_area[tri].sum()), float(scene.uv_area[k]))
         shade = (mat.occlusion * light.gain) * (
             light.ambient + (1.0 - light.ambient) * n_dot_l[lo:hi])
         offset = np.full(hi - lo, light.bias, np.float32)
