@@ -16,6 +16,7 @@ import os
 import pickle
 import platform
 import queue
+import threading
 import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -57,6 +58,8 @@ LABEL_LIGHT_SWING = 25.0
 VIDEO_NAMES = {"ffv1": "video.mkv", "mp4v": "video.mp4"}
 #: How many frames the FEM process may run ahead of the renderer (about 50 kB each).
 FEM_AHEAD = 8
+#: How many rendered frames may wait for the encoder thread.
+ENCODE_AHEAD = 4
 #: Seconds between checks that the other process of a take is still there.
 POLL_S = 1.0
 #: The FEM process's environment: one BLAS thread. Its work is serial (SuperLU's solves), and
@@ -388,6 +391,49 @@ class FemProcess:
             ) from None
 
 
+class EncoderThread:
+    """`VideoSink.write` in a second thread, so that a frame is encoded while the next one is
+    rendered (OpenCV lets go of the GIL while it encodes). Frames are written in the order
+    given, so the video is the same as when they are written in turn.
+
+    A context manager inside the sink's ``with`` block: its exit waits until every frame is
+    written. An error of the sink is raised by the next `write`, or at the exit.
+    """
+
+    def __init__(self, sink: VideoSink):
+        self._sink = sink
+        self._frames: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=ENCODE_AHEAD)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="facetrack-encode", daemon=True)
+
+    def _run(self) -> None:
+        while (frame := self._frames.get()) is not None:
+            if self._error is None:  # after an error, only drain, so that write never blocks
+                try:
+                    self._sink.write(frame)
+                except BaseException as exc:
+                    self._error = exc
+
+    def write(self, frame: np.ndarray) -> None:
+        """Queue one frame for the sink (waits while ``ENCODE_AHEAD`` frames are queued)."""
+        if self._error is not None:
+            raise self._error
+        self._frames.put(frame)
+
+    def __enter__(self) -> EncoderThread:
+        self._thread.start()
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:  # fmt: skip
+        self._frames.put(None)
+        self._thread.join()
+        if exc_type is None and self._error is not None:
+            raise self._error
+
+
 def synthesize(
     out: Path, options: SynthOptions, *, force: bool = False, quiet: bool = False,
     fem_process: bool = True,
@@ -447,12 +493,12 @@ def synthesize(
         camera = Camera(*options.size)
         tmp = stack.enter_context(atomic_dir(out, replace=force))
         with VideoSink(tmp / VIDEO_NAMES[options.codec], options.fps, options.size,
-                       codec=options.codec) as sink:  # fmt: skip
+                       codec=options.codec) as sink, EncoderThread(sink) as encoder:  # fmt: skip
             rows = []
             for i, state in enumerate(progress(states, total=n_frames, desc="synth", quiet=quiet)):
                 pose, light = frame_conditions(track, i)
                 image = render(scene, state.displacement, state.gaze, pose, light, camera)
-                sink.write(
+                encoder.write(
                     degrade(image, options.conditions.noise, options.conditions.blur, rng_noise)
                 )
                 rows.append(truth_row(i, times[i], activations[i], state, track, scene, pose,

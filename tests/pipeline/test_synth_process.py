@@ -1,5 +1,7 @@
-"""``pipeline.synth.FemProcess``: the FEM integrated in a second process changes no byte of a
-take, and its failures surface here with nothing written and no process left behind.
+"""``pipeline.synth``'s second process and thread: the FEM integrated in a process of its own
+(``FemProcess``) changes no byte of a take, and its failures surface here with nothing written
+and no process left behind; the encoder thread writes every frame in order and passes its
+errors on.
 
 Takes use the coarse mesh and 64×48 frames, as in ``test_synth.py``.
 """
@@ -20,7 +22,7 @@ from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.model import FaceModel, build_face_model
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.video import open_video
-from facetrack_cli.pipeline.synth import FemProcess, SynthOptions, synthesize
+from facetrack_cli.pipeline.synth import EncoderThread, FemProcess, SynthOptions, synthesize
 
 OPTIONS = SynthOptions(seed=2, duration=0.5, size=(64, 48), labels_per_expression=1,
                        mesh_resolution=0.5)  # fmt: skip
@@ -106,3 +108,33 @@ def test_a_failure_here_ends_the_fem_process(
         synthesize(tmp_path / "take", dataclasses.replace(OPTIONS, duration=20.0), quiet=True)
     assert list(tmp_path.iterdir()) == []
     assert multiprocessing.active_children() == []
+
+
+class _Sink:
+    """Records the frames written to it; fails at frame ``fail_at``."""
+
+    def __init__(self, fail_at: int | None = None) -> None:
+        self.frames: list[np.ndarray] = []
+        self.fail_at = fail_at
+
+    def write(self, frame: np.ndarray) -> None:
+        if len(self.frames) == self.fail_at:
+            raise OSError("disk full")
+        self.frames.append(frame)
+
+
+def test_the_encoder_thread_writes_every_frame_in_order() -> None:
+    frames = [np.full((4, 6, 3), k, np.uint8) for k in range(50)]
+    sink = _Sink()
+    with EncoderThread(sink) as encoder:  # type: ignore[arg-type]
+        for frame in frames:
+            encoder.write(frame)
+    assert [int(f[0, 0, 0]) for f in sink.frames] == list(range(50))
+
+
+def test_an_error_of_the_encoder_thread_is_raised_here() -> None:
+    sink = _Sink(fail_at=3)
+    with pytest.raises(OSError, match="disk full"), EncoderThread(sink) as encoder:  # type: ignore[arg-type]
+        for k in range(50):
+            encoder.write(np.full((4, 6, 3), k, np.uint8))
+    assert len(sink.frames) == 3
