@@ -4,12 +4,13 @@ Once a frame is warped into the canonical face frame (:mod:`~facetrack_cli.match
 template is searched around its trained centre, which is the same in every frame, and every
 template of one face region (the brow templates of all expressions, say) shares that centre.
 So the search windows are fixed slices of the canonical image, and the templates of a region
-share one: it is cut, centred and normalized once, and one direct convolution (oneDNN's
-``conv2d``) correlates it with all of the region's templates in every frame of a batch.
-
-For the ±1–6 px searches of tracking (9–169 placements) the direct convolution does fewer
-operations than an FFT, and one call per region instead of one per (template, size) removes
-most of the per-call cost (``benchmarks/bench_track.py``).
+share one: it is cut, centred and normalized once, and one correlation correlates it with all
+of the region's templates in every frame of a batch: a direct convolution (oneDNN's
+``conv2d``) for the ±1–3 px searches of the fine pass, where it does fewer operations than an
+FFT, and real FFTs for the single anchors of the coarse pass, searched ±6 px (169
+placements), where the direct engine is a third as fast (the cost model of
+:func:`~facetrack_cli.match.windows.direct_is_cheaper`). One call per region instead of one
+per (template, size) removes most of the per-call cost (``benchmarks/bench_track.py``).
 
 The score is the NCC of :mod:`~facetrack_cli.match.ncc` (OpenCV's ``TM_CCOEFF_NORMED``), with
 the window norms from float64 integral images and flat windows scoring exactly 0.
@@ -25,8 +26,14 @@ from torch import Tensor
 from torch.nn import functional
 
 from facetrack_cli.match.bank import TemplateBank
-from facetrack_cli.match.ncc import frame_moments, inverse_window_norms, normalize_templates
+from facetrack_cli.match.ncc import (
+    frame_moments,
+    inverse_window_norms,
+    next_fast_len,
+    normalize_templates,
+)
 from facetrack_cli.match.peaks import subpixel_peak
+from facetrack_cli.match.windows import METHODS, direct_is_cheaper
 
 
 @dataclass(frozen=True)
@@ -39,12 +46,26 @@ class SharedWindow:
     template_size : (h, w) of its templates.
     start : position of its first template among :attr:`RegionSearch.order`.
     weights : Tensor (G, 1, h, w) float32, the zero-mean unit-norm templates.
+    fft_size : (P, Q) of the FFT engine, or None where the direct convolution is cheaper
+        (:func:`~facetrack_cli.match.windows.direct_is_cheaper`).
+    spectra : Tensor (G, P, Q // 2 + 1) complex64, conj(rfft2) of the weights (FFT engine).
     """
 
     origin: tuple[int, int]
     template_size: tuple[int, int]
     start: int
     weights: Tensor
+    fft_size: tuple[int, int] | None
+    spectra: Tensor | None
+
+    def numerator(self, cut: Tensor, search: int) -> Tensor:
+        """Σ t' f of every template at every placement: (B, G, 2s + 1, 2s + 1) from the
+        centred windows ``cut`` (B, h + 2s, w + 2s)."""
+        if self.fft_size is None:
+            return functional.conv2d(cut[:, None], self.weights)
+        n = 2 * search + 1
+        spectrum = torch.fft.rfft2(cut, s=self.fft_size)[:, None] * self.spectra
+        return torch.fft.irfft2(spectrum, s=self.fft_size)[..., :n, :n]
 
 
 class RegionSearch:
@@ -63,6 +84,10 @@ class RegionSearch:
         Search half-width (≥ 0), the same along x and y.
     canvas : (int, int)
         (width, height) of the images to be searched; every window must lie inside.
+    method : {"auto", "direct", "fft"}
+        Correlation engine of every window; ``"auto"`` picks per window by
+        :func:`~facetrack_cli.match.windows.direct_is_cheaper`. Both give the same scores
+        within float32 rounding.
 
     Examples
     --------
@@ -76,7 +101,9 @@ class RegionSearch:
     """
 
     def __init__(self, bank: TemplateBank, centres: np.ndarray, search: int,
-                 canvas: tuple[int, int]) -> None:
+                 canvas: tuple[int, int], method: str = "auto") -> None:
+        if method not in METHODS:
+            raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
         c = np.asarray(centres, dtype=np.float64)
         if c.shape != (len(bank), 2) or not np.isfinite(c).all():
             raise ValueError(f"centres: expected finite ({len(bank)}, 2), got {c.shape}")
@@ -99,8 +126,16 @@ class RegionSearch:
         order: list[int] = []
         for (h, w, x0, y0), members in groups.items():
             stack = torch.from_numpy(np.stack([bank.templates[t] for t in members]))[:, None]
-            windows.append(SharedWindow((x0, y0), (h, w), len(order),
-                                        normalize_templates(stack)))
+            weights = normalize_templates(stack)
+            size = (next_fast_len(h + 2 * s), next_fast_len(w + 2 * s))
+            direct = direct_is_cheaper((h, w), (s, s), size) if method == "auto" \
+                else method == "direct"
+            if direct:
+                windows.append(SharedWindow((x0, y0), (h, w), len(order), weights, None, None))
+            else:
+                spectra = torch.fft.rfft2(weights[:, 0], s=size).conj()
+                windows.append(SharedWindow((x0, y0), (h, w), len(order), weights, size,
+                                            spectra))
             order.extend(members)
         #: The distinct windows, each with its templates.
         self.windows = windows
@@ -131,8 +166,7 @@ class RegionSearch:
             # sums and the float32 convolution well conditioned
             cut = torch.from_numpy(f[:, y0:y0 + h + 2 * s, x0:x0 + w + 2 * s] - centre)
             inv_norm = inverse_window_norms(cut, (h, w), variance)
-            numerator = functional.conv2d(cut[:, None], win.weights)
-            torch.mul(numerator, inv_norm[:, None],
+            torch.mul(win.numerator(cut, s), inv_norm[:, None],
                       out=out[:, win.start:win.start + len(win.weights)])
         return out.clamp_(-1.0, 1.0)
 

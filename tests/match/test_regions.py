@@ -45,10 +45,11 @@ def face_like_bank() -> tuple[TemplateBank, np.ndarray]:
     return bank, np.array([c[i] for i in order])
 
 
-def test_scores_equal_opencv_match_template_in_each_window() -> None:
+@pytest.mark.parametrize("method", ["direct", "fft"])
+def test_scores_equal_opencv_match_template_in_each_window(method: str) -> None:
     bank, centres = face_like_bank()
     f = images()
-    search = RegionSearch(bank, centres, 4, (160, 120))
+    search = RegionSearch(bank, centres, 4, (160, 120), method)
     assert len(search.windows) == 3  # one per region: its templates share it
     maps = search.maps(f).numpy()
     for row, t in enumerate(search.order):
@@ -62,10 +63,11 @@ def test_scores_equal_opencv_match_template_in_each_window() -> None:
             np.testing.assert_allclose(maps[b, row], expected, atol=2e-4)
 
 
-def test_peaks_and_values_equal_the_windowed_ncc_in_bank_order() -> None:
+@pytest.mark.parametrize("method", ["direct", "fft"])
+def test_peaks_and_values_equal_the_windowed_ncc_in_bank_order(method: str) -> None:
     bank, centres = face_like_bank()
     f = images()
-    scores, peaks = RegionSearch(bank, centres, 4, (160, 120))(f)
+    scores, peaks = RegionSearch(bank, centres, 4, (160, 120), method)(f)
     assert scores.shape == (3, len(bank)) and peaks.shape == (3, len(bank), 2)
     for t, template in enumerate(bank.templates):
         t_ = torch.from_numpy(template.copy())[None, None]
@@ -88,12 +90,26 @@ def test_finds_a_known_shift_at_the_template_centre() -> None:
     np.testing.assert_allclose(peaks[1, 0], xy[0, 0].numpy() + [14.5, 11.5], atol=0.05)
 
 
-def test_flat_windows_score_zero() -> None:
+@pytest.mark.parametrize("method", ["direct", "fft"])
+def test_flat_windows_score_zero(method: str) -> None:
     f = images()[:1].copy()
     f[0, 30:80, 40:100] = 7.0
     bank = TemplateBank(["t"], ["r"], [images()[0, 10:30, 10:40]])
-    scores, _ = RegionSearch(bank, np.array([[70.0, 55.0]]), 3, (160, 120))(f)
+    scores, _ = RegionSearch(bank, np.array([[70.0, 55.0]]), 3, (160, 120), method)(f)
     assert scores[0, 0] == 0.0
+
+
+def test_engines_follow_the_cost_model() -> None:
+    """A small search of many placements' worth of work goes direct; a single template
+    searched far, by FFT."""
+    f = images()[0]
+    bank = TemplateBank(["big", "small"], ["a", "b"], [f[20:65, 20:95], f[60:74, 100:120]])
+    near = RegionSearch(bank, np.array([[57.0, 42.0], [109.5, 66.5]]), 3, (160, 120))
+    far = RegionSearch(bank, np.array([[57.0, 42.0], [109.5, 66.5]]), 6, (160, 120))
+    assert [w.fft_size is None for w in near.windows] == [True, True]
+    assert [w.fft_size is None for w in far.windows] == [False, False]
+    with pytest.raises(ValueError, match="method"):
+        RegionSearch(bank, np.array([[57.0, 42.0], [109.5, 66.5]]), 3, (160, 120), "conv")
 
 
 def test_refuses_windows_off_the_canvas_and_bad_images() -> None:
