@@ -5,6 +5,10 @@ The activations a(t) come from a timeline; the full finite-element dynamics
 renderer draws each frame under smooth seeded pose and light curves. Alongside the
 video: ``truth.csv`` (a, q, pose, light, ROIs per frame), ``labels/`` (apex frames of
 every facial action for ``facetrack train``) and ``meta.json``.
+
+The three stages of a frame overlap on two cores: the FEM integrates later frames in a
+process of its own (`FemProcess`), this one renders, and a thread encodes the frame before
+(`EncoderThread`). Each stage keeps its order, so the bytes are those of doing them in turn.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib.metadata import version
+from multiprocessing.connection import Connection
 from pathlib import Path
 from types import TracebackType
 
@@ -269,20 +274,15 @@ class _Failure:
         return cls(error, traceback.format_exc())
 
 
-def _simulate_into(work: multiprocessing.Queue, frames: multiprocessing.Queue) -> None:
-    """Body of the FEM process: take (model, activations, dt, substeps) from ``work`` and put
+def _simulate_into(work: Connection, frames: multiprocessing.Queue) -> None:
+    """Body of the FEM process: receive (model, activations, dt, substeps) on ``work`` and put
     every frame of `simulate_iter` on ``frames``, then None.
 
     An exception (a KeyboardInterrupt too) is put on ``frames`` as a `_Failure` instead. The
-    process gives up once its parent is gone, so a killed take leaves no process behind.
+    process gives up once its parent is gone, so a killed take leaves no process behind: only
+    the parent holds the sending end of ``work``, so its death ends a receive with EOFError.
     """
     parent = multiprocessing.parent_process()
-
-    def parent_gone() -> bool:
-        if parent is None or parent.is_alive():
-            return False
-        frames.cancel_join_thread()  # what is still queued has no reader: do not wait for one
-        return True
 
     def put(item: SimulationFrame | _Failure | None) -> bool:
         while True:
@@ -290,23 +290,25 @@ def _simulate_into(work: multiprocessing.Queue, frames: multiprocessing.Queue) -
                 frames.put(item, timeout=POLL_S)
                 return True
             except queue.Full:
-                if parent_gone():
+                if parent is not None and not parent.is_alive():
+                    frames.cancel_join_thread()  # what is queued has no reader: do not wait
                     return False
 
     try:
-        while True:
-            try:
-                model, activations, dt, substeps = work.get(timeout=POLL_S)
-                break
-            except queue.Empty:
-                if parent_gone():
-                    return
+        model, activations, dt, substeps = work.recv()
+        work.close()
         for state in simulate_iter(model, activations, dt, substeps=substeps):
             if not put(state):
                 return
         put(None)
     except BaseException as exc:
         put(_Failure.of(exc))
+
+
+def _send(connection: Connection, task: object) -> None:
+    """Send ``task`` and close; a receiver that died first is reported by `FemProcess`."""
+    with contextlib.suppress(OSError), connection:
+        connection.send(task)
 
 
 @contextlib.contextmanager
@@ -340,20 +342,22 @@ class FemProcess:
 
     def __init__(self, model: FaceModel, activations: np.ndarray, dt: float, substeps: int):
         context = multiprocessing.get_context("spawn")  # no fork of a threaded process
-        self._work: multiprocessing.Queue = context.Queue()
+        self._receiver, sender = context.Pipe(duplex=False)
         self._frames: multiprocessing.Queue = context.Queue(maxsize=FEM_AHEAD)
         self._process = context.Process(
-            target=_simulate_into, args=(self._work, self._frames), name="facetrack-fem",
+            target=_simulate_into, args=(self._receiver, self._frames), name="facetrack-fem",
             daemon=True,
         )  # fmt: skip
-        self._task = (model, activations, dt, substeps)
+        # The model goes through a pipe from a thread, not as an argument of the process:
+        # the thread writes it while the new process starts up, where start() would wait.
+        self._sender = threading.Thread(target=_send, args=(sender, (model, activations, dt,
+                                        substeps)), name="facetrack-fem-send", daemon=True)
 
     def __enter__(self) -> FemProcess:
         with _environment(FEM_ENVIRONMENT):  # a spawned process inherits os.environ
             self._process.start()
-        # The model goes through a queue, not as an argument of the process: the queue's
-        # thread writes it while the new process starts up, where start() would wait.
-        self._work.put(self._task)
+        self._receiver.close()  # the process's own copy is the one left: its death breaks the pipe
+        self._sender.start()
         return self
 
     def __exit__(
@@ -365,8 +369,7 @@ class FemProcess:
         if self._process.is_alive():
             self._process.terminate()
         self._process.join()
-        self._work.cancel_join_thread()  # a process that died before reading its task
-        self._work.close()
+        self._sender.join()
         self._frames.close()
 
     def __iter__(self) -> Iterator[SimulationFrame]:

@@ -11,6 +11,9 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -138,3 +141,40 @@ def test_an_error_of_the_encoder_thread_is_raised_here() -> None:
         for k in range(50):
             encoder.write(np.full((4, 6, 3), k, np.uint8))
     assert len(sink.frames) == 3
+
+
+ORPHAN = """
+import multiprocessing, os
+import numpy as np
+from facetrack_cli.fem.model import build_face_model
+from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.pipeline.synth import FemProcess
+if __name__ == "__main__":
+    fem = FemProcess(build_face_model(resolution=0.5), np.zeros((10000, len(MUSCLE_NAMES))),
+                     1 / 30, 1).__enter__()
+    if {first_frame}:
+        next(iter(fem))
+    print(multiprocessing.active_children()[0].pid, flush=True)
+    os._exit(0)  # dies as a killed parent does: no clean-up at all
+"""
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+@pytest.mark.parametrize("first_frame", [False, True], ids=["at-once", "after-a-frame"])
+def test_the_fem_process_ends_when_its_parent_dies(first_frame: bool) -> None:
+    script = ORPHAN.replace("{first_frame}", str(first_frame))
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=120, check=True)  # fmt: skip
+    pid = int(done.stdout.split()[-1])
+    deadline = time.monotonic() + 30
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _running(pid)
