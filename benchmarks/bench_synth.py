@@ -1,20 +1,24 @@
 """How many frames per second does ``facetrack synth`` render, and how is each frame's time
 shared between FEM integration, rasterization, degradation, video encoding and the truth
-row? How long would a 60 s, 30 fps, 320×240 take be?
+row? How long does a 60 s, 30 fps, 320×240 take take?
 
 Run from the repository root: ``.venv/bin/python benchmarks/bench_synth.py [--quick]``.
 Writes ``benchmarks/results/bench_synth.{json,md}``. Nothing is cached or downloaded.
 
-The per-frame loop of ``pipeline.synth.synthesize`` is run with a timer around each step —
-``simulate_iter`` (full FEM, Newmark, 4 substeps per frame), ``render`` (supersample 2),
-``degrade``, ``VideoSink.write`` (FFV1, synth's default) and ``project_rois`` plus the truth
-row — at 320×240 and 640×480, default options (default timeline, still evenly lit head).
-Each size runs the loop several times after a warm-up run; a step's figure is the median
-over runs of its mean time per frame. The one-off costs of a take (face model, texture and
-scene, the label renders, the Newmark factorization before frame 0) are timed too, and
-``synthesize`` itself on a short take checks the sum of the parts. A 60 s take is
-extrapolated two ways: one-off costs + 1800 × the per-frame cost, and the short take's
-measured time + the per-frame cost of the frames it lacks.
+The parts: the per-frame loop of ``pipeline.synth.synthesize`` is run in one thread, one step
+after the other, with a timer around each step — ``simulate_iter`` (full FEM, Newmark, 4
+substeps per frame), ``render`` (supersample 2), ``degrade``, ``VideoSink.write`` (FFV1,
+synth's default) and the truth row (``truth_row``: ``project_rois`` and the columns) — at
+320×240 and 640×480, default options (default timeline, still evenly lit head). Each size runs
+the loop several times after a warm-up run; a step's figure is the median over runs of its
+mean time per frame. The one-off costs of a take (face model, texture and scene, the label
+renders, the Newmark factorization before frame 0) are timed too. Their sum is the cost of a
+take made in turn.
+
+The whole: ``synthesize`` itself overlaps the steps — the FEM runs ahead in a process of its
+own (``FemProcess``) and frames are encoded in a thread (``EncoderThread``) while the next is
+rendered — so it is timed as a whole: on a short take with the FEM in its own process and in
+this one (the same bytes either way), and, unless ``--quick``, on the 60 s take itself.
 """
 
 from __future__ import annotations
@@ -38,22 +42,22 @@ from common import markdown_table, measure, write_results  # noqa: E402
 
 from facetrack_cli.fem.dynamics import simulate_iter  # noqa: E402
 from facetrack_cli.fem.model import FaceModel, build_face_model  # noqa: E402
-from facetrack_cli.fem.muscles import MUSCLE_NAMES  # noqa: E402
 from facetrack_cli.io.video import VideoSink  # noqa: E402
 from facetrack_cli.pipeline.synth import (  # noqa: E402
     VIDEO_NAMES,
     SynthOptions,
-    _roi_columns,
+    frame_conditions,
     load_texture,
     read_photo,
     resolve_timeline,
     synthesize,
+    truth_row,
     write_labels,
 )
-from facetrack_cli.render.camera import Camera, Pose  # noqa: E402
+from facetrack_cli.render.camera import Camera  # noqa: E402
 from facetrack_cli.render.conditions import condition_track  # noqa: E402
 from facetrack_cli.render.degrade import degrade  # noqa: E402
-from facetrack_cli.render.scene import FaceScene, Light, project_rois, render  # noqa: E402
+from facetrack_cli.render.scene import FaceScene, render  # noqa: E402
 
 THREADS = 2
 SIZES = ((320, 240), (640, 480))
@@ -86,21 +90,14 @@ def timed_loop(model: FaceModel, scene: FaceScene, options: SynthOptions, frames
             t0 = clock()
             state = first if i == 0 else next(states)
             t1 = clock()
-            pose = Pose(scale=track.scale[i], roll=track.roll[i], yaw=track.yaw[i],
-                        pitch=track.pitch[i], tx=track.tx[i], ty=track.ty[i])
-            light = Light(gain=track.gain[i], bias=track.bias[i], azimuth_deg=track.azimuth[i])
+            pose, light = frame_conditions(track, i)
             image = render(scene, state.displacement, state.gaze, pose, light, camera)
             t2 = clock()
             image = degrade(image, options.conditions.noise, options.conditions.blur, rng_noise)
             t3 = clock()
             sink.write(image)
             t4 = clock()
-            row: dict[str, float] = {"frame": i, "timestamp": times[i]}
-            row.update({f"a.{m}": v for m, v in zip(MUSCLE_NAMES, activations[i], strict=True)})
-            row.update({f"q.{m}": v for m, v in zip(MUSCLE_NAMES, state.q, strict=True)})
-            row.update({k: float(v[i]) for k, v in track.columns().items()})
-            row.update(_roi_columns(project_rois(scene, state.displacement, state.gaze, pose,
-                                                 camera)))
+            truth_row(i, times[i], activations[i], state, track, scene, pose, camera)
             t5 = clock()
             for step, seconds in zip(STEPS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4),
                                      strict=True):
@@ -195,24 +192,45 @@ def main() -> None:
             rows.append({"size": "320x240", "part": f"per take: {name}",
                          "ms_per_frame": "", "q1_ms": "", "q3_ms": "",
                          "seconds": t["median"], "q1_s": t["q1"], "q3_s": t["q3"]})
-        # the parts against the whole, on a short take
+        # the whole: a short take, FEM in its own process and in this one; the target take
         check = SynthOptions(duration=check_s)
-        whole = measure(lambda: synthesize(tmp / "take", check, force=True, quiet=True),
-                        repeats=repeats, warmup=0)
+        whole = {fem_process: measure(
+            lambda fem_process=fem_process: synthesize(tmp / "take", check, force=True,
+                                                       quiet=True, fem_process=fem_process),
+            repeats=repeats, warmup=0) for fem_process in (True, False)}  # fmt: skip
+        target_options = SynthOptions(duration=TARGET_SECONDS, fps=TARGET_FPS, size=TARGET_SIZE)
+        target = None if args.quick else measure(
+            lambda: synthesize(tmp / "take", target_options, force=True, quiet=True),
+            repeats=1, warmup=0)  # fmt: skip
     fixed = sum(t["median"] for t in setup.values())
     size = TARGET_SIZE
+    in_turn = steps[size]["total"]["median"]
     n_check = round(check_s * check.fps)
-    predicted_check = fixed + n_check * steps[size]["total"]["median"]
-    rows.append({"size": "320x240", "part": f"synthesize, {check_s:g} s take ({n_check} frames)",
-                 "seconds": whole["median"], "q1_s": whole["q1"], "q3_s": whole["q3"],
-                 "predicted_s": predicted_check})
     n_target = round(TARGET_SECONDS * TARGET_FPS)
-    predicted = fixed + n_target * steps[size]["total"]["median"]
-    from_take = whole["median"] + (n_target - n_check) * steps[size]["total"]["median"]
+    where = {True: "FEM in its own process", False: "FEM in this process"}
+    for fem_process, t in whole.items():
+        rows.append({"size": "320x240", "part": f"synthesize, {check_s:g} s take ({n_check} "
+                     f"frames), {where[fem_process]}", "seconds": t["median"], "q1_s": t["q1"],
+                     "q3_s": t["q3"], "predicted_s": "" if fem_process else
+                     fixed + n_check * in_turn})  # fmt: skip
+    predicted = fixed + n_target * in_turn
     rows.append({"size": "320x240", "part": f"extrapolated: {TARGET_SECONDS:g} s take "
-                 f"({n_target} frames), from the parts", "predicted_s": predicted})
-    rows.append({"size": "320x240", "part": f"extrapolated: {TARGET_SECONDS:g} s take "
-                 f"({n_target} frames), from the {check_s:g} s take", "predicted_s": from_take})
+                 f"({n_target} frames), the parts in turn", "predicted_s": predicted})
+    overlapped = None
+    if target is not None:
+        taken = target["median"]
+        overlapped = (taken - whole[True]["median"]) / (n_target - n_check)
+        rows.append({"size": "320x240", "part": f"synthesize, {TARGET_SECONDS:g} s take "
+                     f"({n_target} frames), {where[True]}", "seconds": taken})
+        rows.append({"size": "320x240", "part": f"per frame of synthesize's loop, from the "
+                     f"{check_s:g} s and {TARGET_SECONDS:g} s takes", "ms_per_frame":
+                     1e3 * overlapped, "frames_per_s": 1.0 / overlapped})  # fmt: skip
+        verdict = f"{taken:.3g} s measured"
+    else:  # an upper bound: the short take plus the frames it lacks at the in-turn cost
+        taken = whole[True]["median"] + (n_target - n_check) * in_turn
+        rows.append({"size": "320x240", "part": f"extrapolated: {TARGET_SECONDS:g} s take "
+                     f"({n_target} frames), from the {check_s:g} s take", "predicted_s": taken})
+        verdict = f"at most {taken:.3g} s (not measured with --quick)"
 
     summary = []
     for s in SIZES:
@@ -223,14 +241,13 @@ def main() -> None:
     ratio_640 = steps[SIZES[1]]["total"]["median"] / steps[SIZES[0]]["total"]["median"]
     notes = [
         markdown_table(summary, ["size", "frames/s", *(f"{k} %" for k in STEPS)]), "",
-        f"60 s, 30 fps, 320x240 take: {predicted:.3g} s predicted from the parts (one-off "
-        f"{fixed:.3g} s + {n_target} × {1e3 * steps[size]['total']['median']:.3g} ms), "
-        f"{from_take:.3g} s from the {check_s:g} s take; goal well under {BUDGET_S:g} s on "
-        f"2 cores → {'met' if max(predicted, from_take) < BUDGET_S else 'NOT met'} "
-        f"(×{max(predicted, from_take) / BUDGET_S:.2f} of the budget).",
-        f"synthesize on a {check_s:g} s take: {whole['median']:.3g} s measured vs "
-        f"{predicted_check:.3g} s from the parts (the rest is truth.csv, meta.json and the "
-        "atomic folder).",
+        f"60 s, 30 fps, 320x240 take: {verdict}; {predicted:.3g} s if its parts ran in "
+        f"turn (one-off {fixed:.3g} s + {n_target} × {1e3 * in_turn:.3g} ms); goal well under "
+        f"{BUDGET_S:g} s on 2 cores → {'met' if taken < BUDGET_S else 'NOT met'} "
+        f"(×{taken / BUDGET_S:.2f} of the budget).",
+        f"synthesize on a {check_s:g} s take: {whole[True]['median']:.3g} s with the FEM in "
+        f"its own process, {whole[False]['median']:.3g} s with it in this one, "
+        f"{fixed + n_check * in_turn:.3g} s from the parts in turn.",
         f"Per-frame time 640x480 / 320x240: ×{ratio_640:.2f}.",
         f"torch threads {torch.get_num_threads()}, OpenCV threads {cv2.getNumThreads()}; "
         f"per-frame figures are medians of {runs} passes of {frames} frames after a warm-up; "
@@ -241,8 +258,9 @@ def main() -> None:
         rows, ["size", "part", "ms_per_frame", "q1_ms", "q3_ms", "share", "frames_per_s",
                "seconds", "q1_s", "q3_s", "predicted_s"],
         notes="\n".join(notes),
-        extra={"summary": summary, "fixed_s": fixed, "predicted_60s_take_s": predicted,
-               "predicted_60s_take_from_short_take_s": from_take,
+        extra={"summary": summary, "fixed_s": fixed, "predicted_60s_take_in_turn_s": predicted,
+               "take_60s_s": taken, "take_60s_measured": target is not None,
+               "overlapped_s_per_frame": overlapped,
                "target": {"seconds": TARGET_SECONDS, "fps": TARGET_FPS, "size": TARGET_SIZE,
                           "budget_s": BUDGET_S},
                "ratio_640_over_320": ratio_640,
