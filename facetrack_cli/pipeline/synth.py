@@ -20,12 +20,14 @@ import os
 import pickle
 import platform
 import queue
+import signal
 import threading
 import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib.metadata import version
 from multiprocessing.connection import Connection
+from multiprocessing.synchronize import Event as EventType
 from pathlib import Path
 from types import TracebackType
 
@@ -65,8 +67,8 @@ VIDEO_NAMES = {"ffv1": "video.mkv", "mp4v": "video.mp4"}
 FEM_AHEAD = 8
 #: How many rendered frames may wait for the encoder thread.
 ENCODE_AHEAD = 4
-#: Seconds between checks that the other process of a take is still there.
-POLL_S = 1.0
+#: Seconds between one process's checks on the other (still there? told to stop?).
+POLL_S = 0.2
 #: The FEM process's environment: one BLAS thread. Its work is serial (SuperLU's solves), and
 #: idle BLAS threads spin, on the core the renderer needs.
 FEM_ENVIRONMENT = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
@@ -274,35 +276,44 @@ class _Failure:
         return cls(error, traceback.format_exc())
 
 
-def _simulate_into(work: Connection, frames: multiprocessing.Queue) -> None:
+def _simulate_into(work: Connection, frames: multiprocessing.Queue, stop: EventType) -> None:
     """Body of the FEM process: receive (model, activations, dt, substeps) on ``work`` and put
-    every frame of `simulate_iter` on ``frames``, then None.
+    every frame of `simulate_iter` on ``frames``, then None; an exception is put as a
+    `_Failure` instead.
 
-    An exception (a KeyboardInterrupt too) is put on ``frames`` as a `_Failure` instead. The
-    process gives up once its parent is gone, so a killed take leaves no process behind: only
-    the parent holds the sending end of ``work``, so its death ends a receive with EOFError.
+    Ctrl-C is the parent's to handle: it sets ``stop`` whenever it leaves, and this process
+    then returns, for a clean exit; so it does when its parent is gone (only the parent holds
+    the sending end of ``work``, so its death also ends a receive with EOFError).
     """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = multiprocessing.parent_process()
 
+    def parent_reads() -> bool:
+        return not stop.is_set() and (parent is None or parent.is_alive())
+
     def put(item: SimulationFrame | _Failure | None) -> bool:
-        while True:
+        while parent_reads():
             try:
                 frames.put(item, timeout=POLL_S)
                 return True
             except queue.Full:
-                if parent is not None and not parent.is_alive():
-                    frames.cancel_join_thread()  # what is queued has no reader: do not wait
-                    return False
+                pass
+        return False
 
     try:
         model, activations, dt, substeps = work.recv()
         work.close()
         for state in simulate_iter(model, activations, dt, substeps=substeps):
             if not put(state):
-                return
-        put(None)
+                break
+        else:
+            put(None)
     except BaseException as exc:
         put(_Failure.of(exc))
+    # Until the parent has read what it wants, the queue's thread may still be writing.
+    while parent_reads():
+        stop.wait(POLL_S)
+    frames.cancel_join_thread()  # the rest has no reader: exit without waiting for one
 
 
 def _send(connection: Connection, task: object) -> None:
@@ -344,9 +355,10 @@ class FemProcess:
         context = multiprocessing.get_context("spawn")  # no fork of a threaded process
         self._receiver, sender = context.Pipe(duplex=False)
         self._frames: multiprocessing.Queue = context.Queue(maxsize=FEM_AHEAD)
+        self._stop = context.Event()
         self._process = context.Process(
-            target=_simulate_into, args=(self._receiver, self._frames), name="facetrack-fem",
-            daemon=True,
+            target=_simulate_into, args=(self._receiver, self._frames, self._stop),
+            name="facetrack-fem", daemon=True,
         )  # fmt: skip
         # The model goes through a pipe from a thread, not as an argument of the process:
         # the thread writes it while the new process starts up, where start() would wait.
@@ -364,8 +376,8 @@ class FemProcess:
         self, exc_type: type[BaseException] | None, exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:  # fmt: skip
-        if exc_type is None:
-            self._process.join(timeout=10 * POLL_S)
+        self._stop.set()  # it puts no more frames and exits
+        self._process.join(timeout=10 * POLL_S)  # a clean exit, if it comes
         if self._process.is_alive():
             self._process.terminate()
         self._process.join()
