@@ -265,10 +265,16 @@ class WindowMatcher(nn.Module):
         (h, w), (wh, ww), (sx, sy) = self.template_size, self.window, self.search
         B, T = origins.shape[:2]
         per_template = np.ascontiguousarray(origins.numpy().transpose(1, 0, 2))
-        window_of: dict[bytes, int] = {}
-        owner = np.array([window_of.setdefault(row.tobytes(), len(window_of))
-                          for row in per_template])
-        first = np.array([owner.tolist().index(u) for u in range(len(window_of))])
+        window_of: dict[bytes, int] = {}  # a template's origins in every frame → its window
+        owner = np.empty(T, np.int64)
+        starts: list[int] = []  # the first template of each window
+        for t, row in enumerate(per_template):
+            key = row.tobytes()
+            if key not in window_of:
+                window_of[key] = len(starts)
+                starts.append(t)
+            owner[t] = window_of[key]
+        first = np.array(starts)
         U = len(first)
         windows = gather_windows(frames, origins[:, torch.from_numpy(first)], (wh, ww))
         windows.sub_(mean[:, None, None, None])
