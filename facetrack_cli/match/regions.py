@@ -130,12 +130,9 @@ class RegionSearch:
             size = (next_fast_len(h + 2 * s), next_fast_len(w + 2 * s))
             direct = direct_is_cheaper((h, w), (s, s), size) if method == "auto" \
                 else method == "direct"
-            if direct:
-                windows.append(SharedWindow((x0, y0), (h, w), len(order), weights, None, None))
-            else:
-                spectra = torch.fft.rfft2(weights[:, 0], s=size).conj()
-                windows.append(SharedWindow((x0, y0), (h, w), len(order), weights, size,
-                                            spectra))
+            spectra = None if direct else torch.fft.rfft2(weights[:, 0], s=size).conj()
+            windows.append(SharedWindow((x0, y0), (h, w), len(order), weights,
+                                        None if direct else size, spectra))
             order.extend(members)
         #: The distinct windows, each with its templates.
         self.windows = windows
