@@ -68,7 +68,7 @@ def _system(M: Matrix, D: Matrix, K: Matrix) -> tuple[Matrix, Matrix, Matrix]:
     return mats[0], mats[1], mats[2]
 
 
-def _factorize(A: Matrix, name: str) -> Callable[[np.ndarray], np.ndarray]:
+def factorize(A: Matrix, name: str) -> Callable[[np.ndarray], np.ndarray]:
     """LU-factorize ``A`` once (``splu`` if sparse) and return its solve function.
 
     M, D, K and so K̂ are symmetric positive definite once the boundary conditions are applied;
@@ -133,7 +133,7 @@ def initial_acceleration(
     if massive.size == 0:
         return a0
     M_mm = M[massive][:, massive]
-    a0[massive] = _factorize(M_mm, "M (massive DOFs)")(r[massive])
+    a0[massive] = factorize(M_mm, "M (massive DOFs)")(r[massive])
     return a0
 
 
@@ -195,7 +195,7 @@ class NewmarkIntegrator:
         self._c1 = GAMMA / (BETA * dt)
         self._c2 = 1.0 / (BETA * dt)
         K_eff = self._K + self._c1 * self._D + self._c0 * self._M
-        self._solve = _factorize(K_eff, "the effective stiffness K + 2D/dt + 4M/dt²")
+        self._solve = factorize(K_eff, "the effective stiffness K + 2D/dt + 4M/dt²")
         self.t = 0.0
         self.u = _vector(u0, n, "u0")
         self.v = _vector(v0, n, "v0")
@@ -319,7 +319,9 @@ def newmark(
     return NewmarkHistory(t=np.arange(N) * dt, u=u, v=v, a=a)
 
 
-def muscle_basis(K: Matrix, F: Matrix) -> np.ndarray:
+def muscle_basis(
+    K: Matrix, F: Matrix, solve: Callable[[np.ndarray], np.ndarray] | None = None
+) -> np.ndarray:
     """The muscle basis Φ = K⁻¹F: static response to each unit activation (REFERENCE §4).
 
     Parameters
@@ -328,6 +330,8 @@ def muscle_basis(K: Matrix, F: Matrix) -> np.ndarray:
         Stiffness with boundary conditions applied (nonsingular), N/m; dense or sparse.
     F : (n, k) array or sparse matrix
         Load patterns F_i (N per unit activation), R = Σ aᵢ Fᵢ.
+    solve : callable, optional
+        K⁻¹ applied to an array (:func:`factorize` of K), when the caller has it already.
 
     Returns
     -------
@@ -338,7 +342,7 @@ def muscle_basis(K: Matrix, F: Matrix) -> np.ndarray:
     F = F.toarray() if sp.issparse(F) else np.asarray(F, dtype=np.float64)
     if F.ndim != 2 or F.shape[0] != K.shape[0]:
         raise ValueError(f"F has shape {F.shape}, expected ({K.shape[0]}, k)")
-    Phi = np.asarray(_factorize(K, "K")(F), dtype=np.float64).reshape(F.shape)
+    Phi = np.asarray((solve or factorize(K, "K"))(F), dtype=np.float64).reshape(F.shape)
     if not np.all(np.isfinite(Phi)):
         raise ValueError("K is singular: apply the boundary conditions first")
     return Phi

@@ -24,14 +24,15 @@ True
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import eigsh
+from scipy.sparse.linalg import LinearOperator, eigsh
 
 from facetrack_cli.fem.assembly import SKIN_DENSITY, SKIN_E, SKIN_NU, assemble, rayleigh
-from facetrack_cli.fem.dynamics import ReducedModel, muscle_basis
+from facetrack_cli.fem.dynamics import ReducedModel, factorize, muscle_basis
 from facetrack_cli.fem.mesh import FaceMesh, build_face_mesh
 from facetrack_cli.fem.muscles import GAZE_NAME, LOAD_MUSCLES, MUSCLE_NAMES, free_dofs, muscle_loads
 
@@ -89,11 +90,24 @@ class FaceModel:
         return self.D_ff
 
 
-def _eigenvalues(K_ff: sp.spmatrix, M_ff: sp.spmatrix, k: int) -> np.ndarray:
-    """The k smallest ω² of K φ = ω² M φ by shift-invert Lanczos about 0, (rad/s)², sorted."""
+def _eigenvalues(
+    K_ff: sp.spmatrix,
+    M_ff: sp.spmatrix,
+    k: int,
+    solve: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> np.ndarray:
+    """The k smallest ω² of K φ = ω² M φ by shift-invert Lanczos about 0, (rad/s)², sorted.
+
+    The shift-invert operator K⁻¹ is ``solve`` (:func:`~facetrack_cli.fem.dynamics.factorize`
+    of K, made if not given): its symmetric-mode LU solves several times faster than the
+    general one ``eigsh`` would make.
+    """
+    solve = solve or factorize(K_ff, "K")
+    inverse = LinearOperator(K_ff.shape, matvec=solve, dtype=np.float64)
     # a fixed start vector: ARPACK's default one is random, and so would be the damping
     v0 = np.ones(K_ff.shape[0])
-    w = eigsh(K_ff, k=k, M=M_ff, sigma=0.0, which="LM", v0=v0, return_eigenvectors=False)
+    w = eigsh(K_ff, k=k, M=M_ff, sigma=0.0, which="LM", v0=v0, OPinv=inverse,
+              return_eigenvectors=False)
     return np.sort(np.asarray(w))
 
 
@@ -131,10 +145,11 @@ def build_face_model(
     free = free_dofs(mesh)
     K_ff = sp.csc_matrix(K[free][:, free])
     M_ff = sp.csc_matrix(M[free][:, free])
-    omega = np.sqrt(_eigenvalues(K_ff, M_ff, DAMPING_MODE))
+    solve_K = factorize(K_ff, "K")  # one factorization for the damping modes and the basis
+    omega = np.sqrt(_eigenvalues(K_ff, M_ff, DAMPING_MODE, solve_K))
     D, alpha, beta = rayleigh(M_ff, K_ff, zeta, float(omega[0]), float(omega[-1]))
     F_f = F[free]
-    Phi = muscle_basis(K_ff, F_f)
+    Phi = muscle_basis(K_ff, F_f, solve_K)
     reduced = ReducedModel.from_full(M_ff, D, K_ff, F_f, Phi, names)
     return FaceModel(mesh=mesh, K=K, M=sp.csr_matrix(M), F=F, free_dofs=free, K_ff=K_ff,
                      M_ff=M_ff, D_ff=sp.csc_matrix(D), F_f=F_f, basis=Phi, reduced=reduced,
