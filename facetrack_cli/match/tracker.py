@@ -46,8 +46,6 @@ ANCHOR_WEIGHTS = {"eye_l": 1.0, "eye_r": 1.0, "face": 1.0, "brows": 0.4, "mouth"
 ROI_REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 #: Frames measured together: each group is predicted from the groups before it.
 GROUP = 8
-#: Full-face templates live on this pyramid level (1 = half resolution).
-FACE_LEVEL = 1
 #: Relative scales and angle offsets (degrees) of a re-acquisition near the last good pose.
 NEAR_SCALES = np.array([0.9, 1.0, 1.1])
 NEAR_ANGLES = (-10.0, 0.0, 10.0)
