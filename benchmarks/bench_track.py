@@ -7,7 +7,8 @@ Writes ``benchmarks/results/bench_track.{json,md}``. Inputs are made by facetrac
 ``synth`` and ``train`` and cached under ``benchmarks/.cache/`` (delete it to regenerate).
 
 Side by side in one run, on the same mp4v files (320×240 and 640×480: a 6 s take looped
-forwards and backwards to one minute):
+forwards and backwards to one minute), and for decode and track (torch) also on the same
+frames in FFV1, synth's lossless format (10 s: it decodes 15–20× slower):
 
 - decode: ``open_video(path).batches(16)`` alone;
 - track (torch): load the bundle, ``track_video`` with the default filter, write the CSV;
@@ -85,6 +86,9 @@ TRAIN_SOURCES = ("facetrack_cli/pipeline/train.py", "facetrack_cli/match/*.py",
 MIN_SHORT_S = 10.0
 #: Frames of the end-to-end runs (decode vs track): 60 s at 30 frames/s.
 E2E_FRAMES = 1800
+#: Frames of the end-to-end runs on FFV1, synth's lossless format: 10 s, as it decodes
+#: 15–20× slower than mp4v.
+FFV1_FRAMES = 300
 #: Templates per region of the two banks compared for the cost of the template count.
 BANKS = {
     10: {"brows": 2, "eye_l": 2, "eye_r": 2, "mouth": 3, "face": 1},
@@ -160,16 +164,18 @@ def cached_model(take: Path) -> Path:
     return path
 
 
-def cached_loop(take: Path, frames: int) -> Path:
-    """``frames`` frames of the take played forwards then backwards (no jumps), mp4v."""
-    path = CACHE / f"{take.name}-loop{frames}.mp4"
+def cached_loop(take: Path, frames: int, codec: str = "mp4v") -> Path:
+    """``frames`` frames of the take played forwards then backwards (no jumps), in ``codec``
+    (mp4v, or lossless FFV1 in .mkv)."""
+    suffix = ".mkv" if codec == "ffv1" else ".mp4"
+    path = CACHE / f"{take.name}-loop{frames}{suffix}"
     if path.is_file():
         return path
     video = open_video(take / "video.mp4")
     clip = np.concatenate([f.copy() for f, _ in video.batches(64)])
     order = np.concatenate([np.arange(len(clip)), np.arange(len(clip) - 2, 0, -1)])
     print(f"write {path.name} ...", flush=True)
-    with VideoSink(path, video.fps, video.size, codec="mp4v") as sink:
+    with VideoSink(path, video.fps, video.size, codec=codec) as sink:
         for i in range(frames):
             sink.write(clip[order[i % len(order)]])
     return path
@@ -377,6 +383,7 @@ def main() -> None:
     # a minute of video (the take looped), so that the fixed costs of a run (bundle load,
     # first acquisition, filter set-up) weigh as they do on real inputs
     e2e_frames = 10 * GROUP * 4 if args.quick else E2E_FRAMES
+    ffv1_frames = 4 * GROUP if args.quick else FFV1_FRAMES
     short_s, long_s = (float(v) for v in args.rss_seconds.split(","))
     budget = args.rss_budget or (30.0 if args.quick else 120.0)
 
@@ -393,20 +400,27 @@ def main() -> None:
             tables[key] = track_file(path, model_path, csv, opencv=key[1] == "opencv")
 
         e2e: dict[str, Callable[[], object]] = {}
-        frames = {}
+        frames: dict[int | str, int] = {}
         for w, h in SIZES:
             path = cached_loop(takes[(w, h)], e2e_frames)
             frames[w] = decode(path)
             e2e[f"decode {w}"] = functools.partial(decode, path)
             for engine in ("torch", "opencv"):
                 e2e[f"{engine} {w}"] = functools.partial(run, path, (w, engine))
+            # synth's own lossless output, where decoding costs more than matching
+            path = cached_loop(takes[(w, h)], ffv1_frames, codec="ffv1")
+            frames[f"{w} ffv1"] = decode(path)
+            e2e[f"decode {w} ffv1"] = functools.partial(decode, path)
+            e2e[f"torch {w} ffv1"] = functools.partial(run, path, (w, "torch ffv1"))
         e2e_times = interleaved(e2e, repeats)
         for w, h in SIZES:
-            for case in ("decode", "torch", "opencv"):
-                t = e2e_times[f"{case} {w}"]
-                rows.append(row("decode" if case == "decode" else f"track ({case})",
-                                f"{w}x{h} mp4v", frames[w], t,
-                                per_frame_ms=1e3 * t["median"] / frames[w]))
+            for case in ("decode", "torch", "opencv", "decode ffv1", "torch ffv1"):
+                engine, _, codec = case.partition(" ")
+                key: int | str = f"{w} {codec}" if codec else w
+                t = e2e_times[f"{engine} {key}"]
+                rows.append(row("decode" if engine == "decode" else f"track ({engine})",
+                                f"{w}x{h} {codec or 'mp4v'}", frames[key], t,
+                                per_frame_ms=1e3 * t["median"] / frames[key]))
 
         # the fixed costs of one video, from the last tracking run's table
         model_run = load_model(model_path)
@@ -481,6 +495,8 @@ def main() -> None:
     ratios = {
         f"track / decode speed, {w0}": med[f"decode {w0}"] / med[f"torch {w0}"],
         f"track / decode speed, {w1}": med[f"decode {w1}"] / med[f"torch {w1}"],
+        f"track / decode speed, {w0} FFV1": med[f"decode {w0} ffv1"] / med[f"torch {w0} ffv1"],
+        f"track / decode speed, {w1} FFV1": med[f"decode {w1} ffv1"] / med[f"torch {w1} ffv1"],
         f"torch / opencv speed (track), {w0}": med[f"opencv {w0}"] / med[f"torch {w0}"],
         f"torch / opencv speed (track), {w1}": med[f"opencv {w1}"] / med[f"torch {w1}"],
         "torch / opencv speed (match only)": opencv / trained,
