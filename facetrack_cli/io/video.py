@@ -3,7 +3,9 @@
 Input is a video file decoded by OpenCV's FFmpeg backend or a folder of numbered images; either
 is read as a stream of fixed-size batches into one reused buffer, so memory does not grow with
 the length of the video. Output goes through :func:`facetrack_cli.io.atomic.atomic_path`:
-lossless FFV1 (``.mkv``) for ground truth, ``mp4v`` (``.mp4``) for previews.
+lossless FFV1 (``.mkv``) for ground truth, ``mp4v`` (``.mp4``) for previews; both are
+byte-for-byte the same for the same frames (Matroska identifiers are derived from the content,
+:mod:`~facetrack_cli.io.matroska`).
 
 A truncated video file decodes what it can: the stream simply ends early (``frame_count``, read
 from the container, may then be larger than the number of frames delivered — compare with
@@ -26,6 +28,7 @@ import numpy as np
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.atomic import atomic_path
+from facetrack_cli.io.matroska import LayoutError, make_deterministic
 
 DEFAULT_FPS = 30.0
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"})
@@ -345,6 +348,7 @@ class VideoSink:
         self.is_color = is_color
         self.frames_written = 0
         self._writer: cv2.VideoWriter | None = None
+        self._tmp = self.path
         self._stack = contextlib.ExitStack()
 
     def __enter__(self) -> VideoSink:
@@ -363,6 +367,7 @@ class VideoSink:
                     f"'{self.path.suffix}' file"
                 )
             self._writer = writer
+            self._tmp = tmp
             self._stack = stack.pop_all()
         return self
 
@@ -386,4 +391,20 @@ class VideoSink:
         writer, self._writer = self._writer, None
         if writer is not None:
             writer.release()
+            if exc_type is None and self.path.suffix.lower() == ".mkv":
+                try:
+                    self._fix_identifiers()
+                except FacetrackError as e:  # nothing lands under path
+                    self._stack.__exit__(type(e), e, e.__traceback__)
+                    raise
         return bool(self._stack.__exit__(exc_type, exc, tb))
+
+    def _fix_identifiers(self) -> None:
+        """Content-derived Matroska identifiers (:mod:`~facetrack_cli.io.matroska`), so that
+        the same frames give the same bytes; a layout it does not know is left as written."""
+        try:
+            make_deterministic(self._tmp)
+        except LayoutError:
+            pass
+        except OSError as e:
+            raise FacetrackError(f"{self.path}: cannot write ({e.strerror or e})") from e

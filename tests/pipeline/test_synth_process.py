@@ -46,8 +46,7 @@ def test_a_take_is_the_same_whichever_process_integrates_its_fem(tmp_path: Path)
     files = sorted(p.relative_to(ours) for p in ours.rglob("*") if p.is_file())
     assert files == sorted(p.relative_to(theirs) for p in theirs.rglob("*") if p.is_file())
     for name in files:
-        if name.suffix != ".mkv":  # Matroska headers carry a random segment UID
-            assert (ours / name).read_bytes() == (theirs / name).read_bytes(), name
+        assert (ours / name).read_bytes() == (theirs / name).read_bytes(), name
     video = decoded(ours / "video.mkv")
     assert video.shape == (15, 48, 64, 3)
     np.testing.assert_array_equal(video, decoded(theirs / "video.mkv"))
