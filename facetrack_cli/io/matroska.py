@@ -183,7 +183,7 @@ def make_deterministic(path: str | os.PathLike[str]) -> None:
         cluster, fields, checked = identifiers(head)
         del head[cluster:]
         old = {e: bytes(head[e.data:e.end]) for elements in fields.values() for e in elements}
-        crcs = [children(head, parent.data, parent.end)[0] for parent in checked]
+        crcs = [_crc_of(head, parent) for parent in checked]
         for e in [*old, *crcs]:
             head[e.data:e.end] = bytes(e.end - e.data)
         digest = hashlib.blake2b(head)
