@@ -20,6 +20,7 @@ import OpenImageIO as oiio  # noqa: N813 (its documented alias)
 import pandas as pd
 import psutil
 import pytest
+from support.video import first_frames
 
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.bundle import load_bundle, save_bundle
@@ -48,16 +49,6 @@ def decode_count(video: Path) -> int:
         n += 1
     capture.release()
     return n
-
-
-def frames_of(video: Path, count: int) -> list[np.ndarray]:
-    capture = cv2.VideoCapture(str(video), cv2.CAP_FFMPEG)
-    frames: list[np.ndarray] = []
-    while len(frames) < count:
-        ok, frame = capture.read()
-        assert ok
-        frames.append(frame)
-    return frames
 
 
 def mean_r(states: pd.DataFrame, truth: pd.DataFrame) -> float:
@@ -242,7 +233,7 @@ def test_truncated_video_tracks_the_frames_that_decode(
 ) -> None:
     whole = tmp_path / "whole.mkv"
     with VideoSink(whole, 30.0, (320, 240), codec="ffv1") as sink:
-        for frame in frames_of(VIDEO, 30):
+        for frame in first_frames(VIDEO, 30):
             sink.write(frame)
     truncated = tmp_path / "truncated.mkv"
     data = whole.read_bytes()
@@ -354,7 +345,7 @@ def test_output_with_an_unknown_extension_is_refused(
 
 def test_sigint_exits_1_in_one_line_and_writes_nothing(tmp_path: Path, clip_model: Path) -> None:
     long = tmp_path / "long.mp4"
-    frames = frames_of(VIDEO, 120)
+    frames = first_frames(VIDEO, 120)
     with VideoSink(long, 30.0, (320, 240), codec="mp4v") as sink:
         for frame in frames * 10:  # 40 s of video: several seconds of tracking
             sink.write(frame)

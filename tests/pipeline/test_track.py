@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
+from support.video import first_frames
 
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
@@ -30,16 +31,6 @@ FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
 CLIP = FIXTURES / "clip"
 VIDEO = CLIP / "video.mp4"
 REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
-
-
-def clip_frames(count: int) -> list[np.ndarray]:
-    capture = cv2.VideoCapture(str(VIDEO), cv2.CAP_FFMPEG)
-    frames: list[np.ndarray] = []
-    while len(frames) < count:
-        ok, frame = capture.read()
-        assert ok
-        frames.append(frame)
-    return frames
 
 
 def write_video(path: Path, frames: list[np.ndarray]) -> Path:
@@ -198,7 +189,7 @@ def test_a_video_without_a_face_gives_failed_rows(
 
 
 def test_a_face_that_leaves_and_returns_is_found_again(tmp_path: Path, clip_model: Path) -> None:
-    face = clip_frames(60)
+    face = first_frames(VIDEO, 60)
     grey = [np.full((240, 320, 3), 128, np.uint8)] * 15
     video = write_video(tmp_path / "gap.mkv", face[:30] + grey + face[30:])
     states, _ = track_video(video, load_model(clip_model), TrackOptions(quiet=True))
@@ -212,7 +203,7 @@ def test_a_face_that_leaves_and_returns_is_found_again(tmp_path: Path, clip_mode
 def test_a_brief_loss_is_recovered_near_the_last_pose(
     tmp_path: Path, clip_model: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    face = clip_frames(40)
+    face = first_frames(VIDEO, 40)
     grey = [np.full((240, 320, 3), 128, np.uint8)] * 2
     video = write_video(tmp_path / "blink.mkv", face[:20] + grey + face[20:])
     searched: list[int] = []  # scales tried by each acquisition
@@ -241,7 +232,7 @@ def test_a_brief_loss_is_recovered_near_the_last_pose(
 def test_an_image_folder_tracks_like_the_video(tmp_path: Path, clip_model: Path) -> None:
     folder = tmp_path / "frames"
     folder.mkdir()
-    frames = clip_frames(20)
+    frames = first_frames(VIDEO, 20)
     for i, frame in enumerate(frames):  # numbered naturally: 1, 2, ..., 10, 11 ...
         cv2.imwrite(str(folder / f"frame{i + 1}.png"), frame)
     model = load_model(clip_model)
