@@ -379,8 +379,11 @@ def _valid_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
 
 
 def _edges(tri: np.ndarray) -> np.ndarray:
-    e = np.vstack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
-    return np.unique(np.sort(e, axis=1), axis=0)
+    """The distinct edges (i, j), i < j, of triangles ``tri``, in lexicographic order."""
+    e = np.sort(np.vstack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    n = np.int64(e.max()) + 1 if e.size else np.int64(1)
+    key = np.unique(e[:, 0].astype(np.int64) * n + e[:, 1])  # 1-D: several times faster
+    return np.column_stack([key // n, key % n]).astype(e.dtype)
 
 
 def _mirror(p: np.ndarray) -> np.ndarray:
@@ -436,9 +439,10 @@ def _relax(pfix: np.ndarray, resolution: float) -> np.ndarray:
         L0 = 1.2 * hb * math.sqrt(np.sum(L**2) / np.sum(hb**2))
         push = np.maximum(L0 - L, 0.0) / L
         fvec = push[:, None] * vec3[:, :2]
-        force = np.zeros_like(allp)
-        np.add.at(force, bars[:, 1], fvec)
-        np.add.at(force, bars[:, 0], -fvec)
+        # np.add.at's sums in the same order (each bin adds its terms as they come), faster
+        index = np.concatenate([bars[:, 1], bars[:, 0]])
+        signed = np.concatenate([fvec, -fvec])
+        force = np.column_stack([np.bincount(index, signed[:, k], len(allp)) for k in (0, 1)])
         fp = force[nf:nf + len(p)]
         fm = force[nf + len(p):nf + len(p) + len(ym), 1]
         p = _keep_clear(p + 0.2 * fp, _size(p, resolution))

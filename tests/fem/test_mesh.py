@@ -7,7 +7,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from facetrack_cli.fem.mesh import REGION_NAMES, UV_LANDMARKS, FaceMesh, build_face_mesh
+from facetrack_cli.fem.mesh import REGION_NAMES, UV_LANDMARKS, FaceMesh, _edges, build_face_mesh
 
 
 @pytest.fixture(scope="module")
@@ -252,3 +252,13 @@ def test_deterministic_and_read_only(coarse: FaceMesh) -> None:
 def test_bad_resolution(resolution: float) -> None:
     with pytest.raises(ValueError, match="resolution"):
         build_face_mesh(resolution)
+
+
+def test_edges_are_the_distinct_sorted_pairs_in_order() -> None:
+    rng = np.random.default_rng(3)
+    tri = rng.integers(0, 40, (200, 3)).astype(np.int32)
+    sides = ((0, 1), (1, 2), (2, 0))
+    pairs = {tuple(sorted((int(t[a]), int(t[b])))) for t in tri for a, b in sides}
+    edges = _edges(tri)
+    assert edges.dtype == tri.dtype
+    assert [tuple(e) for e in edges.tolist()] == sorted(pairs)
