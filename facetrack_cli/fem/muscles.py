@@ -48,6 +48,7 @@ MUSCLE_NAMES: tuple[str, ...] = (
 
 GAZE_NAME = "gaze_x"
 LOAD_MUSCLES: tuple[str, ...] = tuple(n for n in MUSCLE_NAMES if n != GAZE_NAME)
+"""The 16 controls that are loads on the skin (F's columns, in this order)."""
 
 
 def activation_bounds(names: tuple[str, ...] | list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -59,7 +60,6 @@ def activation_bounds(names: tuple[str, ...] | list[str]) -> tuple[np.ndarray, n
     """
     low = np.array([-1.0 if n == GAZE_NAME else 0.0 for n in names])
     return low, np.ones(len(names))
-"""The 16 controls that are loads on the skin (F's columns, in this order)."""
 
 JAW_ANGLE = math.radians(15.0)
 """Jaw rotation at full activation of jaw_open (the chin follows 85 %, the lower lip 65 %)."""

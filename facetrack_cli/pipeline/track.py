@@ -289,7 +289,8 @@ def _measure_group(
 
 
 def estimate(table: pd.DataFrame, model: TrackModel, kind: str, fps: float) -> np.ndarray:
-    """X̂(t): the chosen filter over the observations Y(t) of ``table`` (paper §4)."""
+    """X̂(t): the chosen filter over the observations Y(t) of ``table`` (paper §4), within
+    the controls' bounds (:func:`~facetrack_cli.fem.muscles.activation_bounds`)."""
     if kind not in FILTERS:
         raise FacetrackError(f"--filter: unknown filter '{kind}'", 2)
     Y = table[[f"y.{m}" for m in model.muscles]].to_numpy(np.float64)
@@ -306,7 +307,9 @@ def estimate(table: pd.DataFrame, model: TrackModel, kind: str, fps: float) -> n
     X = estimator.update(Y, success if kind == "none" else valid)
     if kind == "smooth":
         X = np.asarray(estimator.finish())
-    X = np.asarray(X, dtype=np.float32)
+    # The controls are bounded; a filter that predicts through a stretch of doubtful frames
+    # can carry past a bound. Holding X̂ to the range only brings it nearer the truth.
+    X = np.clip(np.asarray(X, dtype=np.float32), *activation_bounds(model.muscles))
     return np.where(success[:, None], X, np.nan)
 
 

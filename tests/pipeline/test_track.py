@@ -13,12 +13,14 @@ import pytest
 from support.video import first_frames
 
 from facetrack_cli.errors import FacetrackError
-from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.fem.muscles import MUSCLE_NAMES, activation_bounds
 from facetrack_cli.io.video import VideoSink
 from facetrack_cli.match.tracker import FaceTracker
+from facetrack_cli.pipeline import track as track_module
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize
 from facetrack_cli.pipeline.track import (
     TrackOptions,
+    estimate,
     load_model,
     measure_video,
     prefetch,
@@ -110,6 +112,30 @@ def test_chunk_size_does_not_change_the_rows(clip_model: Path) -> None:
         b, _ = track_video(VIDEO, model, TrackOptions(filter=kind, batch=32, quiet=True))
         pd.testing.assert_frame_equal(a, b, check_exact=True)
         assert attrs["filter"] == kind and attrs["fps"] == 30.0
+
+
+@pytest.mark.parametrize("kind", ["ctkf", "predictive", "smooth"])
+def test_estimates_are_held_to_the_controls_bounds(
+    clip_model: Path, kind: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    model = load_model(clip_model)
+    n, k = 90, len(model.muscles)
+    jaw = model.muscles.index("jaw_open")
+    Y = np.zeros((n, k))
+    Y[:, model.muscles.index("gaze_x")] = np.linspace(-1.0, 1.0, n)
+    Y[20:40, jaw] = np.linspace(0.0, 1.0, 20)  # a fast opening, then doubt: predicted through
+    Y[40:, jaw] = 1.0
+    confidence = np.where((np.arange(n) >= 40) & (np.arange(n) < 60), 0.1, 1.0)
+    table = pd.DataFrame({"frame": np.arange(n), "timestamp": np.arange(n) / 30.0,
+                          "success": np.ones(n, np.int64), "confidence": confidence,
+                          **{f"y.{m}": Y[:, j] for j, m in enumerate(model.muscles)}})
+    X = estimate(table, model, kind, 30.0)
+    low, high = activation_bounds(model.muscles)
+    monkeypatch.setattr(track_module, "activation_bounds",
+                        lambda names: (np.full(len(names), -np.inf), np.full(len(names), np.inf)))
+    free = estimate(table, model, kind, 30.0)
+    assert (free > high).any() or (free < low).any()  # the filter alone leaves the range
+    np.testing.assert_array_equal(X, np.clip(free, low, high).astype(np.float32))
 
 
 # --- another resolution --------------------------------------------------------------------
