@@ -51,6 +51,9 @@ NEAR_SCALES = np.array([0.9, 1.0, 1.1])
 NEAR_ANGLES = (-10.0, 0.0, 10.0)
 #: Canonical pixels around the search windows in the crop that frames are warped into.
 CROP_MARGIN = 4
+#: Frames below this confidence are doubted: the next group is predicted from the others
+#: when a group has any (and the filters predict through them, pipeline.track).
+TRUSTED_CONFIDENCE = 0.5
 
 
 @contextlib.contextmanager
@@ -317,9 +320,10 @@ class FaceTracker:
     def track(self, frames: np.ndarray) -> Measurement:
         """Measure a group of consecutive frames, acquiring or re-acquiring the face as needed.
 
-        The prediction for a group depends only on the previous groups, so feeding
-        the video in groups of a fixed size (:data:`GROUP`) gives the same result
-        whatever chunks the frames were read in.
+        The prediction for a group depends only on the previous groups (their last two
+        trusted frames, :data:`TRUSTED_CONFIDENCE`), so feeding the video in groups of a
+        fixed size (:data:`GROUP`) gives the same result whatever chunks the frames were
+        read in.
         """
         B = frames.shape[0]
         if not self._history:
@@ -332,11 +336,16 @@ class FaceTracker:
         m = self.measure(frames, S0)
         if not m.success.all():
             m = self._recover(frames, m)
-        good = np.flatnonzero(m.success)
+        # A doubted frame's pose is often off (a fast expression pulls the fit): taken as the
+        # last of a group, its step would be extrapolated over the whole next group.
+        trusted = m.success & (m.confidence >= TRUSTED_CONFIDENCE)
+        if not trusted.any():
+            trusted = m.success
+        good = np.flatnonzero(trusted)
         if good.size:
             last = good[-1]
             self._history = (
-                [m.S[last - 1], m.S[last]] if last >= 1 and m.success[last - 1] else [m.S[last]]
+                [m.S[last - 1], m.S[last]] if last >= 1 and trusted[last - 1] else [m.S[last]]
             )
             self._gap = B - last
         else:

@@ -37,6 +37,7 @@ from facetrack_cli.match.bank import TemplateBank
 from facetrack_cli.match.tracker import (
     GROUP,
     ROI_REGIONS,
+    TRUSTED_CONFIDENCE,
     FaceLayout,
     FaceTracker,
     one_torch_thread,
@@ -53,7 +54,7 @@ MIN_NOISE = 0.01
 #: 0.037 / 0.045 and 0.037 / 0.046; at 0.5, 0.034 / 0.041 and 0.039 / 0.046.
 NOISE_FRACTION = 0.5
 #: Frames below this confidence do not update the filters (they are predicted).
-MIN_CONFIDENCE = 0.5
+MIN_CONFIDENCE = TRUSTED_CONFIDENCE
 #: RMS rate of change of the activations the filters' prior allows (1/s). Blinks close
 #: in about 0.1 s and visemes change in 0.1–0.2 s (rates of 5–10 /s). On synthetic takes
 #: this gave the lowest error for the causal filters and the smoother alike; a slower

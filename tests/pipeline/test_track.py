@@ -15,7 +15,8 @@ from support.video import first_frames
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import MUSCLE_NAMES, activation_bounds
 from facetrack_cli.io.video import VideoSink
-from facetrack_cli.match.tracker import FaceTracker
+from facetrack_cli.match import align
+from facetrack_cli.match.tracker import FaceTracker, Measurement
 from facetrack_cli.pipeline import track as track_module
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize
 from facetrack_cli.pipeline.track import (
@@ -253,6 +254,37 @@ def test_a_brief_loss_is_recovered_near_the_last_pose(
     unbroken = plain.iloc[20:40].reset_index(drop=True)
     for region in REGIONS:
         assert (centre_errors(after, unbroken, region) < 0.5).all(), region
+
+
+@pytest.mark.parametrize("doubted", [[7], list(range(8))])
+def test_the_next_group_is_predicted_from_trusted_frames(
+    clip_model: Path, monkeypatch: pytest.MonkeyPatch, doubted: list[int]
+) -> None:
+    model = load_model(clip_model)
+    tracker = FaceTracker(model.local, model.face, model.layout)
+    T = len(model.local) + len(model.face)
+    tx = np.arange(8.0)
+    tx[7] = 30.0  # the last frame's pose jumps
+    confidence = np.ones(8)
+    confidence[doubted] = 0.3  # success, but under TRUSTED_CONFIDENCE
+    starts: list[np.ndarray] = []
+
+    def measured(frames: np.ndarray, S0: np.ndarray) -> Measurement:
+        starts.append(S0.copy())
+        S = np.stack([align.similarity(1.0, 0.0, x, 0.0) for x in tx[:len(frames)]])
+        return Measurement(np.ones((len(frames), T)), np.zeros((len(frames), T, 2)), S,
+                           np.ones(len(frames), bool), confidence[:len(frames)].copy())
+
+    monkeypatch.setattr(tracker, "acquire", lambda frame: (align.similarity(1, 0, 0, 0), 1.0))
+    monkeypatch.setattr(tracker, "measure", measured)
+    frames = np.zeros((8, 240, 320), np.float32)
+    tracker.track(frames)
+    tracker.track(frames)
+    predicted = starts[1][:, 0, 2]
+    if doubted == [7]:  # from frames 5 and 6: held at 6 (they do not end the group)
+        np.testing.assert_allclose(predicted, 6.0)
+    else:  # none trusted: the frames that succeeded, 6 and 7, step 24 px a frame
+        np.testing.assert_allclose(predicted, 30.0 + 24.0 * np.arange(1, 9))
 
 
 def test_an_image_folder_tracks_like_the_video(tmp_path: Path, clip_model: Path) -> None:
