@@ -8,7 +8,7 @@ Writes ``benchmarks/results/bench_track.{json,md}``. Inputs are made by facetrac
 
 Side by side in one run, on the same mp4v files (320×240 and 640×480: a 6 s take looped
 forwards and backwards to one minute), and for decode and track (torch) also on the same
-frames in FFV1, synth's lossless format (10 s: it decodes about 11× slower):
+frames in FFV1, synth's lossless format (10 s: it decodes 10–13× slower):
 
 - decode: ``open_video(path).batches(16)`` alone;
 - track (torch): load the bundle, ``track_video`` with the default filter, write the CSV;
@@ -87,7 +87,7 @@ MIN_SHORT_S = 10.0
 #: Frames of the end-to-end runs (decode vs track): 60 s at 30 frames/s.
 E2E_FRAMES = 1800
 #: Frames of the end-to-end runs on FFV1, synth's lossless format: 10 s, as it decodes
-#: 11× slower than mp4v.
+#: 10–13× slower than mp4v.
 FFV1_FRAMES = 300
 #: Templates per region of the two banks compared for the cost of the template count.
 BANKS = {
