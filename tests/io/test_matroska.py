@@ -69,7 +69,7 @@ def test_only_the_identifiers_and_their_crcs_change(tmp_path: Path) -> None:
     before = [bytearray(p.read_bytes()) for p in (a, b)]
     assert before[0] != before[1]  # FFmpeg's random identifiers
     # FFmpeg's own CRC-32s match zlib.crc32 over the data as this module delimits it
-    cluster, fields, checked = identifiers(before[0])
+    _, fields, checked = identifiers(before[0])
     allowed = set()
     for e in [*(e for group in fields.values() for e in group),
               *(children(before[0], p.data, p.end)[0] for p in checked)]:
@@ -90,7 +90,7 @@ def test_only_the_identifiers_and_their_crcs_change(tmp_path: Path) -> None:
 
 def test_an_unknown_layout_is_refused_and_left_as_it_was(tmp_path: Path) -> None:
     good = raw_ffmpeg(tmp_path / "good.mkv", frames(3)).read_bytes()
-    _, fields, checked = identifiers(bytearray(good))
+    checked = identifiers(bytearray(good))[2]
     info = checked[0]
     corrupt = bytearray(good)
     corrupt[info.end - 1] ^= 0xFF  # its CRC-32 no longer matches
