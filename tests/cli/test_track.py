@@ -344,10 +344,13 @@ def test_output_with_an_unknown_extension_is_refused(
 
 
 def test_sigint_exits_1_in_one_line_and_writes_nothing(tmp_path: Path, clip_model: Path) -> None:
+    """The interrupt provably arrives before any output exists: the process is stopped
+    (SIGSTOP) as soon as it has the video open, checked to have written nothing, sent
+    SIGINT and continued, so a loaded machine cannot let tracking finish first."""
     long = tmp_path / "long.mp4"
     frames = first_frames(VIDEO, 120)
     with VideoSink(long, 30.0, (320, 240), codec="mp4v") as sink:
-        for frame in frames * 10:  # 40 s of video: several seconds of tracking
+        for frame in frames * 30:  # 2 min of video: many seconds of tracking
             sink.write(frame)
     csv, exr = tmp_path / "states.csv", tmp_path / "states.exr"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -358,15 +361,18 @@ def test_sigint_exits_1_in_one_line_and_writes_nothing(tmp_path: Path, clip_mode
     )  # fmt: skip
     try:
         watched = psutil.Process(process.pid)
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120
         while not any(f.path == str(long) for f in watched.open_files()):
             assert process.poll() is None, process.communicate()
             assert time.monotonic() < deadline, "the video was never opened"
-            time.sleep(0.05)
-        time.sleep(0.5)  # into the tracking loop
+            time.sleep(0.01)
+        process.send_signal(signal.SIGSTOP)
+        # stopped: nothing it does can overtake the checks below
         assert process.poll() is None, "tracking finished before the interrupt"
-        process.send_signal(signal.SIGINT)
-        stdout, stderr = process.communicate(timeout=60)
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["long.mp4"]
+        process.send_signal(signal.SIGINT)  # pending until it runs again
+        process.send_signal(signal.SIGCONT)
+        stdout, stderr = process.communicate(timeout=120)
     finally:
         if process.poll() is None:
             process.kill()
