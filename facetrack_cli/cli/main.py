@@ -45,6 +45,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     ),
     "track": ("facetrack_cli.cli.track", "track", "Track muscle states in video: CSV and EXR out."),
     "eval": ("facetrack_cli.cli.eval", "eval_", "Score tracked states against ground truth."),
+    "export": ("facetrack_cli.cli.export", "export", "ARKit curves for animation tools."),
 }
 
 

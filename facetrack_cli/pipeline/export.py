@@ -1,0 +1,189 @@
+"""``facetrack export``: tracked states → ARKit blendshape curves for animation tools.
+
+An export is a view of the states, never a new estimate (DESIGN.md "Beyond the paper"):
+read the state file, map the filtered estimates ``x.*`` and ``pose.*`` through the one table
+in :mod:`facetrack_cli.io.arkit`, treat the frames where the face was lost as the user asks,
+and write a Live Link Face CSV or named curves atomically (:mod:`facetrack_cli.io.livelink`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from facetrack_cli.errors import FacetrackError
+from facetrack_cli.io.arkit import MAPPED_CONTROLS, angles, blendshapes
+from facetrack_cli.io.livelink import write_blendshapes, write_live_link
+from facetrack_cli.io.states import read_exr_attributes, read_states
+
+FORMATS = ("live-link", "blendshapes")
+LOST = ("hold", "neutral")
+
+
+@dataclass(frozen=True)
+class ExportOptions:
+    """How to export.
+
+    Attributes
+    ----------
+    format : {"live-link", "blendshapes"}
+        Live Link Face CSV, or ``frame, timestamp`` and the 52 camelCase curves.
+    lost : {"hold", "neutral"}
+        Rows with ``success = 0``: hold the last good values (neutral before the first), or
+        write neutral (every curve and angle 0).
+    fps : float, optional
+        The take's frame rate; by default the EXR header's ``fps``, else from the timestamps.
+    quiet : bool
+        No progress bar.
+    """
+
+    format: str
+    lost: str = "hold"
+    fps: float | None = None
+    quiet: bool = True
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    """What was written: frames, rows treated as lost, and the frame rate used."""
+
+    frames: int
+    lost: int
+    fps: float
+
+
+def frame_rate(seconds: np.ndarray) -> float:
+    """Frames per second from increasing timestamps: one over the median frame interval.
+
+    The median ignores a few dropped or doubled frames; rounded to 6 decimals so that
+    29.97 (30000/1001) and 30 stay what they are.
+
+    >>> frame_rate(np.arange(10) / 30.0)
+    30.0
+    """
+    return round(float(1.0 / np.median(np.diff(seconds))), 6)
+
+
+def _timestamps(table: pd.DataFrame, name: str) -> np.ndarray:
+    if "timestamp" not in table.columns:
+        raise FacetrackError(f"{name}: no 'timestamp' column")
+    t = pd.to_numeric(table["timestamp"], errors="coerce").to_numpy(dtype=np.float64)
+    bad = ~np.isfinite(t) | (t < 0)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise FacetrackError(
+            f"{name}: timestamp in data row {row + 1} is {table['timestamp'].iloc[row]!r}, "
+            "not a non-negative number of seconds"
+        )
+    step = np.diff(t)
+    if (step <= 0).any():
+        row = int(np.flatnonzero(step <= 0)[0]) + 1
+        raise FacetrackError(
+            f"{name}: timestamps must increase, but data row {row + 1} ({t[row]:g} s) "
+            f"does not follow {t[row - 1]:g} s"
+        )
+    return t
+
+
+def _fps(path: Path, t: np.ndarray, given: float | None) -> float:
+    if given is not None:
+        return given
+    if path.suffix.lower() == ".exr":
+        stored = read_exr_attributes(path).get("fps")
+        if stored is not None and math.isfinite(float(stored[0])) and float(stored[0]) > 0:
+            return float(stored[0])
+    if t.size < 2:
+        raise FacetrackError(f"{path}: one frame gives no frame rate; give --fps")
+    return frame_rate(t)
+
+
+def _controls(table: pd.DataFrame, name: str) -> dict[str, np.ndarray]:
+    estimated = [c[2:] for c in table.columns if c.startswith("x.")]
+    if not estimated:
+        raise FacetrackError(f"{name}: not a facetrack state file (no x.<muscle> columns)")
+    used = [m for m in estimated if m in MAPPED_CONTROLS]
+    if not used:
+        raise FacetrackError(
+            f"{name}: none of its columns {', '.join('x.' + m for m in estimated)} is a "
+            "control the ARKit mapping uses"
+        )
+    return {m: _numeric(table, f"x.{m}", name) for m in used}
+
+
+def _numeric(table: pd.DataFrame, column: str, name: str) -> np.ndarray:
+    values = pd.to_numeric(table[column], errors="coerce").to_numpy(dtype=np.float64)
+    text = table[column].notna().to_numpy() & np.isnan(values)
+    if text.any():
+        row = int(np.flatnonzero(text)[0])
+        raise FacetrackError(f"{name}: column {column!r} has a non-number in data row {row + 1}")
+    return values
+
+
+def _lost_rows(table: pd.DataFrame, inputs: list[np.ndarray]) -> np.ndarray:
+    """Rows the tracker gave up on (success = 0) or whose estimates are missing."""
+    lost = np.zeros(len(table), dtype=bool)
+    if "success" in table.columns:
+        lost |= table["success"].to_numpy() == 0
+    for values in inputs:
+        lost |= ~np.isfinite(values)
+    return lost
+
+
+def _treat_lost(values: np.ndarray, lost: np.ndarray, policy: str) -> np.ndarray:
+    """Neutral (0) rows where lost, or each lost row the last good row before it."""
+    if policy == "neutral":
+        return np.where(lost[:, None], 0.0, values)
+    index = np.where(lost, -1, np.arange(lost.size))
+    last_good = np.maximum.accumulate(index)
+    held = values[np.maximum(last_good, 0)]
+    return np.where((last_good < 0)[:, None], 0.0, held)
+
+
+def export_states(states: Path, output: Path, options: ExportOptions) -> ExportSummary:
+    """Read ``states``, map it to ARKit curves and write ``output`` atomically.
+
+    Parameters
+    ----------
+    states : Path
+        A state file from ``facetrack track`` (.csv or .exr).
+    output : Path
+        The CSV to write.
+    options : ExportOptions
+        Format, lost-frame policy, frame rate, progress.
+
+    Raises
+    ------
+    FacetrackError
+        Not a state file, no frames, bad timestamps, no frame rate, or the output cannot be
+        written; nothing is written then.
+    """
+    if options.format not in FORMATS:
+        raise ValueError(f"format must be one of {FORMATS}, got {options.format!r}")
+    if options.lost not in LOST:
+        raise ValueError(f"lost must be one of {LOST}, got {options.lost!r}")
+    name = str(states)
+    table = read_states(states)
+    controls = _controls(table, name)
+    if len(table) == 0:
+        raise FacetrackError(f"{name}: no frames")
+    t = _timestamps(table, name)
+    fps = _fps(states, t, options.fps)
+    n = len(table)
+    pose = {
+        axis: _numeric(table, f"pose.{axis}", name)
+        for axis in ("yaw", "pitch", "roll")
+        if f"pose.{axis}" in table.columns
+    }
+    lost = _lost_rows(table, [*controls.values(), *pose.values()])
+    curves = _treat_lost(blendshapes(controls, n), lost, options.lost)
+    frames = table["frame"].to_numpy()
+    if options.format == "live-link":
+        turns = _treat_lost(angles(pose, controls.get("gaze_x"), n), lost, options.lost)
+        write_live_link(output, t, fps, curves, turns, quiet=options.quiet)
+    else:
+        write_blendshapes(output, frames, t, curves, quiet=options.quiet)
+    return ExportSummary(frames=n, lost=int(lost.sum()), fps=fps)
