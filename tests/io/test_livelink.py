@@ -171,14 +171,26 @@ def test_a_write_failing_midway_leaves_the_old_file(
 ) -> None:
     target = tmp_path / "take.csv"
     target.write_text("mine\n")
-    calls = iter(range(10**6))
 
-    def failing(v: float) -> str:
-        if next(calls) == 61 * 40:  # row 40 of 50 (61 values a row)
-            raise OSError("disk full")
-        return f"{v}"
+    class FailingBar:
+        """Stands in for the progress bar; the disk fills after the first block of rows."""
 
-    monkeypatch.setattr(livelink, "_value", failing)
+        def __init__(self, **_: object) -> None:
+            self.blocks = 0
+
+        def __enter__(self) -> FailingBar:
+            return self
+
+        def __exit__(self, *_: object) -> None:
+            return None
+
+        def update(self, n: int) -> None:
+            self.blocks += 1
+            if self.blocks == 2:
+                raise OSError("disk full")
+
+    monkeypatch.setattr(livelink, "_ROWS_PER_WRITE", 10)
+    monkeypatch.setattr(livelink, "progress", FailingBar)
     with pytest.raises(OSError, match="disk full"):
         write_live_link(target, np.arange(50) / 30, 30.0, np.zeros((50, 52)), np.zeros((50, 9)))
     assert target.read_text() == "mine\n"
