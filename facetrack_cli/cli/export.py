@@ -73,7 +73,6 @@ def export(
     options = ExportOptions(format=format_, lost=lost, fps=fps, quiet=quiet)
     summary = export_states(states, output, options)
     if not quiet:
-        click.echo(
-            f"wrote {output} ({summary.frames} frames at {summary.fps:g} fps, "
-            f"{summary.lost} lost {'held' if lost == 'hold' else 'neutral'})"
-        )
+        rate = "" if summary.fps is None else f" at {summary.fps:g} fps"
+        treated = "held" if lost == "hold" else "neutral"
+        click.echo(f"wrote {output} ({summary.frames} frames{rate}, {summary.lost} lost {treated})")

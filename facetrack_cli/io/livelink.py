@@ -102,7 +102,7 @@ _TOLERANCE = 0.0005  # of a frame: half the timecode's resolution
 
 
 def timecode(seconds: np.ndarray, fps: float) -> list[str]:
-    """Live Link Face timecodes ``HH:MM:SS:FF.mmm`` of times since the take's start.
+    """Live Link Face timecodes ``HH:MM:SS:FF.mmm`` of times in seconds from the video's start.
 
     ``FF`` is the frame within the second at ``fps`` and ``.mmm`` the fraction of a frame in
     thousandths, so ``HH*3600 + MM*60 + SS + (FF + mmm/1000) / fps`` gives the time back to
@@ -125,10 +125,11 @@ def timecode(seconds: np.ndarray, fps: float) -> list[str]:
         raise ValueError(f"frame rate must be positive, got {fps}")
     # A time a hair below a whole second belongs to the next one (float timestamps k/fps).
     whole = np.floor(t + _TOLERANCE / fps)
-    milli = np.rint(np.maximum(t - whole, 0.0) * fps * 1000).astype(np.int64)
+    # the frames into the second, in thousandths of a frame
+    frames = np.rint(np.maximum(t - whole, 0.0) * fps * 1000).astype(np.int64)
     return [
-        f"{s // 3600:02d}:{s // 60 % 60:02d}:{s % 60:02d}:{m // 1000:02d}.{m % 1000:03d}"
-        for s, m in zip(whole.astype(np.int64).tolist(), milli.tolist(), strict=True)
+        f"{s // 3600:02d}:{s // 60 % 60:02d}:{s % 60:02d}:{f // 1000:02d}.{f % 1000:03d}"
+        for s, f in zip(whole.astype(np.int64).tolist(), frames.tolist(), strict=True)
     ]
 
 

@@ -36,7 +36,8 @@ class ExportOptions:
         Rows with ``success = 0``: hold the last good values (neutral before the first), or
         write neutral (every curve and angle 0).
     fps : float, optional
-        The take's frame rate; by default the EXR header's ``fps``, else from the timestamps.
+        The take's frame rate for the Live Link timecode; by default the EXR header's
+        ``fps``, else from the timestamps.
     quiet : bool
         No progress bar.
     """
@@ -49,11 +50,12 @@ class ExportOptions:
 
 @dataclass(frozen=True)
 class ExportSummary:
-    """What was written: frames, rows treated as lost, and the frame rate used."""
+    """What was written: frames, rows treated as lost, and the timecode's frame rate
+    (None for the blendshapes format, which has no timecode)."""
 
     frames: int
     lost: int
-    fps: float
+    fps: float | None
 
 
 def frame_rate(seconds: np.ndarray) -> float:
@@ -171,7 +173,6 @@ def export_states(states: Path, output: Path, options: ExportOptions) -> ExportS
     if len(table) == 0:
         raise FacetrackError(f"{name}: no frames")
     t = _timestamps(table, name)
-    fps = _fps(states, t, options.fps)
     n = len(table)
     pose = {
         axis: _numeric(table, f"pose.{axis}", name)
@@ -180,10 +181,12 @@ def export_states(states: Path, output: Path, options: ExportOptions) -> ExportS
     }
     lost = _lost_rows(table, [*controls.values(), *pose.values()])
     curves = _treat_lost(blendshapes(controls, n), lost, options.lost)
-    frames = table["frame"].to_numpy()
+    fps = None
     if options.format == "live-link":
+        fps = _fps(states, t, options.fps)
         turns = _treat_lost(angles(pose, controls.get("gaze_x"), n), lost, options.lost)
         write_live_link(output, t, fps, curves, turns, quiet=options.quiet)
     else:
+        frames = table["frame"].to_numpy()
         write_blendshapes(output, frames, t, curves, quiet=options.quiet)
     return ExportSummary(frames=n, lost=int(lost.sum()), fps=fps)

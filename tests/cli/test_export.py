@@ -154,6 +154,13 @@ def test_one_frame_exports_with_fps(facetrack: Facetrack, tmp_path: Path) -> Non
     assert [r["Timecode"] for r in rows] == ["00:00:00:01.000"]
 
 
+def test_one_frame_needs_no_fps_without_a_timecode(facetrack: Facetrack, tmp_path: Path) -> None:
+    out = tmp_path / "o.csv"
+    outcome = facetrack("export", EXPORT / "one_frame.csv", "--format", "blendshapes", "-o", out)
+    assert outcome.stdout.strip() == f"wrote {out} (1 frames, 0 lost held)"
+    assert column(read(out), "mouthSmileLeft").tolist() == [0.5]
+
+
 def test_force_overwrites(facetrack: Facetrack, tmp_path: Path) -> None:
     out = tmp_path / "o.csv"
     out.write_text("mine\n")
