@@ -31,7 +31,8 @@ Sources checked (2026-12-16):
   same at 60. So ``.mmm`` is thousandths of a frame, not milliseconds. Takes at other rates
   carry the right timecode but Unreal will time them as 30 or 60 frames/s.
 * Head and eye angles in radians: Faceit's ``EpicMocapImporter`` sets rotation units to
-  ``'RAD'``.
+  ``'RAD'`` for these recordings. (Unreal's in-engine ARKit face support, a different path,
+  puts degrees / 180 in its curves; no source showed the app doing so.)
 """
 
 from __future__ import annotations
