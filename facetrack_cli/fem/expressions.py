@@ -291,9 +291,35 @@ def _blink_track(start: float, end: float, rng: np.random.Generator) -> Track:
     return Track.from_keyframes(keyframes)
 
 
+def random_mixture(rng: np.random.Generator) -> np.ndarray:
+    """One mixture of facial actions as the ``random`` timeline draws them.
+
+    With probability 0.8, 1–3 distinct non-neutral actions of :data:`LIBRARY` at intensities
+    uniform in [0.4, 1], summed and clipped to the controls' range; otherwise neutral. Speech
+    with a smile, a frown while talking, a blink during a brow raise: the combinations real
+    faces make, which apex frames of single actions never show.
+
+    Returns
+    -------
+    (17,) float64 array
+        Activations in ``MUSCLE_NAMES`` order.
+
+    Examples
+    --------
+    >>> a = random_mixture(np.random.default_rng(3))
+    >>> a.shape, bool(((a >= -1) & (a <= 1)).all())
+    ((17,), True)
+    """
+    actions = [name for name in LIBRARY if name != "neutral"]
+    mix = np.zeros(len(MUSCLE_NAMES))
+    if rng.uniform() > 0.2:
+        for j in rng.choice(len(actions), size=int(rng.integers(1, 4)), replace=False):
+            mix += _vector(actions[int(j)], rng.uniform(0.4, 1.0))
+    return np.clip(mix, _LOW, _HIGH)
+
+
 def _random_track(duration: float, rng: np.random.Generator) -> Track:
     """Seeded random mixtures of 1–3 actions (or neutral), each held for a while."""
-    actions = [name for name in LIBRARY if name != "neutral"]
     rest = np.zeros(len(MUSCLE_NAMES))
     keyframes = [(0.0, rest)]
     t = 0.0
@@ -301,11 +327,7 @@ def _random_track(duration: float, rng: np.random.Generator) -> Track:
         t += rng.uniform(0.4, 1.2)
         if t >= duration:
             break
-        mix = rest.copy()
-        if rng.uniform() > 0.2:
-            for j in rng.choice(len(actions), size=int(rng.integers(1, 4)), replace=False):
-                mix += _vector(actions[int(j)], rng.uniform(0.4, 1.0))
-        mix = np.clip(mix, _LOW, _HIGH)
+        mix = random_mixture(rng)
         hold = rng.uniform(0.1, 0.6)
         if t + hold + 0.3 >= duration:  # leave time to relax to neutral at the end
             break

@@ -17,6 +17,7 @@ from facetrack_cli.fem.expressions import (
     activation_vector,
     builtin_timeline,
     load_timeline,
+    random_mixture,
 )
 
 CONTRACT_NAMES = [
@@ -273,3 +274,19 @@ def test_unreadable_or_unknown_files_raise(tmp_path):
     binary.write_bytes(b"\xff\xfe\x00time")
     with pytest.raises(FacetrackError, match="UTF-8"):
         load_timeline(binary)
+
+
+def test_random_mixtures_combine_actions_within_the_controls_range() -> None:
+    rng = np.random.default_rng(4)
+    draws = np.array([random_mixture(rng) for _ in range(600)])
+    low = np.where(np.array(MUSCLE_NAMES) == "gaze_x", -1.0, 0.0)
+    assert (draws >= low).all() and (draws <= 1.0).all()
+    neutral = (draws == 0).all(axis=1).mean()
+    assert 0.15 < neutral < 0.25  # one draw in five is the rest pose
+    jaw, brow = MUSCLE_NAMES.index("jaw_open"), MUSCLE_NAMES.index("corrugator_l")
+    both = (draws[:, jaw] > 0) & (draws[:, brow] > 0)  # an open mouth with a frown
+    assert both.any()
+    # no draw is outside what 1-3 library actions at intensities 0.4-1 can make
+    actions = [activation_vector(v) for k, v in LIBRARY.items() if k != "neutral"]
+    strongest = np.clip(np.sort(np.abs(actions), axis=0)[-3:].sum(axis=0), 0, 1)
+    assert (np.abs(draws) <= strongest + 1e-12).all()
