@@ -10,6 +10,9 @@ Columns of ``labels.csv`` (paper §3.1: example views for known muscle settings)
   keeps it (without an expression an empty cell is an error); muscles with no column are 0
   unless the expression sets them;
 - ``roi.<region>.x|y|w|h`` — boxes in pixels (top-left corner and size), inside the image;
+- ``template`` (optional) — 1 (the default) where the frame's appearance also gives
+  templates, 0 where the frame only trains the networks (``facetrack synth``'s mixtures of
+  actions, or every k-th frame of a take);
 - any other column is ignored.
 
 Every refusal is a :class:`FacetrackError` naming ``labels.csv`` and the CSV line (the header
@@ -59,6 +62,9 @@ class LabelSet:
         The k muscle names of the activation columns.
     sizes : list of tuple of int
         Each image's ``(width, height)`` in pixels.
+    templates : np.ndarray
+        (N,) bool: whether each frame's appearance also gives templates (the ``template``
+        column; all True without it).
     """
 
     folder: Path
@@ -68,6 +74,7 @@ class LabelSet:
     expressions: list[str | None]
     muscles: list[str]
     sizes: list[tuple[int, int]]
+    templates: np.ndarray
 
     def load_image(self, i: int, gray: bool = True) -> np.ndarray:
         """Image ``i`` as float32 in 0–255: (H, W) grey, or (H, W, 3) BGR if ``gray`` is False.
@@ -176,6 +183,7 @@ class _Columns:
     expression: int | None
     activations: dict[int, int]  # muscle index → column index
     rois: dict[str, list[int]]  # region → column indices of x, y, w, h
+    template: int | None
 
 
 def _check_header(
@@ -226,7 +234,8 @@ def _check_header(
             "needed unless the images come from `facetrack synth`, which writes them"
         )
     expression = header.index("expression") if "expression" in header else None
-    return _Columns(header.index("image"), expression, activations, rois)
+    template = header.index("template") if "template" in header else None
+    return _Columns(header.index("image"), expression, activations, rois, template)
 
 
 def _image_path(table: _Table, line: int, cell: str) -> str:
@@ -317,6 +326,7 @@ def _parse_rows(
     expressions: list[str | None] = []
     activations = np.zeros((n, len(muscles)))
     rois = {region: np.zeros((n, 4)) for region in columns.rois}
+    templates = np.ones(n, dtype=bool)
     first_line: dict[str, int] = {}
     for i, (line, cells) in enumerate(lines):
         if len(cells) != len(header):
@@ -339,6 +349,12 @@ def _parse_rows(
             table, line, cells, header, columns, muscles, library
         )
         expressions.append(expression)
+        if columns.template is not None and cells[columns.template] not in ("", "1"):
+            if cells[columns.template] != "0":
+                raise table.error(
+                    line, f"template = '{cells[columns.template]}' is not 0 or 1 (or empty)"
+                )
+            templates[i] = False
         for region, indices in columns.rois.items():
             rois[region][i] = _row_box(table, line, cells, header, region, indices, sizes[-1])
-    return LabelSet(root, images, activations, rois, expressions, muscles, sizes)
+    return LabelSet(root, images, activations, rois, expressions, muscles, sizes, templates)

@@ -120,6 +120,15 @@ def test_bom_and_blank_lines_keep_line_numbers(folder: Path) -> None:
         read_labels(folder, MUSCLES, require_rois=False)
 
 
+def test_template_column_marks_frames_that_only_train_the_networks(folder: Path) -> None:
+    header, rows = good_rows()
+    write_csv(folder, [*header, "template"], [rows[0] + ["1"], rows[1] + ["0"], rows[2] + [""]])
+    labels = read_labels(folder, MUSCLES, LIBRARY)
+    assert labels.templates.tolist() == [True, False, True]  # empty means 1
+    write_csv(folder, *good_rows())
+    assert read_labels(folder, MUSCLES, LIBRARY).templates.tolist() == [True] * 3
+
+
 # Fixture folder → (CSV line, problem). Line 1 is the header, line 2 the first data row.
 FIXTURES = {
     "labels_no_csv": (None, "labels.csv: not found"),
@@ -137,6 +146,7 @@ FIXTURES = {
     "labels_no_rois": (1, "the ROIs are needed unless the images come from `facetrack synth`"),
     "labels_roi_outside": (2, r"roi.mouth \(x=25, y=15, w=12, h=6\) lies outside the 32x24"),
     "labels_roi_nonpositive": (2, "roi.eye_l has a non-positive size 0 x 5"),
+    "labels_bad_template": (2, "template = 'yes' is not 0 or 1 \\(or empty\\)"),
 }
 
 
