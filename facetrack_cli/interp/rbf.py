@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 from scipy.interpolate import RBFInterpolator
+from scipy.spatial.distance import cdist
 
 from facetrack_cli.interp.regions import FULL_FACE
 
@@ -151,6 +152,8 @@ class RBFNetwork:
             degree=self.degree,
             smoothing=self.smoothing / counts,
         )
+        self._Z = Z  # the training points as the kernel sees them, in training order
+        self._merged = bool(merged)
         self._loo_residuals: np.ndarray | None = None
 
     @property
@@ -183,32 +186,71 @@ class RBFNetwork:
         result: np.ndarray = self._interpolator((V - self.mean) / self.scale)
         return result
 
-    def loo_residuals(self) -> np.ndarray:
+    def loo_residuals(self, groups: object = None) -> np.ndarray:
         """Leave-one-out residuals Y_i − f₋ᵢ(V_i), shape (N, k).
 
-        f₋ᵢ is the network refitted with the same settings on all training points but i
-        (its own standardization and tail-degree fallback included), so this is the exact
-        leave-one-out error, at the cost of N refits (fine for N up to a few hundred).
-        With a single training point there is nothing to predict from: all NaN.
+        f₋ᵢ is the network fitted with the same settings on all training points but i, so
+        this is the exact leave-one-out error. With ``groups`` (an (N,) label per point),
+        every point of a group is left out together: the error of a labeled frame whose
+        degraded copies also train the network, which leaving out one copy would hide.
+
+        It is computed in closed form (Rippa 1999): with M the interpolation system
+        [[Φ + S, P], [Pᵀ, 0]] and α = M⁻¹[Y; 0] its solution, the residuals of the points
+        G left out together are ((M⁻¹)_GG)⁻¹ α_G — one factorization instead of N refits.
+        The standardization (:attr:`mean`, :attr:`scale`) and the tail degree are those of
+        the whole training set. Points merged as duplicates are refitted one by one
+        instead. With a single training point there is nothing to predict from: all NaN.
         """
-        if self._loo_residuals is None:
-            N = self.V.shape[0]
-            residuals = np.full(self.Y.shape, np.nan)
-            if N > 1:
-                keep = np.ones(N, dtype=bool)
-                for i in range(N):
-                    keep[i] = False
-                    refit = RBFNetwork(
-                        self.V[keep],
-                        self.Y[keep],
-                        smoothing=self.smoothing,
-                        degree=self.requested_degree,
-                        standardize=self.standardize,
-                    )
-                    residuals[i] = self.Y[i] - refit.predict(self.V[i : i + 1])[0]
-                    keep[i] = True
+        label = None if groups is None else np.asarray(groups).reshape(-1)
+        if label is not None and label.shape != (self.V.shape[0],):
+            raise ValueError(f"groups must have one label per training point ({self.V.shape[0]})")
+        if groups is None and self._loo_residuals is not None:
+            return self._loo_residuals
+        N = self.V.shape[0]
+        residuals = np.full(self.Y.shape, np.nan)
+        if label is None:
+            label = np.arange(N)
+        if np.unique(label).size > 1:
+            residuals = self._refit_residuals(label) if self._merged \
+                else self._rippa_residuals(label)
+        if groups is None:
             self._loo_residuals = residuals
-        return self._loo_residuals
+        return residuals
+
+    def _system(self) -> np.ndarray:
+        """The interpolation matrix M that scipy solves, on the (distinct) training points."""
+        Z = self._Z
+        n = Z.shape[0]
+        lo, hi = Z.min(axis=0), Z.max(axis=0)
+        half = np.where(hi > lo, (hi - lo) / 2.0, 1.0)
+        P = np.ones((n, 1)) if self.degree == 0 else \
+            np.column_stack([np.ones(n), (Z - (hi + lo) / 2.0) / half])
+        r = P.shape[1]
+        M = np.zeros((n + r, n + r))
+        M[:n, :n] = -cdist(Z, Z)  # scipy's linear kernel, φ(r) = −r
+        M[np.arange(n), np.arange(n)] += self.smoothing
+        M[:n, n:] = P
+        M[n:, :n] = P.T
+        return M
+
+    def _rippa_residuals(self, label: np.ndarray) -> np.ndarray:
+        n = self.V.shape[0]
+        inverse = np.linalg.inv(self._system())
+        alpha = inverse[:, :n] @ self.Y
+        residuals = np.empty_like(self.Y)
+        for g in np.unique(label):
+            idx = np.flatnonzero(label == g)
+            residuals[idx] = np.linalg.solve(inverse[np.ix_(idx, idx)], alpha[idx])
+        return residuals
+
+    def _refit_residuals(self, label: np.ndarray) -> np.ndarray:
+        residuals = np.empty_like(self.Y)
+        for g in np.unique(label):
+            keep = label != g
+            refit = RBFNetwork(self.V[keep], self.Y[keep], smoothing=self.smoothing,
+                               degree=self.requested_degree, standardize=self.standardize)
+            residuals[~keep] = self.Y[~keep] - refit.predict(self.V[~keep])
+        return residuals
 
     def loo_error(self) -> np.ndarray:
         """Leave-one-out RMS error per output, sqrt(mean_i (Y_i − f₋ᵢ(V_i))²), shape (k,).
@@ -245,6 +287,54 @@ class RBFNetwork:
             degree=int(arrays["degree"]),
             standardize=bool(int(arrays["standardize"])),
         )
+
+
+def select_smoothing(
+    V: np.ndarray,
+    Y: np.ndarray,
+    smoothing: float | Sequence[float],
+    groups: object = None,
+    **settings: object,
+) -> RBFNetwork:
+    """The network of the candidate smoothing with the smallest leave-one-out error.
+
+    The error is the mean squared (group) leave-one-out residual over every output
+    (:meth:`RBFNetwork.loo_residuals`, closed form, so each candidate costs one
+    factorization); ties go to the first candidate. A single value is simply used.
+
+    Parameters
+    ----------
+    V, Y : arrays (N, d) and (N, k)
+    smoothing : float or sequence of float
+        Candidates, each ≥ 0.
+    groups : array_like (N,), optional
+        Points left out together.
+    **settings
+        ``degree`` and ``standardize`` of :class:`RBFNetwork`.
+
+    Examples
+    --------
+    Noisy samples of a line are fitted better with smoothing than interpolated exactly:
+
+    >>> rng = np.random.default_rng(0)
+    >>> v = rng.uniform(size=(40, 1))
+    >>> net = select_smoothing(v, 2 * v + rng.normal(0, 0.1, (40, 1)), [0.0, 0.1, 1.0])
+    >>> net.smoothing > 0
+    True
+    """
+    candidates = [float(v) for v in np.atleast_1d(np.asarray(smoothing, dtype=np.float64))]
+    if not candidates:
+        raise ValueError("smoothing: no candidate values")
+    best: tuple[float, RBFNetwork] | None = None
+    for value in candidates:
+        net = RBFNetwork(V, Y, smoothing=value, **settings)  # type: ignore[arg-type]
+        if len(candidates) == 1:
+            return net
+        score = float(np.nanmean(net.loo_residuals(groups) ** 2))
+        if best is None or score < best[0]:
+            best = (score, net)
+    assert best is not None
+    return best[1]
 
 
 class LocalNetworks:
@@ -335,9 +425,10 @@ class LocalNetworks:
         template_regions: Sequence[str],
         muscle_names: Sequence[str],
         region_map: Mapping[str, Sequence[str]],
-        smoothing: float = 0.0,
+        smoothing: float | Sequence[float] = 0.0,
         degree: int = 1,
         standardize: bool = False,
+        groups: object = None,
     ) -> LocalNetworks:
         """Train the region networks (and the full-face one if there are face templates).
 
@@ -352,8 +443,14 @@ class LocalNetworks:
         muscle_names : sequence of str, length k
         region_map : mapping of str to sequence of str
             Region → muscles (:data:`~facetrack_cli.interp.regions.DEFAULT_REGION_MAP`).
-        smoothing, degree, standardize
+        smoothing : float or sequence of float
+            As for :class:`RBFNetwork`; given several values, each network takes the one
+            with the smallest leave-one-out error (:func:`select_smoothing`).
+        degree, standardize
             As for :class:`RBFNetwork`, shared by every network.
+        groups : array_like, shape (N,), optional
+            Points left out together by the leave-one-out selection (a labeled frame and
+            its degraded copies); each point alone by default.
 
         Templates of a region that the map does not list feed no network (noted in
         :attr:`notes`); a muscle that no network drives is a ValueError.
@@ -382,8 +479,8 @@ class LocalNetworks:
                  for r in unused]
         networks = {}
         for region, (inputs, outputs) in wiring.items():
-            net = RBFNetwork(V[:, inputs], Y[:, outputs], smoothing=smoothing, degree=degree,
-                             standardize=standardize)
+            net = select_smoothing(V[:, inputs], Y[:, outputs], smoothing, groups,
+                                   degree=degree, standardize=standardize)
             networks[region] = (net, inputs, outputs)
         return cls(muscle_names, networks, V.shape[1], notes)
 
@@ -416,12 +513,19 @@ class LocalNetworks:
                  for region, (net, inputs, _) in self.networks.items()}
         return self._combine(parts, V.shape[0])
 
-    def loo_error(self) -> np.ndarray:
-        """Leave-one-out RMS error of the combined output per muscle, shape (k,)."""
-        parts = {region: net.loo_residuals() for region, (net, _, _) in self.networks.items()}
+    def loo_error(self, groups: object = None, rows: object = None) -> np.ndarray:
+        """Leave-one-out RMS error of the combined output per muscle, shape (k,).
+
+        ``groups`` as for :meth:`RBFNetwork.loo_residuals`; ``rows`` (indices or a mask)
+        picks the training points the error is averaged over (all by default).
+        """
+        parts = {region: net.loo_residuals(groups)
+                 for region, (net, _, _) in self.networks.items()}
         n = next(iter(parts.values())).shape[0]
         residuals = self._combine(parts, n)
-        if n < 2:
+        if rows is not None:
+            residuals = residuals[np.asarray(rows)]
+        if residuals.shape[0] < 2 or np.isnan(residuals).all():
             return np.full(len(self.muscle_names), np.nan)
         error: np.ndarray = np.sqrt(np.mean(residuals**2, axis=0))
         return error

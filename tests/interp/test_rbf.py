@@ -77,6 +77,25 @@ def test_leave_one_out_equals_brute_force_refits(smoothing: float) -> None:
     np.testing.assert_allclose(net.loo_error(), np.sqrt(np.mean(residuals**2, axis=0)), atol=1e-9)
 
 
+@pytest.mark.parametrize("smoothing", [0.0, 0.1])
+def test_leave_group_out_equals_brute_force_refits(smoothing: float) -> None:
+    # frames and their degraded copies (3 per group) are left out together
+    rng = np.random.default_rng(21)
+    V, Y = scores(rng, 18, 3), rng.normal(size=(18, 2))
+    groups = np.repeat(np.arange(6), 3)
+    residuals = np.empty_like(Y)
+    for g in range(6):
+        out = groups == g
+        refit = RBFInterpolator(V[~out], Y[~out], kernel="linear", degree=1, smoothing=smoothing)
+        residuals[out] = Y[out] - refit(V[out])
+    net = RBFNetwork(V, Y, smoothing=smoothing)
+    np.testing.assert_allclose(net.loo_residuals(groups), residuals, atol=1e-9)
+    # the single-point residuals are another quantity, still cached as such
+    assert not np.allclose(net.loo_residuals(), residuals)
+    with pytest.raises(ValueError, match="one label per training point"):
+        net.loo_residuals(groups[:-1])
+
+
 def test_duplicates_merged_as_the_penalized_fit_on_all_points() -> None:
     rng = np.random.default_rng(6)
     V, Y = scores(rng, 12, 2), rng.normal(size=(12, 1))
