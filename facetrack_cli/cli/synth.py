@@ -117,6 +117,14 @@ def _amplitude(name: str, help_text: str) -> Callable[[FC], FC]:
     show_default=True,
     help="Training renders per facial action.",
 )
+@click.option(
+    "--label-mixtures",
+    type=click.IntRange(min=0),
+    default=150,
+    show_default=True,
+    help="Training renders of random mixtures of actions under varied head turn and light "
+    "(they train the networks, not the templates).",
+)
 @click.option("--force", is_flag=True, help="Replace a non-empty --out folder.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def synth(
@@ -141,6 +149,7 @@ def synth(
     blur: float,
     codec: str,
     labels_per_expression: int,
+    label_mixtures: int,
     force: bool,
     quiet: bool,
 ) -> None:
@@ -177,6 +186,7 @@ def synth(
         conditions=conditions,
         codec=codec,
         labels_per_expression=labels_per_expression,
+        label_mixtures=label_mixtures,
     )
     result = synthesize(out, options, force=force, quiet=quiet)
     click.echo(f"wrote {result.frames} frames: {result.video}")

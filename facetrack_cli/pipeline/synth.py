@@ -45,6 +45,7 @@ from facetrack_cli.fem.expressions import (
     activation_vector,
     builtin_timeline,
     load_timeline,
+    random_mixture,
 )
 from facetrack_cli.fem.model import FaceModel, build_face_model, static_response
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
@@ -62,6 +63,17 @@ GAZE = MUSCLE_NAMES.index("gaze_x")
 #: Spread of the label renders' head turn (yaw ±, pitch ± half) and light azimuth, degrees.
 LABEL_TURN = 8.0
 LABEL_LIGHT_SWING = 25.0
+#: Spreads of the mixture labels' pose and light, taken in turn: (head turn, light swing,
+#: scale of the misalignment and light-level draws), as for ``_label_pose``. Mixtures teach
+#: the networks how combined actions look. Measured on held-out takes of face 0 (causal
+#: mean r, RMSE): near the canonical pose (0, 0, 0.5) a `random` still take went from 0.903
+#: (apex labels alone) to 0.937 (RMSE 0.071 → 0.051) and the default timeline from 0.977 to
+#: 0.986; spread like the apex variants (8, 25, 1) the still take reached 0.937 (RMSE 0.058)
+#: and a `random` take with head motion, light and noise 0.899 (against 0.861, and 0.880 near
+#: the canonical pose). Spread over yaw ±20° and light ±35° they did not help turned heads
+#: (yaw ±20° with pitch ±10°: 0.575 → 0.538): the scores alone cannot tell a turn from an
+#: expression.
+MIXTURE_SPREADS = ((0.0, 0.0, 0.5), (LABEL_TURN, LABEL_LIGHT_SWING, 1.0))
 VIDEO_NAMES = {"ffv1": "video.mkv", "mp4v": "video.mp4"}
 #: How many frames the FEM process may run ahead of the renderer (about 50 kB each).
 FEM_AHEAD = 8
@@ -90,6 +102,7 @@ class SynthOptions:
     conditions: Conditions = field(default_factory=Conditions)
     codec: str = "ffv1"
     labels_per_expression: int = 6
+    label_mixtures: int = 150
     mesh_resolution: float = 1.0
     substeps: int = 4
 
@@ -191,28 +204,32 @@ def truth_row(
     return row
 
 
-def _label_pose(rng: np.random.Generator, index: int) -> tuple[Pose, Light]:
+def _label_pose(
+    rng: np.random.Generator, index: int, turn: float = LABEL_TURN,
+    light_swing: float = LABEL_LIGHT_SWING, wobble: float = 1.0,
+) -> tuple[Pose, Light]:  # fmt: skip
     """Pose and light variation for label renders; the first one is canonical.
 
     Scale, roll and shift are undone by the tracker's similarity alignment; head turns
-    (yaw, pitch) and the light's direction change the face's appearance, so the labels
-    spread over a few degrees of them and the networks learn that those changes are
-    not expressions.
+    (yaw ±``turn``, pitch ± half of it) and the light's direction (±``light_swing``)
+    change the face's appearance, so the labels spread over them and the networks learn
+    that those changes are not expressions. ``wobble`` scales the scale, roll, shift and
+    light-level draws (residual misalignment the alignment leaves).
     """
     if index == 0:
         return Pose(), Light()
     pose = Pose(
-        scale=1.0 + rng.uniform(-0.03, 0.03),
-        roll=rng.uniform(-3.0, 3.0),
-        yaw=rng.uniform(-LABEL_TURN, LABEL_TURN),
-        pitch=rng.uniform(-LABEL_TURN / 2, LABEL_TURN / 2),
-        tx=rng.uniform(-0.01, 0.01),
-        ty=rng.uniform(-0.01, 0.01),
+        scale=1.0 + wobble * rng.uniform(-0.03, 0.03),
+        roll=wobble * rng.uniform(-3.0, 3.0),
+        yaw=rng.uniform(-turn, turn),
+        pitch=rng.uniform(-turn / 2, turn / 2),
+        tx=wobble * rng.uniform(-0.01, 0.01),
+        ty=wobble * rng.uniform(-0.01, 0.01),
     )
     light = Light(
-        gain=1.0 + rng.uniform(-0.08, 0.08),
-        bias=rng.uniform(-6.0, 6.0),
-        azimuth_deg=rng.uniform(-LABEL_LIGHT_SWING, LABEL_LIGHT_SWING),
+        gain=1.0 + wobble * rng.uniform(-0.08, 0.08),
+        bias=wobble * rng.uniform(-6.0, 6.0),
+        azimuth_deg=rng.uniform(-light_swing, light_swing),
     )
     return pose, light
 
@@ -230,25 +247,33 @@ def write_labels(
     folder.mkdir()
     rows = []
     names = sorted(LIBRARY)
-    bar = progress(
-        total=len(names) * options.labels_per_expression, desc="labels", unit="image", quiet=quiet
-    )
+    total = len(names) * options.labels_per_expression + options.label_mixtures
+    bar = progress(total=total, desc="labels", unit="image", quiet=quiet)
+
+    def add(name: str, expression: str, a: np.ndarray, pose: Pose, light: Light) -> None:
+        displacement = static_response(model, a)
+        image = render(scene, displacement, float(a[GAZE]), pose, light, camera)
+        image = degrade(image, options.conditions.noise, options.conditions.blur, rng)
+        if not cv2.imwrite(str(folder / name), image):
+            raise FacetrackError(f"{folder / name}: could not write image")
+        rois = project_rois(scene, displacement, float(a[GAZE]), pose, camera)
+        # apexes of named actions give templates; mixtures only train the networks
+        row: dict[str, object] = {"image": name, "expression": expression,
+                                  "template": int(bool(expression))}  # fmt: skip
+        row.update({f"a.{m}": float(v) for m, v in zip(MUSCLE_NAMES, a, strict=True)})
+        row.update(_roi_columns(rois))
+        rows.append(row)
+        bar.update(1)
+
     for expression in names:
         a = activation_vector(LIBRARY[expression])
-        displacement = static_response(model, a)
         for k in range(options.labels_per_expression):
-            pose, light = _label_pose(rng, k)
-            image = render(scene, displacement, float(a[GAZE]), pose, light, camera)
-            image = degrade(image, options.conditions.noise, options.conditions.blur, rng)
-            name = f"{expression}_{k:02d}.png"
-            if not cv2.imwrite(str(folder / name), image):
-                raise FacetrackError(f"{folder / name}: could not write image")
-            rois = project_rois(scene, displacement, float(a[GAZE]), pose, camera)
-            row: dict[str, object] = {"image": name, "expression": expression}
-            row.update({f"a.{m}": float(v) for m, v in zip(MUSCLE_NAMES, a, strict=True)})
-            row.update(_roi_columns(rois))
-            rows.append(row)
-            bar.update(1)
+            add(f"{expression}_{k:02d}.png", expression, a, *_label_pose(rng, k))
+    # After the apexes, so that their renders do not depend on how many mixtures follow.
+    for k in range(options.label_mixtures):
+        a = random_mixture(rng)
+        pose, light = _label_pose(rng, k + 1, *MIXTURE_SPREADS[k % len(MIXTURE_SPREADS)])
+        add(f"mixture_{k:03d}.png", "", a, pose, light)
     bar.close()
     pd.DataFrame(rows).to_csv(folder / "labels.csv", index=False, float_format="%.6f")
 

@@ -28,8 +28,8 @@ SYNTH_FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "synth"
 REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 ROI_COLUMNS = [f"roi.{r}.{k}" for r in REGIONS for k in "xywh"]
 #: A tiny take; the head rolls a little so that the seed shows in every frame.
-TINY = ("--duration", "0.6", "--size", "160x120", "--labels-per-expression", "1", "--pose-roll",
-        "3", "--quiet")  # fmt: skip
+TINY = ("--duration", "0.6", "--size", "160x120", "--labels-per-expression", "1",
+        "--label-mixtures", "4", "--pose-roll", "3", "--quiet")  # fmt: skip
 TINY_FRAMES = 18  # round(0.6 s × 30 frames/s)
 #: Pixel centres of the image-left eye, image-right eye and mouth of skimage.data.astronaut(),
 #: read off the photo (irises at (204, 101) and (246, 103), the middle of the lips' parting).
@@ -192,16 +192,23 @@ def test_truth_columns_and_values(take: Path) -> None:
         assert (x >= 0).all() and (y >= 0).all() and (x + w <= 160).all() and (y + h <= 120).all()
 
 
-def test_labels_hold_an_apex_render_of_every_facial_action(take: Path) -> None:
-    labels = pd.read_csv(take / "labels" / "labels.csv")
+def test_labels_hold_an_apex_render_of_every_facial_action_and_mixtures(take: Path) -> None:
+    labels = pd.read_csv(take / "labels" / "labels.csv", keep_default_na=False)
     a = [f"a.{m}" for m in MUSCLE_NAMES]
-    assert list(labels.columns) == ["image", "expression", *a, *ROI_COLUMNS]
-    assert sorted(labels["expression"]) == sorted(LIBRARY)
+    assert list(labels.columns) == ["image", "expression", "template", *a, *ROI_COLUMNS]
+    apex, mixtures = labels[labels["template"] == 1], labels[labels["template"] == 0]
+    assert sorted(apex["expression"]) == sorted(LIBRARY)
+    assert len(mixtures) == 4 and (mixtures["expression"] == "").all()
     for _, row in labels.iterrows():
         image = cv2.imread(str(take / "labels" / row["image"]))
         assert image is not None and image.shape == (120, 160, 3), row["image"]
-        expected = activation_vector(LIBRARY[row["expression"]])
-        np.testing.assert_allclose(row[a].to_numpy(float), expected, atol=1e-6)
+        values = row[a].to_numpy(float)
+        if row["template"]:
+            np.testing.assert_allclose(values, activation_vector(LIBRARY[row["expression"]]),
+                                       atol=1e-6)
+        else:  # a mixture of actions, within the controls' range
+            assert values[:-1].min() >= 0 and values[:-1].max() <= 1 and abs(values[-1]) <= 1
+            assert (row[ROI_COLUMNS].to_numpy(float)[2::4] > 0).all()
 
 
 def test_meta_records_the_options_and_seed(take: Path) -> None:
