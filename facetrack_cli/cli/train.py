@@ -33,10 +33,10 @@ def _finite(value: float) -> float:
 @click.option(
     "--smoothing",
     type=click.FloatRange(min=0.0, max=1e6),
-    default=0.0,
-    show_default=True,
-    callback=lambda ctx, param, value: _finite(value),
-    help="RBF smoothing (0 interpolates the training frames exactly).",
+    default=None,
+    callback=lambda ctx, param, value: None if value is None else _finite(value),
+    help="RBF smoothing (0 interpolates the training frames exactly); by default each "
+    "network chooses its own by leave-one-out error.",
 )
 @click.option(
     "--region-map",
@@ -50,7 +50,7 @@ def train(
     labels_dir: Path,
     output: Path,
     templates: str,
-    smoothing: float,
+    smoothing: float | None,
     region_map: Path | None,
     force: bool,
     quiet: bool,

@@ -50,6 +50,9 @@ FEATURES = {
     "full": lambda region: region == "face",
     "both": lambda region: True,
 }
+#: Smoothings each network chooses from by its leave-one-out error (``smoothing=None``):
+#: the scores of mixtures, turns and degraded copies are not exact samples of one function.
+SMOOTHING_CANDIDATES = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3)
 #: Templates whose pixels correlate above this with a kept one add nothing.
 DUPLICATE_NCC = 0.995
 #: Margin added around each region box (fraction of its size) so that the moving
@@ -67,9 +70,9 @@ class TrainResult:
 def _canonical_row(labels: LabelSet) -> int:
     """The neutral frame: expression 'neutral' first, else the first all-zero activation row."""
     for i, e in enumerate(labels.expressions):
-        if e == "neutral":
+        if e == "neutral" and labels.templates[i]:
             return i
-    rest = np.flatnonzero(np.abs(labels.activations).max(axis=1) == 0)
+    rest = np.flatnonzero((np.abs(labels.activations).max(axis=1) == 0) & labels.templates)
     if rest.size == 0:
         raise FacetrackError(
             f"{labels.folder / 'labels.csv'}: no neutral frame "
@@ -149,9 +152,13 @@ def _moves(labels: LabelSet, row: int, muscles: Sequence[str]) -> bool:
 
 
 def _groups(labels: LabelSet) -> dict[str, list[int]]:
-    """Rows per facial action: by expression name, else by activation vector."""
+    """Template rows per facial action: by expression name, else by activation vector.
+
+    Rows marked ``template = 0`` (mixtures, frames of a take) are in no group: they train
+    the networks only.
+    """
     groups: dict[str, list[int]] = {}
-    for i in range(len(labels.images)):
+    for i in np.flatnonzero(labels.templates).tolist():
         name = labels.expressions[i]
         if name is None:
             name = "a" + "_".join(f"{v:.3g}" for v in labels.activations[i])
@@ -207,8 +214,9 @@ def build_templates(
 def train(
     labels_dir: Path,
     templates: str = "local",
-    smoothing: float = 0.0,
+    smoothing: float | None = None,
     region_map_path: Path | None = None,
+    standardize: bool = False,
     quiet: bool = False,
 ) -> TrainResult:
     """Learn a model bundle's contents from ``labels_dir`` (see the module docstring)."""
@@ -265,26 +273,23 @@ def train(
     bar.close()
 
     use = [i for i, r in enumerate(regions) if FEATURES[templates](r)]
-    # The networks learn from every variant; the leave-one-out error (the filter's
-    # measurement noise) is taken on the labeled frames as they are, where leaving one
-    # out cannot be undone by its own noisy copies.
-    clean = per_variant[0]
+    # The networks learn from every variant. A labeled frame and its degraded copies are
+    # left out together, both to choose each network's smoothing and for the
+    # leave-one-out error (the filter's measurement noise), taken on the frames as they are.
+    n = len(images)
+    frame_of = np.tile(np.arange(n), len(AUGMENTATIONS))
     networks = LocalNetworks.fit(
         np.concatenate(per_variant)[:, use],
         np.tile(labels.activations, (len(AUGMENTATIONS), 1)),
         template_regions=[regions[i] for i in use],
         muscle_names=list(MUSCLE_NAMES),
         region_map=region_map,
-        smoothing=smoothing,
+        smoothing=SMOOTHING_CANDIDATES if smoothing is None else smoothing,
+        standardize=standardize,
+        groups=frame_of,
     )
-    loo = LocalNetworks.fit(
-        clean[:, use],
-        labels.activations,
-        template_regions=[regions[i] for i in use],
-        muscle_names=list(MUSCLE_NAMES),
-        region_map=region_map,
-        smoothing=smoothing,
-    ).loo_error()
+    clean = per_variant[0]
+    loo = networks.loo_error(frame_of, rows=np.arange(n))
     reduced = build_face_model().reduced
 
     arrays: dict[str, np.ndarray] = {}
@@ -308,7 +313,9 @@ def train(
         "training_size": [w, h],
         "boxes": {r: list(b) for r, b in boxes.items()},
         "face_template": face_template,
-        "rbf": {"kernel": "linear", "degree": 1, "smoothing": smoothing},
+        "rbf": {"kernel": "linear", "degree": 1, "standardize": standardize,
+                "smoothing": {region: net.smoothing
+                              for region, (net, _, _) in networks.networks.items()}},
         "loo_error": {m: float(v) for m, v in zip(MUSCLE_NAMES, loo, strict=True)},
         "labels": {"folder": Path(labels_dir).name, "frames": len(images), "actions": len(groups)},
         "trained_with": __version__,
@@ -331,6 +338,8 @@ def _summary(manifest: dict[str, Any]) -> str:
         per_region.setdefault(region, []).append(name.split(".", 1)[1])
     lines.append(f"templates {len(manifest['templates'])} ({manifest['template_mode']}):")
     lines += [f"  {r:<6} {len(v):>2}: {', '.join(v)}" for r, v in per_region.items()]
+    chosen = manifest["rbf"]["smoothing"]
+    lines.append("smoothing per network: " + ", ".join(f"{r} {v:g}" for r, v in chosen.items()))
     lines.append("leave-one-out error per muscle (activation units):")
     lines += [f"  {m:<22} {e:.4f}" for m, e in manifest["loo_error"].items()]
     return "\n".join(lines)
