@@ -17,9 +17,7 @@ def _parse_size(ctx: click.Context, param: click.Parameter, value: str) -> tuple
         w, h = int(w_text), int(h_text)
     except ValueError:
         raise click.BadParameter(f"'{value}' is not WIDTHxHEIGHT (e.g. 320x240)") from None
-    if w < 32 or h < 32 or w % 2 or h % 2:
-        raise click.BadParameter(f"'{value}': width and height must be even and at least 32")
-    return w, h
+    return w, h  # its limits: pipeline.synth.check_options, for the command and the API alike
 
 
 def _parse_landmarks(

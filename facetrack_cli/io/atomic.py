@@ -32,6 +32,24 @@ def _check_parent(target: Path) -> None:
         raise FacetrackError(f"{target}: directory {parent} is not writable")
 
 
+def _named_as_target(error: BaseException, tmp: Path, target: Path) -> BaseException:
+    """``error`` as the user should see it: about ``target``, never its temporary name.
+
+    A FacetrackError's message has the temporary path replaced by the target's (so a file in
+    a temporary folder is named as it will be in the target folder); an OSError, which in
+    the block can only come from writing, becomes a one-line FacetrackError naming the target.
+    Anything else is returned as it is.
+    """
+    if isinstance(error, FacetrackError):
+        error.args = (str(error).replace(str(tmp), str(target)),)
+        return error
+    if isinstance(error, OSError):
+        named = FacetrackError(f"{target}: cannot write ({error.strerror or error})")
+        named.__cause__ = error
+        return named
+    return error
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -44,7 +62,8 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
 
     The temporary name keeps the target's extension (``suffix`` overrides it) so that
     writers which choose a format from the extension (OpenCV, matplotlib) still work.
-    On any exception the temporary file is removed and ``target`` is left untouched.
+    On any exception the temporary file is removed and ``target`` is left untouched; the
+    error names ``target``, never the temporary file (``_named_as_target``).
 
     >>> import tempfile, pathlib
     >>> d = pathlib.Path(tempfile.mkdtemp())
@@ -69,9 +88,12 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
         if tmp.exists():  # mkstemp makes the file owner-only; outputs get the umask's mode
             os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as error:
         tmp.unlink(missing_ok=True)
-        raise
+        named = _named_as_target(error, tmp, target)
+        if named is error:
+            raise
+        raise named from error
 
 
 @contextlib.contextmanager
@@ -81,7 +103,8 @@ def atomic_dir(target: str | os.PathLike[str], replace: bool = False) -> Iterato
     ``target`` must not exist or be an empty directory, unless ``replace`` is set, in
     which case an existing ``target`` is removed only once the new one is complete
     (callers decide about --force). On failure the temporary directory is removed and
-    ``target`` is left as it was.
+    ``target`` is left as it was; an error raised in the block names ``target``, never the
+    temporary directory (``_named_as_target``).
     """
     target = Path(target)
     _check_parent(target)
@@ -98,9 +121,12 @@ def atomic_dir(target: str | os.PathLike[str], replace: bool = False) -> Iterato
             else:
                 target.rmdir()
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as error:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        named = _named_as_target(error, tmp, target)
+        if named is error:
+            raise
+        raise named from error
 
 
 def write_text(target: str | os.PathLike[str], text: str) -> None:

@@ -74,6 +74,21 @@ POLL_S = 0.2
 FEM_ENVIRONMENT = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
                                           "MKL_NUM_THREADS")}  # fmt: skip
 
+# Limits of a take, checked by `check_options` before any work. Measured on the 2-core
+# development machine (busy), one 2× supersampled render plus one encoded frame:
+# 1280x720 1.6 s + FFV1 1.0 s, 1920x1080 3.7 s + 2.1 s, 4096x4096 32 s + 6.9 s (2.9 GB peak);
+# 16x12 renders and encodes. mp4v refuses 8192 pixels wide (FFV1 still writes 8192x8192),
+# so 4096 is both encoders' and a user's patience's bound. Both encoders keep 4:2:0 colour:
+# OpenCV drops an odd last row or column (a 17x13 take decodes as 16x12), so sides are even.
+MIN_SIDE, MAX_SIDE = 16, 4096
+#: Frames per second: from one a second to a high-speed camera's 240.
+MIN_FPS, MAX_FPS = 1.0, 240.0
+#: Seconds: an hour. Frames: an hour at 60 frames/s. The truth rows are held until the take is
+#: complete (3.2 kB a frame as measured: 0.7 GB at the limit), and at synth's 30 frames/s
+#: (320x240, 2 cores) 216,000 frames are two hours of work.
+MAX_DURATION = 3600.0
+MAX_FRAMES = 216_000
+
 
 @dataclass(frozen=True)
 class SynthOptions:
@@ -115,6 +130,52 @@ class SynthResult:
 def frame_count(duration: float, fps: float) -> int:
     """Exactly round(duration × fps) frames."""
     return int(round(duration * fps))
+
+
+def check_options(options: SynthOptions) -> int:
+    """Refuse, before any work, options outside a take's limits (``MIN_SIDE`` ... ``MAX_FRAMES``),
+    each by a message that names the option and the limit; the number of frames otherwise."""
+    w, h = options.size
+    if min(w, h) < MIN_SIDE:
+        raise UsageProblem(f"--size {w}x{h}: at least {MIN_SIDE}x{MIN_SIDE} pixels")
+    if max(w, h) > MAX_SIDE:
+        raise UsageProblem(f"--size {w}x{h}: at most {MAX_SIDE}x{MAX_SIDE} pixels")
+    if w % 2 or h % 2:
+        raise UsageProblem(
+            f"--size {w}x{h}: width and height must be even (the video stores colour at half "
+            "resolution)"
+        )
+    if not (np.isfinite(options.duration) and options.duration > 0):
+        raise UsageProblem(f"--duration: must be a positive number, got {options.duration}")
+    if options.duration > MAX_DURATION:
+        raise UsageProblem(f"--duration {options.duration:g}: at most {MAX_DURATION:g} s (1 h)")
+    if not (np.isfinite(options.fps) and options.fps > 0):
+        raise UsageProblem(f"--fps: must be a positive number, got {options.fps}")
+    if not MIN_FPS <= options.fps <= MAX_FPS:
+        raise UsageProblem(f"--fps {options.fps:g}: from {MIN_FPS:g} to {MAX_FPS:g} frames/s")
+    for name, value in options.conditions.to_dict().items():
+        if not (np.isfinite(value) and value >= 0):
+            raise UsageProblem(
+                f"--{name.replace('_', '-')}: must be a finite number >= 0, got {value}"
+            )
+    for name in ("seed", "face"):
+        if getattr(options, name) < 0:
+            raise UsageProblem(f"--{name}: must be >= 0, got {getattr(options, name)}")
+    if options.labels_per_expression < 1:
+        raise UsageProblem(
+            f"--labels-per-expression: must be >= 1, got {options.labels_per_expression}"
+        )
+    if options.codec not in VIDEO_NAMES:
+        raise UsageProblem(f"--codec: unknown codec '{options.codec}' (ffv1 or mp4v)")
+    n_frames = frame_count(options.duration, options.fps)
+    if n_frames < 1:
+        raise UsageProblem("--duration × --fps gives no frame")
+    if n_frames > MAX_FRAMES:
+        raise UsageProblem(
+            f"--duration {options.duration:g} × --fps {options.fps:g} = {n_frames} frames: "
+            f"at most {MAX_FRAMES}"
+        )
+    return n_frames
 
 
 def resolve_timeline(name_or_path: str, duration: float, rng: np.random.Generator) -> Timeline:
@@ -463,18 +524,7 @@ def synthesize(
         (`FemProcess`); False integrates it here, between the frames. The bytes written
         are the same either way.
     """
-    if not (np.isfinite(options.duration) and options.duration > 0):
-        raise UsageProblem(f"--duration: must be a positive number, got {options.duration}")
-    if not (np.isfinite(options.fps) and options.fps > 0):
-        raise UsageProblem(f"--fps: must be a positive number, got {options.fps}")
-    for name, value in options.conditions.to_dict().items():
-        if not np.isfinite(value):
-            raise UsageProblem(f"--{name.replace('_', '-')}: must be a finite number, got {value}")
-    if options.codec not in VIDEO_NAMES:
-        raise UsageProblem(f"--codec: unknown codec '{options.codec}' (ffv1 or mp4v)")
-    n_frames = frame_count(options.duration, options.fps)
-    if n_frames < 1:
-        raise UsageProblem("--duration × --fps gives no frame")
+    n_frames = check_options(options)
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
         raise UsageProblem(f"--out: {out} is not empty (use --force to replace it)")

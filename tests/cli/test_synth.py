@@ -354,7 +354,6 @@ def assert_nothing_written(parent: Path, allowed: set[str] | None = None) -> Non
     [
         (["--size", "320by240"], "--size"),
         (["--size", "320x"], "--size"),
-        (["--size", "0x0"], "--size"),
         (["--texture-landmarks", "1,2,3"], "--texture-landmarks"),
         (["--codec", "h264"], "--codec"),
         (["--labels-per-expression", "0"], "--labels-per-expression"),
@@ -498,3 +497,47 @@ def test_non_empty_out_without_force_is_refused_and_kept(
     assert_nothing_written(tmp_path, {"take"})
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
     assert (out / "keep.txt").read_text() == "mine\n"
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--size", "99998x99998"], ["--size 99998x99998", "at most 4096x4096"]),
+        (["--size", "99999x99999"], ["--size 99999x99999", "at most 4096x4096"]),
+        (["--size", "4098x240"], ["--size 4098x240", "at most 4096x4096"]),
+        (["--size", "14x320"], ["--size 14x320", "at least 16x16"]),
+        (["--size", "0x0"], ["--size 0x0", "at least 16x16"]),
+        (["--size", "321x240"], ["--size 321x240", "even"]),
+        (["--duration", "3601"], ["--duration 3601", "at most 3600 s"]),
+        (["--fps", "241"], ["--fps 241", "from 1 to 240"]),
+        (["--fps", "0.5"], ["--fps 0.5", "from 1 to 240"]),
+        (["--duration", "1000", "--fps", "240"], ["240000 frames", "at most 216000"]),
+    ],
+)
+def test_limits_are_refused_up_front_naming_the_limit(
+    facetrack: Facetrack, tmp_path: Path, args: list[str], words: list[str]
+) -> None:
+    """Refused before the face model is built (the test has no model to build), nothing made."""
+    outcome = facetrack("synth", "--out", tmp_path / "take", *args, "--quiet")
+    outcome.assert_refused(*words)
+    assert outcome.code == 2
+    assert_nothing_written(tmp_path)
+
+
+@pytest.mark.usefixtures("fast_model")
+def test_an_encoder_failure_names_the_output_not_a_temporary_folder(
+    facetrack: Facetrack, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A VideoSink that cannot open (here: a fourcc FFmpeg does not know) is reported by the
+    video's final name; the temporary folder it was written in is gone."""
+    import facetrack_cli.io.video as video
+
+    monkeypatch.setitem(video.CODECS, "ffv1", "ZZZZ")
+    out = tmp_path / "take"
+    outcome = facetrack("synth", "--out", out, *TINY)
+    # FFmpeg prints its own notice about the tag before facetrack's one line
+    errors = [line for line in outcome.stderr.splitlines() if line.startswith("facetrack:")]
+    assert outcome.code == 1 and len(errors) == 1, outcome.stderr
+    assert errors[0].startswith(f"facetrack: error: {out / 'video.mkv'}: "), errors[0]
+    assert ".part" not in outcome.stderr
+    assert_nothing_written(tmp_path)
