@@ -13,12 +13,15 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from facetrack_cli.io.atomic import atomic_path
 from facetrack_cli.metrics import MuscleMetrics, Summary
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 MEANING = {
     "x": "filtered estimate",
@@ -115,6 +118,25 @@ class Report:
     def main(self) -> Comparison:
         """The primary comparison (estimate vs reference as asked)."""
         return self.comparisons[self.primary]
+
+    @property
+    def summary(self) -> dict[str, float | int]:
+        """The primary comparison's summary: mean r, mean CCC, mean RMSE, median lag (frames),
+        success rate, frames — the JSON's ``summary``, with NaN where the JSON has null."""
+        return self.main.summary.as_dict()
+
+    @property
+    def muscles(self) -> pd.DataFrame:
+        """The primary comparison per muscle: one row per muscle (index ``muscle``, in the
+        states' column order), columns rmse, mae (the signal's units), r, ccc, lag_frames and
+        lag_ms (positive when the estimate trails) — the JSON's ``muscles``, NaN for null."""
+        import pandas as pd
+
+        table = pd.DataFrame.from_dict(
+            {name: m.as_dict() for name, m in self.main.muscles.items()}, orient="index"
+        )
+        table.index.name = "muscle"
+        return table
 
     def to_dict(self) -> dict[str, Any]:
         """``{"summary", "muscles", "config", "comparisons"}``; summary and muscles are the

@@ -1,4 +1,4 @@
-"""``facetrack synth``: parse options, call :func:`facetrack_cli.pipeline.synth.synthesize`."""
+"""``facetrack synth``: parse options, call :func:`facetrack_cli.api.synth`."""
 
 from __future__ import annotations
 
@@ -117,66 +117,17 @@ def _amplitude(name: str, help_text: str) -> Callable[[FC], FC]:
 )
 @click.option("--force", is_flag=True, help="Replace a non-empty --out folder.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def synth(
-    out: Path,
-    seed: int,
-    face: int,
-    duration: float,
-    fps: float,
-    size: tuple[int, int],
-    timeline: str,
-    texture: str,
-    texture_landmarks: tuple[float, ...] | None,
-    pose_scale: float,
-    pose_roll: float,
-    pose_yaw: float,
-    pose_pitch: float,
-    pose_shift: float,
-    light_gain: float,
-    light_bias: float,
-    light_direction: float,
-    noise: float,
-    blur: float,
-    codec: str,
-    labels_per_expression: int,
-    force: bool,
-    quiet: bool,
-) -> None:
+def synth(out: Path, **options: Any) -> None:
     """Render video of the FEM face with exact ground truth.
 
     \b
     Example:
       facetrack synth --out take1 --duration 30 --pose-scale 0.1 --pose-roll 10 --noise 2
     """
-    from facetrack_cli.pipeline.synth import SynthOptions, synthesize
-    from facetrack_cli.render.conditions import Conditions
+    from facetrack_cli import api
 
-    conditions = Conditions(
-        pose_scale=pose_scale,
-        pose_roll=pose_roll,
-        pose_yaw=pose_yaw,
-        pose_pitch=pose_pitch,
-        pose_shift=pose_shift,
-        light_gain=light_gain,
-        light_bias=light_bias,
-        light_direction=light_direction,
-        noise=noise,
-        blur=blur,
-    )
-    options = SynthOptions(
-        seed=seed,
-        face=face,
-        duration=duration,
-        fps=fps,
-        size=size,
-        timeline=timeline,
-        texture=texture,
-        texture_landmarks=texture_landmarks,
-        conditions=conditions,
-        codec=codec,
-        labels_per_expression=labels_per_expression,
-    )
-    result = synthesize(out, options, force=force, quiet=quiet)
-    click.echo(f"wrote {result.frames} frames: {result.video}")
-    click.echo(f"truth: {result.truth}")
-    click.echo(f"labels: {result.labels}")
+    # every option is a keyword of api.synth under the same name
+    take = api.synth(out, **options)
+    click.echo(f"wrote {take.frames} frames: {take.video}")
+    click.echo(f"truth: {take.truth}")
+    click.echo(f"labels: {take.labels}")

@@ -1,4 +1,4 @@
-"""``facetrack train``: parse, call :func:`facetrack_cli.pipeline.train.train`, write the bundle."""
+"""``facetrack train``: parse, call :func:`facetrack_cli.api.train` (which writes the bundle)."""
 
 from __future__ import annotations
 
@@ -61,22 +61,16 @@ def train(
     Example:
       facetrack train take1/labels -o face.ftm --templates both
     """
-    from facetrack_cli.errors import UsageProblem
-    from facetrack_cli.io.atomic import check_target
-    from facetrack_cli.pipeline.train import save
-    from facetrack_cli.pipeline.train import train as run
+    from facetrack_cli import api
 
-    if output.exists() and not force:
-        raise UsageProblem(f"{output} exists (use --force to overwrite)")
-    check_target(output, (".ftm",))
-
-    result = run(
+    model = api.train(
         labels_dir,
+        output=output,
+        force=force,
         templates=templates,
         smoothing=smoothing,
-        region_map_path=region_map,
+        region_map=region_map,
         quiet=quiet,
     )
-    save(result, output)
-    click.echo(result.summary)
+    click.echo(model.summary)
     click.echo(f"wrote {output}")

@@ -166,7 +166,9 @@ def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
     -------
     pandas.DataFrame
         Columns in their written order; ``frame`` and ``success`` (and, for EXR, every column
-        listed in ``integer_columns``) as int64, the rest float64 (CSV) or float32 (EXR).
+        listed in ``integer_columns``) as int64, the rest float64 (CSV) or float32 (EXR). An
+        EXR's header attributes are in ``DataFrame.attrs`` (``fps`` a float, ``source``,
+        ``model_hash``, ``muscles``, ...: what :func:`write_states` was given); a CSV has none.
 
     Raises
     ------
@@ -185,6 +187,11 @@ def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
         integer = [c for c in INTEGER_COLUMNS if c in df.columns]
     else:
         df, integer = _read_exr(source)
+        df.attrs = {
+            name: _plain(value)
+            for name, value in read_exr_attributes(source).items()
+            if name not in _STRUCTURAL
+        }
     if "frame" not in df.columns:
         raise FacetrackError(f"{source}: no 'frame' column (columns: {', '.join(df.columns)})")
     for name in integer:
@@ -255,6 +262,14 @@ def read_exr_attributes(path: str | os.PathLike[str]) -> dict[str, Any]:
             }
     except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
         raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(e)})") from e
+
+
+def _plain(value: Any) -> Any:
+    """A header value as plain Python: a float array as a float (one value) or a list of them.
+    pandas compares the attrs of frames it combines, which an array's ``==`` cannot answer."""
+    if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+        return float(value[0]) if value.size == 1 else [float(v) for v in value.ravel()]
+    return value
 
 
 def _copy(value: Any) -> Any:

@@ -313,7 +313,7 @@ def train(
         "labels": {"folder": Path(labels_dir).name, "frames": len(images), "actions": len(groups)},
         "trained_with": __version__,
     }
-    summary = _summary(manifest)
+    summary = training_summary(manifest)
     return TrainResult(manifest=manifest, arrays=arrays, summary=summary)
 
 
@@ -321,7 +321,9 @@ def _action_of(groups: dict[str, list[int]], row: int) -> str:
     return next(a for a, members in groups.items() if row in members)
 
 
-def _summary(manifest: dict[str, Any]) -> str:
+def training_summary(manifest: dict[str, Any]) -> str:
+    """What ``facetrack train`` prints: labeled frames, templates per region, leave-one-out
+    error per muscle (from a model's manifest)."""
     lines = [
         f"labeled frames {manifest['labels']['frames']} ({manifest['labels']['actions']} actions), "
         f"training size {manifest['training_size'][0]}x{manifest['training_size'][1]}"

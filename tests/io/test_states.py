@@ -98,6 +98,18 @@ def test_exr_attributes(tmp_path: Path) -> None:
     assert "channels" not in attrs
 
 
+def test_read_states_puts_the_exr_attributes_in_the_frames_attrs(tmp_path: Path) -> None:
+    """As plain values (pandas compares attrs when it combines frames); a CSV carries none."""
+    df = state_table(np.random.default_rng(3), n=5)
+    write_states(tmp_path / "states.exr", df, {**ATTRS, "gain": np.array([1.0, 2.0])})
+    write_states(tmp_path / "states.csv", df, ATTRS)
+    attrs = read_states(tmp_path / "states.exr").attrs
+    assert attrs == {"fps": 29.97, "source": "take.mkv", "model_hash": "ab12",
+                     "muscles": MUSCLES, "gain": [1.0, 2.0], "facetrack_version": __version__}
+    assert type(attrs["fps"]) is float
+    assert read_states(tmp_path / "states.csv").attrs == {}
+
+
 def test_exr_layout_and_compression_in_the_raw_header(tmp_path: Path) -> None:
     df = state_table(np.random.default_rng(4), n=7)
     path = tmp_path / "states.exr"
