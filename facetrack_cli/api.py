@@ -161,6 +161,12 @@ def synth(
     Returns
     -------
     Take
+
+    Notes
+    -----
+    The FEM integration runs ahead of the renderer in a spawned process, which imports the
+    ``__main__`` module again: a script must call this under ``if __name__ == "__main__":``
+    (a notebook or an interactive session needs nothing). Same options and seed, same bytes.
     """
     from facetrack_cli.pipeline.synth import SynthOptions, synthesize
     from facetrack_cli.render.conditions import Conditions
