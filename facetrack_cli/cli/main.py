@@ -33,6 +33,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "synth",
         "Render video with exact ground truth from the face model.",
     ),
+    "label": ("facetrack_cli.cli.label", "label", "Label frames of your own video for train."),
     "train": (
         "facetrack_cli.cli.train",
         "train",

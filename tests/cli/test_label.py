@@ -1,0 +1,151 @@
+"""``facetrack label``: labels folders that train reads, boxes near the truth, refusals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from facetrack_cli.fem.expressions import LIBRARY
+from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.io.labels import read_labels
+from tests.cli.conftest import CLIP, FIXTURES, Facetrack
+
+LABEL = FIXTURES / "label"
+VIDEO = CLIP / "video.mp4"
+
+
+def _centre(frame: pd.Series, region: str) -> np.ndarray:
+    return np.array([frame[f"roi.{region}.x"] + frame[f"roi.{region}.w"] / 2,
+                     frame[f"roi.{region}.y"] + frame[f"roi.{region}.h"] / 2])
+
+
+def test_keyframes_give_a_labels_folder_train_reads(facetrack: Facetrack, tmp_path: Path) -> None:
+    out = tmp_path / "labels"
+    outcome = facetrack("label", VIDEO, "-o", out, "--keyframes", LABEL / "keys.csv", "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    labels = read_labels(out, MUSCLE_NAMES, LIBRARY)
+    assert labels.expressions == ["neutral", "mouth_open", "surprise"]
+    jaw = MUSCLE_NAMES.index("jaw_open")
+    assert labels.activations[1, jaw] == pytest.approx(0.7)  # mouth_open (1.0) at 0.7
+    assert labels.activations[2, jaw] == pytest.approx(0.6)  # surprise's own 0.6
+    truth = pd.read_csv(CLIP / "truth.csv")
+    # the frames are the video's: frame 46 decoded independently equals the written PNG
+    capture = cv2.VideoCapture(str(VIDEO))
+    capture.set(cv2.CAP_PROP_POS_FRAMES, 46)
+    ok, frame46 = capture.read()
+    assert ok
+    np.testing.assert_array_equal(cv2.imread(str(labels.images[1])), frame46)
+    for i, frame in enumerate((0, 46, 7)):
+        for region in ("eye_l", "eye_r"):
+            found = labels.rois[region][i]
+            centre = found[:2] + found[2:] / 2
+            # measured: within 1.6 px on these frames (the render's boxes are whole pixels)
+            assert np.abs(centre - _centre(truth.iloc[frame], region)).max() < 4.0
+    # every frame's boxes have the same shape relative to its eyes
+    eye_distance = labels.rois["eye_l"][:, 0] - labels.rois["eye_r"][:, 0]
+    np.testing.assert_allclose(labels.rois["mouth"][:, 2] / eye_distance,
+                               labels.rois["mouth"][0, 2] / eye_distance[0], rtol=0.02)
+
+
+def test_time_picks_the_nearest_frame(facetrack: Facetrack, tmp_path: Path) -> None:
+    out = tmp_path / "labels"
+    outcome = facetrack("label", VIDEO, "-o", out, "--keyframes", LABEL / "keys_time.csv",
+                        "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    assert "frame 46" in outcome.stdout  # 1.54 s at 30 frames/s: frame 46 is at 1.533 s
+
+
+def test_photos_and_contact_sheet(facetrack: Facetrack, tmp_path: Path) -> None:
+    out, sheet = tmp_path / "labels", tmp_path / "sheet.png"
+    outcome = facetrack("label", LABEL / "photos", "-o", out, "--image", "astronaut.jpg=neutral",
+                        "--sheet", sheet, "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    labels = read_labels(out, MUSCLE_NAMES, LIBRARY)
+    assert labels.sizes == [(256, 256)]
+    assert labels.rois["eye_l"][0, 0] > labels.rois["eye_r"][0, 0]
+    image = cv2.imread(str(sheet))
+    assert image is not None and image.shape == (256 * 320 // 256, 320, 3)
+    # the eye_l box is drawn in green on the sheet, around where the CSV puts it
+    x, y, w, h = labels.rois["eye_l"][0] * 320 / 256
+    edge = image[int(round(y)), int(x + w / 2)]
+    assert edge[1] > 150 and edge[0] < 100 and edge[2] < 100
+
+
+def test_roi_override_replaces_one_box(facetrack: Facetrack, tmp_path: Path) -> None:
+    out = tmp_path / "labels"
+    outcome = facetrack("label", LABEL / "photos", "-o", out, "--image", "astronaut.jpg=neutral",
+                        "--roi", "mouth=80,140,70,40@astronaut.jpg", "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    labels = read_labels(out, MUSCLE_NAMES, LIBRARY)
+    np.testing.assert_array_equal(labels.rois["mouth"][0], [80, 140, 70, 40])
+
+
+def test_labels_train_and_track(facetrack: Facetrack, tmp_path: Path) -> None:
+    out, model, states = tmp_path / "labels", tmp_path / "me.ftm", tmp_path / "states.csv"
+    # apexes of each action in fixtures/clip/truth.csv (activations equal the library's there)
+    frames = {0: "neutral", 2: "smile", 7: "surprise", 31: "eyes_closed", 46: "mouth_open",
+              51: "lip_purse"}
+    args = [a for f, e in frames.items() for a in ("--frame", f"{f}={e}")]
+    assert facetrack("label", VIDEO, "-o", out, *args, "--quiet").code == 0
+    trained = facetrack("train", out, "-o", model, "--quiet")
+    assert trained.code == 0, trained.stderr
+    tracked = facetrack("track", VIDEO, "-m", model, "-o", states, "--quiet")
+    assert tracked.code == 0, tracked.stderr
+    table = pd.read_csv(states)
+    assert len(table) == 120
+    assert table["success"].mean() >= 0.9
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        ((VIDEO, "--frame", "0=neutral", "--frame", "500=smile"),
+         ("video.mp4", "frame 500", "past the end", "120 frames")),
+        ((VIDEO, "--frame", "0=neutral", "--time", "9=smile"),
+         ("video.mp4", "--time 9=smile", "past the end")),
+        ((VIDEO, "--keyframes", LABEL / "keys_past_end.csv"),
+         ("video.mp4", "keys_past_end.csv line 3", "frame 500")),
+        ((VIDEO, "--frame", "0=neutral", "--frame", "3=grimace"),
+         ("--frame 3=grimace", "unknown expression 'grimace'", "neutral, smile")),
+        ((VIDEO, "--keyframes", LABEL / "keys_unknown_expression.csv"),
+         ("keys_unknown_expression.csv line 3", "grimace", "known:")),
+        ((VIDEO, "--keyframes", LABEL / "keys_twice.csv"),
+         ("video.mp4", "frame 7 is labeled twice", "line 3", "line 4")),
+        ((VIDEO, "--frame", "0=neutral", "--frame", "7=smile", "--time", "0.23=surprise"),
+         ("frame 7 is labeled twice", "--frame 7=smile", "--time 0.23=surprise")),
+        ((VIDEO, "--keyframes", LABEL / "keys_malformed.csv"),
+         ("keys_malformed.csv line 3", "'seven' is not a frame number")),
+        ((VIDEO, "--keyframes", LABEL / "keys_no_expression.csv"),
+         ("keys_no_expression.csv line 1", "expression")),
+        ((VIDEO, "--frame", "7=smile"), ("video.mp4", "no neutral frame")),
+        ((LABEL / "photos", "--image", "no_face.png=neutral"),
+         ("photos", "image no_face.png", "no face found", "--roi")),
+        ((LABEL / "photos", "--image", "no_eyes.jpg=neutral"),
+         ("photos", "image no_eyes.jpg", "no eyes found", "--roi")),
+        ((LABEL / "photos", "--image", "missing.jpg=neutral"), ("photos", "missing.jpg")),
+        ((VIDEO, "--frame", "0=neutral", "--roi", "mouth=1,2,3@0"), ("--roi", "four numbers")),
+    ],
+)
+def test_bad_input_is_refused_and_nothing_written(
+    facetrack: Facetrack, tmp_path: Path, args: tuple[object, ...], words: tuple[str, ...]
+) -> None:
+    out = tmp_path / "labels"
+    outcome = facetrack("label", args[0], "-o", out, *args[1:], "--quiet")
+    outcome.assert_refused(*words)
+    assert not out.exists()
+    assert not list(tmp_path.iterdir())  # no temporary folder left either
+
+
+def test_output_not_empty_needs_force(facetrack: Facetrack, tmp_path: Path) -> None:
+    out = tmp_path / "labels"
+    out.mkdir()
+    (out / "mine.txt").write_text("keep me\n")
+    args = ("label", LABEL / "photos", "-o", out, "--image", "astronaut.jpg=neutral", "--quiet")
+    facetrack(*args).assert_refused(str(out), "not empty", "--force")
+    assert (out / "mine.txt").read_text() == "keep me\n"
+    assert facetrack(*args, "--force").code == 0
+    assert sorted(p.name for p in out.iterdir()) == ["00_neutral.png", "labels.csv"]
