@@ -131,7 +131,7 @@ def main() -> None:
         video = next(take.glob("video.*"))
         model = load_model(models[use_photo])
         start = time.perf_counter()
-        table, fps = measure_video(video, model, TrackOptions(quiet=True))
+        table, fps, _ = measure_video(video, model, TrackOptions(quiet=True))
         seconds = time.perf_counter() - start
         truth = pd.read_csv(take / "truth.csv")
         for kind in FILTERS:

@@ -58,6 +58,11 @@ import click
     show_default=True,
     help="Videos tracked in parallel processes (with --out-dir).",
 )
+@click.option(
+    "--allow-truncated",
+    is_flag=True,
+    help="A truncated video's states under the names asked (else NAME.partial.csv, exit 1).",
+)
 @click.option("--force", is_flag=True, help="Overwrite outputs (and redo complete ones).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def track(
@@ -69,6 +74,7 @@ def track(
     filter_: str,
     overlay: Path | None,
     jobs: int,
+    allow_truncated: bool,
     force: bool,
     quiet: bool,
 ) -> None:
@@ -84,7 +90,7 @@ def track(
     from facetrack_cli.pipeline.batch import track_many
     from facetrack_cli.pipeline.track import TrackOptions, track_one
 
-    options = TrackOptions(filter=filter_, quiet=quiet)
+    options = TrackOptions(filter=filter_, quiet=quiet, allow_truncated=allow_truncated)
     if out_dir is None:
         if len(videos) != 1:
             raise UsageProblem("several videos need --out-dir DIR (one CSV per video)")
@@ -97,7 +103,9 @@ def track(
             if target.exists() and not force:
                 raise UsageProblem(f"{target} exists (use --force to overwrite)")
             check_target(target, suffixes)
-        track_one(videos[0], model_path, options, csv=output, exr=exr, overlay=overlay)
+        table = track_one(videos[0], model_path, options, csv=output, exr=exr, overlay=overlay)
+        if table.attrs.get("truncated"):
+            click.echo(f"facetrack: warning: {table.attrs['truncated']}", err=True)
         for target in (output, exr, overlay):
             if target is not None:
                 click.echo(f"wrote {target}")

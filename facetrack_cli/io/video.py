@@ -8,9 +8,9 @@ byte-for-byte the same for the same frames (Matroska identifiers are derived fro
 :mod:`~facetrack_cli.io.matroska`).
 
 A truncated video file decodes what it can: the stream simply ends early (``frame_count``, read
-from the container, may then be larger than the number of frames delivered — compare with
-:attr:`VideoSource.frames_read` after the last batch). FFmpeg may print a one-line notice such
-as "File ended prematurely" on stderr.
+from the container, is then larger than the number of frames delivered); after the last batch,
+:meth:`VideoSource.shortfall` says whether decoding stopped early. FFmpeg may print a one-line
+notice such as "File ended prematurely" on stderr.
 """
 
 from __future__ import annotations
@@ -33,6 +33,21 @@ from facetrack_cli.io.matroska import LayoutError, make_deterministic
 DEFAULT_FPS = 30.0
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"})
 CODECS = {"ffv1": "FFV1", "mp4v": "mp4v"}
+#: Frames a complete pass may fall short of the container's count. FFmpeg derives the count of
+#: some containers from duration × fps, an estimate that can be off by one; for the mp4 and mkv
+#: files of our writers it is exact (fixtures/clip/video.mp4: 120 of 120; an FFV1 .mkv cut to
+#: half its bytes, fixtures/bad/truncated.mkv: 7 of 16).
+FRAME_COUNT_TOLERANCE = 1
+
+
+class TruncatedVideo(FacetrackError):
+    """Decoding stopped before the container's frame count (a truncated or damaged file)."""
+
+    def __init__(self, path: Path, frames_read: int, frame_count: int) -> None:
+        super().__init__(f"{path}: decoding stopped at frame {frames_read} of {frame_count} "
+                         "(truncated or damaged file)")
+        self.frames_read = frames_read
+        self.frame_count = frame_count
 
 
 def natural_key(name: str) -> list[int | str]:
@@ -215,6 +230,14 @@ class VideoSource:
                 yield frames[:b], times[:b].copy()
         finally:
             reader.close()
+
+
+    def shortfall(self) -> TruncatedVideo | None:
+        """After a whole :meth:`batches` pass: the error to report if decoding stopped more
+        than :data:`FRAME_COUNT_TOLERANCE` frames before ``frame_count``, else None."""
+        if self.frame_count is None or self.frames_read >= self.frame_count - FRAME_COUNT_TOLERANCE:
+            return None
+        return TruncatedVideo(self.path, self.frames_read, self.frame_count)
 
 
 def open_video(path: str | os.PathLike[str], fps: float | None = None) -> VideoSource:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -65,7 +66,7 @@ def track_many(
             results[v] = VideoResult(v, "skipped", f"{csv.name} and {exr.name} exist")
         else:
             todo.append(v)
-    quiet = TrackOptions(filter=options.filter, batch=options.batch, quiet=True)
+    quiet = dataclasses.replace(options, quiet=True)
     if jobs == 1 or len(todo) <= 1:
         for v in todo:
             results[v] = _run(

@@ -29,7 +29,7 @@ from facetrack_cli.interp.rbf import LocalNetworks
 from facetrack_cli.io.atomic import atomic_path
 from facetrack_cli.io.bundle import bundle_hash, load_bundle
 from facetrack_cli.io.states import write_states
-from facetrack_cli.io.video import VideoSource, open_video
+from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.kalman.filters import make_filter
 from facetrack_cli.kalman.model import DEFAULT_RATE_TAU
 from facetrack_cli.match import align
@@ -145,6 +145,9 @@ class TrackOptions:
     filter: str = "predictive"
     batch: int = 16
     quiet: bool = False
+    #: Write the states of a truncated video under the requested names and succeed; by
+    #: default they go to ``<name>.partial.<ext>`` and the run fails (:func:`track_one`).
+    allow_truncated: bool = False
 
 
 def prefetch(
@@ -238,8 +241,9 @@ def resolution_scale(video: VideoSource, model: TrackModel) -> float:
 
 def measure_video(
     video_path: Path, model: TrackModel, options: TrackOptions
-) -> tuple[pd.DataFrame, float]:
-    """Scores V, peaks, ROIs, pose and observations Y for every frame; and the fps."""
+) -> tuple[pd.DataFrame, float, TruncatedVideo | None]:
+    """Scores V, peaks, ROIs, pose and observations Y for every frame decoded; the fps; and
+    whether decoding stopped before the container's frame count (a truncated file)."""
     video = open_video(video_path)
     scale = resolution_scale(video, model)
     tracker = FaceTracker(model.local, model.face, model.layout)
@@ -255,7 +259,8 @@ def measure_video(
     bar.close()
     if not chunks:
         raise FacetrackError(f"{video_path}: no frames decoded")
-    return _table(chunks, model.muscles, model.manifest["templates"]), float(video.fps)
+    table = _table(chunks, model.muscles, model.manifest["templates"])
+    return table, float(video.fps), video.shortfall()
 
 
 def _measure_group(
@@ -324,10 +329,11 @@ def with_estimates(table: pd.DataFrame, X: np.ndarray, muscles: list[str]) -> pd
 def track_video(
     video_path: Path, model: TrackModel, options: TrackOptions
 ) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Track one video; the per-frame table and the attributes for the state file."""
+    """Track one video; the per-frame table and the attributes for the state file (with
+    ``truncated``, the one-line message, when decoding stopped early)."""
     if options.filter not in FILTERS:
         raise FacetrackError(f"--filter: unknown filter '{options.filter}'", 2)
-    table, fps = measure_video(video_path, model, options)
+    table, fps, shortfall = measure_video(video_path, model, options)
     X = estimate(table, model, options.filter, fps)
     attrs = {
         "fps": fps,
@@ -337,6 +343,8 @@ def track_video(
         "muscles": model.muscles,
         "filter": options.filter,
     }
+    if shortfall is not None:
+        attrs["truncated"] = str(shortfall)
     return with_estimates(table, X, model.muscles), attrs
 
 
@@ -396,6 +404,11 @@ def write_outputs(
                 write_states(stack.enter_context(atomic_path(target)), table, attrs)
 
 
+def partial_name(target: Path) -> Path:
+    """``states.csv`` → ``states.partial.csv``: where a truncated video's states go."""
+    return target.with_name(f"{target.stem}.partial{target.suffix}")
+
+
 def track_one(
     video: Path,
     model_path: Path,
@@ -404,9 +417,23 @@ def track_one(
     exr: Path | None = None,
     overlay: Path | None = None,
 ) -> pd.DataFrame:
-    """Track ``video`` with the bundle at ``model_path`` and write the requested files."""
+    """Track ``video`` with the bundle at ``model_path`` and write the requested files.
+
+    If decoding stopped before the container's frame count, the states of the frames decoded
+    are written under names that say so (``states.partial.csv`` for ``states.csv``), no
+    overlay is drawn, and :class:`~facetrack_cli.io.video.TruncatedVideo`'s message (naming
+    the partial files) is raised — unless ``options.allow_truncated``, which writes them under
+    the requested names (``table.attrs["truncated"]`` then holds the message).
+    """
     model = load_model(model_path)
     table, attrs = track_video(video, model, options)
+    if "truncated" in attrs and not options.allow_truncated:
+        partial = [partial_name(t) for t in (csv, exr) if t is not None]
+        write_outputs(table, attrs, *(partial_name(t) if t else None for t in (csv, exr)))
+        raise FacetrackError(
+            f"{attrs['truncated']}; the states of the {len(table)} frames decoded are in "
+            f"{' and '.join(str(p) for p in partial)} (--allow-truncated writes them as asked)")
+    table.attrs["truncated"] = attrs.get("truncated")
     write_outputs(table, attrs, csv, exr)
     if overlay is not None:
         from facetrack_cli.pipeline.overlay import write_overlay

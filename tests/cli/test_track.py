@@ -228,24 +228,63 @@ def test_bad_videos_are_refused(
     assert list(tmp_path.iterdir()) == []
 
 
-def test_truncated_video_tracks_the_frames_that_decode(
-    facetrack: Facetrack, tmp_path: Path, clip_model: Path
-) -> None:
+@pytest.fixture
+def truncated_take(tmp_path: Path) -> tuple[Path, int]:
+    """A 30-frame FFV1 take cut to 55 % of its bytes, and how many frames OpenCV decodes."""
     whole = tmp_path / "whole.mkv"
     with VideoSink(whole, 30.0, (320, 240), codec="ffv1") as sink:
         for frame in first_frames(VIDEO, 30):
             sink.write(frame)
-    truncated = tmp_path / "truncated.mkv"
+    truncated = tmp_path / "in" / "truncated.mkv"
+    truncated.parent.mkdir()
     data = whole.read_bytes()
     truncated.write_bytes(data[: int(0.55 * len(data))])
+    whole.unlink()
     n = decode_count(truncated)
-    assert 0 < n < 30
+    assert 0 < n < 29
+    return truncated, n
+
+
+def test_truncated_video_fails_and_keeps_partial_states(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path, truncated_take: tuple[Path, int]
+) -> None:
+    video, n = truncated_take
+    csv, exr = tmp_path / "states.csv", tmp_path / "states.exr"
+    outcome = facetrack("track", video, "-m", clip_model, "-o", csv, "--exr", exr, "--quiet")
+    outcome.assert_refused(str(video), f"decoding stopped at frame {n} of 30",
+                           "truncated or damaged", "states.partial.csv", "states.partial.exr")
+    assert outcome.code == 1
+    assert not csv.exists() and not exr.exists()
+    partial = pd.read_csv(tmp_path / "states.partial.csv")
+    assert len(partial) == n and partial["success"].all()
+    assert len(read_states(tmp_path / "states.partial.exr")) == n
+
+
+def test_allow_truncated_writes_the_states_as_asked(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path, truncated_take: tuple[Path, int]
+) -> None:
+    video, n = truncated_take
     csv = tmp_path / "states.csv"
-    outcome = facetrack("track", truncated, "-m", clip_model, "-o", csv, "--quiet")
+    outcome = facetrack("track", video, "-m", clip_model, "-o", csv, "--allow-truncated",
+                        "--quiet")
     assert outcome.code == 0, outcome.stderr
-    states = pd.read_csv(csv)
-    assert len(states) == n
-    assert states["success"].all()
+    assert f"warning: {video}: decoding stopped at frame {n} of 30" in outcome.stderr
+    assert len(pd.read_csv(csv)) == n
+
+
+def test_out_dir_marks_a_truncated_video_failed(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    out = tmp_path / "states"
+    # fixtures/bad/truncated.mkv: the first half of a 16-frame FFV1 clip, 7 frames decode
+    outcome = facetrack("track", BAD / "truncated.mkv", VIDEO, "-m", clip_model, "--out-dir", out,
+                        "--quiet")
+    assert outcome.code == 1
+    lines = outcome.stdout.splitlines()
+    assert lines[0].startswith("failed") and "decoding stopped at frame 7 of 16" in lines[0]
+    assert lines[1].startswith("ok")
+    assert sorted(p.name for p in out.iterdir()) == [
+        "truncated.partial.csv", "truncated.partial.exr", "video.csv", "video.exr"]
 
 
 @pytest.mark.parametrize(

@@ -239,3 +239,15 @@ def test_truncated_video_decodes_what_it_can(fixtures_dir: Path) -> None:
     np.testing.assert_array_equal(decoded, opencv_frames(path))
     assert source.frames_read == len(decoded)
     assert np.all(np.diff(times) > 0)
+    shortfall = source.shortfall()
+    assert shortfall is not None
+    assert (shortfall.frames_read, shortfall.frame_count) == (len(decoded), 16)
+    assert str(shortfall) == (
+        f"{path}: decoding stopped at frame 7 of 16 (truncated or damaged file)")
+
+
+def test_a_complete_video_has_no_shortfall(fixtures_dir: Path) -> None:
+    source = open_video(fixtures_dir / "clip" / "video.mp4")
+    read_all(source, 32)
+    assert source.frames_read == source.frame_count == 120
+    assert source.shortfall() is None

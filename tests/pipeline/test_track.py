@@ -103,8 +103,8 @@ def clip_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_chunk_size_does_not_change_the_rows(clip_model: Path) -> None:
     model = load_model(clip_model)
-    one, fps_one = measure_video(VIDEO, model, TrackOptions(batch=1, quiet=True))
-    many, fps_many = measure_video(VIDEO, model, TrackOptions(batch=32, quiet=True))
+    one, fps_one, _ = measure_video(VIDEO, model, TrackOptions(batch=1, quiet=True))
+    many, fps_many, _ = measure_video(VIDEO, model, TrackOptions(batch=32, quiet=True))
     assert fps_one == fps_many == 30.0
     assert len(one) == 120
     pd.testing.assert_frame_equal(one, many, check_exact=True)
@@ -294,9 +294,9 @@ def test_an_image_folder_tracks_like_the_video(tmp_path: Path, clip_model: Path)
     for i, frame in enumerate(frames):  # numbered naturally: 1, 2, ..., 10, 11 ...
         cv2.imwrite(str(folder / f"frame{i + 1}.png"), frame)
     model = load_model(clip_model)
-    from_folder, fps = measure_video(folder, model, TrackOptions(quiet=True))
+    from_folder, fps, _ = measure_video(folder, model, TrackOptions(quiet=True))
     video = write_video(tmp_path / "same.mkv", frames)  # FFV1 is lossless: the same pixels
-    from_video, _ = measure_video(video, model, TrackOptions(quiet=True))
+    from_video, _, _ = measure_video(video, model, TrackOptions(quiet=True))
     assert fps == 30.0
     columns = [c for c in from_video.columns if c != "timestamp"]
     pd.testing.assert_frame_equal(from_folder[columns], from_video[columns], check_exact=True)
