@@ -223,12 +223,13 @@ def muscle_groups(names: Sequence[str]) -> dict[str, list[str]]:
 _PNG_METADATA = {"Software": None}
 
 
-def _save(figure: Any, target: Path) -> None:
+def save_figure(figure: Any, target: Path) -> None:
+    """Write a matplotlib figure as PNG atomically, with deterministic bytes."""
     with atomic_path(target) as tmp:
         figure.savefig(tmp, format="png", dpi=100, metadata=_PNG_METADATA)
 
 
-def _failure_runs(valid: np.ndarray) -> list[tuple[int, int]]:
+def failure_runs(valid: np.ndarray) -> list[tuple[int, int]]:
     """(start, stop) index ranges where ``valid`` is False."""
     bad = np.concatenate([[False], ~valid, [False]])
     edges = np.flatnonzero(np.diff(bad.astype(np.int8)))
@@ -265,7 +266,7 @@ def write_plots(report: Report, directory: str | Path) -> list[Path]:
                         color="0.65", linewidth=0.8, label=f"{observation.estimate}.{name}")
             ax.plot(t, main.estimates[:, j], color="tab:red", linewidth=1.0,
                     label=f"{main.estimate}.{name}")
-            for start, stop in _failure_runs(report.valid):
+            for start, stop in failure_runs(report.valid):
                 ax.axvspan(t[start], t[min(stop, t.size - 1)], color="tab:orange", alpha=0.15,
                            linewidth=0)
             m = main.muscles[name]
@@ -275,7 +276,7 @@ def write_plots(report: Report, directory: str | Path) -> list[Path]:
             ax.tick_params(labelsize=8)
         axes[-1].set_xlabel("time (s)")
         target = directory / f"{group}.png"
-        _save(figure, target)
+        save_figure(figure, target)
         written.append(target)
 
     lagged = [c for c in report.comparisons.values() if c.reference == main.reference]
@@ -294,7 +295,7 @@ def write_plots(report: Report, directory: str | Path) -> list[Path]:
     ax.set_xlabel(f"lag behind truth {main.reference} (frames; positive = estimate trails)")
     ax.legend(fontsize=8, frameon=False)
     target = directory / "lag.png"
-    _save(figure, target)
+    save_figure(figure, target)
     written.append(target)
     return written
 

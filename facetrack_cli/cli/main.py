@@ -46,6 +46,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     ),
     "track": ("facetrack_cli.cli.track", "track", "Track muscle states in video: CSV and EXR out."),
     "eval": ("facetrack_cli.cli.eval", "eval_", "Score tracked states against ground truth."),
+    "plot": ("facetrack_cli.cli.plot", "plot", "Plot tracked states: muscles, confidence, pose."),
 }
 
 
