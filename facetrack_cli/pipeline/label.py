@@ -251,8 +251,11 @@ def _load_video_frames(source: Path, specs: Sequence[LabelSpec], quiet: bool) ->
         if spec.kind == "frame":
             index = int(spec.where)
             if index >= n:
+                ended = video.shortfall()
+                why = (f"the video has {n} frames, 0–{n - 1}" if ended is None else
+                       str(ended).removeprefix(f"{source}: "))
                 raise FacetrackError(f"{source}: {spec.origin}: frame {index} is past the end "
-                                     f"(the video has {n} frames, 0–{n - 1})")
+                                     f"({why})")
         else:
             index = nearest[times.index(spec)][1]
             if float(spec.where) > last_time + 0.5 / video.fps:

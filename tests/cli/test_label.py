@@ -39,12 +39,15 @@ def test_keyframes_give_a_labels_folder_train_reads(facetrack: Facetrack, tmp_pa
     ok, frame46 = capture.read()
     assert ok
     np.testing.assert_array_equal(cv2.imread(str(labels.images[1])), frame46)
+    # measured on these frames: eye centres within 1.8 px of the render's (whole-pixel) boxes;
+    # the face centre within 0.1 px across and 4.7 px down (frame 46: the true face box
+    # grows as the jaw drops, ours stays with the eyes)
     for i, frame in enumerate((0, 46, 7)):
-        for region in ("eye_l", "eye_r"):
+        for region, tolerance in (("eye_l", (4.0, 4.0)), ("eye_r", (4.0, 4.0)),
+                                  ("face", (3.0, 7.0))):
             found = labels.rois[region][i]
             centre = found[:2] + found[2:] / 2
-            # measured: within 1.6 px on these frames (the render's boxes are whole pixels)
-            assert np.abs(centre - _centre(truth.iloc[frame], region)).max() < 4.0
+            assert (np.abs(centre - _centre(truth.iloc[frame], region)) < tolerance).all()
     # every frame's boxes have the same shape relative to its eyes
     eye_distance = labels.rois["eye_l"][:, 0] - labels.rois["eye_r"][:, 0]
     np.testing.assert_allclose(labels.rois["mouth"][:, 2] / eye_distance,
@@ -82,6 +85,33 @@ def test_roi_override_replaces_one_box(facetrack: Facetrack, tmp_path: Path) -> 
     assert outcome.code == 0, outcome.stderr
     labels = read_labels(out, MUSCLE_NAMES, LIBRARY)
     np.testing.assert_array_equal(labels.rois["mouth"][0], [80, 140, 70, 40])
+
+
+def test_roi_eyes_label_a_frame_whose_eyes_are_not_found(
+    facetrack: Facetrack, tmp_path: Path
+) -> None:
+    out = tmp_path / "labels"
+    outcome = facetrack("label", LABEL / "photos", "-o", out, "--image", "no_eyes.jpg=neutral",
+                        "--roi", "eye_l=122,92,30,22@no_eyes.jpg",
+                        "--roi", "eye_r=77,90,30,22@no_eyes.jpg", "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    rois = read_labels(out, MUSCLE_NAMES, LIBRARY).rois
+    np.testing.assert_array_equal(rois["eye_l"][0], [122, 92, 30, 22])
+    # the mouth is placed below the given eyes (centres 137,103 and 92,101), on the
+    # perpendicular to the eye line through their midpoint
+    mouth = rois["mouth"][0, :2] + rois["mouth"][0, 2:] / 2
+    eye_line, down = np.array([137 - 92, 103 - 101]), mouth - [(137 + 92) / 2, (103 + 101) / 2]
+    assert abs(eye_line @ down) / (np.hypot(*eye_line) * np.hypot(*down)) < 0.01
+    assert down[1] > 40
+
+
+def test_a_truncated_video_says_where_decoding_stopped(
+    facetrack: Facetrack, tmp_path: Path
+) -> None:
+    outcome = facetrack("label", FIXTURES / "bad" / "truncated.mkv", "-o", tmp_path / "labels",
+                        "--frame", "0=neutral", "--frame", "12=smile", "--quiet")
+    outcome.assert_refused("truncated.mkv", "frame 12 is past the end",
+                           "decoding stopped at frame 7 of 16")
 
 
 def test_labels_train_and_track(facetrack: Facetrack, tmp_path: Path) -> None:
