@@ -27,7 +27,7 @@ import numpy as np
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.fem.expressions import LIBRARY
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
-from facetrack_cli.io.atomic import atomic_dir, atomic_path, check_target
+from facetrack_cli.io.atomic import atomic_dir, atomic_path
 from facetrack_cli.io.labels import LABELS_FILE, REGIONS, ROI_FIELDS
 from facetrack_cli.io.video import IMAGE_SUFFIXES, open_video
 from facetrack_cli.match.detect import (
@@ -445,13 +445,20 @@ def label(
                            "--keyframes)")
     if output.exists() and (not output.is_dir() or any(output.iterdir())) and not force:
         raise UsageProblem(f"-o: {output} is not empty (use --force to replace it)")
-    check_target(output)
-    if sheet is not None:
-        check_target(sheet, (".png",))
+    if sheet is not None and sheet.suffix.lower() != ".png":
+        raise UsageProblem(f"--sheet: {sheet}: expected a .png file name")
     frames = _load_images(source, specs) if source.is_dir() else _load_video_frames(
         source, specs, quiet)
     _check_labels(source, frames, rois)
     _find_boxes(source, frames, rois, quiet)
+    # folders above the outputs (``-o me/labels --sheet me/labels.png``) are made only now
+    # that every frame is boxed, so a refusal leaves nothing behind
+    for target in (output, sheet):
+        if target is not None:
+            try:
+                target.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise FacetrackError(f"{target}: cannot create its folder ({e.strerror})") from None
     with atomic_dir(output, replace=force) as tmp:
         for i, f in enumerate(frames):
             if not cv2.imwrite(str(tmp / image_name(i, f)), f.image):

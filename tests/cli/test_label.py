@@ -63,7 +63,7 @@ def test_time_picks_the_nearest_frame(facetrack: Facetrack, tmp_path: Path) -> N
 
 
 def test_photos_and_contact_sheet(facetrack: Facetrack, tmp_path: Path) -> None:
-    out, sheet = tmp_path / "labels", tmp_path / "sheet.png"
+    out, sheet = tmp_path / "me" / "labels", tmp_path / "me" / "labels.png"  # me/ is made
     outcome = facetrack("label", LABEL / "photos", "-o", out, "--image", "astronaut.jpg=neutral",
                         "--sheet", sheet, "--quiet")
     assert outcome.code == 0, outcome.stderr
@@ -158,6 +158,7 @@ def test_labels_train_and_track(facetrack: Facetrack, tmp_path: Path) -> None:
          ("photos", "image no_eyes.jpg", "no eyes found", "--roi")),
         ((LABEL / "photos", "--image", "missing.jpg=neutral"), ("photos", "missing.jpg")),
         ((VIDEO, "--frame", "0=neutral", "--roi", "mouth=1,2,3@0"), ("--roi", "four numbers")),
+        ((VIDEO, "--frame", "0=neutral", "--sheet", "sheet.jpg"), ("--sheet", ".png")),
     ],
 )
 def test_bad_input_is_refused_and_nothing_written(
