@@ -12,6 +12,7 @@ import pytest
 from facetrack_cli.fem.expressions import LIBRARY
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.labels import read_labels
+from facetrack_cli.io.video import VideoSink
 from tests.cli.conftest import CLIP, FIXTURES, Facetrack
 
 LABEL = FIXTURES / "label"
@@ -52,6 +53,38 @@ def test_keyframes_give_a_labels_folder_train_reads(facetrack: Facetrack, tmp_pa
     eye_distance = labels.rois["eye_l"][:, 0] - labels.rois["eye_r"][:, 0]
     np.testing.assert_allclose(labels.rois["mouth"][:, 2] / eye_distance,
                                labels.rois["mouth"][0, 2] / eye_distance[0], rtol=0.02)
+
+
+def _moved(k: int) -> np.ndarray:
+    """(2, 3) similarity of frame k of the moving-photo take: 3 % larger, 1° more roll and
+    (3, -2) px further per frame."""
+    M = cv2.getRotationMatrix2D((128.0, 128.0), 1.0 * k, 1.0 + 0.03 * k)
+    M[:, 2] += [3.0 * k, -2.0 * k]
+    return M
+
+
+def test_boxes_follow_a_real_face_moved_by_a_known_similarity(
+    facetrack: Facetrack, tmp_path: Path
+) -> None:
+    photo = cv2.imread(str(LABEL / "photos" / "astronaut.jpg"))
+    video = tmp_path / "moving.mkv"
+    with VideoSink(video, 25.0, (256, 256)) as sink:  # FFV1: lossless
+        for k in range(9):
+            sink.write(cv2.warpAffine(photo, _moved(k), (256, 256),
+                                      borderMode=cv2.BORDER_REFLECT))
+    out = tmp_path / "labels"
+    outcome = facetrack("label", video, "-o", out, "--frame", "0=neutral", "--frame", "4=smile",
+                        "--frame", "8=surprise", "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    rois = read_labels(out, MUSCLE_NAMES, LIBRARY).rois
+    for region in ("eye_l", "eye_r"):
+        first = rois[region][0, :2] + rois[region][0, 2:] / 2
+        for i, k in ((1, 4), (2, 8)):
+            found = rois[region][i, :2] + rois[region][i, 2:] / 2
+            # measured: within 0.9 px of where the similarity takes frame 0's eye centre
+            np.testing.assert_allclose(found, _moved(k) @ [*first, 1.0], atol=2.0)
+    # the boxes grow with the face: frame 8 is 1.24 times frame 0
+    assert rois["face"][2, 2] / rois["face"][0, 2] == pytest.approx(1.24, rel=0.03)
 
 
 def test_time_picks_the_nearest_frame(facetrack: Facetrack, tmp_path: Path) -> None:
