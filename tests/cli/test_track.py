@@ -264,12 +264,14 @@ def test_allow_truncated_writes_the_states_as_asked(
     facetrack: Facetrack, tmp_path: Path, clip_model: Path, truncated_take: tuple[Path, int]
 ) -> None:
     video, n = truncated_take
-    csv = tmp_path / "states.csv"
-    outcome = facetrack("track", video, "-m", clip_model, "-o", csv, "--allow-truncated",
-                        "--quiet")
+    csv, exr = tmp_path / "states.csv", tmp_path / "states.exr"
+    outcome = facetrack("track", video, "-m", clip_model, "-o", csv, "--exr", exr,
+                        "--allow-truncated", "--quiet")
     assert outcome.code == 0, outcome.stderr
-    assert f"warning: {video}: decoding stopped at frame {n} of 30" in outcome.stderr
+    message = f"{video}: decoding stopped at frame {n} of 30 (truncated or damaged file)"
+    assert f"warning: {message}" in outcome.stderr
     assert len(pd.read_csv(csv)) == n
+    assert read_exr_attributes(exr)["truncated"] == message
 
 
 def test_out_dir_marks_a_truncated_video_failed(
