@@ -3,8 +3,9 @@
 What ``facetrack eval --plots`` draws against the truth, drawn from the states alone: per
 muscle group (:func:`facetrack_cli.report.muscle_groups`) a panel per muscle with the filtered
 estimate ``x.*`` and the RBF observation ``y.*``; the tracker's ``confidence`` and
-``success``; and the pose (``pose.scale``, ``roll``, ``tx``, ``ty``, and ``yaw``/``pitch``
-where a state file has them). Frames with ``success = 0`` are shaded.
+``success``; and the pose (``pose.scale``, ``roll`` in degrees, ``tx``, ``ty`` in pixels, and
+``yaw``/``pitch`` in degrees where a state file has them). Frames with ``success = 0`` are
+shaded.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from facetrack_cli.report import failure_runs, muscle_groups, save_figure
 
 REQUIRED = ("frame", "timestamp", "success", "confidence")
 POSE = ("scale", "roll", "tx", "ty", "yaw", "pitch")
-POSE_UNITS = {"scale": "×", "roll": "rad", "tx": "px", "ty": "px", "yaw": "rad", "pitch": "rad"}
+POSE_UNITS = {"scale": "×", "roll": "°", "tx": "px", "ty": "px", "yaw": "°", "pitch": "°"}
 
 
 def read_state_table(path: Path) -> pd.DataFrame:
