@@ -48,9 +48,9 @@ PROPORTIONS: dict[str, tuple[float, float, float, float]] = {
 #: pixels: the LBP cascade takes ~0.5 s on a 512 × 512 image and grows with the area.
 DETECT_SIDE = 480
 #: The eye cascade runs on the face's upper part resized so the face is this wide: eyes of a
-#: 90-pixel face (a 320 × 240 take) are near the cascade's 20-pixel minimum and were missed in
-#: 45 of 60 frames of the fixture take; at 200 px it found both in 45 of 60 (the misses are
-#: closed eyes and an open mouth, which :func:`match_eyes` handles).
+#: 90-pixel face (a 320 × 240 take) are near the cascade's 20-pixel minimum; at the take's own
+#: size no pair was found in 27 of 60 fixture frames, at 200 px in 15 of 60 (closed eyes and
+#: an open mouth, which :func:`match_eyes` handles).
 EYE_SEARCH_WIDTH = 200.0
 #: Least NCC of the reference eye band for :func:`match_eyes` to accept a position.
 MIN_BAND_SCORE = 0.5
