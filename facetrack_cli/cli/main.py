@@ -33,6 +33,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "synth",
         "Render video with exact ground truth from the face model.",
     ),
+    "label": ("facetrack_cli.cli.label", "label", "Label frames of your own video for train."),
     "train": (
         "facetrack_cli.cli.train",
         "train",
@@ -45,6 +46,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     ),
     "track": ("facetrack_cli.cli.track", "track", "Track muscle states in video: CSV and EXR out."),
     "eval": ("facetrack_cli.cli.eval", "eval_", "Score tracked states against ground truth."),
+    "plot": ("facetrack_cli.cli.plot", "plot", "Plot tracked states: muscles, confidence, pose."),
     "export": ("facetrack_cli.cli.export", "export", "ARKit curves for animation tools."),
 }
 
