@@ -55,20 +55,27 @@ def test_bundle_holds_muscles_templates_size_and_loo_error(
 def test_loo_error_is_the_leave_one_out_rms_of_each_regions_network(
     bundle: tuple[dict[str, Any], dict[str, np.ndarray]],
 ) -> None:
-    """Oracle: scipy's linear RBF with a degree-1 tail refitted without each labeled frame."""
+    """Oracle: scipy's linear RBF with a degree-1 tail and the network's own smoothing,
+    refitted on every variant without each labeled frame and its degraded copies, and
+    evaluated on the frame as it is."""
     manifest, arrays = bundle
     labels = pd.read_csv(LABELS / "labels.csv")
+    n = len(labels)
     scores = arrays["train.scores"]  # one row per labeled frame, one column per template
-    assert scores.shape == (len(labels), len(manifest["templates"]))
+    assert scores.shape == (n, len(manifest["templates"]))
     residuals: dict[str, list[np.ndarray]] = {}
     for region, muscles in DEFAULT_REGION_MAP.items():
+        V, Y = arrays[f"rbf.{region}.V"], arrays[f"rbf.{region}.Y"]  # variants, frame order
+        assert len(V) % n == 0 and len(V) > n
         columns = [i for i, r in enumerate(manifest["template_regions"]) if r == region]
-        V = scores[:, columns]
-        Y = labels[[f"a.{m}" for m in muscles]].to_numpy()
-        left_out = np.empty_like(Y)
-        for i in range(len(V)):
-            keep = np.arange(len(V)) != i
-            net = RBFInterpolator(V[keep], Y[keep], kernel="linear", degree=1)
+        np.testing.assert_array_equal(V[:n], scores[:, columns])  # the first variant: as is
+        smoothing = manifest["rbf"]["smoothing"][region]
+        frame = np.arange(len(V)) % n
+        left_out = np.empty((n, Y.shape[1]))
+        for i in range(n):
+            keep = frame != i
+            net = RBFInterpolator(V[keep], Y[keep], kernel="linear", degree=1,
+                                  smoothing=smoothing)
             left_out[i] = Y[i] - net(V[i : i + 1])[0]
         for j, m in enumerate(muscles):
             residuals.setdefault(m, []).append(left_out[:, j])
