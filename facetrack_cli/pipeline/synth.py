@@ -65,14 +65,15 @@ LABEL_TURN = 8.0
 LABEL_LIGHT_SWING = 25.0
 #: Spreads of the mixture labels' pose and light, taken in turn: (head turn, light swing,
 #: scale of the misalignment and light-level draws), as for ``_label_pose``. Mixtures teach
-#: the networks how combined actions look. Measured on held-out takes of face 0 (causal
-#: mean r, RMSE): near the canonical pose (0, 0, 0.5) a `random` still take went from 0.903
-#: (apex labels alone) to 0.937 (RMSE 0.071 → 0.051) and the default timeline from 0.977 to
-#: 0.986; spread like the apex variants (8, 25, 1) the still take reached 0.937 (RMSE 0.058)
-#: and a `random` take with head motion, light and noise 0.899 (against 0.861, and 0.880 near
-#: the canonical pose). Spread over yaw ±20° and light ±35° they did not help turned heads
-#: (yaw ±20° with pitch ±10°: 0.575 → 0.538): the scores alone cannot tell a turn from an
-#: expression.
+#: the networks how combined actions look. Measured on 20 s held-out takes of face 0 with
+#: 150 mixtures (causal mean r / RMSE; apex labels alone: `random` still 0.903 / 0.071,
+#: `random` with head motion, light and noise 0.861 / 0.099, default timeline 0.977 / 0.031):
+#: all near the canonical pose (0, 0, 0.5): 0.937 / 0.051, 0.880 / 0.089, 0.986 / 0.023;
+#: all spread like the apex variants (8, 25, 1): 0.937 / 0.058, 0.899 / 0.081, 0.979 / 0.030;
+#: the two in turn: 0.942 / 0.048, 0.896 / 0.081, 0.986 / 0.023. Spread over yaw ±20° and
+#: light ±35° they did not help turned heads (yaw ±20° with pitch ±10°: 0.575 → 0.538): the
+#: scores alone cannot tell a turn from an expression. 300 mixtures in turn: 0.953 / 0.045,
+#: 0.898 / 0.079, 0.982 / 0.022, at 3.5× the training time (``--label-mixtures``).
 MIXTURE_SPREADS = ((0.0, 0.0, 0.5), (LABEL_TURN, LABEL_LIGHT_SWING, 1.0))
 VIDEO_NAMES = {"ffv1": "video.mkv", "mp4v": "video.mp4"}
 #: How many frames the FEM process may run ahead of the renderer (about 50 kB each).
