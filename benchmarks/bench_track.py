@@ -112,8 +112,8 @@ class OpenCVRegionSearch(RegionSearch):
     """
 
     def __init__(self, bank: TemplateBank, centres: np.ndarray, search: int,
-                 canvas: tuple[int, int]) -> None:
-        super().__init__(bank, centres, search, canvas)
+                 canvas: tuple[int, int], method: str = "auto") -> None:
+        super().__init__(bank, centres, search, canvas, method)
         self._templates = [[bank.templates[t] for t in self.order[w.start:w.start + len(w.weights)]]
                            for w in self.windows]
 

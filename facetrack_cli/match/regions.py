@@ -12,13 +12,24 @@ placements), where the direct engine is a third as fast (the cost model of
 :func:`~facetrack_cli.match.windows.direct_is_cheaper`). One call per region instead of one
 per (template, size) removes most of the per-call cost (``benchmarks/bench_track.py``).
 
+A third engine, ``"kornia"``, computes every numerator with ``kornia.filters.filter2d``
+(correlation, ``padding="valid"``), the same numbers as ``conv2d`` (difference 0.0 on the
+tracker's windows here). filter2d pairs channel c of sample b with kernel b, a grouped
+(depthwise) convolution, and has no form in which one window meets several kernels, as
+``conv2d`` with G output channels does. So each (frame, template) pair is a sample of its own:
+the window repeated once per template, the templates once per frame (kept per batch size, so
+that filter2d's own kernel broadcast copies nothing). oneDNN then interleaves those B·G
+channels into its 16-channel blocks, and its depthwise kernels do not reuse a window across
+templates: on the tracker's windows it is slower than ``conv2d`` on every window kind
+(``benchmarks/bench_ncc.py``), so ``"auto"`` does not choose it.
+
 The score is the NCC of :mod:`~facetrack_cli.match.ncc` (OpenCV's ``TM_CCOEFF_NORMED``), with
 the window norms from float64 integral images and flat windows scoring exactly 0.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -35,6 +46,9 @@ from facetrack_cli.match.ncc import (
 from facetrack_cli.match.peaks import subpixel_peak
 from facetrack_cli.match.windows import METHODS, direct_is_cheaper
 
+#: Engines of :class:`RegionSearch`: those of the windowed search, and kornia's filter2d.
+ENGINES = (*METHODS, "kornia")
+
 
 @dataclass(frozen=True)
 class SharedWindow:
@@ -46,9 +60,10 @@ class SharedWindow:
     template_size : (h, w) of its templates.
     start : position of its first template among :attr:`RegionSearch.order`.
     weights : Tensor (G, 1, h, w) float32, the zero-mean unit-norm templates.
-    fft_size : (P, Q) of the FFT engine, or None where the direct convolution is cheaper
-        (:func:`~facetrack_cli.match.windows.direct_is_cheaper`).
+    fft_size : (P, Q) of the FFT engine, or None where a direct correlation is cheaper
+        (:func:`~facetrack_cli.match.windows.direct_is_cheaper`) or asked for.
     spectra : Tensor (G, P, Q // 2 + 1) complex64, conj(rfft2) of the weights (FFT engine).
+    kornia : whether the direct correlation is kornia's ``filter2d`` (else ``conv2d``).
     """
 
     origin: tuple[int, int]
@@ -57,15 +72,35 @@ class SharedWindow:
     weights: Tensor
     fft_size: tuple[int, int] | None
     spectra: Tensor | None
+    kornia: bool = False
+    #: batch size B → the (B·G, h, w) kernels of filter2d, the templates once per frame
+    _kernels: dict[int, Tensor] = field(default_factory=dict, repr=False, compare=False)
 
     def numerator(self, cut: Tensor, search: int) -> Tensor:
         """Σ t' f of every template at every placement: (B, G, 2s + 1, 2s + 1) from the
         centred windows ``cut`` (B, h + 2s, w + 2s)."""
+        n = 2 * search + 1
+        if self.kornia:
+            return self._filter2d(cut).view(cut.shape[0], len(self.weights), n, n)
         if self.fft_size is None:
             return functional.conv2d(cut[:, None], self.weights)
-        n = 2 * search + 1
         spectrum = torch.fft.rfft2(cut, s=self.fft_size)[:, None] * self.spectra
         return torch.fft.irfft2(spectrum, s=self.fft_size)[..., :n, :n]
+
+    def _filter2d(self, cut: Tensor) -> Tensor:
+        """kornia's filter2d correlation (B·G, 1, 2s + 1, 2s + 1), row b·G + g the pair of
+        frame b and template g (module docstring)."""
+        # imported here: it adds about 13 % to torch's import time, which every ``track``
+        # pays at start-up, and the default engines never use it
+        from kornia.filters import filter2d
+
+        B, (H, W), G = cut.shape[0], cut.shape[1:], len(self.weights)
+        if G == 1:  # one kernel shared by the batch: a plain convolution
+            return filter2d(cut[:, None], self.weights[:, 0], padding="valid")
+        if B not in self._kernels:
+            self._kernels[B] = self.weights[:, 0].repeat(B, 1, 1)
+        pairs = cut[:, None].expand(B, G, H, W).reshape(B * G, 1, H, W)
+        return filter2d(pairs, self._kernels[B], padding="valid")
 
 
 class RegionSearch:
@@ -84,9 +119,10 @@ class RegionSearch:
         Search half-width (≥ 0), the same along x and y.
     canvas : (int, int)
         (width, height) of the images to be searched; every window must lie inside.
-    method : {"auto", "direct", "fft"}
-        Correlation engine of every window; ``"auto"`` picks per window by
-        :func:`~facetrack_cli.match.windows.direct_is_cheaper`. Both give the same scores
+    method : {"auto", "direct", "fft", "kornia"}
+        Correlation engine of every window: ``conv2d``, real FFTs or kornia's ``filter2d``
+        (module docstring); ``"auto"`` picks ``conv2d`` or FFTs per window by
+        :func:`~facetrack_cli.match.windows.direct_is_cheaper`. All give the same scores
         within float32 rounding.
 
     Examples
@@ -102,8 +138,8 @@ class RegionSearch:
 
     def __init__(self, bank: TemplateBank, centres: np.ndarray, search: int,
                  canvas: tuple[int, int], method: str = "auto") -> None:
-        if method not in METHODS:
-            raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+        if method not in ENGINES:
+            raise ValueError(f"method: expected one of {', '.join(ENGINES)}, got {method!r}")
         c = np.asarray(centres, dtype=np.float64)
         if c.shape != (len(bank), 2) or not np.isfinite(c).all():
             raise ValueError(f"centres: expected finite ({len(bank)}, 2), got {c.shape}")
@@ -129,10 +165,11 @@ class RegionSearch:
             weights = normalize_templates(stack)
             size = (next_fast_len(h + 2 * s), next_fast_len(w + 2 * s))
             direct = direct_is_cheaper((h, w), (s, s), size) if method == "auto" \
-                else method == "direct"
+                else method != "fft"
             spectra = None if direct else torch.fft.rfft2(weights[:, 0], s=size).conj()
             windows.append(SharedWindow((x0, y0), (h, w), len(order), weights,
-                                        None if direct else size, spectra))
+                                        None if direct else size, spectra,
+                                        kornia=method == "kornia"))
             order.extend(members)
         #: The distinct windows, each with its templates.
         self.windows = windows

@@ -120,6 +120,8 @@ class FaceTracker:
     refine : pass-2 search radius after the similarity correction.
     lost_score : a frame whose mean best regional score falls below this is a failure;
         the face is then re-acquired.
+    method : the correlation engine of every pass's region search
+        (:class:`~facetrack_cli.match.regions.RegionSearch`).
     """
 
     def __init__(
@@ -130,6 +132,7 @@ class FaceTracker:
         search: int = 12,
         refine: int = 3,
         lost_score: float = 0.35,
+        method: str = "auto",
     ) -> None:
         self.local = local
         self.face = face
@@ -137,6 +140,7 @@ class FaceTracker:
         self.search = search
         self.refine = refine
         self.lost_score = lost_score
+        self.method = method
         self.n_local = len(local)
         regions = np.asarray([*local.regions, *face.regions])
         self._region_index = {
@@ -186,9 +190,11 @@ class FaceTracker:
         self._crop = (int(size[0]), int(size[1]))
         half_canvas = (self._crop[0] // 2, self._crop[1] // 2)
         self._coarse_search = RegionSearch(
-            self._coarse, (c[self._coarse_index] - corner) / 2, r_coarse, half_canvas)
-        self._local_search = RegionSearch(self.local, c[:n] - corner, self.refine, self._crop)
-        self._face_search = RegionSearch(self.face, (c[n:] - corner) / 2, r_face, half_canvas)
+            self._coarse, (c[self._coarse_index] - corner) / 2, r_coarse, half_canvas, self.method)
+        self._local_search = RegionSearch(self.local, c[:n] - corner, self.refine, self._crop,
+                                          self.method)
+        self._face_search = RegionSearch(self.face, (c[n:] - corner) / 2, r_face, half_canvas,
+                                         self.method)
 
     def _warp(self, frames: np.ndarray, S: np.ndarray) -> np.ndarray:
         """Frames sampled on the canonical crop: canonical pixel corner + q at crop pixel q."""

@@ -3,17 +3,24 @@
 from __future__ import annotations
 
 from functools import cache
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 import torch
 from skimage import color, data
+from support.video import first_frames
 
 from facetrack_cli.match.bank import TemplateBank
 from facetrack_cli.match.peaks import subpixel_peak
 from facetrack_cli.match.regions import RegionSearch
+from facetrack_cli.match.tracker import GROUP, FaceTracker
 from facetrack_cli.match.windows import windowed_ncc
+from facetrack_cli.pipeline.track import TrackModel, load_model
+from facetrack_cli.pipeline.train import save, train
+
+CLIP = Path(__file__).resolve().parents[2] / "fixtures" / "clip"
 
 
 @cache
@@ -45,7 +52,7 @@ def face_like_bank() -> tuple[TemplateBank, np.ndarray]:
     return bank, np.array([c[i] for i in order])
 
 
-@pytest.mark.parametrize("method", ["direct", "fft"])
+@pytest.mark.parametrize("method", ["direct", "fft", "kornia"])
 def test_scores_equal_opencv_match_template_in_each_window(method: str) -> None:
     bank, centres = face_like_bank()
     f = images()
@@ -63,7 +70,7 @@ def test_scores_equal_opencv_match_template_in_each_window(method: str) -> None:
             np.testing.assert_allclose(maps[b, row], expected, atol=2e-4)
 
 
-@pytest.mark.parametrize("method", ["direct", "fft"])
+@pytest.mark.parametrize("method", ["direct", "fft", "kornia"])
 def test_peaks_and_values_equal_the_windowed_ncc_in_bank_order(method: str) -> None:
     bank, centres = face_like_bank()
     f = images()
@@ -90,7 +97,7 @@ def test_finds_a_known_shift_at_the_template_centre() -> None:
     np.testing.assert_allclose(peaks[1, 0], xy[0, 0].numpy() + [14.5, 11.5], atol=0.05)
 
 
-@pytest.mark.parametrize("method", ["direct", "fft"])
+@pytest.mark.parametrize("method", ["direct", "fft", "kornia"])
 def test_flat_windows_score_zero(method: str) -> None:
     f = images()[:1].copy()
     f[0, 30:80, 40:100] = 7.0
@@ -125,3 +132,51 @@ def test_refuses_windows_off_the_canvas_and_bad_images() -> None:
         search(images()[:, :100])
     with pytest.raises(ValueError, match="frame 0"):
         search(np.full((1, 120, 160), np.nan, np.float32))
+
+
+@pytest.fixture(scope="module")
+def clip_model(tmp_path_factory: pytest.TempPathFactory) -> TrackModel:
+    """The default model on the fixture clip's labels (the file tests/pipeline and tests/cli
+    share, trained once per session)."""
+    path = tmp_path_factory.getbasetemp() / "clip-model.ftm"
+    if not path.exists():
+        save(train(CLIP / "labels", quiet=True), path)
+    return load_model(path)
+
+
+def test_kornia_engine_equals_conv2d_and_opencv_on_the_trackers_windows(
+        clip_model: TrackModel) -> None:
+    """On the clip's first group, warped as the tracker warps it, every pass's search gives
+    the same maps through kornia's filter2d as through conv2d / FFTs and cv2.matchTemplate;
+    and the tracker's measurement (V(t), peaks, pose) does not change."""
+    grey = np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in first_frames(
+        CLIP / "video.mp4", GROUP)]).astype(np.float32)
+    assert grey.shape[1:][::-1] == clip_model.size
+    today = FaceTracker(clip_model.local, clip_model.face, clip_model.layout)
+    ours = FaceTracker(clip_model.local, clip_model.face, clip_model.layout, method="kornia")
+    S = today.track(grey).S
+    crop = today._warp(grey, S)
+    half = np.stack([cv2.pyrDown(c) for c in crop])
+    engines = set()
+    for name, images, bank in (("_coarse_search", half, today._coarse),
+                               ("_local_search", crop, clip_model.local),
+                               ("_face_search", half, clip_model.face)):
+        search, kornia = getattr(today, name), getattr(ours, name)
+        assert np.array_equal(search.order, kornia.order)
+        engines |= {w.fft_size is None for w in search.windows}
+        maps, maps_kornia = search.maps(images).numpy(), kornia.maps(images).numpy()
+        np.testing.assert_allclose(maps_kornia, maps, atol=2e-5, rtol=0)
+        s = search.search
+        for win in kornia.windows:
+            (x0, y0), (h, w) = win.origin, win.template_size
+            for j, t in enumerate(kornia.order[win.start:win.start + len(win.weights)]):
+                for b in range(GROUP):
+                    window = images[b, y0:y0 + h + 2 * s, x0:x0 + w + 2 * s]
+                    expected = cv2.matchTemplate(window, bank.templates[t], cv2.TM_CCOEFF_NORMED)
+                    np.testing.assert_allclose(maps_kornia[b, win.start + j], expected,
+                                               atol=2e-4)
+    assert engines == {True, False}  # both of today's engines were compared with kornia
+    a, b = today.measure(grey, S), ours.measure(grey, S)
+    np.testing.assert_allclose(b.scores, a.scores, atol=2e-5, rtol=0)
+    np.testing.assert_allclose(b.peaks, a.peaks, atol=2e-3, rtol=0)
+    np.testing.assert_allclose(b.S, a.S, atol=1e-4, rtol=0)
