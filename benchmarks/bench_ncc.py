@@ -11,7 +11,12 @@ in every frame), the same work as a loop of ``cv2.matchTemplate(TM_CCOEFF_NORMED
 templates are 48×32 (w×h) crops of the first frame with noise added; the windowed search is
 ±16 px, i.e. 80×64 windows, each template around its own centre; the region search is the
 tracker's (``RegionSearch``): the templates fall into 5 regions whose members share a centre,
-searched ±3 px.  Times are medians after a warm-up, in ms per frame; torch and
+searched ±3 px, by today's engines (``method="auto"``: ``conv2d`` or real FFTs per window)
+and, taking turns call by call with them, by kornia's ``filter2d`` (``method="kornia"``).
+The tracker's own window kinds (the trained clip model's template sizes, templates per
+window and searches, 8 frames) are timed the same way, every engine in turn, with the
+largest difference of kornia's score maps from today's.  Times are medians after a
+warm-up, in ms per frame; torch and
 OpenCV use the same thread count, 2 then 1 (``--threads``; ``facetrack track`` matches on one
 thread while another decodes), and OpenMP threads wait passively unless ``OMP_WAIT_POLICY``
 says otherwise.  Targets (issue 7): ≥ 1.5× the OpenCV loop windowed, ≥ 3× full frame.
@@ -20,6 +25,7 @@ says otherwise.  Targets (issue 7): ≥ 1.5× the OpenCV loop windowed, ≥ 3× 
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 from pathlib import Path
@@ -37,7 +43,7 @@ from skimage.feature import match_template  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from common import measure, write_results  # noqa: E402
+from common import interleaved, markdown_table, measure, write_results  # noqa: E402
 
 from facetrack_cli.match.bank import TemplateBank  # noqa: E402
 from facetrack_cli.match.ncc import FLAT_RTOL, NCCMatcher  # noqa: E402
@@ -53,6 +59,23 @@ SEARCH = (16, 16)
 REGIONS = 5
 REGION_SEARCH = 3
 TARGETS = {"full": 3.0, "windowed": 1.5, "region": 1.5}
+#: The tracker's window kinds (those of the default model on fixtures/clip): template (h, w),
+#: templates sharing the window, search half-width (px). The coarse pass searches one anchor
+#: per region at half resolution, the fine pass every template, the face at half resolution.
+TRACKER_WINDOWS = {
+    "coarse: eye anchor": ((14, 20), 1, 6),
+    "coarse: mouth anchor": ((15, 56), 1, 6),
+    "coarse: brows anchor": ((23, 38), 1, 6),
+    "fine: eye": ((28, 40), 5, 3),
+    "fine: mouth": ((29, 112), 4, 3),
+    "fine: brows": ((45, 75), 11, 3),
+    "fine: face": ((86, 60), 15, 1),
+}
+#: Engines timed on the tracker's window kinds; "auto" is what the tracker runs today.
+ENGINES = ("auto", "direct", "fft", "kornia")
+WINDOW_BATCH = 8
+#: Pixels of canvas around each window kind's window (the tracker's crop margin).
+CANVAS_MARGIN = 4
 
 
 def photo_frames(size: tuple[int, int], n: int, rng: np.random.Generator) -> np.ndarray:
@@ -182,7 +205,7 @@ def run_case(mode: str, frames: np.ndarray, templates: list[np.ndarray], centres
     batch = len(frames)
     frames_t = torch.from_numpy(frames)[:, None]
     corners = window_corners(centres, frames.shape[1:])
-    maps = None
+    maps = kornia = None
     if mode == "full":
         ours = measure(lambda: bank.match_full(frames), repeats)
         maps = measure(lambda: matcher(frames_t), repeats)
@@ -190,9 +213,13 @@ def run_case(mode: str, frames: np.ndarray, templates: list[np.ndarray], centres
         check = agreement(frames, bank.match_full(frames), cv2_full(frames, templates))
     elif mode == "region":
         shared = region_centres(centres[0])
-        search = RegionSearch(bank, shared, REGION_SEARCH, (frames.shape[2], frames.shape[1]))
-        ours = measure(lambda: search(frames), repeats)
-        opencv = measure(lambda: cv2_region(frames, templates, shared), repeats)
+        canvas = (frames.shape[2], frames.shape[1])
+        search = RegionSearch(bank, shared, REGION_SEARCH, canvas)
+        kornia_search = RegionSearch(bank, shared, REGION_SEARCH, canvas, "kornia")
+        turns = interleaved({"ours": lambda: search(frames),
+                             "kornia": lambda: kornia_search(frames),
+                             "opencv": lambda: cv2_region(frames, templates, shared)}, repeats)
+        ours, kornia, opencv = turns["ours"], turns["kornia"], turns["opencv"]
         check = agreement(frames, search(frames), cv2_region(frames, templates, shared))
     else:
         ours = measure(lambda: bank.match(frames, centres, SEARCH), repeats)
@@ -209,12 +236,57 @@ def run_case(mode: str, frames: np.ndarray, templates: list[np.ndarray], centres
            "templates": len(templates), "batch": batch, "facetrack_ms": ft_ms["median"],
            "facetrack_iqr_ms": ft_ms["q3"] - ft_ms["q1"],
            "ncc_maps_ms": ms_per_frame(maps, batch)["median"] if maps else "",
+           "kornia_ms": ms_per_frame(kornia, batch)["median"] if kornia else "",
            "opencv_ms": cv_ms["median"], "opencv_iqr_ms": cv_ms["q3"] - cv_ms["q1"],
            "skimage_ms": ms_per_frame(sk, batch)["median"] if sk else "",
            "speedup_vs_opencv": cv_ms["median"] / ft_ms["median"], "target": TARGETS[mode],
            **check}
     row["met"] = "yes" if row["speedup_vs_opencv"] >= row["target"] else "no"
+    if kornia:
+        row["kornia_time_ratio"] = kornia["median"] / ours["median"]
     return row
+
+
+def window_kind_rows(frames: np.ndarray, rng: np.random.Generator, repeats: int
+                     ) -> list[dict[str, Any]]:
+    """Each of the tracker's window kinds searched by every engine in turn (ms per frame),
+    with kornia's time over today's (``auto``) and conv2d's, in wall and in process CPU time
+    (the steadier of the two when other work shares the machine; one thread), and its
+    largest score-map difference. Each kind is searched on a canvas of its window and a
+    margin of ``CANVAS_MARGIN`` px cut from the middle of ``frames``, as the tracker searches
+    a crop that holds its windows (so the frame moments cost what they cost there)."""
+    H, W = frames.shape[1:]
+    rows = []
+    for kind, ((h, w), count, search) in TRACKER_WINDOWS.items():
+        ch, cw = h + 2 * (search + CANVAS_MARGIN), w + 2 * (search + CANVAS_MARGIN)
+        canvas = np.ascontiguousarray(frames[:, (H - ch) // 2:(H + ch) // 2,
+                                             (W - cw) // 2:(W + cw) // 2])
+        x, y = (cw - w) // 2, (ch - h) // 2
+        templates = [np.ascontiguousarray(canvas[0, y:y + h, x:x + w]
+                                          + rng.normal(0, 4, (h, w)).astype(np.float32))
+                     for _ in range(count)]
+        bank = TemplateBank([f"t{i}" for i in range(count)], ["r"] * count, templates)
+        centre = np.full((count, 2), [x + (w - 1) / 2, y + (h - 1) / 2])
+        size = (canvas.shape[2], canvas.shape[1])
+        searches = {e: RegionSearch(bank, centre, search, size, e) for e in ENGINES}
+        maps = {e: s.maps(canvas).numpy() for e, s in searches.items()}
+        times = interleaved({e: functools.partial(s.maps, canvas) for e, s in searches.items()},
+                            repeats)
+        ms = {e: 1e3 * t["median"] / len(frames) for e, t in times.items()}
+        cpu = {e: t["cpu_median"] for e, t in times.items()}
+        today = "conv2d" if searches["auto"].windows[0].fft_size is None else "fft"
+        rows.append({"threads": torch.get_num_threads(), "kind": kind,
+                     "template_hw": f"{h}x{w}", "templates": count, "search": search,
+                     "batch": len(frames), "today": today, "auto_ms": ms["auto"],
+                     "conv2d_ms": ms["direct"], "fft_ms": ms["fft"], "kornia_ms": ms["kornia"],
+                     "kornia_vs_today": ms["kornia"] / ms["auto"],
+                     "kornia_vs_conv2d": ms["kornia"] / ms["direct"],
+                     "kornia_vs_today_cpu": cpu["kornia"] / cpu["auto"],
+                     "kornia_vs_conv2d_cpu": cpu["kornia"] / cpu["direct"],
+                     "kornia_max_map_diff": float(np.abs(maps["kornia"] - maps["auto"]).max())})
+        print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()},
+              flush=True)
+    return rows
 
 
 def main() -> None:
@@ -222,14 +294,20 @@ def main() -> None:
     parser.add_argument("--threads", default=",".join(map(str, THREADS)),
                         help="comma-separated torch/OpenCV thread counts to run (default 2,1)")
     parser.add_argument("--quick", action="store_true", help="320x240, batches 1 and 8 only")
+    parser.add_argument("--window-repeats", type=int, default=101,
+                        help="rounds of the engines on the tracker's window kinds (default 101)")
     args = parser.parse_args()
     thread_counts = [int(t) for t in args.threads.split(",")]
     sizes, batches = (SIZES[:1], BATCHES[:2]) if args.quick else (SIZES, BATCHES)
     rows: list[dict[str, Any]] = []
+    kinds: list[dict[str, Any]] = []
     for threads in thread_counts:
         torch.set_num_threads(threads)
         cv2.setNumThreads(threads)
         rng = np.random.default_rng(0)  # the same frames, templates and centres at each count
+        kind_rng = np.random.default_rng(1)
+        kinds += window_kind_rows(photo_frames(SIZES[0], WINDOW_BATCH, kind_rng), kind_rng,
+                                  args.window_repeats)
         for size in sizes:
             all_frames = photo_frames(size, max(batches), rng)
             for count in TEMPLATE_COUNTS:
@@ -249,27 +327,39 @@ def main() -> None:
                         print({k: (round(v, 3) if isinstance(v, float) else v)
                                for k, v in row.items()}, flush=True)
     columns = ["threads", "mode", "frame", "templates", "batch", "facetrack_ms", "ncc_maps_ms",
-               "opencv_ms", "skimage_ms", "speedup_vs_opencv", "target", "met", "median_score_diff",
-               "max_score_diff", "peaks_moved"]
+               "kornia_ms", "kornia_time_ratio", "opencv_ms", "skimage_ms", "speedup_vs_opencv",
+               "target", "met", "median_score_diff", "max_score_diff", "peaks_moved"]
+    kind_columns = ["threads", "kind", "template_hw", "templates", "search", "batch", "today",
+                    "auto_ms", "conv2d_ms", "fft_ms", "kornia_ms", "kornia_vs_today",
+                    "kornia_vs_conv2d", "kornia_vs_today_cpu", "kornia_vs_conv2d_cpu",
+                    "kornia_max_map_diff"]
     notes = ("ms per frame, medians after a warm-up (IQR in the JSON). facetrack_ms: "
              "TemplateBank.match_full / .match (NCC + peak + sub-pixel refinement; windowed: "
              f"each template ±{SEARCH[0]} px around its own centre), RegionSearch for mode "
              f"region (the tracker's search: the templates of each of {REGIONS} regions share "
              f"one centre, ±{REGION_SEARCH} px); ncc_maps_ms: "
              "NCCMatcher returning every full-frame score map; opencv_ms: cv2.matchTemplate "
-             "TM_CCOEFF_NORMED + minMaxLoc per template; skimage_ms: match_template + argmax "
+             "TM_CCOEFF_NORMED + minMaxLoc per template; kornia_ms: the region search on "
+             "kornia's filter2d (RegionSearch method 'kornia'), kornia_time_ratio its time over "
+             "facetrack_ms (taking turns with it); skimage_ms: match_template + argmax "
              "(batch 1 only). threads: torch and OpenCV threads of the row, "
              f"OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}. "
              "Score diffs: |peak score − OpenCV's| (facetrack's peak is sub-pixel interpolated, "
              "so a little higher); peaks_moved: (frame, template) pairs whose peaks are > 1 px "
              "apart, and how many of those are OpenCV peaks on a flat window (its float32 sums "
-             "give a spurious score, often 1.0, where skimage's float64 and facetrack give 0).")
+             "give a spurious score, often 1.0, where skimage's float64 and facetrack give 0).\n\n"
+             "The tracker's window kinds (RegionSearch.maps, one window of G templates, "
+             f"{WINDOW_BATCH} frames, engines taking turns, {args.window_repeats} rounds; ms per "
+             "frame; today: the engine 'auto' picks; the *_cpu ratios are of process CPU "
+             "time):\n\n"
+             + markdown_table(kinds, kind_columns))
     write_results("bench_ncc", "NCC engine vs OpenCV and skimage (same frames and templates)",
                   rows, columns, notes, extra={"thread_counts": thread_counts,
                                                "omp_wait_policy": os.environ["OMP_WAIT_POLICY"],
                                                "template_wh": TEMPLATE_WH, "search": SEARCH,
                                                "regions": REGIONS,
-                                               "region_search": REGION_SEARCH})
+                                               "region_search": REGION_SEARCH,
+                                               "tracker_windows": kinds})
 
 
 if __name__ == "__main__":

@@ -12,12 +12,15 @@ frames in FFV1, synth's lossless format (10 s: it decodes 10–13× slower):
 
 - decode: ``open_video(path).batches(16)`` alone;
 - track (torch): load the bundle, ``track_video`` with the default filter, write the CSV;
+- track (kornia): the same, with every pass's region search on kornia's ``filter2d``
+  (``RegionSearch(method="kornia")``) in place of today's ``conv2d`` and real FFTs;
 - track (opencv): the same, with the score maps of every pass's region search replaced by a
   loop of ``cv2.matchTemplate`` (TM_CCOEFF_NORMED) over every frame, template and window, the
   peaks refined by the same ``subpixel_peak``; acquisition stays on the torch full-frame NCC;
 - matching only: ``FaceTracker.measure`` (every pass of the windowed search) on decoded grey
   frames at the similarities of a reference run, for banks of 10 and 20 templates (subsets
-  and copies of the trained ones), the trained bank, and the trained bank through OpenCV,
+  and copies of the trained ones), the trained bank, and the trained bank through kornia and
+  through OpenCV,
   with torch on the threads ``track_video`` uses, and the trained bank on 2 threads;
 - parts of one run: bundle load, the filter (``estimate``) and CSV writing;
 - acquisition: one full-frame multi-scale search (``FaceTracker.acquire``);
@@ -54,7 +57,7 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from common import markdown_table, measure, write_results  # noqa: E402
+from common import interleaved, markdown_table, measure, write_results  # noqa: E402
 
 from facetrack_cli.io.video import VideoSink, open_video  # noqa: E402
 from facetrack_cli.match import tracker as tracker_module  # noqa: E402
@@ -98,6 +101,7 @@ COMPARE = {">=": operator.ge, "<=": operator.le, "<": operator.lt}
 TARGETS = {
     "track / decode speed": (">=", 0.5),
     "torch / opencv speed (track)": (">=", 1.0),
+    "kornia / torch time": ("<=", 1.0),
     "RSS long / short": ("<=", 1.1),
     "time 20 / 10 templates": ("<", 1.5),
     "time 640x480 / 320x240": ("<=", 2.5),
@@ -129,6 +133,19 @@ class OpenCVRegionSearch(RegionSearch):
                     out[b, win.start + j] = cv2.matchTemplate(window, template,
                                                               cv2.TM_CCOEFF_NORMED)
         return torch.from_numpy(out)
+
+
+class KorniaRegionSearch(RegionSearch):
+    """A :class:`RegionSearch` on kornia's ``filter2d``, whatever engine it is asked for."""
+
+    def __init__(self, bank: TemplateBank, centres: np.ndarray, search: int,
+                 canvas: tuple[int, int], method: str = "auto") -> None:
+        super().__init__(bank, centres, search, canvas, "kornia")
+
+
+#: The region search of each pipeline engine: today's (torch: conv2d and real FFTs), kornia's
+#: filter2d, and a cv2.matchTemplate loop.
+SEARCHES = {"torch": RegionSearch, "kornia": KorniaRegionSearch, "opencv": OpenCVRegionSearch}
 
 
 # -- inputs ---------------------------------------------------------------------------------
@@ -182,33 +199,6 @@ def cached_loop(take: Path, frames: int, codec: str = "mp4v") -> Path:
 
 
 # -- timing helpers ---------------------------------------------------------------------------
-def interleaved(candidates: dict[str, Callable[[], object]], repeats: int,
-                warmup: int = 1) -> dict[str, dict[str, float]]:
-    """Time each candidate ``repeats`` times after ``warmup`` rounds, round-robin.
-
-    Round-robin rather than one candidate after the other because this machine is shared:
-    its load drifts, and every candidate should see the same drift. Per candidate: the wall
-    median and quartiles as :func:`common.measure` reports them, and the median process CPU
-    time (all threads) of the timed calls (s).
-    """
-    wall: dict[str, list[float]] = {name: [] for name in candidates}
-    cpu: dict[str, list[float]] = {name: [] for name in candidates}
-    for r in range(warmup + repeats):
-        for name, fn in candidates.items():
-            start, start_cpu = time.perf_counter(), time.process_time()
-            fn()
-            if r >= warmup:
-                wall[name].append(time.perf_counter() - start)
-                cpu[name].append(time.process_time() - start_cpu)
-    out = {}
-    for name, times in wall.items():
-        q = statistics.quantiles(times, n=4) if len(times) >= 2 else [times[0]] * 3
-        out[name] = {"median": statistics.median(times), "q1": q[0], "q3": q[2],
-                     "min": min(times), "repeats": repeats,
-                     "cpu_median": statistics.median(cpu[name])}
-    return out
-
-
 def timed(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, float]:
     """:func:`common.measure` plus the median process CPU time of the timed calls (s)."""
     cpu: list[float] = []
@@ -244,24 +234,24 @@ def banks_of(model: TrackModel) -> dict[str, TemplateBank]:
             if isinstance(getattr(model, name), TemplateBank)}
 
 
-def opencv_trackers(enabled: bool) -> contextlib.AbstractContextManager[object]:
-    """While active, the searches a FaceTracker builds (every pass's) are OpenCV loops, so that
-    no windowed search of the OpenCV pipeline uses the torch NCC."""
-    if not enabled:
+def engine_trackers(engine: str) -> contextlib.AbstractContextManager[object]:
+    """While active, the searches a FaceTracker builds (every pass's) are ``engine``'s
+    (:data:`SEARCHES`), so that no windowed search of that pipeline uses another engine."""
+    if engine == "torch":
         return contextlib.nullcontext()
-    return mock.patch.object(tracker_module, "RegionSearch", OpenCVRegionSearch)
+    return mock.patch.object(tracker_module, "RegionSearch", SEARCHES[engine])
 
 
-def tracker_for(model: TrackModel, opencv: bool = False) -> FaceTracker:
+def tracker_for(model: TrackModel, engine: str = "torch") -> FaceTracker:
     banks: list[Any] = list(banks_of(model).values())
-    with opencv_trackers(opencv):
+    with engine_trackers(engine):
         return FaceTracker(*banks, model.layout)
 
 
-def track_file(path: Path, model_path: Path, csv: Path, opencv: bool) -> Any:
+def track_file(path: Path, model_path: Path, csv: Path, engine: str) -> Any:
     """``facetrack track VIDEO -m MODEL -o CSV`` as the CLI runs it, minus the interpreter start."""
     model = load_model(model_path)
-    with opencv_trackers(opencv):
+    with engine_trackers(engine):
         table, attrs = track_video(path, model, TrackOptions(quiet=True))
     write_outputs(table, attrs, csv, None)
     return table
@@ -395,9 +385,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         csv = Path(tmp) / "states.csv"
 
-        # decode vs track (torch) vs track (opencv), both sizes, round-robin
+        # decode vs track (torch, kornia, opencv), both sizes, round-robin
         def run(path: Path, key: tuple[int, str]) -> None:
-            tables[key] = track_file(path, model_path, csv, opencv=key[1] == "opencv")
+            tables[key] = track_file(path, model_path, csv, key[1].partition(" ")[0])
 
         e2e: dict[str, Callable[[], object]] = {}
         frames: dict[int | str, int] = {}
@@ -405,7 +395,7 @@ def main() -> None:
             path = cached_loop(takes[(w, h)], e2e_frames)
             frames[w] = decode(path)
             e2e[f"decode {w}"] = functools.partial(decode, path)
-            for engine in ("torch", "opencv"):
+            for engine in SEARCHES:
                 e2e[f"{engine} {w}"] = functools.partial(run, path, (w, engine))
             # synth's own lossless output, where decoding costs more than matching
             path = cached_loop(takes[(w, h)], ffv1_frames, codec="ffv1")
@@ -414,7 +404,7 @@ def main() -> None:
             e2e[f"torch {w} ffv1"] = functools.partial(run, path, (w, "torch ffv1"))
         e2e_times = interleaved(e2e, repeats)
         for w, h in SIZES:
-            for case in ("decode", "torch", "opencv", "decode ffv1", "torch ffv1"):
+            for case in ("decode", *SEARCHES, "decode ffv1", "torch ffv1"):
                 engine, _, codec = case.partition(" ")
                 key: int | str = f"{w} {codec}" if codec else w
                 t = e2e_times[f"{engine} {key}"]
@@ -441,14 +431,14 @@ def main() -> None:
         S = reference_similarities(grey, model)
         n_trained = sum(len(b) for b in banks_of(model).values())
         track_threads = 1  # measure_video matches under one_torch_thread()
-        opencv_case = f"trained ({n_trained}), opencv"
-        variants = {f"{k} templates": sub_model(model, BANKS[k]) for k in BANKS}
-        variants[f"trained ({n_trained})"] = model
-        variants[opencv_case] = model
+        variants = {f"{k} templates": (sub_model(model, BANKS[k]), "torch") for k in BANKS}
+        variants[f"trained ({n_trained})"] = (model, "torch")
+        for engine in ("kornia", "opencv"):
+            variants[f"trained ({n_trained}), {engine}"] = (model, engine)
         matchers: dict[str, Callable[[], object]] = {
             name: functools.partial(with_threads, track_threads, functools.partial(
-                measure_all, tracker_for(v, opencv=name == opencv_case), grey, S))
-            for name, v in variants.items()}
+                measure_all, tracker_for(v, engine), grey, S))
+            for name, (v, engine) in variants.items()}
         threads_case = f"trained ({n_trained}), torch {THREADS} threads"
         matchers[threads_case] = functools.partial(
             with_threads, THREADS, functools.partial(measure_all, tracker_for(model), grey, S))
@@ -477,10 +467,13 @@ def main() -> None:
                          "median_s": m["wall_s"], "fps": n / m["wall_s"],
                          "peak_rss_mib": m["peak_rss_mib"], "exit_rss_mib": m["exit_rss_mib"]})
 
-    # the same scores from both engines (a check that the baseline computes the same thing)
-    a, b = tables[(SIZES[0][0], "torch")], tables[(SIZES[0][0], "opencv")]
-    cols = [c for c in a.columns if c.startswith("score.")]
-    score_diff = float(np.nanmax(np.abs(a[cols].to_numpy() - b[cols].to_numpy())))
+    # the same scores and states from every engine (a check that they compute the same thing)
+    a = tables[(SIZES[0][0], "torch")]
+    cols = {kind: [c for c in a.columns if c.startswith(kind)] for kind in ("score.", "x.")}
+    diffs = {(engine, kind): float(np.nanmax(np.abs(
+        a[c].to_numpy() - tables[(SIZES[0][0], engine)][c].to_numpy())))
+        for engine in ("kornia", "opencv") for kind, c in cols.items()}
+    score_diff = diffs[("opencv", "score.")]
 
     # RSS at exit holds everything that grows with the video (the per-frame table); the
     # peak may come earlier (acquisition, imports) and hide that growth in short runs.
@@ -491,7 +484,7 @@ def main() -> None:
                for p, s, n in zip(peak, (short_s, long_s), lengths, strict=True)]
     w1 = SIZES[1][0]
     med = {k: v["median"] for k, v in e2e_times.items()}
-    trained, opencv = (match_times[k]["median"] for k in list(variants)[2:])
+    trained, kornia, opencv = (match_times[k]["median"] for k in list(variants)[2:])
     ratios = {
         f"track / decode speed, {w0}": med[f"decode {w0}"] / med[f"torch {w0}"],
         f"track / decode speed, {w1}": med[f"decode {w1}"] / med[f"torch {w1}"],
@@ -500,6 +493,9 @@ def main() -> None:
         f"torch / opencv speed (track), {w0}": med[f"opencv {w0}"] / med[f"torch {w0}"],
         f"torch / opencv speed (track), {w1}": med[f"opencv {w1}"] / med[f"torch {w1}"],
         "torch / opencv speed (match only)": opencv / trained,
+        f"kornia / torch time (track), {w0}": med[f"kornia {w0}"] / med[f"torch {w0}"],
+        f"kornia / torch time (track), {w1}": med[f"kornia {w1}"] / med[f"torch {w1}"],
+        "kornia / torch time (match only)": kornia / trained,
         f"torch {THREADS} / {track_threads} threads speed (match only)":
             trained / match_times[threads_case]["median"],
         "time 20 / 10 templates":
@@ -524,7 +520,9 @@ def main() -> None:
         "Targets (DESIGN.md, issue 7):", "",
         markdown_table(summary, ["ratio", "value", "target", "met"]), "",
         f"Scores of the torch and OpenCV pipelines agree within {score_diff:.2g} "
-        f"(max |Δ score|, {w0}x{SIZES[0][1]} take).",
+        f"(max |Δ score|, {w0}x{SIZES[0][1]} take); the kornia pipeline's scores within "
+        f"{diffs[('kornia', 'score.')]:.2g} of torch's and its states X̂ (x.*) within "
+        f"{diffs[('kornia', 'x.')]:.2g}.",
         f"The RSS at exit grows by {1024 * per_frame:.3g} KiB per frame between the two memory "
         "runs (when the runs had to be shortened, each run's peak is extrapolated along that "
         "slope to the requested length).",
@@ -535,11 +533,13 @@ def main() -> None:
         f"OMP_NUM_THREADS={THREADS}.",
     ]
     write_results(
-        "bench_track", "facetrack track: decode vs track (torch / OpenCV), templates, memory",
+        "bench_track",
+        "facetrack track: decode vs track (torch / kornia / OpenCV), templates, memory",
         rows, ["case", "input", "frames", "median_s", "q1_s", "q3_s", "min_s", "cpu_s", "fps",
                "per_frame_ms", "peak_rss_mib", "exit_rss_mib"],
         notes="\n".join(notes),
         extra={"ratios": ratios, "targets": summary, "score_max_abs_diff": score_diff,
+               "kornia_max_abs_diff": {kind: diffs[("kornia", kind)] for kind in cols},
                "memory": {"frames": lengths, "peak_rss_mib": peak, "exit_rss_mib": at_exit,
                           "exit_mib_per_frame": per_frame,
                        "requested_seconds": [short_s, long_s], "scaled_by": scale},

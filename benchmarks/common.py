@@ -70,6 +70,33 @@ def measure(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> dict
     return {"median": statistics.median(times), "q1": q[0], "q3": q[2], "repeats": repeats}
 
 
+def interleaved(candidates: dict[str, Callable[[], object]], repeats: int,
+                warmup: int = 1) -> dict[str, dict[str, float]]:
+    """Time each candidate ``repeats`` times after ``warmup`` rounds, round-robin.
+
+    Round-robin rather than one candidate after the other because this machine is shared:
+    its load drifts, and every candidate should see the same drift. Per candidate: the wall
+    median and quartiles as :func:`measure` reports them, and the median process CPU
+    time (all threads) of the timed calls (s).
+    """
+    wall: dict[str, list[float]] = {name: [] for name in candidates}
+    cpu: dict[str, list[float]] = {name: [] for name in candidates}
+    for r in range(warmup + repeats):
+        for name, fn in candidates.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            fn()
+            if r >= warmup:
+                wall[name].append(time.perf_counter() - start)
+                cpu[name].append(time.process_time() - start_cpu)
+    out = {}
+    for name, times in wall.items():
+        q = statistics.quantiles(times, n=4) if len(times) >= 2 else [times[0]] * 3
+        out[name] = {"median": statistics.median(times), "q1": q[0], "q3": q[2],
+                     "min": min(times), "repeats": repeats,
+                     "cpu_median": statistics.median(cpu[name])}
+    return out
+
+
 def markdown_table(rows: list[dict[str, Any]], columns: list[str]) -> str:
     """A GitHub markdown table of ``rows`` over ``columns`` (floats to 4 significant digits)."""
 

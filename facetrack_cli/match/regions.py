@@ -20,8 +20,10 @@ tracker's windows here). filter2d pairs channel c of sample b with kernel b, a g
 the window repeated once per template, the templates once per frame (kept per batch size, so
 that filter2d's own kernel broadcast copies nothing). oneDNN then interleaves those B·G
 channels into its 16-channel blocks, and its depthwise kernels do not reuse a window across
-templates: on the tracker's windows it is slower than ``conv2d`` on every window kind
-(``benchmarks/bench_ncc.py``), so ``"auto"`` does not choose it.
+templates. On the tracker's window kinds (8 frames, one thread, ``benchmarks/bench_ncc.py``)
+it took 1.3–2.4× the CPU time of ``conv2d`` on the fine pass's (the most on the brows' and
+face's, 11 and 15 templates) and 1.2–1.4× that of the FFTs on the coarse anchors, so
+``"auto"`` does not choose it.
 
 The score is the NCC of :mod:`~facetrack_cli.match.ncc` (OpenCV's ``TM_CCOEFF_NORMED``), with
 the window norms from float64 integral images and flat windows scoring exactly 0.
