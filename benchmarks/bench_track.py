@@ -11,6 +11,10 @@ forwards and backwards to one minute), and for decode and track (torch) also on 
 frames in FFV1, synth's lossless format (10 s: it decodes 10–13× slower):
 
 - decode: ``open_video(path).batches(16)`` alone;
+- decode and track (torch) on 1280×720 H.264, what phones and webcams record: a synth take
+  at that size looped to the same length, encoded by libx264 through PyAV (OpenCV cannot
+  write H.264; default preset and CRF, yuv420p), tracked with a model trained on a 426×240
+  take (16:9 as well);
 - track (torch): load the bundle, ``track_video`` with the default filter, write the CSV;
 - track (kornia): the same, with every pass's region search on kornia's ``filter2d``
   (``RegionSearch(method="kornia")``) in place of today's ``conv2d`` and real FFTs;
@@ -45,11 +49,12 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 from unittest import mock
 
+import av
 import cv2
 import numpy as np
 import torch
@@ -59,7 +64,7 @@ sys.path.insert(0, str(ROOT))
 
 from common import interleaved, markdown_table, measure, write_results  # noqa: E402
 
-from facetrack_cli.io.video import VideoSink, open_video  # noqa: E402
+from facetrack_cli.io.video import VideoSink, VideoSource, open_video  # noqa: E402
 from facetrack_cli.match import tracker as tracker_module  # noqa: E402
 from facetrack_cli.match.bank import TemplateBank  # noqa: E402
 from facetrack_cli.match.regions import RegionSearch  # noqa: E402
@@ -79,6 +84,10 @@ from facetrack_cli.pipeline.train import save, train  # noqa: E402
 THREADS = 2
 CACHE = Path(__file__).resolve().parent / ".cache"
 SIZES = ((320, 240), (640, 480))
+#: The H.264 input (issue 14): what phones and webcams record, and the training size of its
+#: model (16:9 like it: track refuses another aspect ratio), the height of the others.
+H264_SIZE = (1280, 720)
+H264_MODEL_SIZE = (426, 240)
 SEED = 0
 #: Sources whose changes make a cached model stale.
 TRAIN_SOURCES = ("facetrack_cli/pipeline/train.py", "facetrack_cli/match/*.py",
@@ -99,6 +108,7 @@ BANKS = {
 }
 COMPARE = {">=": operator.ge, "<=": operator.le, "<": operator.lt}
 TARGETS = {
+    "track / decode speed, 1280x720 H.264": (">=", 0.9),
     "track / decode speed": (">=", 0.5),
     "torch / opencv speed (track)": (">=", 1.0),
     "kornia / torch time": ("<=", 1.0),
@@ -181,20 +191,47 @@ def cached_model(take: Path) -> Path:
     return path
 
 
+def looped(take: Path, frames: int) -> tuple[Iterator[np.ndarray], VideoSource]:
+    """``frames`` BGR frames of the take played forwards then backwards (no jumps), and the
+    take's video."""
+    video = open_video(take / "video.mp4")
+    clip = np.concatenate([f.copy() for f, _ in video.batches(64)])
+    order = np.concatenate([np.arange(len(clip)), np.arange(len(clip) - 2, 0, -1)])
+    return (clip[order[i % len(order)]] for i in range(frames)), video
+
+
 def cached_loop(take: Path, frames: int, codec: str = "mp4v") -> Path:
-    """``frames`` frames of the take played forwards then backwards (no jumps), in ``codec``
-    (mp4v, or lossless FFV1 in .mkv)."""
+    """The take looped to ``frames`` frames (:func:`looped`), in ``codec`` (mp4v, or
+    lossless FFV1 in .mkv)."""
     suffix = ".mkv" if codec == "ffv1" else ".mp4"
     path = CACHE / f"{take.name}-loop{frames}{suffix}"
     if path.is_file():
         return path
-    video = open_video(take / "video.mp4")
-    clip = np.concatenate([f.copy() for f, _ in video.batches(64)])
-    order = np.concatenate([np.arange(len(clip)), np.arange(len(clip) - 2, 0, -1)])
+    loop, video = looped(take, frames)
     print(f"write {path.name} ...", flush=True)
     with VideoSink(path, video.fps, video.size, codec=codec) as sink:
-        for i in range(frames):
-            sink.write(clip[order[i % len(order)]])
+        for frame in loop:
+            sink.write(frame)
+    return path
+
+
+def cached_h264_loop(take: Path, frames: int) -> Path:
+    """The take looped to ``frames`` frames (:func:`looped`), in H.264 by libx264 through
+    PyAV (its default preset and CRF; yuv420p, as cameras write it)."""
+    path = CACHE / f"{take.name}-loop{frames}-h264.mp4"
+    if path.is_file():
+        return path
+    loop, video = looped(take, frames)
+    print(f"write {path.name} ...", flush=True)
+    part = path.with_suffix(".part.mp4")
+    with av.open(str(part), "w") as out:
+        stream = out.add_stream("libx264", rate=round(video.fps))
+        stream.width, stream.height = video.size
+        stream.pix_fmt = "yuv420p"
+        for frame in loop:
+            out.mux(stream.encode(av.VideoFrame.from_ndarray(frame, format="bgr24")))
+        out.mux(stream.encode())
+    part.rename(path)
     return path
 
 
@@ -386,8 +423,8 @@ def main() -> None:
         csv = Path(tmp) / "states.csv"
 
         # decode vs track (torch, kornia, opencv), both sizes, round-robin
-        def run(path: Path, key: tuple[int, str]) -> None:
-            tables[key] = track_file(path, model_path, csv, key[1].partition(" ")[0])
+        def run(path: Path, key: tuple[int, str], model: Path = model_path) -> None:
+            tables[key] = track_file(path, model, csv, key[1].partition(" ")[0])
 
         e2e: dict[str, Callable[[], object]] = {}
         frames: dict[int | str, int] = {}
@@ -402,6 +439,13 @@ def main() -> None:
             frames[f"{w} ffv1"] = decode(path)
             e2e[f"decode {w} ffv1"] = functools.partial(decode, path)
             e2e[f"torch {w} ffv1"] = functools.partial(run, path, (w, "torch ffv1"))
+        # what phones and webcams record, with a model trained on a 16:9 take
+        path = cached_h264_loop(cached_take(H264_SIZE, duration), e2e_frames)
+        model_h264 = cached_model(cached_take(H264_MODEL_SIZE, duration))
+        frames["h264"] = decode(path)
+        e2e["decode h264"] = functools.partial(decode, path)
+        e2e["torch h264"] = functools.partial(run, path, (H264_SIZE[0], "torch h264"),
+                                              model_h264)
         e2e_times = interleaved(e2e, repeats)
         for w, h in SIZES:
             for case in ("decode", *SEARCHES, "decode ffv1", "torch ffv1"):
@@ -411,6 +455,11 @@ def main() -> None:
                 rows.append(row("decode" if engine == "decode" else f"track ({engine})",
                                 f"{w}x{h} {codec or 'mp4v'}", frames[key], t,
                                 per_frame_ms=1e3 * t["median"] / frames[key]))
+        for engine in ("decode", "torch"):
+            t = e2e_times[f"{engine} h264"]
+            rows.append(row("decode" if engine == "decode" else "track (torch)",
+                            "{}x{} H.264".format(*H264_SIZE), frames["h264"], t,
+                            per_frame_ms=1e3 * t["median"] / frames["h264"]))
 
         # the fixed costs of one video, from the last tracking run's table
         model_run = load_model(model_path)
@@ -490,6 +539,8 @@ def main() -> None:
         f"track / decode speed, {w1}": med[f"decode {w1}"] / med[f"torch {w1}"],
         f"track / decode speed, {w0} FFV1": med[f"decode {w0} ffv1"] / med[f"torch {w0} ffv1"],
         f"track / decode speed, {w1} FFV1": med[f"decode {w1} ffv1"] / med[f"torch {w1} ffv1"],
+        "track / decode speed, {}x{} H.264".format(*H264_SIZE):
+            med["decode h264"] / med["torch h264"],
         f"torch / opencv speed (track), {w0}": med[f"opencv {w0}"] / med[f"torch {w0}"],
         f"torch / opencv speed (track), {w1}": med[f"opencv {w1}"] / med[f"torch {w1}"],
         "torch / opencv speed (match only)": opencv / trained,
