@@ -124,7 +124,10 @@ def inverse_window_norms(images: Tensor, template_size: tuple[int, int],
     sum of squares S₂, and Σ (f − f̄)² = S₂ − S₁² / n with n = h·w.  The images are stacked
     into one tall image for a single ``cv2.integral2`` call, several times faster here than
     torch's ``cumsum`` (the stacking only adds the sums of the images above, which cancel in
-    each window's four-corner difference).
+    each window's four-corner difference). kornia's ``integral_image`` (float64 ``cumsum``)
+    and float64 box sums by ``filter2d_separable`` hold the same accuracy (relative error of
+    the norms ≤ 1.1e-7 against direct float64 sums, all three) but took 2–13× and 17–23× as long
+    on the tracker's windows (8 frames, one thread).
 
     Parameters
     ----------
