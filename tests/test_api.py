@@ -289,7 +289,9 @@ def test_the_readme_example_renders_a_take(readme_run: tuple[Path, dict[str, Any
     truth = pd.read_csv(folder / take.truth)
     assert truth["frame"].tolist() == list(range(15))
     labels = pd.read_csv(folder / take.labels / "labels.csv")
-    assert len(labels) == len(set(labels["expression"])) == 17  # one render per action
+    apex, mixtures = labels[labels["template"] == 1], labels[labels["template"] == 0]
+    assert len(apex) == len(set(apex["expression"])) == 17  # one render per action
+    assert len(mixtures) == api.synth.__kwdefaults__["label_mixtures"]
     assert json.loads((folder / take.meta).read_text())["options"]["size"] == [64, 48]
 
 
