@@ -1,7 +1,9 @@
 """synth → train → track → eval on a short take, with thresholds set from measurements.
 
-The model is trained on the labels of one still take and tracks another take of the
-same face (another seed and timeline) with head motion, a light change and noise.
+The model is trained on the labels of one still take (apexes of every facial action and
+mixtures of them, as ``facetrack synth`` writes by default) and tracks other takes of the
+same face (other seeds): the default timeline with head motion, a light change and noise,
+and a ``random`` timeline of mixtures of actions that training never showed.
 The thresholds are the values measured when they were set, minus a margin (each is
 noted beside it), so a regression in any stage shows here.
 """
@@ -22,7 +24,16 @@ MIN_R_PREDICTIVE = 0.93
 MAX_RMSE_PREDICTIVE = 0.06
 MIN_R_SMOOTH = 0.94
 
-TRAIN = ["--duration", "8", "--seed", "11", "--quiet"]
+# A random timeline (mixtures of actions) on a still take, measured when set (2026-12-16):
+# predictive r 0.945, RMSE 0.050; the same take tracked by a model trained on apex labels
+# alone (`--label-mixtures 0`, facetrack before mixture labels) r 0.924, RMSE 0.069. The
+# thresholds lie between the two, so a regression to apex-only training shows.
+MIN_R_MIXTURES = 0.935
+MAX_RMSE_MIXTURES = 0.058
+
+TRAIN = ["--duration", "0.5", "--seed", "11", "--quiet"]  # its labels train the model
+MIXTURES = ["--duration", "10", "--seed", "13", "--timeline", "random",
+            "--labels-per-expression", "1", "--label-mixtures", "0", "--quiet"]  # fmt: skip
 TEST = [
     "--duration",
     "8",
@@ -57,16 +68,17 @@ def takes(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("e2e")
     run("synth", "--out", str(root / "train"), *TRAIN)
     run("synth", "--out", str(root / "test"), *TEST)
+    run("synth", "--out", str(root / "mixtures"), *MIXTURES)
     run("train", str(root / "train" / "labels"), "-o", str(root / "face.ftm"), "--quiet")
     return root
 
 
-def scores(root: Path, kind: str) -> dict[str, float]:
-    states = root / f"{kind}.csv"
-    report = root / f"{kind}.json"
+def scores(root: Path, kind: str, take: str = "test") -> dict[str, float]:
+    states = root / f"{take}-{kind}.csv"
+    report = root / f"{take}-{kind}.json"
     run(
         "track",
-        str(root / "test" / "video.mkv"),
+        str(root / take / "video.mkv"),
         "-m",
         str(root / "face.ftm"),
         "-o",
@@ -80,7 +92,7 @@ def scores(root: Path, kind: str) -> dict[str, float]:
         "eval",
         str(states),
         "--truth",
-        str(root / "test" / "truth.csv"),
+        str(root / take / "truth.csv"),
         "--json",
         str(report),
         "--quiet",
@@ -107,3 +119,11 @@ def test_smoothing_lowers_the_error_of_the_raw_observations(takes: Path) -> None
     raw = scores(takes, "none")
     smooth = scores(takes, "smooth")
     assert smooth["mean_rmse"] < raw["mean_rmse"]
+
+
+def test_mixtures_of_actions_are_read_as_mixtures(takes: Path) -> None:
+    s = scores(takes, "predictive", "mixtures")
+    assert s["success_rate"] == 1.0
+    assert s["mean_r"] >= MIN_R_MIXTURES
+    assert s["mean_rmse"] <= MAX_RMSE_MIXTURES
+    assert abs(s["median_lag_frames"]) <= 1.0
