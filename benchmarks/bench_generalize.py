@@ -1,0 +1,135 @@
+"""Generalization: a model trained as the README says tracks takes that no training saw.
+
+For each face (procedural faces 0 and 3, and the astronaut photo of scikit-image), two
+models are trained from the labels of a still take, side by side in one run:
+
+- ``apex``: apex renders of every facial action only (``--label-mixtures 0``), the
+  training facetrack had before mixture labels;
+- ``default``: ``facetrack synth``'s default labels (apexes and mixtures of actions).
+
+Each tracks held-out takes of the same face (another seed) with the causal ``predictive``
+filter: a ``random`` timeline (mixtures of actions), still and with head motion, light and
+noise; a ``random`` timeline turning yaw ±20° and pitch ±10°; the default timeline, still.
+
+    .venv/bin/python benchmarks/bench_generalize.py [--faces 0,3,photo] [--duration 20]
+
+Takes are rendered by facetrack into ``benchmarks/.cache/generalize`` (kept between runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+from common import write_results
+from skimage import data
+
+from facetrack_cli.pipeline.evaluate import evaluate
+from facetrack_cli.pipeline.synth import SynthOptions, synthesize
+from facetrack_cli.pipeline.track import (
+    TrackOptions,
+    estimate,
+    load_model,
+    measure_video,
+    with_estimates,
+)
+from facetrack_cli.pipeline.train import save, train
+from facetrack_cli.render.conditions import Conditions
+
+CACHE = Path(__file__).resolve().parent / ".cache" / "generalize"
+#: Pupils and mouth centre of skimage's astronaut photo (pixels).
+ASTRONAUT_LANDMARKS = (203.0, 101.0, 245.0, 103.0, 224.0, 145.0)
+#: The conditions of the accuracy goal's second row.
+MOTION = Conditions(pose_scale=0.10, pose_roll=10.0, pose_yaw=8.0, pose_shift=0.05,
+                    light_gain=0.3, light_bias=15.0, noise=3.0)  # fmt: skip
+TESTS = {
+    "random, still": ("random", Conditions()),
+    "random + motion, light, noise": ("random", MOTION),
+    "random, yaw ±20° pitch ±10°": ("random", Conditions(pose_yaw=20.0, pose_pitch=10.0)),
+    "default, still": ("default", Conditions()),
+}
+MODELS = {"apex": 0, "default": SynthOptions().label_mixtures}
+
+
+def _face(face: str) -> SynthOptions:
+    if face != "photo":
+        return SynthOptions(face=int(face))
+    path = CACHE / "astronaut.png"
+    if not path.exists():
+        cv2.imwrite(str(path), cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2BGR))
+    return SynthOptions(texture=str(path), texture_landmarks=ASTRONAUT_LANDMARKS)
+
+
+def _take(name: str, options: SynthOptions) -> Path:
+    out = CACHE / name
+    if not (out / "truth.csv").exists():
+        print(f"  rendering {name} ...", flush=True)
+        synthesize(out, options, force=True, quiet=True)
+    return out
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in text)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--faces", default="0,3,photo")
+    parser.add_argument("--duration", type=float, default=20.0, help="test take length, s")
+    args = parser.parse_args()
+    CACHE.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for face in args.faces.split(","):
+        base = _face(face)
+        models = {}
+        for kind, mixtures in MODELS.items():
+            # only the labels of the training take are used: its video can be short
+            labels = _take(f"train-f{face}-{kind}", replace(
+                base, seed=1, duration=0.2, label_mixtures=mixtures)) / "labels"
+            start = time.perf_counter()
+            path = CACHE / f"model-f{face}-{kind}.ftm"
+            save(train(labels, quiet=True), path)
+            models[kind] = (load_model(path), time.perf_counter() - start)
+        for test, (timeline, conditions) in TESTS.items():
+            take = _take(f"test-f{face}-{_slug(test)}-{int(args.duration)}", replace(
+                base, seed=7, duration=args.duration, timeline=timeline, conditions=conditions,
+                labels_per_expression=1, label_mixtures=0))  # fmt: skip
+            truth = pd.read_csv(take / "truth.csv")
+            for kind, (model, seconds) in models.items():
+                table, fps, _ = measure_video(next(take.glob("video.*")), model,
+                                              TrackOptions(quiet=True))
+                states = with_estimates(table, estimate(table, model, "predictive", fps),
+                                        model.muscles)
+                report = evaluate(states, truth, fps=fps).to_dict()
+                s = report["summary"]
+                per_muscle = {name: m["r"] for name, m in report["muscles"].items()
+                              if m.get("r") is not None and np.isfinite(m["r"])}
+                weakest = sorted(per_muscle.items(), key=lambda item: item[1])[:3]
+                rows.append({
+                    "face": face, "test": test, "model": kind, "mean_r": s["mean_r"],
+                    "mean_rmse": s["mean_rmse"], "median_lag_frames": s["median_lag_frames"],
+                    "success_rate": s["success_rate"],
+                    "weakest": ", ".join(f"{m} {r:.2f}" for m, r in weakest),
+                    "train_s": seconds, "muscle_r": per_muscle,
+                })  # fmt: skip
+                print(f"{face:>5} {kind:<8} {test:<30} r {s['mean_r']:.3f} "
+                      f"RMSE {s['mean_rmse']:.4f} | {rows[-1]['weakest']}", flush=True)
+    notes = (
+        "Causal `predictive` filter; r, RMSE and lag compare x̂ with the true activations "
+        f"over {args.duration:.0f} s test takes (seed 7) that no training saw. `apex`: the "
+        "labels' apex renders only (`--label-mixtures 0`); `default`: synth's default labels. "
+        "Per-muscle r of every row is in the JSON (`muscle_r`)."
+    )
+    write_results("generalize", "Generalization: held-out takes, mixtures and head turns",
+                  rows, ["face", "test", "model", "mean_r", "mean_rmse", "median_lag_frames",
+                         "success_rate", "weakest", "train_s"], notes=notes)  # fmt: skip
+
+
+if __name__ == "__main__":
+    sys.exit(main())
