@@ -56,7 +56,15 @@ import click
     type=click.IntRange(min=1),
     default=1,
     show_default=True,
-    help="Videos tracked in parallel processes (with --out-dir).",
+    help="Videos tracked at once, by a local Dask cluster of this many worker processes "
+    "(with --out-dir).",
+)
+@click.option(
+    "--scheduler",
+    metavar="ADDRESS",
+    default=None,
+    help="Run on an existing Dask cluster, e.g. tcp://host:8786 (with --out-dir; the "
+    "workers must see the videos and --out-dir at the same paths).",
 )
 @click.option("--force", is_flag=True, help="Overwrite outputs (and redo complete ones).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
@@ -69,6 +77,7 @@ def track(
     filter_: str,
     overlay: Path | None,
     jobs: int,
+    scheduler: str | None,
     force: bool,
     quiet: bool,
 ) -> None:
@@ -78,14 +87,17 @@ def track(
     Examples:
       facetrack track take2/video.mkv -m face.ftm -o states.csv --exr states.exr
       facetrack track videos/*.mkv -m face.ftm --out-dir states/ --jobs 2
+      facetrack track videos/*.mkv -m face.ftm --out-dir states/ --scheduler tcp://host:8786
     """
     from facetrack_cli.errors import FacetrackError, UsageProblem
     from facetrack_cli.io.atomic import check_target
-    from facetrack_cli.pipeline.batch import track_many
+    from facetrack_cli.pipeline.batch import BATCH_CSV, track_many
     from facetrack_cli.pipeline.track import TrackOptions, track_one
 
     options = TrackOptions(filter=filter_, quiet=quiet)
     if out_dir is None:
+        if scheduler is not None:
+            raise UsageProblem("--scheduler runs many videos: give --out-dir DIR")
         if len(videos) != 1:
             raise UsageProblem("several videos need --out-dir DIR (one CSV per video)")
         if output is None and exr is None:
@@ -106,11 +118,14 @@ def track(
         raise UsageProblem(
             "--out-dir writes <video-stem>.csv/.exr; do not combine it with -o, --exr or --overlay"
         )
-    results = track_many(list(videos), model_path, out_dir, options, jobs=jobs, force=force)
+    results = track_many(
+        list(videos), model_path, out_dir, options, jobs=jobs, scheduler=scheduler, force=force
+    )
     failed = 0
     for r in results:
         click.echo(f"{r.status:<8} {r.video}  {r.message}")
         failed += r.status == "failed"
     click.echo(f"{len(results)} videos: {len(results) - failed} ok, {failed} failed")
+    click.echo(f"wrote {out_dir / BATCH_CSV}")
     if failed:
         raise FacetrackError(f"{failed} of {len(results)} videos failed")

@@ -6,6 +6,7 @@ An interrupted or failed run never leaves a half-written file under the final na
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import shutil
 import tempfile
@@ -72,6 +73,24 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def remove_partials(target: str | os.PathLike[str]) -> list[Path]:
+    """Delete the temporary files :func:`atomic_path` left beside ``target`` when the
+    process writing them was killed (its clean-up never ran); returns those removed.
+
+    Call it only once no writer of ``target`` is still running.
+    """
+    target = Path(target)
+    prefix, suffix = f".{target.stem}.", f".part{target.suffix}"
+    removed = []
+    for tmp in target.parent.glob(f"{glob.escape(prefix)}*{glob.escape(suffix)}"):
+        if "." in tmp.name[len(prefix):-len(suffix)]:  # mkstemp's part has no dot: another
+            continue  # target's, e.g. ".a.b.x1y2.part.csv" of a.b.csv, not a.csv's
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+            removed.append(tmp)
+    return removed
 
 
 @contextlib.contextmanager

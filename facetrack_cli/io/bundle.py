@@ -159,8 +159,23 @@ def load_bundle(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str,
     source = Path(path)
     if not source.exists():
         raise UsageProblem(f"{source}: no such model bundle")
+    return _open(source, source)
+
+
+def load_bundle_bytes(
+    data: bytes, source: str | os.PathLike[str]
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """:func:`load_bundle` on a bundle's bytes held in memory (e.g. sent to a cluster
+    worker once rather than read from a path each worker may not see); ``source`` names
+    the bundle in error messages. The same checks, the same result."""
+    return _open(Path(source), io.BytesIO(data))
+
+
+def _open(
+    source: Path, file: Path | io.BytesIO
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     try:
-        archive = zipfile.ZipFile(source)
+        archive = zipfile.ZipFile(file)
     except zipfile.BadZipFile as e:
         raise FacetrackError(f"{source}: not a facetrack model bundle (not a zip file)") from e
     except OSError as e:

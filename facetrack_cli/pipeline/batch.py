@@ -1,22 +1,77 @@
-"""Many videos in one run: parallel processes, skip what is done, keep going on failure."""
+"""Many videos in one run: one Dask task per video, skip what is done, keep going on failure.
+
+The model bundle's bytes go to every worker once (in a worker plugin, see
+:func:`~facetrack_cli.pipeline.cluster.run_tasks`); each task tracks one video with
+:func:`~facetrack_cli.pipeline.track.track_video` and writes ``<stem>.csv`` and
+``<stem>.exr`` into the shared output folder atomically (the workers see the same files, as
+on a cluster with a shared disk), then returns a small :class:`VideoResult`. A run writes
+``batch.csv`` beside the outputs at the end.
+
+Each task runs exactly the code of a sequential run, on the same absolute paths (a worker's
+working folder is not the client's), so the files have the same bytes wherever they ran.
+"""
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+import csv
+import io
+import math
+import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 
+import pandas as pd
+
 from facetrack_cli.errors import FacetrackError
-from facetrack_cli.pipeline.track import TrackOptions
+from facetrack_cli.io.atomic import remove_partials, write_text
+from facetrack_cli.pipeline.cluster import Interrupted, connect, run_tasks
+from facetrack_cli.pipeline.track import (
+    TrackOptions,
+    model_from_bytes,
+    track_video,
+    write_outputs,
+)
+
+BATCH_CSV = "batch.csv"
+BATCH_COLUMNS = ("video", "frames", "success_rate", "mean_confidence", "seconds", "status",
+                 "error")  # fmt: skip
 
 
 @dataclass(frozen=True)
 class VideoResult:
-    video: Path
-    status: str  # "ok", "skipped" or "failed"
-    message: str
+    """One row of ``batch.csv``.
+
+    Attributes
+    ----------
+    video : str
+        The video as the user named it.
+    status : str
+        ``"ok"``, ``"skipped"`` (complete outputs were there) or ``"failed"``.
+    frames : int or None
+        Rows of the state table (None when failed).
+    success_rate, mean_confidence : float
+        Mean of ``success`` and of ``confidence`` over all frames (NaN when failed).
+    seconds : float
+        Wall time of the task on its worker (NaN unless tracked in this run).
+    error : str
+        The one-line reason of a failure, else empty.
+    """
+
+    video: str
+    status: str
+    frames: int | None = None
+    success_rate: float = math.nan
+    mean_confidence: float = math.nan
+    seconds: float = math.nan
+    error: str = ""
+
+    @property
+    def message(self) -> str:
+        """What the command prints after the status and the video."""
+        if self.status == "failed":
+            return self.error
+        text = f"{self.frames} frames, success {100 * self.success_rate:.1f} %"
+        return text if self.status == "ok" else f"{text} (outputs exist)"
 
 
 def outputs_for(video: Path, out_dir: Path) -> tuple[Path, Path]:
@@ -25,21 +80,49 @@ def outputs_for(video: Path, out_dir: Path) -> tuple[Path, Path]:
     return out_dir / f"{stem}.csv", out_dir / f"{stem}.exr"
 
 
-def _run(
-    video: Path, model_path: Path, out_dir: Path, options: TrackOptions, threads: int
+def _summary(video: str, status: str, table: pd.DataFrame, seconds: float) -> VideoResult:
+    n = len(table)
+    return VideoResult(
+        video,
+        status,
+        frames=n,
+        success_rate=float(table["success"].mean()) if n else 0.0,
+        mean_confidence=float(table["confidence"].mean()) if n else 0.0,
+        seconds=seconds,
+    )
+
+
+def track_task(
+    video: str,
+    source: str,
+    csv_path: str,
+    exr_path: str,
+    options: TrackOptions,
+    *,
+    bundle: bytes,
+    model_name: str,
 ) -> VideoResult:
-    import torch
+    """One video on a worker: track ``source``, write the two state files, summarize.
 
-    from facetrack_cli.pipeline.track import track_one
-
-    torch.set_num_threads(threads)
-    csv, exr = outputs_for(video, out_dir)
+    ``bundle`` holds the model's bytes (sent once per worker); a FacetrackError (a video
+    that does not decode, ...) becomes a failed row, not an exception.
+    """
+    start = time.perf_counter()
     try:
-        table = track_one(video, model_path, options, csv=csv, exr=exr)
+        model = model_from_bytes(bundle, Path(model_name))
+        table, attrs = track_video(Path(source), model, options)
+        write_outputs(table, attrs, Path(csv_path), Path(exr_path))
     except FacetrackError as exc:
-        return VideoResult(video, "failed", str(exc))
-    rate = float(table["success"].mean()) if len(table) else 0.0
-    return VideoResult(video, "ok", f"{len(table)} frames, success {100 * rate:.1f} %")
+        return VideoResult(video, "failed", error=str(exc))
+    return _summary(video, "ok", table, time.perf_counter() - start)
+
+
+def _skipped(video: str, csv_path: Path) -> VideoResult:
+    try:
+        table = pd.read_csv(csv_path, usecols=["success", "confidence"])
+    except (OSError, ValueError, pd.errors.ParserError):
+        return VideoResult(video, "skipped")
+    return _summary(video, "skipped", table, math.nan)
 
 
 def track_many(
@@ -48,38 +131,116 @@ def track_many(
     out_dir: Path,
     options: TrackOptions,
     jobs: int = 1,
+    scheduler: str | None = None,
     force: bool = False,
 ) -> list[VideoResult]:
-    """Track each video into ``out_dir``; complete outputs are skipped unless ``force``."""
+    """Track each video into ``out_dir``; complete outputs are skipped unless ``force``.
+
+    Parameters
+    ----------
+    videos : list of Path
+        Files (or folders of images) every worker can read; their stems name the outputs.
+    model_path : Path
+        The bundle, read here and sent to the workers.
+    out_dir : Path
+        Created if missing; gets ``<stem>.csv``, ``<stem>.exr`` and :data:`BATCH_CSV`.
+    jobs, scheduler
+        Where the tasks run (see :func:`~facetrack_cli.pipeline.cluster.connect`).
+    force : bool
+        Track again videos whose two outputs exist.
+
+    Returns
+    -------
+    list of VideoResult
+        In the order of ``videos``; also written to ``out_dir/batch.csv``.
+
+    Raises
+    ------
+    FacetrackError
+        Outputs that would collide, an unreadable bundle, a cluster that cannot be reached;
+        :class:`~facetrack_cli.pipeline.cluster.Interrupted` on Ctrl-C (the tasks are
+        cancelled; finished videos keep their complete outputs, nothing else is left).
+    """
     stems = [outputs_for(v, out_dir)[0].stem for v in videos]
     repeated = sorted({s for s in stems if stems.count(s) > 1})
     if repeated:
         raise FacetrackError(
             f"--out-dir: videos share the file stem '{repeated[0]}'; their outputs would collide"
         )
+    if Path(BATCH_CSV).stem in stems:
+        raise FacetrackError(
+            f"--out-dir: a video named '{Path(BATCH_CSV).stem}' would overwrite {BATCH_CSV}"
+        )
+    try:
+        bundle = model_path.read_bytes()
+    except OSError as exc:
+        raise FacetrackError(f"{model_path}: cannot read ({exc.strerror or exc})") from None
+    model_from_bytes(bundle, model_path)  # a bad bundle is refused before any work
     out_dir.mkdir(parents=True, exist_ok=True)
-    todo, results = [], {}
-    for v in videos:
-        csv, exr = outputs_for(v, out_dir)
-        if csv.exists() and exr.exists() and not force:
-            results[v] = VideoResult(v, "skipped", f"{csv.name} and {exr.name} exist")
+    results: dict[int, VideoResult] = {}
+    todo: list[int] = []
+    for i, v in enumerate(videos):
+        csv_path, exr_path = outputs_for(v, out_dir)
+        if csv_path.exists() and exr_path.exists() and not force:
+            results[i] = _skipped(str(v), csv_path)
         else:
-            todo.append(v)
-    quiet = TrackOptions(filter=options.filter, batch=options.batch, quiet=True)
-    if jobs == 1 or len(todo) <= 1:
-        for v in todo:
-            results[v] = _run(
-                v, model_path, out_dir, options if len(todo) == 1 else quiet, os.cpu_count() or 1
+            todo.append(i)
+    quiet = replace(options, quiet=True)
+    calls = []
+    for i in todo:
+        csv_path, exr_path = (p.resolve() for p in outputs_for(videos[i], out_dir))
+        args = (str(videos[i]), str(videos[i].resolve()), str(csv_path), str(exr_path), quiet)
+        calls.append((f"track-{stems[i]}", args))
+
+    def failed(k: int, exc: BaseException) -> VideoResult:
+        reason = " ".join(str(exc).split()) or "no message"
+        return VideoResult(str(videos[todo[k]]), "failed", error=f"{type(exc).__name__}: {reason}")
+
+    try:
+        # no cluster for nothing to do, nor more local workers than videos
+        local_jobs = max(1, min(jobs, len(todo)))
+        with connect(local_jobs, scheduler if todo else None) as client:
+            done = run_tasks(
+                client,
+                track_task,
+                calls,
+                failed,
+                shared={"bundle": bundle, "model_name": str(model_path)},
+                desc="videos",
+                unit="video",
+                quiet=options.quiet,
             )
-    else:
-        threads = max(1, (os.cpu_count() or 1) // jobs)
-        # spawn, not fork: a forked torch runtime can deadlock in its thread pool
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-            futures = {v: pool.submit(_run, v, model_path, out_dir, quiet, threads) for v in todo}
-            for v, f in futures.items():
-                try:
-                    results[v] = f.result()
-                except Exception as exc:  # a worker that died still gets a row
-                    results[v] = VideoResult(v, "failed", f"{type(exc).__name__}: {exc}")
-    return [results[v] for v in videos]
+    except Interrupted as exc:
+        raise Interrupted(f"{exc}; finished videos keep their outputs in {out_dir}") from None
+    finally:
+        # a worker killed mid-write leaves its temporary files: the task ran again
+        # elsewhere, or was cancelled
+        for i in todo:
+            for target in outputs_for(videos[i], out_dir):
+                remove_partials(target)
+    results.update(zip(todo, done, strict=True))
+    rows = [results[i] for i in range(len(videos))]
+    write_text(out_dir / BATCH_CSV, batch_table(rows))
+    return rows
+
+
+def batch_table(rows: list[VideoResult]) -> str:
+    """``batch.csv``: :data:`BATCH_COLUMNS`, one row per video; unknown numbers empty."""
+
+    def number(value: float, spec: str) -> str:
+        return format(value, spec) if math.isfinite(value) else ""
+
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(BATCH_COLUMNS)
+    for r in rows:
+        writer.writerow([
+            r.video,
+            "" if r.frames is None else r.frames,
+            number(r.success_rate, ".4f"),
+            number(r.mean_confidence, ".4f"),
+            number(r.seconds, ".2f"),
+            r.status,
+            r.error,
+        ])
+    return buffer.getvalue()

@@ -10,6 +10,7 @@ only the per-frame output rows (a few hundred float32 values) are kept.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -27,7 +28,7 @@ from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import activation_bounds
 from facetrack_cli.interp.rbf import LocalNetworks
 from facetrack_cli.io.atomic import atomic_path
-from facetrack_cli.io.bundle import bundle_hash, load_bundle
+from facetrack_cli.io.bundle import bundle_hash, load_bundle, load_bundle_bytes
 from facetrack_cli.io.states import write_states
 from facetrack_cli.io.video import VideoSource, open_video
 from facetrack_cli.kalman.filters import make_filter
@@ -88,6 +89,19 @@ class TrackModel:
 def load_model(path: Path) -> TrackModel:
     """Read and check a bundle written by ``facetrack train``."""
     manifest, arrays = load_bundle(path)
+    return _model(path, manifest, arrays, bundle_hash(path))
+
+
+def model_from_bytes(data: bytes, path: Path) -> TrackModel:
+    """:func:`load_model` from the bundle's bytes (``path`` names it in messages): the
+    same model and the same ``hash``, for workers that receive the bundle once."""
+    manifest, arrays = load_bundle_bytes(data, path)
+    return _model(path, manifest, arrays, hashlib.sha256(data).hexdigest())
+
+
+def _model(
+    path: Path, manifest: dict[str, Any], arrays: dict[str, np.ndarray], digest: str
+) -> TrackModel:
     if manifest.get("kind") != "facetrack-model":
         raise FacetrackError(f"{path}: not a facetrack model bundle")
     try:
@@ -136,7 +150,7 @@ def load_model(path: Path) -> TrackModel:
         dynamics=prefixed["dynamics"],
         loo=loo,
         muscles=list(manifest["muscles"]),
-        hash=bundle_hash(path),
+        hash=digest,
     )
 
 

@@ -1,5 +1,6 @@
 """``facetrack track`` end to end on the fixture clip: the state files read back, accuracy
-against the clip's truth, many videos in parallel, refusals and an interrupted run."""
+against the clip's truth, refusals and an interrupted run (many videos on Dask:
+test_batch.py)."""
 
 from __future__ import annotations
 
@@ -155,40 +156,6 @@ def test_exr_round_trip(tracked: tuple[Path, Path], clip_model: Path) -> None:
 
 
 # --- many videos ---------------------------------------------------------------------------
-
-
-def test_out_dir_with_jobs_tracks_each_video_and_keeps_going(
-    facetrack: Facetrack, tmp_path: Path, clip_model: Path, tracked: tuple[Path, Path]
-) -> None:
-    inputs = tmp_path / "in"
-    inputs.mkdir()
-    shutil.copy(VIDEO, inputs / "a.mp4")
-    shutil.copy(VIDEO, inputs / "b.mp4")
-    shutil.copy(BAD / "not_a_video.mkv", inputs / "c.mkv")
-    videos = [inputs / n for n in ("a.mp4", "b.mp4", "c.mkv")]
-    out = tmp_path / "states"
-    outcome = facetrack("track", *videos, "-m", clip_model, "--out-dir", out, "--jobs", "2",
-                        "--quiet")  # fmt: skip
-    outcome.assert_refused("1 of 3")
-    status = {line.split()[1]: line.split()[0] for line in outcome.stdout.splitlines()[:3]}
-    assert status == {str(videos[0]): "ok", str(videos[1]): "ok", str(videos[2]): "failed"}
-    failed = next(line for line in outcome.stdout.splitlines() if line.startswith("failed"))
-    assert "c.mkv" in failed and "not a video" in failed
-    assert outcome.stdout.splitlines()[-1] == "3 videos: 2 ok, 1 failed"
-    assert sorted(p.name for p in out.iterdir()) == ["a.csv", "a.exr", "b.csv", "b.exr"]
-    single = pd.read_csv(tracked[0])
-    for stem in ("a", "b"):  # the same numbers as one video tracked alone
-        pd.testing.assert_frame_equal(pd.read_csv(out / f"{stem}.csv"), single, rtol=1e-5)
-        assert len(read_states(out / f"{stem}.exr")) == len(single)
-
-    stamps = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
-    again = facetrack("track", *videos, "-m", clip_model, "--out-dir", out, "--jobs", "2",
-                      "--quiet")  # fmt: skip
-    again.assert_refused("1 of 3")
-    status = {line.split()[1]: line.split()[0] for line in again.stdout.splitlines()[:3]}
-    assert status == {str(videos[0]): "skipped", str(videos[1]): "skipped",
-                      str(videos[2]): "failed"}  # fmt: skip
-    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == stamps
 
 
 def test_out_dir_refuses_videos_whose_outputs_collide(

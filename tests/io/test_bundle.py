@@ -18,6 +18,7 @@ from facetrack_cli.io.bundle import (
     SCHEMA_VERSION,
     bundle_hash,
     load_bundle,
+    load_bundle_bytes,
     save_bundle,
 )
 
@@ -151,6 +152,18 @@ def test_bad_bundle_fixtures_are_refused(fixtures_dir: Path, name: str, problem:
     with pytest.raises(FacetrackError, match=problem) as info:
         load_bundle(path)
     assert str(path) in str(info.value) and info.value.exit_code == 1
+    with pytest.raises(FacetrackError, match=problem) as info:  # the same from its bytes
+        load_bundle_bytes(path.read_bytes(), path)
+    assert str(path) in str(info.value) and info.value.exit_code == 1
+
+
+def test_bytes_load_like_the_file(bundle: Path) -> None:
+    manifest, arrays = load_bundle(bundle)
+    got_manifest, got = load_bundle_bytes(bundle.read_bytes(), "model.ftm")
+    assert got_manifest == manifest and list(got) == list(arrays)
+    for name, array in arrays.items():
+        np.testing.assert_array_equal(got[name], array)
+        assert got[name].dtype == array.dtype
 
 
 def pickled_object_array() -> bytes:

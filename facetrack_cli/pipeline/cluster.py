@@ -1,0 +1,206 @@
+"""Where many independent tasks run: in this process, on a Dask ``LocalCluster``, or on a
+Dask cluster the user already runs (``dask scheduler`` + ``dask worker``).
+
+The engine is Dask distributed; this module only chooses the cluster, sends what every
+task needs to each worker once, shows a progress bar over the tasks on the client, turns
+a task that raised (or whose workers kept dying, ``KilledWorker``) into a result row, and
+cancels everything on Ctrl-C. A worker that dies mid-task is Dask's to handle: the
+scheduler runs the task again on another worker, up to :data:`ALLOWED_FAILURES` times on a
+local cluster (on the user's, as its ``distributed.scheduler.allowed-failures`` says).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, TypeVar
+
+import dask
+import distributed
+from distributed.diagnostics.plugin import WorkerPlugin
+from tqdm import tqdm
+
+from facetrack_cli.errors import FacetrackError
+from facetrack_cli.progress import progress
+
+R = TypeVar("R")
+#: Seconds to wait for a scheduler to answer, and for its first worker to join.
+CONNECT_TIMEOUT = 60
+#: Workers that may die running one task before it counts as failed (``KilledWorker``):
+#: a video that crashes every worker it meets must not take the whole run with it.
+ALLOWED_FAILURES = 3
+
+
+class Interrupted(FacetrackError):
+    """Ctrl-C during a run of tasks: the tasks were cancelled (exit status 1)."""
+
+
+@contextlib.contextmanager
+def connect(jobs: int = 1, scheduler: str | None = None) -> Iterator[distributed.Client | None]:
+    """A Dask client for ``jobs`` local worker processes or for ``scheduler``; ``None``
+    (run in this process, one task after another) for one job and no scheduler.
+
+    Parameters
+    ----------
+    jobs : int
+        Worker processes of a ``LocalCluster`` (one thread each) when ``scheduler`` is None.
+    scheduler : str, optional
+        Address of a running scheduler, e.g. ``tcp://host:8786``; its workers must see the
+        same files (a shared disk) and have facetrack installed.
+
+    Raises
+    ------
+    FacetrackError
+        The scheduler cannot be reached, or no worker joins it within
+        :data:`CONNECT_TIMEOUT` seconds.
+    """
+    if scheduler is None and jobs == 1:
+        yield None
+        return
+    with contextlib.ExitStack() as stack:
+        if scheduler is None:
+            stack.enter_context(
+                dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES})
+            )
+            cluster = stack.enter_context(
+                distributed.LocalCluster(
+                    n_workers=jobs,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    # its small HTTP server (health checks) on a free port: by default it
+                    # tries 8787 and warns when another cluster holds it
+                    scheduler_kwargs={"dashboard_address": ":0"},
+                    silence_logs=logging.ERROR,
+                )
+            )
+            client = stack.enter_context(distributed.Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(
+                    distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
+                )
+            except (OSError, TimeoutError, ValueError) as exc:
+                reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                raise FacetrackError(
+                    f"--scheduler {scheduler}: cannot connect ({reason})"
+                ) from None
+            try:
+                client.wait_for_workers(1, timeout=CONNECT_TIMEOUT)
+            except TimeoutError:
+                raise FacetrackError(
+                    f"--scheduler {scheduler}: no worker joined within {CONNECT_TIMEOUT} s"
+                ) from None
+        yield client
+
+
+def run_tasks(
+    client: distributed.Client | None,
+    function: Callable[..., R],
+    calls: Sequence[tuple[str, tuple[Any, ...]]],
+    failed: Callable[[int, BaseException], R],
+    *,
+    shared: dict[str, Any] | None = None,
+    desc: str = "",
+    unit: str = "task",
+    quiet: bool = False,
+) -> list[R]:
+    """``function(*args, **shared)`` for each ``(key, args)`` of ``calls``, in order.
+
+    Parameters
+    ----------
+    client : distributed.Client or None
+        From :func:`connect`; ``None`` runs the calls here, one after another.
+    function : callable
+        Importable by the workers (a module-level function of facetrack).
+    calls : sequence of (str, tuple)
+        A Dask key prefix naming the task (e.g. ``"track-take1"``) and its arguments.
+    failed : callable
+        ``failed(i, exc)`` → the result for call ``i`` when it raised (on a cluster: also
+        when Dask gave up on it, e.g. ``KilledWorker``). It must not raise.
+    shared : dict, optional
+        Keyword arguments every call gets, sent to each worker once rather than with
+        every task: held by a worker plugin (:class:`Shared`), which the scheduler also
+        gives to the workers that join later — one restarted after it was killed.
+
+    Raises
+    ------
+    Interrupted
+        Ctrl-C: the tasks not yet finished were cancelled.
+    """
+    shared = shared or {}
+    bar = progress(total=len(calls), desc=desc, unit=unit, quiet=quiet)
+    results: dict[int, R] = {}
+    try:
+        if client is None:
+            for i, (_, args) in enumerate(calls):
+                try:
+                    results[i] = function(*args, **shared)
+                except Exception as exc:  # as on a cluster: a row, and the others go on
+                    results[i] = failed(i, exc)
+                bar.update(1)
+        else:
+            _on_cluster(client, function, calls, failed, shared, bar, results)
+    except KeyboardInterrupt:
+        raise Interrupted(
+            f"interrupted; {len(results)} of {len(calls)} {unit}s had finished, "
+            "the others were cancelled"
+        ) from None
+    finally:
+        bar.close()
+    return [results[i] for i in range(len(calls))]
+
+
+def _on_cluster(
+    client: distributed.Client,
+    function: Callable[..., R],
+    calls: Sequence[tuple[str, tuple[Any, ...]]],
+    failed: Callable[[int, BaseException], R],
+    shared: dict[str, Any],
+    bar: Any,
+    results: dict[int, R],
+) -> None:
+    """Submit every call, then fill ``results`` as the tasks finish (see :func:`run_tasks`)."""
+    # unique names per run, so that two runs on one cluster never share a task or a plugin
+    plugin = f"facetrack-shared-{uuid.uuid4().hex}"
+    client.register_plugin(Shared(shared), name=plugin)
+    futures = {
+        client.submit(
+            _with_shared, function, plugin, *args, key=f"{key}-{uuid.uuid4().hex}"
+        ): i
+        for i, (key, args) in enumerate(calls)
+    }
+    try:
+        for future in distributed.as_completed(list(futures)):
+            i = futures[future]
+            try:
+                results[i] = future.result()
+            except Exception as exc:  # the task raised, or Dask gave up on it
+                results[i] = failed(i, exc)
+            bar.update(1)
+    except BaseException:
+        client.cancel(list(futures), force=True)
+        raise
+    finally:
+        with contextlib.suppress(Exception):  # a cluster going away forgets it anyway
+            client.unregister_worker_plugin(plugin)
+
+
+class Shared(WorkerPlugin):
+    """Values every task of a run needs (e.g. a model bundle's bytes), held by each worker."""
+
+    def __init__(self, values: dict[str, Any]) -> None:
+        self.values = values
+
+
+def _with_shared(function: Callable[..., R], plugin: str, *args: Any) -> R:
+    """``function(*args, **shared)`` on a worker, ``shared`` from its :class:`Shared` plugin."""
+    shared: Shared = distributed.get_worker().plugins[plugin]  # type: ignore[assignment]
+    # tqdm's default lock is a multiprocessing RLock, a named semaphore: a worker that is
+    # terminated (Ctrl-C, a lost node) leaves it to multiprocessing's resource tracker,
+    # which then warns on the client's stderr. A worker's bars are off; a thread lock does.
+    tqdm.set_lock(threading.RLock())
+    return function(*args, **shared.values)

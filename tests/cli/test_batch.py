@@ -1,0 +1,244 @@
+"""``facetrack track --out-dir`` on Dask: a ``LocalCluster`` of worker processes (``--jobs``)
+and a real ``dask scheduler`` with two ``dask worker`` processes, one of them killed while it
+provably runs a task. The outputs must be the bytes of a sequential run of each video."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import distributed
+import numpy as np
+import pandas as pd
+import psutil
+import pytest
+
+from facetrack_cli.io.states import read_exr_attributes, read_states
+
+Facetrack = Callable[..., Any]  # the `facetrack` fixture of conftest.py
+ROOT = Path(__file__).resolve().parents[2]
+CLIP = ROOT / "fixtures" / "clip"
+VIDEO = CLIP / "video.mp4"
+BAD = ROOT / "fixtures" / "bad"
+FRAMES = 120  # fixtures/clip/README.md: the clip's length
+WAIT = 120  # seconds: bound of every wait, so that a broken run fails instead of hanging
+
+
+def corpus(folder: Path, names: list[str]) -> list[Path]:
+    """Copies of the fixture clip under ``names`` (``.mkv``: the undecodable fixture)."""
+    folder.mkdir()
+    for name in names:
+        source = BAD / "not_a_video.mkv" if name.endswith(".mkv") else VIDEO
+        shutil.copy(source, folder / name)
+    return [folder / n for n in names]
+
+
+def batch_rows(path: Path) -> dict[str, dict[str, str]]:
+    """batch.csv read with the csv module, by video."""
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        assert reader.fieldnames == ["video", "frames", "success_rate", "mean_confidence",
+                                     "seconds", "status", "error"]  # fmt: skip
+        return {row["video"]: row for row in reader}
+
+
+def partials(folder: Path) -> list[str]:
+    """Temporary (hidden) files left in ``folder``."""
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
+
+
+@pytest.fixture(scope="module")
+def sequential(
+    tmp_path_factory: pytest.TempPathFactory, facetrack: Facetrack, clip_model: Path
+) -> Callable[[Path], tuple[Path, Path]]:
+    """``reference(video)``: the CSV and EXR written by ``facetrack track VIDEO -o --exr``,
+    the one-video command, run here in this process."""
+    out = tmp_path_factory.mktemp("sequential")
+
+    def reference(video: Path) -> tuple[Path, Path]:
+        csv_path, exr_path = out / f"{video.stem}.csv", out / f"{video.stem}.exr"
+        if not csv_path.exists():
+            outcome = facetrack("track", video, "-m", clip_model, "-o", csv_path,
+                                "--exr", exr_path, "--quiet", "--force")  # fmt: skip
+            assert outcome.code == 0, outcome.stderr
+        return csv_path, exr_path
+
+    return reference
+
+
+def test_local_cluster_gives_sequential_bytes_and_a_broken_video_fails_alone(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path, sequential: Any
+) -> None:
+    videos = corpus(tmp_path / "in", ["a.mp4", "b.mp4", "c.mkv"])
+    out = tmp_path / "states"
+    outcome = facetrack("track", *videos, "-m", clip_model, "--out-dir", out, "--jobs", "2",
+                        "--quiet")  # fmt: skip
+    outcome.assert_refused("1 of 3 videos failed")
+    lines = outcome.stdout.splitlines()
+    assert [line.split()[:2] for line in lines[:3]] == [
+        ["ok", str(videos[0])], ["ok", str(videos[1])], ["failed", str(videos[2])]]
+    assert "c.mkv" in lines[2] and "not a video" in lines[2]
+    assert lines[3:] == ["3 videos: 2 ok, 1 failed", f"wrote {out / 'batch.csv'}"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "a.csv", "a.exr", "b.csv", "b.exr", "batch.csv"]
+    for video in videos[:2]:
+        csv_path, exr_path = sequential(video)
+        assert (out / f"{video.stem}.csv").read_bytes() == csv_path.read_bytes()
+        assert (out / f"{video.stem}.exr").read_bytes() == exr_path.read_bytes()
+
+    rows = batch_rows(out / "batch.csv")
+    assert list(rows) == [str(v) for v in videos]
+    states = pd.read_csv(out / "a.csv")
+    for video in videos[:2]:
+        row = rows[str(video)]
+        assert row["status"] == "ok" and row["error"] == ""
+        assert int(row["frames"]) == FRAMES == len(states)
+        assert float(row["success_rate"]) == pytest.approx(states["success"].mean(), abs=5e-5)
+        assert float(row["mean_confidence"]) == pytest.approx(states["confidence"].mean(),
+                                                              abs=5e-5)  # fmt: skip
+        assert float(row["seconds"]) > 0
+    bad = rows[str(videos[2])]
+    assert bad["status"] == "failed" and "not a video" in bad["error"]
+    assert bad["frames"] == bad["success_rate"] == bad["seconds"] == ""
+
+    stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("[ab].*")}
+    again = facetrack("track", *videos, "-m", clip_model, "--out-dir", out, "--jobs", "2",
+                      "--quiet")  # fmt: skip
+    again.assert_refused("1 of 3 videos failed")
+    assert [line.split()[0] for line in again.stdout.splitlines()[:3]] == [
+        "skipped", "skipped", "failed"]
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("[ab].*")} == stamps
+    rows = batch_rows(out / "batch.csv")
+    assert [r["status"] for r in rows.values()] == ["skipped", "skipped", "failed"]
+    assert rows[str(videos[0])]["frames"] == str(FRAMES) and rows[str(videos[0])]["seconds"] == ""
+    assert partials(out) == []
+
+
+# --- a real cluster ---------------------------------------------------------------------------
+
+
+def start(*args: str, env: dict[str, str], cwd: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, *args], env=env, cwd=cwd, text=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+
+
+def stop(process: subprocess.Popen[str]) -> None:
+    """End ``process`` and every process it started (a worker's nanny and worker)."""
+    try:
+        family = [psutil.Process(process.pid), *psutil.Process(process.pid).children(True)]
+    except psutil.NoSuchProcess:
+        family = []
+    for p in family:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            p.send_signal(signal.SIGCONT)
+            p.terminate()
+    _, alive = psutil.wait_procs(family, timeout=30)
+    for p in alive:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            p.kill()
+    process.wait(timeout=30)
+
+
+@pytest.fixture
+def cluster(tmp_path: Path) -> Iterator[str]:
+    """A ``dask scheduler`` on 127.0.0.1 (its port chosen free by the system and read from
+    its scheduler file) and two ``dask worker`` processes of one thread; the address once
+    both workers have registered."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    info = tmp_path / "scheduler.json"
+    processes = [start("-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+                       "--no-dashboard", "--scheduler-file", str(info),
+                       env=env, cwd=tmp_path)]  # fmt: skip
+    try:
+        deadline = time.monotonic() + WAIT
+        while not info.exists() or not info.read_text().strip().endswith("}"):
+            assert processes[0].poll() is None, processes[0].communicate()
+            assert time.monotonic() < deadline, "the scheduler never wrote its address"
+            time.sleep(0.1)
+        address = json.loads(info.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        for _ in range(2):
+            processes.append(start("-m", "dask", "worker", address, "--nthreads", "1",
+                                   "--nworkers", "1", "--no-dashboard", "--host", "127.0.0.1",
+                                   env=env, cwd=tmp_path))  # fmt: skip
+        with distributed.Client(address, timeout=WAIT) as client:
+            client.wait_for_workers(2, timeout=WAIT)
+        yield address
+    finally:
+        for process in reversed(processes):
+            stop(process)
+
+
+def executing(client: distributed.Client) -> dict[str, list[str]]:
+    """Keys of the tasks each worker is running right now (its own state, not the
+    scheduler's plan)."""
+
+    def running(dask_worker: distributed.Worker) -> list[str]:
+        return [str(ts.key) for ts in dask_worker.state.executing]
+
+    return client.run(running)  # type: ignore[no-any-return]
+
+
+def test_a_worker_killed_mid_task_is_replaced_and_outputs_are_complete(
+    tmp_path: Path, clip_model: Path, cluster: str, sequential: Any
+) -> None:
+    stems = [f"take{i}" for i in range(4)]
+    videos = corpus(tmp_path / "in", [f"{s}.mp4" for s in stems])
+    out = tmp_path / "states"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    run = start("-m", "facetrack_cli", "track", *map(str, videos), "-m", str(clip_model),
+                "--out-dir", str(out), "--scheduler", cluster, "--quiet",
+                env=env, cwd=tmp_path)  # fmt: skip
+    killed = None
+    try:
+        with distributed.Client(cluster, timeout=WAIT) as client:
+            deadline = time.monotonic() + WAIT
+            while killed is None:
+                assert run.poll() is None, ("the run ended before a worker was killed",
+                                            run.communicate())  # fmt: skip
+                assert time.monotonic() < deadline, "no worker was ever seen running a task"
+                for worker, keys in executing(client).items():
+                    if not keys:
+                        continue
+                    pid = client.run(os.getpid, workers=[worker])[worker]
+                    victim = psutil.Process(pid)
+                    victim.suspend()  # frozen: its task can neither finish nor write
+                    stem = next(s for s in stems if keys[0].startswith(f"track-{s}-"))
+                    if all((out / f"{stem}.{ext}").exists() for ext in ("csv", "exr")):
+                        victim.resume()  # it finished just before; try another one
+                        continue
+                    victim.kill()
+                    killed = stem
+                    break
+                time.sleep(0.05)
+        _, stderr = run.communicate(timeout=3 * WAIT)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    rows = batch_rows(out / "batch.csv")
+    assert run.returncode == 0, (stderr, [r["error"] for r in rows.values()])
+    assert [rows[str(v)]["status"] for v in videos] == ["ok"] * len(videos)
+    # one sequential run for all: a CSV holds no source path, and an EXR differs from
+    # another video's only in its "source" attribute
+    csv_path, reference = sequential(VIDEO)
+    for video in videos:
+        assert (out / f"{video.stem}.csv").read_bytes() == csv_path.read_bytes(), video
+        exr = out / f"{video.stem}.exr"
+        pd.testing.assert_frame_equal(read_states(exr), read_states(reference))
+        attributes, expected = read_exr_attributes(exr), read_exr_attributes(reference)
+        assert attributes.pop("source") == str(video.resolve())
+        del expected["source"]
+        np.testing.assert_equal(attributes, expected)
+    assert partials(out) == []
+    assert killed in stems
