@@ -102,6 +102,11 @@ class Report:
         Frames present in both tables and tracked successfully.
     config : dict
         What was compared and how (JSON-ready).
+    coverage : dict
+        What was scored of what: ``paired_by`` ("frame" or "timestamp"),
+        ``frames_evaluated`` (frames paired), ``frames_states``, ``frames_truth`` (rows of
+        each table), ``states_frames``, ``truth_frames`` ([first, last] frame numbers) and
+        ``partial`` (a table had frames the other had not).
     """
 
     comparisons: dict[str, Comparison]
@@ -110,6 +115,7 @@ class Report:
     timestamps: np.ndarray
     valid: np.ndarray
     config: dict[str, Any] = field(default_factory=dict)
+    coverage: dict[str, Any] = field(default_factory=dict)
 
     @property
     def main(self) -> Comparison:
@@ -117,11 +123,13 @@ class Report:
         return self.comparisons[self.primary]
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"summary", "muscles", "config", "comparisons"}``; summary and muscles are the
-        primary comparison's, ``comparisons`` holds every pair by key, primary included."""
+        """``{"summary", "coverage", "muscles", "config", "comparisons"}``; summary and
+        muscles are the primary comparison's, ``comparisons`` holds every pair by key,
+        primary included."""
         main = self.main.to_dict()
         return {
             "summary": main["summary"],
+            "coverage": self.coverage,
             "muscles": main["muscles"],
             "config": self.config,
             "comparisons": {key: c.to_dict() for key, c in self.comparisons.items()},
@@ -144,6 +152,28 @@ def _summary_line(s: Summary) -> str:
             f"success {_fmt(100 * s.success_rate, '.1f')} % | {s.frames} frames")
 
 
+def coverage_line(coverage: Mapping[str, Any]) -> str:
+    """What was scored of what, e.g. ``frames: 100 evaluated of 900 in the states (0-899)
+    and 100 in the truth (0-99), paired by frame (partial)``; empty without coverage.
+
+    >>> coverage_line({"paired_by": "frame", "frames_evaluated": 20, "frames_states": 20,
+    ...                "frames_truth": 20, "states_frames": [0, 19], "truth_frames": [0, 19],
+    ...                "partial": False})
+    'frames: 20 evaluated of 20 in the states (0-19) and 20 in the truth (0-19), paired by frame'
+    """
+    if not coverage:
+        return ""
+
+    def span(key: str) -> str:
+        bounds = coverage[key]
+        return f"{bounds[0]}-{bounds[1]}" if bounds else "none"
+
+    line = (f"frames: {coverage['frames_evaluated']} evaluated of {coverage['frames_states']} "
+            f"in the states ({span('states_frames')}) and {coverage['frames_truth']} in the "
+            f"truth ({span('truth_frames')}), paired by {coverage['paired_by']}")
+    return line + (" (partial)" if coverage["partial"] else "")
+
+
 def format_table(report: Report) -> str:
     """The terminal table: one row per muscle of the primary comparison, then summaries.
 
@@ -163,6 +193,8 @@ def format_table(report: Report) -> str:
     if main.static:
         lines.append(STATIC_NOTE)
     lines += ["", _summary_line(main.summary)]
+    if report.coverage:
+        lines.append(coverage_line(report.coverage))
     others = [c for key, c in report.comparisons.items() if key != report.primary]
     if others:
         lines += ["", "other comparisons:"]
@@ -196,6 +228,8 @@ def format_markdown(report: Report, plots: Sequence[str] = ()) -> str:
         out.append(f"| {c.title} | {_fmt(s.mean_r, '.3f')} | {_fmt(s.mean_ccc, '.3f')} | "
                    f"{_fmt(s.mean_rmse, '.4f')} | {_fmt(s.median_lag_frames, '.2f')} | "
                    f"{_fmt(100 * s.success_rate, '.1f')} % | {s.frames} |")
+    if report.coverage:
+        out += ["", coverage_line(report.coverage).capitalize() + "."]
     if plots:
         out += ["", "## Plots", ""]
         out += [f"![{Path(p).stem}]({p})" for p in plots]
@@ -316,3 +350,86 @@ def template_sheet(templates: Sequence[np.ndarray], names: Sequence[str], path: 
         ax.imshow(template, cmap="gray", interpolation="nearest")
         ax.set_title(name, fontsize=7)
     figure.savefig(path, format="png", dpi=100, metadata=_PNG_METADATA)
+
+
+def _cell(value: Any, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+def _take_cells(take: Mapping[str, Any]) -> list[str]:
+    s, c = take["summary"], take["coverage"]
+    frames = (f"{c['frames_evaluated']} of {c['frames_states']} / {c['frames_truth']}"
+              + (" (partial)" if c["partial"] else ""))
+    return [_cell(s["mean_r"], ".3f"), _cell(s["mean_ccc"], ".3f"), _cell(s["mean_rmse"], ".4f"),
+            _cell(s["median_lag_frames"], ".2f"), _cell(100 * s["success_rate"], ".1f") + " %",
+            frames]
+
+
+def format_corpus_table(corpus: Mapping[str, Any]) -> str:
+    """The terminal table of a corpus (``Corpus.to_dict()``): a line per take, the
+    overall line, unpaired names."""
+    takes = corpus["takes"]
+    width = max([len(name) for name in takes] + [4]) + 1
+    lines = [f"{'take':<{width}} {'status':<7} {'mean r':>7} {'CCC':>7} {'RMSE':>8} "
+             f"{'lag/fr':>7} {'success':>8}  frames scored of states / truth"]
+    for name, t in takes.items():
+        if t["status"] == "ok":
+            r, ccc, rmse, lag, success, frames = _take_cells(t)
+            lines.append(f"{name:<{width}} {'ok':<7} {r:>7} {ccc:>7} {rmse:>8} {lag:>7} "
+                         f"{success:>8}  {frames}")
+        else:
+            lines.append(f"{name:<{width}} {'failed':<7} {t['error']}")
+    o = corpus["overall"]
+    lines += ["", f"overall ({o['takes_scored']} takes scored, {o['takes_failed']} failed): "
+              f"mean r {_cell(o['mean_r'], '.3f')} | mean CCC {_cell(o['mean_ccc'], '.3f')} | "
+              f"mean RMSE {_cell(o['mean_rmse'], '.4f')} | median lag "
+              f"{_cell(o['median_lag_frames'], '.2f')} frames | success "
+              f"{_cell(100 * o['success_rate'] if o['success_rate'] is not None else None, '.1f')}"
+              f" % | {o['frames']} frames"]
+    for side, label in (("states", "state files without a take"),
+                        ("takes", "takes without a state file")):
+        if corpus["unpaired"][side]:
+            lines.append(f"unpaired {label}: {', '.join(corpus['unpaired'][side])}")
+    return "\n".join(lines) + "\n"
+
+
+def format_corpus_markdown(corpus: Mapping[str, Any]) -> str:
+    """A corpus (``Corpus.to_dict()``) as markdown: per take, per muscle and overall."""
+    config = corpus["config"]
+    out = ["# facetrack eval: corpus", "",
+           f"States `{config['states_dir']}` against takes `{config['truth_dir']}` "
+           f"({config['pairing']}).", "",
+           "## Takes", "",
+           "| take | status | mean r | mean CCC | mean RMSE | median lag (frames) | success | "
+           "frames scored of states / truth |",
+           "|---|---|---:|---:|---:|---:|---:|---|"]
+    for name, t in corpus["takes"].items():
+        if t["status"] == "ok":
+            out.append(f"| {name} | ok | " + " | ".join(_take_cells(t)) + " |")
+        else:
+            error = t["error"].replace("|", "\\|")
+            out.append(f"| {name} | failed | {error} | | | | | |")
+    out += ["", "## Muscles across takes", "",
+            "RMSE and MAE pooled over all scored frames; r and CCC the mean and the lag the "
+            "median over the takes where the muscle's truth moves.", "",
+            "| muscle | RMSE | MAE | r | CCC | lag (frames) | lag (ms) |",
+            "|---|---:|---:|---:|---:|---:|---:|"]
+    for name, m in corpus["muscles"].items():
+        out.append(f"| {name} | {_cell(m['rmse'], '.4f')} | {_cell(m['mae'], '.4f')} | "
+                   f"{_cell(m['r'], '.3f')} | {_cell(m['ccc'], '.3f')} | "
+                   f"{_cell(m['lag_frames'], '.2f')} | {_cell(m['lag_ms'], '.1f')} |")
+    o = corpus["overall"]
+    rate = None if o["success_rate"] is None else 100 * o["success_rate"]
+    out += ["", "## Overall", "",
+            "| takes scored | takes failed | mean r | mean CCC | mean RMSE | median lag (frames) "
+            "| success | frames |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|",
+            f"| {o['takes_scored']} | {o['takes_failed']} | {_cell(o['mean_r'], '.3f')} | "
+            f"{_cell(o['mean_ccc'], '.3f')} | {_cell(o['mean_rmse'], '.4f')} | "
+            f"{_cell(o['median_lag_frames'], '.2f')} | {_cell(rate, '.1f')} % | {o['frames']} |"]
+    unpaired = corpus["unpaired"]
+    if unpaired["states"] or unpaired["takes"]:
+        out += ["", "## Unpaired (not scored)", ""]
+        out += [f"- state file without a take: `{n}`" for n in unpaired["states"]]
+        out += [f"- take without a state file: `{n}`" for n in unpaired["takes"]]
+    return "\n".join(out) + "\n"

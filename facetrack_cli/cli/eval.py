@@ -9,13 +9,47 @@ import click
 
 
 @click.command("eval")
-@click.argument("states", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("states", type=click.Path(exists=True, path_type=Path))
 @click.option(
     "--truth",
     "truth_path",
-    required=True,
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
     help="truth.csv of the same take, from facetrack synth.",
+)
+@click.option(
+    "--truth-dir",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    default=None,
+    help="Corpus: STATES is a folder; STATES/<name>.csv (or .exr) is scored against "
+    "TRUTH_DIR/<name>/truth.csv.",
+)
+@click.option(
+    "--allow-partial",
+    is_flag=True,
+    help="Score the frames both files have when they cover different frames (and, for a "
+    "corpus, the pairs when some names are on one side only); the report says how many.",
+)
+@click.option(
+    "--align",
+    type=click.Choice(["frame", "timestamp"]),
+    default="frame",
+    show_default=True,
+    help="Pair states and truth rows by frame number (their timestamps must agree within "
+    "half a frame) or by nearest timestamp (another frame rate or numbering).",
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Corpus: takes scored at once by a local Dask cluster of this many processes.",
+)
+@click.option(
+    "--scheduler",
+    metavar="ADDRESS",
+    default=None,
+    help="Corpus: score on an existing Dask cluster, e.g. tcp://host:8786.",
 )
 @click.option(
     "--json",
@@ -57,7 +91,12 @@ import click
 @click.option("--quiet", is_flag=True, help="Print nothing; only write the files asked for.")
 def eval_(
     states: Path,
-    truth_path: Path,
+    truth_path: Path | None,
+    truth_dir: Path | None,
+    allow_partial: bool,
+    align: str,
+    jobs: int,
+    scheduler: str | None,
     json_path: Path | None,
     markdown_path: Path | None,
     plots_dir: Path | None,
@@ -70,37 +109,63 @@ def eval_(
     Compares the filtered estimate x.* (and the RBF observations y.* when present) with the
     truth's activations a.* and deformation state q.*, frame by frame; frames with
     success = 0 are left out and counted in the success rate. Prints a table per muscle
-    and a summary.
+    and a summary, and what was scored: states and truth that cover different frames are
+    refused unless --allow-partial. With --truth-dir, scores a folder of state files
+    against a folder of takes and writes one table (per take, per muscle, overall).
 
     \b
     Examples:
       facetrack eval states.csv --truth take2/truth.csv
       facetrack eval states.exr --truth truth.csv --json report.json --plots plots/
+      facetrack eval states/ --truth-dir takes/ --json corpus.json --markdown corpus.md
     """
     import json
 
+    from facetrack_cli.errors import FacetrackError, UsageProblem
     from facetrack_cli.io.atomic import write_text
-    from facetrack_cli.io.states import read_exr_attributes, read_states
-    from facetrack_cli.io.truth import read_truth
-    from facetrack_cli.pipeline.evaluate import evaluate
-    from facetrack_cli.report import format_markdown, format_table, write_plots
+    from facetrack_cli.pipeline.corpus import evaluate_corpus
+    from facetrack_cli.pipeline.evaluate import evaluate_files
+    from facetrack_cli.report import (
+        format_corpus_markdown,
+        format_corpus_table,
+        format_markdown,
+        format_table,
+        write_plots,
+    )
 
+    if (truth_path is None) == (truth_dir is None):
+        raise UsageProblem("give --truth TRUTH.csv (one take) or --truth-dir TAKES/ (a corpus)")
+    if truth_dir is None and states.is_dir():
+        raise UsageProblem(f"{states}: a folder of states needs --truth-dir TAKES/")
+    if truth_dir is not None and not states.is_dir():
+        raise UsageProblem(f"{states}: --truth-dir needs a folder of state files")
+    if truth_dir is None and (jobs != 1 or scheduler is not None):
+        raise UsageProblem("--jobs and --scheduler score a corpus (with --truth-dir)")
+    if truth_dir is not None and plots_dir is not None:
+        raise UsageProblem("--plots draws one take; leave it out with --truth-dir")
     for target in (json_path, markdown_path, plots_dir):
         if target is not None:
             _check_parent(target)
-    fps = None
-    if states.suffix.lower() == ".exr":
-        stored = read_exr_attributes(states).get("fps")
-        fps = float(stored[0]) if stored is not None else None
-    report = evaluate(
-        read_states(states),
-        read_truth(truth_path),
-        reference=reference,
-        max_lag_frames=max_lag,
-        fps=fps,
-        states_name=str(states),
-        truth_name=str(truth_path),
-    )
+    options = {"reference": reference, "max_lag_frames": max_lag,
+               "allow_partial": allow_partial, "align": align}  # fmt: skip
+    if truth_dir is not None:
+        corpus = evaluate_corpus(states, truth_dir, options=options, jobs=jobs,
+                                 scheduler=scheduler, quiet=quiet)  # fmt: skip
+        table = corpus.to_dict()
+        if json_path is not None:
+            write_text(json_path, json.dumps(table, indent=2, allow_nan=False) + "\n")
+        if markdown_path is not None:
+            write_text(markdown_path, format_corpus_markdown(table))
+        if not quiet:
+            click.echo(format_corpus_table(table), nl=False)
+            for path in (json_path, markdown_path):
+                if path is not None:
+                    click.echo(f"wrote {path}")
+        if corpus.failed:
+            raise FacetrackError(f"{len(corpus.failed)} of {len(corpus.takes)} takes failed")
+        return
+    assert truth_path is not None  # one of the two, checked above
+    report = evaluate_files(states, truth_path, **options)
     document = json.dumps(report.to_dict(), indent=2, allow_nan=False) + "\n"
 
     written: list[Path] = []

@@ -9,18 +9,21 @@ and muscles; every available pair is in ``Report.comparisons``.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
-from facetrack_cli.io.truth import muscle_columns
+from facetrack_cli.io.states import read_exr_attributes, read_states
+from facetrack_cli.io.truth import muscle_columns, read_truth
 from facetrack_cli.metrics import compare, is_flat, success_rate, summarize
 from facetrack_cli.report import MEANING, Comparison, Report
 
 ESTIMATES = ("x", "y")
 REFERENCES = ("a", "q")
+ALIGNMENTS = ("frame", "timestamp")
 MAX_LAG_FRAMES = 30
 # A truth signal whose range stays below this (activations are 0..1) never moves: its
 # muscle is reported but left out of the correlation means and the median lag.
@@ -67,23 +70,125 @@ def _on_grid(
     return out
 
 
-def _fps(states: pd.DataFrame, truth: pd.DataFrame) -> float | None:
-    """Frame rate from the states' attributes (EXR header), else from the timestamps."""
+def _frame_step(table: pd.DataFrame) -> float | None:
+    """Seconds per frame: the median timestamp step per frame number; None without at
+    least two timestamped frames."""
+    if "timestamp" in table.columns and "frame" in table.columns and len(table) > 1:
+        t = pd.to_numeric(table["timestamp"], errors="coerce").to_numpy(dtype=np.float64)
+        f = pd.to_numeric(table["frame"], errors="coerce").to_numpy(dtype=np.float64)
+        ok = np.isfinite(t) & np.isfinite(f)
+        if ok.sum() > 1:
+            order = np.argsort(f[ok])
+            dt = np.diff(t[ok][order]) / np.diff(f[ok][order])
+            dt = dt[np.isfinite(dt) & (dt > 0)]
+            if dt.size:
+                return float(np.median(dt))
+    return None
+
+
+def _fps(states: pd.DataFrame, *tables: pd.DataFrame) -> float | None:
+    """Frame rate from the states' attributes (EXR header), else from the timestamps of
+    ``tables`` (the first that has them)."""
     fps = states.attrs.get("fps")
     if fps:
         return float(fps)
-    for table in (truth, states):
-        if "timestamp" in table.columns and "frame" in table.columns and len(table) > 1:
-            t = pd.to_numeric(table["timestamp"], errors="coerce").to_numpy(dtype=np.float64)
-            f = pd.to_numeric(table["frame"], errors="coerce").to_numpy(dtype=np.float64)
-            ok = np.isfinite(t) & np.isfinite(f)
-            if ok.sum() > 1:
-                order = np.argsort(f[ok])
-                dt = np.diff(t[ok][order]) / np.diff(f[ok][order])
-                dt = dt[np.isfinite(dt) & (dt > 0)]
-                if dt.size:
-                    return round(float(1.0 / np.median(dt)), 6)
+    for table in tables:
+        step = _frame_step(table)
+        if step is not None:
+            return round(1.0 / step, 6)
     return None
+
+
+def _bounds(frames: np.ndarray) -> list[int] | None:
+    return [int(frames.min()), int(frames.max())] if frames.size else None
+
+
+def _span(frames: np.ndarray) -> str:
+    """``"0-899 (900 frames)"``."""
+    if frames.size == 0:
+        return "no frames"
+    return f"{frames.min()}-{frames.max()} ({frames.size} frames)"
+
+
+def _rates(states: pd.DataFrame, truth: pd.DataFrame) -> str:
+    """``"30 vs 25 fps"`` from the timestamps, for messages."""
+    steps = [_frame_step(t) for t in (states, truth)]
+    return " vs ".join("? fps" if s is None else f"{1.0 / s:.4g} fps" for s in steps)
+
+
+def _half_frame(states: pd.DataFrame, truth: pd.DataFrame) -> float | None:
+    """Half the shorter frame step of the two tables (s): timestamps of one frame that
+    differ by more disagree."""
+    steps = [s for s in (_frame_step(states), _frame_step(truth)) if s is not None]
+    return 0.5 * min(steps) if steps else None
+
+
+def _check_timestamps(
+    states: pd.DataFrame,
+    truth: pd.DataFrame,
+    state_frames: np.ndarray,
+    truth_frames: np.ndarray,
+    common: np.ndarray,
+    states_name: str,
+    truth_name: str,
+) -> None:
+    """Refuse to pair by frame number frames whose timestamps disagree by more than half
+    a frame (other frame rates, a shifted or cut take)."""
+    tolerance = _half_frame(states, truth)
+    if tolerance is None or not {"timestamp"} <= {*states.columns} & {*truth.columns}:
+        return
+    ts = _by_frame(states, state_frames, common, "timestamp", states_name)
+    tt = _by_frame(truth, truth_frames, common, "timestamp", truth_name)
+    off = np.abs(ts - tt) > tolerance
+    if off.any():
+        k = int(np.flatnonzero(off)[0])
+        raise FacetrackError(
+            f"{states_name}: timestamps disagree with {truth_name} by more than half a frame "
+            f"(frame {common[k]}: {ts[k]:.6g} s vs {tt[k]:.6g} s; {_rates(states, truth)}); "
+            "pair them by time with --align timestamp"
+        )
+
+
+def _by_frame(
+    table: pd.DataFrame, frames: np.ndarray, wanted: np.ndarray, column: str, name: str
+) -> np.ndarray:
+    """``table[column]`` at the frame numbers ``wanted`` (all present in ``frames``)."""
+    order = np.argsort(frames)
+    rows = order[np.searchsorted(frames, wanted, sorter=order)]
+    return _numeric(table, column, name)[rows]
+
+
+def _pair_by_time(
+    states: pd.DataFrame, truth: pd.DataFrame, states_name: str, truth_name: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of states and truth that are each other's nearest timestamp, within half a
+    frame: (states rows, truth rows), one to one, in the states' order."""
+    for table, name in ((states, states_name), (truth, truth_name)):
+        if "timestamp" not in table.columns:
+            raise FacetrackError(f"{name}: no 'timestamp' column to align by")
+    tolerance = _half_frame(states, truth)
+    if tolerance is None:
+        raise FacetrackError(
+            f"{states_name}: cannot align by timestamp with {truth_name}: neither has two "
+            "timestamped frames to tell its frame rate"
+        )
+    ts = _numeric(states, "timestamp", states_name)
+    tt = _numeric(truth, "timestamp", truth_name)
+    to_truth = _nearest(ts, tt)
+    to_states = _nearest(tt, ts)
+    rows = np.arange(ts.size)
+    keep = (to_states[to_truth] == rows) & (np.abs(ts - tt[to_truth]) <= tolerance)
+    return rows[keep], to_truth[keep]
+
+
+def _nearest(query: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Index into ``values`` of the nearest value to each ``query`` (the earlier on a tie)."""
+    order = np.argsort(values, kind="stable")
+    ordered = values[order]
+    right = np.clip(np.searchsorted(ordered, query), 0, ordered.size - 1)
+    left = np.clip(right - 1, 0, ordered.size - 1)
+    closer = np.abs(query - ordered[left]) <= np.abs(query - ordered[right])
+    return order[np.where(closer, left, right)]
 
 
 def evaluate(
@@ -97,6 +202,8 @@ def evaluate(
     moving_threshold: float = MOVING_THRESHOLD,
     states_name: str = "states",
     truth_name: str = "truth",
+    allow_partial: bool = False,
+    align: str = "frame",
 ) -> Report:
     """Compare tracked states with the truth of the same take, muscle by muscle.
 
@@ -120,19 +227,29 @@ def evaluate(
         Truth range below which a muscle counts as never moving.
     states_name, truth_name : str
         Names (file paths) used in error messages and the config.
+    allow_partial : bool
+        Score the frames both tables have when they cover different frames, rather than
+        refuse; ``Report.coverage`` says how many of each were scored.
+    align : {"frame", "timestamp"}
+        Pair rows by frame number — whose timestamps, when both tables have them, must
+        then agree within half a frame — or each states row with the truth row of the
+        nearest timestamp (mutually nearest, within half a frame; e.g. truth at another
+        frame rate, or numbered from another start). Never row by row.
 
     Returns
     -------
     Report
-        Frames are aligned on the consecutive range spanned by the frames both tables
-        share; a frame missing from either, or with ``success`` = 0, is left out of every
-        metric and counts against the success rate when it is in both.
+        Frames are aligned on the consecutive range spanned by the paired frames (by the
+        states' frame numbers); a frame missing from either, or with ``success`` = 0, is
+        left out of every metric and counts against the success rate when it is in both.
 
     Raises
     ------
     FacetrackError
         A missing ``frame`` column or prefix columns (named), non-numeric values,
-        repeated frames, no muscles in common, or no frames in common.
+        repeated frames, no muscles in common, no frames in common; timestamps that
+        disagree by more than half a frame (``align="frame"``); tables that cover
+        different frames, without ``allow_partial`` (naming both files and both ranges).
     """
     if reference not in REFERENCES:
         raise ValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
@@ -140,6 +257,8 @@ def evaluate(
         raise ValueError(f"estimate must be one of {ESTIMATES}, got {estimate!r}")
     if max_lag_frames < 0:
         raise ValueError(f"max_lag_frames must be >= 0, got {max_lag_frames}")
+    if align not in ALIGNMENTS:
+        raise ValueError(f"align must be one of {ALIGNMENTS}, got {align!r}")
     state_frames = _frames(states, states_name)
     truth_frames = _frames(truth, truth_name)
     main_muscles = muscle_columns(states, estimate)
@@ -157,14 +276,47 @@ def evaluate(
             f"{states_name}: no muscles in common with {truth_name} "
             f"({estimate}.{main_muscles[0]}, ... vs {reference}.{truth_muscles[0]}, ...)"
         )
-    common = np.intersect1d(state_frames, truth_frames)
-    if common.size == 0:
+    n_states, n_truth = state_frames.size, truth_frames.size
+    own_truth_frames = truth_frames
+    coverage: dict[str, Any] = {
+        "paired_by": align,
+        "frames_states": int(n_states),
+        "frames_truth": int(n_truth),
+        "states_frames": _bounds(state_frames),
+        "truth_frames": _bounds(truth_frames),
+    }
+    if align == "timestamp":
+        state_rows, truth_rows = _pair_by_time(states, truth, states_name, truth_name)
+        if state_rows.size == 0:
+            raise FacetrackError(
+                f"{states_name}: no timestamps within half a frame of {truth_name}'s "
+                f"({_rates(states, truth)})"
+            )
+        # the truth, renumbered by the states frames it pairs with
+        truth = truth.iloc[truth_rows].assign(frame=state_frames[state_rows])
+        truth_frames = state_frames[state_rows]
+        common = np.sort(truth_frames)
+        how = "pair by timestamp"
+    else:
+        common = np.intersect1d(state_frames, truth_frames)
+        if common.size == 0:
+            raise FacetrackError(
+                f"{states_name}: no frames in common with {truth_name} (frames "
+                f"{state_frames.min()}-{state_frames.max()} vs "
+                f"{truth_frames.min()}-{truth_frames.max()})"
+                if n_states and n_truth
+                else f"{states_name}: no frames in common with {truth_name} (a table is empty)"
+            )
+        _check_timestamps(states, truth, state_frames, truth_frames, common, states_name,
+                          truth_name)  # fmt: skip
+        how = "are in both"
+    coverage["frames_evaluated"] = int(common.size)
+    coverage["partial"] = bool(common.size < max(n_states, n_truth))
+    if coverage["partial"] and not allow_partial:
         raise FacetrackError(
-            f"{states_name}: no frames in common with {truth_name} (frames "
-            f"{state_frames.min()}-{state_frames.max()} vs "
-            f"{truth_frames.min()}-{truth_frames.max()})"
-            if state_frames.size and truth_frames.size
-            else f"{states_name}: no frames in common with {truth_name} (a table is empty)"
+            f"{states_name}: covers frames {_span(state_frames)} but {truth_name} covers "
+            f"frames {_span(own_truth_frames)}; only {common.size} frames {how} "
+            "(--allow-partial scores those)"
         )
     grid = np.arange(common[0], common[-1] + 1)
     in_both = np.isin(grid, common)
@@ -176,7 +328,8 @@ def evaluate(
     valid = in_both & (success == 1)
     rate = success_rate(success[in_both])
     if fps is None:
-        fps = _fps(states, truth)
+        # by timestamp, the grid is the states' frames: their own rate first
+        fps = _fps(states, states, truth) if align == "timestamp" else _fps(states, truth, states)
     K = max(0, min(int(max_lag_frames), (grid.size - 1) // 2))
 
     comparisons: dict[str, Comparison] = {}
@@ -225,7 +378,7 @@ def evaluate(
         "frame_range": [int(grid[0]), int(grid[-1])],
         "unmatched_muscles": sorted(set(main_muscles) ^ set(truth_muscles)),
     }
-    return Report(comparisons, primary.key, grid, timestamps, valid, config)
+    return Report(comparisons, primary.key, grid, timestamps, valid, config, coverage)
 
 
 def _timestamps(
@@ -238,3 +391,18 @@ def _timestamps(
         if known.sum() >= 2:
             return np.interp(grid, grid[known], t[known])
     return grid / fps if fps and math.isfinite(fps) else grid.astype(np.float64)
+
+
+def evaluate_files(states_path: Path, truth_path: Path, **options: Any) -> Report:
+    """:func:`evaluate` on a state file (CSV or EXR, whose header's ``fps`` is used) and a
+    truth file; ``options`` are :func:`evaluate`'s keywords, the names are the paths."""
+    if states_path.suffix.lower() == ".exr" and options.get("fps") is None:
+        stored = read_exr_attributes(states_path).get("fps")
+        options["fps"] = float(stored[0]) if stored is not None else None
+    return evaluate(
+        read_states(states_path),
+        read_truth(truth_path),
+        states_name=str(states_path),
+        truth_name=str(truth_path),
+        **options,
+    )

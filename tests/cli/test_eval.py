@@ -153,3 +153,89 @@ def test_the_installed_command_prints_one_line(tmp_path: Path) -> None:
     assert len(lines) == 1 and lines[0].startswith("facetrack: error: ")
     assert "states_no_common_frames.csv: no frames in common" in lines[0]
     assert not (tmp_path / "r.json").exists()
+
+
+# --- what was scored: frames and timestamps must pair -----------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("truth", "words"),
+    [
+        ("truth_first_frames.csv", ["covers frames 0-19 (20 frames)", "frames 0-9 (10 frames)",
+                                    "--allow-partial"]),
+        ("truth_25fps.csv", ["timestamps disagree", "frame 3", "30 fps vs 25 fps",
+                             "--align timestamp"]),
+        ("truth_shifted.csv", ["timestamps disagree", "frame 0: 0 s vs 0.1 s"]),
+        ("truth_renumbered.csv", ["no frames in common", "0-19 vs 100-119"]),
+    ],
+)  # fmt: skip
+def test_states_and_truth_that_do_not_pair_are_refused(
+    tmp_path: Path, truth: str, words: list[str]
+) -> None:
+    code, text = run("eval", STATES, "--truth", EVAL / truth, *outputs(tmp_path))
+    assert code == 1 and "\n" not in text.strip()
+    assert text.startswith(f"{STATES}:") and str(EVAL / truth) in text
+    for word in words:
+        assert word in text, (word, text)
+    assert list(tmp_path.iterdir()) == []
+
+
+def scored(states: pd.DataFrame, truth: pd.DataFrame, pairs: list[tuple[int, int]],
+           muscle: str) -> tuple[float, int]:
+    """RMSE of x.<muscle> against a.<muscle> over (states frame, truth row) pairs whose
+    states row tracked (success = 1), computed here; and how many frames that is."""
+    s = states.set_index("frame")
+    errors = [s.loc[f, f"x.{muscle}"] - truth[f"a.{muscle}"].iloc[j]
+              for f, j in pairs if s.loc[f, "success"] == 1]  # fmt: skip
+    return float(np.sqrt(np.mean(np.square(errors)))), len(errors)
+
+
+def test_allow_partial_scores_the_common_frames_and_says_so(tmp_path: Path) -> None:
+    truth_path = EVAL / "truth_first_frames.csv"
+    code, output = run("eval", STATES, "--truth", truth_path, "--allow-partial",
+                       "--json", tmp_path / "r.json", "--markdown", tmp_path / "r.md")
+    assert code == 0, output
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["coverage"] == {
+        "paired_by": "frame", "frames_evaluated": 10, "frames_states": 20, "frames_truth": 10,
+        "states_frames": [0, 19], "truth_frames": [0, 9], "partial": True}
+    truth, states = pd.read_csv(truth_path), pd.read_csv(STATES)
+    rmse, n = scored(states, truth, [(j, j) for j in range(10)], "jaw_open")
+    assert report["muscles"]["jaw_open"]["rmse"] == pytest.approx(rmse)
+    assert report["summary"]["frames"] == 10 and n == 9  # frame 7 failed
+    line = ("frames: 10 evaluated of 20 in the states (0-19) and 10 in the truth (0-9), "
+            "paired by frame (partial)")
+    assert line in output
+    assert line.capitalize() in (tmp_path / "r.md").read_text()
+
+
+def test_align_timestamp_pairs_a_renumbered_truth_exactly(tmp_path: Path) -> None:
+    code, output = run("eval", STATES, "--truth", EVAL / "truth_renumbered.csv",
+                       "--align", "timestamp", "--json", tmp_path / "r.json")
+    assert code == 0, output
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["coverage"]["paired_by"] == "timestamp"
+    assert report["coverage"]["frames_evaluated"] == 20 and not report["coverage"]["partial"]
+    truth, states = pd.read_csv(EVAL / "truth_renumbered.csv"), pd.read_csv(STATES)
+    for m in ("jaw_open", "zygomatic_major_l"):
+        rmse, _ = scored(states, truth, [(j, j) for j in range(20)], m)
+        assert report["muscles"][m]["rmse"] == pytest.approx(rmse)
+        assert report["muscles"][m]["lag_frames"] == pytest.approx(1.0, abs=0.1)
+
+
+def test_align_timestamp_pairs_another_frame_rate_by_nearest_time(tmp_path: Path) -> None:
+    truth_path = EVAL / "truth_25fps.csv"
+    code, text = run("eval", STATES, "--truth", truth_path, "--align", "timestamp")
+    assert code == 1 and "only 17 frames pair by timestamp" in text  # not one to one
+    code, output = run("eval", STATES, "--truth", truth_path, "--align", "timestamp",
+                       "--allow-partial", "--json", tmp_path / "r.json")
+    assert code == 0, output
+    report = json.loads((tmp_path / "r.json").read_text())
+    # truth row j (t = j/25 s) is nearest to states frame k = round(1.2 j) (t = k/30 s),
+    # 1/150 s or less away; k must exist (k <= 19)
+    pairs = [(round(1.2 * j), j) for j in range(20) if round(1.2 * j) <= 19]
+    assert len(pairs) == 17 == report["coverage"]["frames_evaluated"]
+    truth, states = pd.read_csv(truth_path), pd.read_csv(STATES)
+    rmse, _ = scored(states, truth, pairs, "jaw_open")
+    assert report["muscles"]["jaw_open"]["rmse"] == pytest.approx(rmse)
+    assert report["config"]["fps"] == pytest.approx(30.0, rel=1e-4)

@@ -137,14 +137,20 @@ def test_frames_align_by_number_not_by_row() -> None:
     shuffled = states.sample(frac=1.0, random_state=np.random.RandomState(0))
     extra = truth.assign(frame=truth["frame"] + 240)
     longer_truth = pd.concat([truth.iloc[::-1], extra], ignore_index=True)
-    got = evaluate(shuffled, longer_truth).to_dict()
+    got = evaluate(shuffled, longer_truth, allow_partial=True).to_dict()
     assert got["summary"] == expected["summary"] and got["muscles"] == expected["muscles"]
+    assert got["coverage"] == {
+        "paired_by": "frame", "frames_evaluated": 240, "frames_states": 240,
+        "frames_truth": 480, "states_frames": [0, 239], "truth_frames": [0, 479],
+        "partial": True}  # fmt: skip
 
 
 def test_missing_frames_are_gaps_not_shifts() -> None:
     states, truth = take()
     dropped = states.drop(index=range(100, 110))
-    report = evaluate(dropped, truth)
+    report = evaluate(dropped, truth, allow_partial=True)
+    assert report.coverage["frames_evaluated"] == 230 and report.coverage["partial"]
+    assert (report.coverage["frames_states"], report.coverage["frames_truth"]) == (230, 240)
     assert report.main.summary.frames == 230
     assert report.main.summary.success_rate == 1.0
     assert not report.valid[100:110].any() and report.frames.size == 240
@@ -223,3 +229,56 @@ def test_bad_parameters_are_value_errors() -> None:
         evaluate(states, truth, reference="z")
     with pytest.raises(ValueError, match="max_lag_frames"):
         evaluate(states, truth, max_lag_frames=-1)
+
+
+# --- what is paired with what ------------------------------------------------------------------
+
+
+def test_tables_covering_different_frames_are_refused_naming_both_ranges() -> None:
+    states, truth = take(n=900)
+    with pytest.raises(FacetrackError) as info:
+        evaluate(states, truth.iloc[:100], states_name="s.csv", truth_name="t.csv")
+    assert str(info.value) == (
+        "s.csv: covers frames 0-899 (900 frames) but t.csv covers frames 0-99 (100 frames); "
+        "only 100 frames are in both (--allow-partial scores those)")
+    report = evaluate(states, truth.iloc[:100], allow_partial=True)
+    assert report.coverage["frames_evaluated"] == report.main.summary.frames == 100
+    assert (report.coverage["frames_states"], report.coverage["frames_truth"]) == (900, 100)
+
+
+@pytest.mark.parametrize(("shift", "refused"), [(0.4, False), (0.6, True)])
+def test_timestamps_of_a_frame_may_differ_by_less_than_half_a_frame(
+    shift: float, refused: bool
+) -> None:
+    states, truth = take()
+    truth["timestamp"] += shift / FPS
+    if refused:
+        with pytest.raises(FacetrackError, match=r"timestamps disagree .*\(frame 0: 0 s vs 0.02 s"):
+            evaluate(states, truth)
+    else:
+        assert evaluate(states, truth).coverage["frames_evaluated"] == 240
+
+
+def test_align_by_timestamp_pairs_each_truth_frame_with_the_nearest_state() -> None:
+    """States at 60 fps, truth at 30: truth frame j is states frame 2j; odd states frames
+    are half a truth frame from any truth frame and stay unpaired."""
+    states, truth = take(n=240)
+    fast = states.iloc[np.repeat(np.arange(240), 2)].reset_index(drop=True)
+    fast["frame"] = np.arange(480)
+    fast["timestamp"] = np.arange(480) / (2 * FPS)
+    fast.loc[1::2, [c for c in fast.columns if c.startswith("x.")]] = 9.0  # never scored
+    with pytest.raises(FacetrackError, match="timestamps disagree"):
+        evaluate(fast, truth)
+    report = evaluate(fast, truth, align="timestamp", allow_partial=True)
+    assert report.coverage["frames_evaluated"] == 240
+    np.testing.assert_array_equal(report.frames[report.valid], np.arange(0, 480, 2))
+    for m in MOVING:
+        x, a = states[f"x.{m}"].to_numpy(), truth[f"a.{m}"].to_numpy()
+        assert report.main.muscles[m].rmse == pytest.approx(np.sqrt(np.mean((x - a) ** 2)))
+    assert report.config["fps"] == pytest.approx(2 * FPS)
+
+
+def test_bad_alignment_is_a_value_error() -> None:
+    states, truth = take(n=30)
+    with pytest.raises(ValueError, match="align"):
+        evaluate(states, truth, align="row")
