@@ -176,7 +176,6 @@ def track_many(
     except OSError as exc:
         raise FacetrackError(f"{model_path}: cannot read ({exc.strerror or exc})") from None
     model_from_bytes(bundle, model_path)  # a bad bundle is refused before any work
-    out_dir.mkdir(parents=True, exist_ok=True)
     results: dict[int, VideoResult] = {}
     todo: list[int] = []
     for i, v in enumerate(videos):
@@ -200,6 +199,7 @@ def track_many(
         # no cluster for nothing to do, nor more local workers than videos
         local_jobs = max(1, min(jobs, len(todo)))
         with connect(local_jobs, scheduler if todo else None) as client:
+            out_dir.mkdir(parents=True, exist_ok=True)  # once a cluster is there to fill it
             done = run_tasks(
                 client,
                 track_task,

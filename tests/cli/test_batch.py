@@ -22,8 +22,10 @@ import numpy as np
 import pandas as pd
 import psutil
 import pytest
+from support.video import first_frames
 
 from facetrack_cli.io.states import read_exr_attributes, read_states
+from facetrack_cli.io.video import VideoSink
 
 Facetrack = Callable[..., Any]  # the `facetrack` fixture of conftest.py
 ROOT = Path(__file__).resolve().parents[2]
@@ -96,6 +98,13 @@ def test_local_cluster_gives_sequential_bytes_and_a_broken_video_fails_alone(
         assert (out / f"{video.stem}.csv").read_bytes() == csv_path.read_bytes()
         assert (out / f"{video.stem}.exr").read_bytes() == exr_path.read_bytes()
 
+    # --jobs 1 runs in this process, with the same bytes
+    alone = facetrack("track", *videos[:2], "-m", clip_model, "--out-dir", tmp_path / "one",
+                      "--quiet")  # fmt: skip
+    assert alone.code == 0, alone.stderr
+    for name in ("a.csv", "a.exr", "b.csv", "b.exr"):
+        assert (tmp_path / "one" / name).read_bytes() == (out / name).read_bytes()
+
     rows = batch_rows(out / "batch.csv")
     assert list(rows) == [str(v) for v in videos]
     states = pd.read_csv(out / "a.csv")
@@ -122,6 +131,69 @@ def test_local_cluster_gives_sequential_bytes_and_a_broken_video_fails_alone(
     assert [r["status"] for r in rows.values()] == ["skipped", "skipped", "failed"]
     assert rows[str(videos[0])]["frames"] == str(FRAMES) and rows[str(videos[0])]["seconds"] == ""
     assert partials(out) == []
+
+
+def long_videos(folder: Path, names: list[str]) -> list[Path]:
+    """40 s copies of the fixture clip: tracking one takes seconds."""
+    folder.mkdir()
+    frames = first_frames(VIDEO, FRAMES)
+    for name in names:
+        with VideoSink(folder / name, 30.0, (320, 240), codec="mp4v") as sink:
+            for frame in frames * 10:
+                sink.write(frame)
+    return [folder / n for n in names]
+
+
+def test_ctrl_c_cancels_the_tasks_and_leaves_no_partial_output(
+    tmp_path: Path, clip_model: Path
+) -> None:
+    videos = long_videos(tmp_path / "in", ["a.mp4", "b.mp4"])
+    out = tmp_path / "states"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    run = start("-m", "facetrack_cli", "track", *map(str, videos), "-m", str(clip_model),
+                "--out-dir", str(out), "--jobs", "2", env=env, cwd=tmp_path)  # fmt: skip
+    family: list[psutil.Process] = []
+    try:
+        client = psutil.Process(run.pid)
+        deadline = time.monotonic() + WAIT
+        while not any(f.path in map(str, videos) for p in client.children(True)
+                      for f in _open_files(p)):  # fmt: skip
+            assert run.poll() is None, run.communicate()
+            assert time.monotonic() < deadline, "no worker ever opened a video"
+            time.sleep(0.05)
+        # a worker is tracking: freeze the cluster, so that no task can finish, and see
+        # that none has (no output), then interrupt the client as Ctrl-C would
+        family = client.children(True)
+        for p in family:
+            p.suspend()
+        assert not out.exists() or not any(out.glob("*.csv"))
+        run.send_signal(signal.SIGINT)
+        for p in family:
+            p.resume()
+        _, stderr = run.communicate(timeout=WAIT)
+    finally:
+        for p in family:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                p.resume()
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 1, stderr
+    assert stderr.strip().splitlines() == [
+        "facetrack: error: interrupted; 0 of 2 videos had finished, the others were "
+        f"cancelled; finished videos keep their outputs in {out}"]
+    _, alive = psutil.wait_procs(family, timeout=WAIT)
+    assert alive == [], "the local cluster outlived the command"
+    assert partials(out) == [] and not (out / "batch.csv").exists()
+    for csv_path in out.glob("*.csv"):  # a task that ran on after the interrupt is whole
+        assert len(read_states(csv_path)) == len(read_states(csv_path.with_suffix(".exr")))
+
+
+def _open_files(process: psutil.Process) -> list[Any]:
+    try:
+        return process.open_files()
+    except psutil.Error:  # it ended, or is not ours to look into
+        return []
 
 
 # --- a real cluster ---------------------------------------------------------------------------

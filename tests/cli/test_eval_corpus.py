@@ -13,6 +13,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from facetrack_cli.io.states import write_states
+
 Facetrack = Callable[..., Any]  # the `facetrack` fixture of conftest.py
 EVAL = Path(__file__).resolve().parents[2] / "fixtures" / "eval"
 MUSCLES = ("jaw_open", "zygomatic_major_l", "gaze_x")
@@ -23,14 +25,15 @@ TAKES = {"t1": "truth.csv", "t2": "truth_first_frames.csv", "t3": "truth_25fps.c
 
 @pytest.fixture
 def corpus(tmp_path: Path) -> tuple[Path, Path]:
-    """states/<take>.csv for t1-t3 and 'lone' (no take), plus a batch.csv that is not a
-    state file; takes/<take>/truth.csv for t1-t3 and 'orphan' (no states)."""
+    """states/<take>.csv for t1-t3 and 'lone' (no take), t4.exr (no CSV of that name), a
+    batch.csv that is not a state file; takes/<take>/truth.csv for t1-t4 and 'orphan'."""
     states, takes = tmp_path / "states", tmp_path / "takes"
     states.mkdir()
     for name in [*TAKES, "lone"]:
         shutil.copy(EVAL / "states.csv", states / f"{name}.csv")
     (states / "batch.csv").write_text("video,frames\nx.mp4,3\n")
-    for name, truth in [*TAKES.items(), ("orphan", "truth.csv")]:
+    write_states(states / "t4.exr", pd.read_csv(EVAL / "states.csv"), {"fps": 30.0})
+    for name, truth in [*TAKES.items(), ("t4", "truth.csv"), ("orphan", "truth.csv")]:
         (takes / name).mkdir(parents=True)
         shutil.copy(EVAL / truth, takes / name / "truth.csv")
     return states, takes
@@ -52,9 +55,13 @@ def test_one_table_per_take_per_muscle_and_overall(
     states, takes = corpus
     args = ["eval", states, "--truth-dir", takes, "--allow-partial"]
     outcome = facetrack(*args, "--json", tmp_path / "c.json", "--markdown", tmp_path / "c.md")
-    outcome.assert_refused("1 of 3 takes failed")  # t3: timestamps disagree
+    outcome.assert_refused("1 of 4 takes failed")  # t3: timestamps disagree
     table = json.loads((tmp_path / "c.json").read_text())
-    assert list(table["takes"]) == ["t1", "t2", "t3"]
+    assert list(table["takes"]) == ["t1", "t2", "t3", "t4"]
+    t4 = table["takes"]["t4"]
+    assert t4["states"] == str(tmp_path / "states" / "t4.exr") and t4["status"] == "ok"
+    assert t4["summary"]["mean_r"] == pytest.approx(table["takes"]["t1"]["summary"]["mean_r"],
+                                                    rel=1e-5)  # float32 in the EXR
     t1, t2, t3 = (table["takes"][n] for n in ("t1", "t2", "t3"))
     assert t1["status"] == t2["status"] == "ok" and t3["status"] == "failed"
     assert "timestamps disagree" in t3["error"] and "truth.csv" in t3["error"]
@@ -62,26 +69,26 @@ def test_one_table_per_take_per_muscle_and_overall(
     assert t2["coverage"]["frames_evaluated"] == 10 and t2["coverage"]["partial"]
     assert table["unpaired"] == {"states": ["lone"], "takes": ["orphan"]}
 
-    # pooled over the scored frames of t1 and t2, computed here from the fixtures
+    # pooled over the scored frames of t1, t2 and t4, computed here from the fixtures
     s, truth = pd.read_csv(EVAL / "states.csv"), pd.read_csv(EVAL / "truth.csv")
     ok = s["success"].to_numpy() == 1
     first = np.arange(20) < 10
     for m in MUSCLES:
         e = s[f"x.{m}"].to_numpy() - truth[f"a.{m}"].to_numpy()
-        errors = np.concatenate([e[ok], e[ok & first]])
-        assert table["muscles"][m]["rmse"] == pytest.approx(np.sqrt(np.mean(errors**2)))
-        assert table["muscles"][m]["mae"] == pytest.approx(np.mean(np.abs(errors)))
-    r = [t["muscles"]["jaw_open"]["r"] for t in (t1, t2)]
+        errors = np.concatenate([e[ok], e[ok & first], e[ok]])  # t1, t2, t4
+        assert table["muscles"][m]["rmse"] == pytest.approx(np.sqrt(np.mean(errors**2)), rel=1e-5)
+        assert table["muscles"][m]["mae"] == pytest.approx(np.mean(np.abs(errors)), rel=1e-5)
+    r = [table["takes"][n]["muscles"]["jaw_open"]["r"] for n in ("t1", "t2", "t4")]
     assert table["muscles"]["jaw_open"]["r"] == pytest.approx(np.mean(r))
     assert table["muscles"]["gaze_x"]["r"] is None  # its truth never moves
     overall = table["overall"]
-    assert (overall["frames"], overall["takes_scored"], overall["takes_failed"]) == (30, 2, 1)
-    assert overall["success_rate"] == pytest.approx((19 + 9) / 30)
+    assert (overall["frames"], overall["takes_scored"], overall["takes_failed"]) == (50, 3, 1)
+    assert overall["success_rate"] == pytest.approx((19 + 9 + 19) / 50)
 
     lines = outcome.stdout.splitlines()
     assert lines[1].split()[:2] == ["t1", "ok"] and lines[3].split()[:2] == ["t3", "failed"]
     assert "10 of 20 / 10 (partial)" in lines[2]
-    assert any(line.startswith("overall (2 takes scored, 1 failed)") for line in lines)
+    assert any(line.startswith("overall (3 takes scored, 1 failed)") for line in lines)
     markdown = (tmp_path / "c.md").read_text()
     for heading in ("## Takes", "## Muscles across takes", "## Overall", "## Unpaired"):
         assert heading in markdown
@@ -89,5 +96,5 @@ def test_one_table_per_take_per_muscle_and_overall(
 
     # the same table when the takes are scored on a LocalCluster of two processes
     again = facetrack(*args, "--json", tmp_path / "c2.json", "--jobs", "2", "--quiet")
-    again.assert_refused("1 of 3 takes failed")
+    again.assert_refused("1 of 4 takes failed")
     assert json.loads((tmp_path / "c2.json").read_text()) == table
