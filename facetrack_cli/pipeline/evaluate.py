@@ -191,6 +191,40 @@ def _nearest(query: np.ndarray, values: np.ndarray) -> np.ndarray:
     return order[np.where(closer, left, right)]
 
 
+def _pair(
+    states: pd.DataFrame,
+    truth: pd.DataFrame,
+    state_frames: np.ndarray,
+    truth_frames: np.ndarray,
+    align: str,
+    states_name: str,
+    truth_name: str,
+) -> tuple[pd.DataFrame, np.ndarray, np.ndarray, str]:
+    """The truth numbered by the states' frames it pairs with, its frame numbers, the
+    sorted paired frames, and how they paired (for messages)."""
+    if align == "timestamp":
+        state_rows, truth_rows = _pair_by_time(states, truth, states_name, truth_name)
+        if state_rows.size == 0:
+            raise FacetrackError(
+                f"{states_name}: no timestamps within half a frame of {truth_name}'s "
+                f"({_rates(states, truth)})"
+            )
+        frames = state_frames[state_rows]
+        return truth.iloc[truth_rows].assign(frame=frames), frames, np.sort(frames), (
+            "pair by timestamp")
+    common = np.intersect1d(state_frames, truth_frames)
+    if common.size == 0:
+        raise FacetrackError(
+            f"{states_name}: no frames in common with {truth_name} (frames "
+            f"{state_frames.min()}-{state_frames.max()} vs "
+            f"{truth_frames.min()}-{truth_frames.max()})"
+            if state_frames.size and truth_frames.size
+            else f"{states_name}: no frames in common with {truth_name} (a table is empty)"
+        )
+    _check_timestamps(states, truth, state_frames, truth_frames, common, states_name, truth_name)
+    return truth, truth_frames, common, "are in both"
+
+
 def evaluate(
     states: pd.DataFrame,
     truth: pd.DataFrame,
@@ -277,7 +311,6 @@ def evaluate(
             f"({estimate}.{main_muscles[0]}, ... vs {reference}.{truth_muscles[0]}, ...)"
         )
     n_states, n_truth = state_frames.size, truth_frames.size
-    own_truth_frames = truth_frames
     coverage: dict[str, Any] = {
         "paired_by": align,
         "frames_states": int(n_states),
@@ -285,39 +318,18 @@ def evaluate(
         "states_frames": _bounds(state_frames),
         "truth_frames": _bounds(truth_frames),
     }
-    if align == "timestamp":
-        state_rows, truth_rows = _pair_by_time(states, truth, states_name, truth_name)
-        if state_rows.size == 0:
-            raise FacetrackError(
-                f"{states_name}: no timestamps within half a frame of {truth_name}'s "
-                f"({_rates(states, truth)})"
-            )
-        # the truth, renumbered by the states frames it pairs with
-        truth = truth.iloc[truth_rows].assign(frame=state_frames[state_rows])
-        truth_frames = state_frames[state_rows]
-        common = np.sort(truth_frames)
-        how = "pair by timestamp"
-    else:
-        common = np.intersect1d(state_frames, truth_frames)
-        if common.size == 0:
-            raise FacetrackError(
-                f"{states_name}: no frames in common with {truth_name} (frames "
-                f"{state_frames.min()}-{state_frames.max()} vs "
-                f"{truth_frames.min()}-{truth_frames.max()})"
-                if n_states and n_truth
-                else f"{states_name}: no frames in common with {truth_name} (a table is empty)"
-            )
-        _check_timestamps(states, truth, state_frames, truth_frames, common, states_name,
-                          truth_name)  # fmt: skip
-        how = "are in both"
+    paired, paired_frames, common, how = _pair(
+        states, truth, state_frames, truth_frames, align, states_name, truth_name
+    )
     coverage["frames_evaluated"] = int(common.size)
     coverage["partial"] = bool(common.size < max(n_states, n_truth))
     if coverage["partial"] and not allow_partial:
         raise FacetrackError(
             f"{states_name}: covers frames {_span(state_frames)} but {truth_name} covers "
-            f"frames {_span(own_truth_frames)}; only {common.size} frames {how} "
+            f"frames {_span(truth_frames)}; only {common.size} frames {how} "
             "(--allow-partial scores those)"
         )
+    truth, truth_frames = paired, paired_frames
     grid = np.arange(common[0], common[-1] + 1)
     in_both = np.isin(grid, common)
     if "success" in states.columns:
