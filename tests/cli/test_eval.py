@@ -126,6 +126,12 @@ def test_bad_input_one_line_exit_1_no_report(
         ["eval", STATES, "--truth", TRUTH, "--reference", "z"],
         ["eval", STATES, "--truth", TRUTH, "--max-lag", "0"],
         ["eval", STATES, "--truth", TRUTH, "--plots", STATES],
+        ["eval", STATES, "--truth", TRUTH, "--align", "row"],
+        ["eval", STATES, "--truth", TRUTH, "--truth-dir", EVAL],  # one take or a corpus
+        ["eval", EVAL, "--truth", TRUTH],  # a folder of states needs --truth-dir
+        ["eval", STATES, "--truth-dir", EVAL],  # and --truth-dir a folder
+        ["eval", STATES, "--truth", TRUTH, "--jobs", "2"],  # --jobs scores a corpus
+        ["eval", EVAL, "--truth-dir", EVAL, "--plots", EVAL / "plots"],
     ],
 )
 def test_usage_errors_exit_2(tmp_path: Path, args: list[object]) -> None:

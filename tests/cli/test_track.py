@@ -246,6 +246,8 @@ def test_a_bundle_that_is_not_a_model_is_refused(facetrack: Facetrack, tmp_path:
         (["-m", "{model}"], "-o"),
         (["-m", "{model}", "-o", "{tmp}/s.csv", "--out-dir", "{tmp}/states"], "--out-dir"),
         (["-m", "{model}", "--out-dir", "{tmp}/states", "--jobs", "0"], "--jobs"),
+        (["-m", "{model}", "-o", "{tmp}/s.csv", "--scheduler", "tcp://127.0.0.1:1"],
+         "--scheduler"),
         (["-m", "{model}", "-o", "{tmp}/s.csv", "--filter", "kalman"], "--filter"),
     ],
 )
