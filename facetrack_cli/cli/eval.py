@@ -123,7 +123,6 @@ def eval_(
 
     from facetrack_cli.errors import FacetrackError, UsageProblem
     from facetrack_cli.io.atomic import write_text
-    from facetrack_cli.pipeline.corpus import evaluate_corpus
     from facetrack_cli.pipeline.evaluate import evaluate_files
     from facetrack_cli.report import (
         format_corpus_markdown,
@@ -149,6 +148,8 @@ def eval_(
     options = {"reference": reference, "max_lag_frames": max_lag,
                "allow_partial": allow_partial, "align": align}  # fmt: skip
     if truth_dir is not None:
+        from facetrack_cli.pipeline.corpus import evaluate_corpus  # Dask: a corpus only
+
         corpus = evaluate_corpus(states, truth_dir, options=options, jobs=jobs,
                                  scheduler=scheduler, quiet=quiet)  # fmt: skip
         table = corpus.to_dict()

@@ -91,7 +91,6 @@ def track(
     """
     from facetrack_cli.errors import FacetrackError, UsageProblem
     from facetrack_cli.io.atomic import check_target
-    from facetrack_cli.pipeline.batch import BATCH_CSV, track_many
     from facetrack_cli.pipeline.track import TrackOptions, track_one
 
     options = TrackOptions(filter=filter_, quiet=quiet)
@@ -118,6 +117,8 @@ def track(
         raise UsageProblem(
             "--out-dir writes <video-stem>.csv/.exr; do not combine it with -o, --exr or --overlay"
         )
+    from facetrack_cli.pipeline.batch import BATCH_CSV, track_many  # Dask: many videos only
+
     results = track_many(
         list(videos), model_path, out_dir, options, jobs=jobs, scheduler=scheduler, force=force
     )

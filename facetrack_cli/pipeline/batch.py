@@ -19,18 +19,17 @@ import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.io.atomic import remove_partials, write_text
 from facetrack_cli.pipeline.cluster import Interrupted, connect, run_tasks
-from facetrack_cli.pipeline.track import (
-    TrackOptions,
-    model_from_bytes,
-    track_video,
-    write_outputs,
-)
+
+if TYPE_CHECKING:  # the tracker (torch, OpenCV) is imported where a video is tracked:
+    # eval over a corpus reads BATCH_CSV from here without it
+    from facetrack_cli.pipeline.track import TrackOptions
 
 BATCH_CSV = "batch.csv"
 BATCH_COLUMNS = ("video", "frames", "success_rate", "mean_confidence", "seconds", "status",
@@ -107,6 +106,8 @@ def track_task(
     ``bundle`` holds the model's bytes (sent once per worker); a FacetrackError (a video
     that does not decode, ...) becomes a failed row, not an exception.
     """
+    from facetrack_cli.pipeline.track import model_from_bytes, track_video, write_outputs
+
     start = time.perf_counter()
     try:
         model = model_from_bytes(bundle, Path(model_name))
@@ -175,6 +176,8 @@ def track_many(
         bundle = model_path.read_bytes()
     except OSError as exc:
         raise FacetrackError(f"{model_path}: cannot read ({exc.strerror or exc})") from None
+    from facetrack_cli.pipeline.track import model_from_bytes
+
     model_from_bytes(bundle, model_path)  # a bad bundle is refused before any work
     results: dict[int, VideoResult] = {}
     todo: list[int] = []
