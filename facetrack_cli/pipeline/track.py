@@ -10,6 +10,7 @@ only the per-frame output rows (a few hundred float32 values) are kept.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -27,7 +28,7 @@ from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import activation_bounds
 from facetrack_cli.interp.rbf import LocalNetworks
 from facetrack_cli.io.atomic import atomic_path
-from facetrack_cli.io.bundle import bundle_hash, load_bundle
+from facetrack_cli.io.bundle import bundle_hash, load_bundle, load_bundle_bytes
 from facetrack_cli.io.states import write_states
 from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.kalman.filters import make_filter
@@ -88,6 +89,19 @@ class TrackModel:
 def load_model(path: Path) -> TrackModel:
     """Read and check a bundle written by ``facetrack train``."""
     manifest, arrays = load_bundle(path)
+    return _model(path, manifest, arrays, bundle_hash(path))
+
+
+def model_from_bytes(data: bytes, path: Path) -> TrackModel:
+    """:func:`load_model` from the bundle's bytes (``path`` names it in messages): the
+    same model and the same ``hash``, for workers that receive the bundle once."""
+    manifest, arrays = load_bundle_bytes(data, path)
+    return _model(path, manifest, arrays, hashlib.sha256(data).hexdigest())
+
+
+def _model(
+    path: Path, manifest: dict[str, Any], arrays: dict[str, np.ndarray], digest: str
+) -> TrackModel:
     if manifest.get("kind") != "facetrack-model":
         raise FacetrackError(f"{path}: not a facetrack model bundle")
     try:
@@ -136,7 +150,7 @@ def load_model(path: Path) -> TrackModel:
         dynamics=prefixed["dynamics"],
         loo=loo,
         muscles=list(manifest["muscles"]),
-        hash=bundle_hash(path),
+        hash=digest,
     )
 
 
@@ -409,24 +423,20 @@ def partial_name(target: Path) -> Path:
     return target.with_name(f"{target.stem}.partial{target.suffix}")
 
 
-def track_one(
-    video: Path,
-    model_path: Path,
+def write_tracked(
+    table: pd.DataFrame,
+    attrs: dict[str, Any],
     options: TrackOptions,
-    csv: Path | None = None,
-    exr: Path | None = None,
-    overlay: Path | None = None,
-) -> pd.DataFrame:
-    """Track ``video`` with the bundle at ``model_path`` and write the requested files.
+    csv: Path | None,
+    exr: Path | None,
+) -> None:
+    """Write a tracked video's state files; a truncated video's only under names that say so.
 
-    If decoding stopped before the container's frame count, the states of the frames decoded
-    are written under names that say so (``states.partial.csv`` for ``states.csv``), no
-    overlay is drawn, and :class:`~facetrack_cli.io.video.TruncatedVideo`'s message (naming
-    the partial files) is raised — unless ``options.allow_truncated``, which writes them under
-    the requested names (``table.attrs["truncated"]`` then holds the message).
+    If decoding stopped before the container's frame count (``attrs["truncated"]``), the
+    states of the frames decoded are written as ``states.partial.csv`` for ``states.csv``
+    and :class:`FacetrackError` says so — unless ``options.allow_truncated``, which writes
+    them under the names asked (``table.attrs["truncated"]`` then holds the message).
     """
-    model = load_model(model_path)
-    table, attrs = track_video(video, model, options)
     if "truncated" in attrs and not options.allow_truncated:
         partial = [partial_name(t) for t in (csv, exr) if t is not None]
         write_outputs(table, attrs, *(partial_name(t) if t else None for t in (csv, exr)))
@@ -435,6 +445,21 @@ def track_one(
             f"{' and '.join(str(p) for p in partial)} (--allow-truncated writes them as asked)")
     table.attrs["truncated"] = attrs.get("truncated")
     write_outputs(table, attrs, csv, exr)
+
+
+def track_one(
+    video: Path,
+    model_path: Path,
+    options: TrackOptions,
+    csv: Path | None = None,
+    exr: Path | None = None,
+    overlay: Path | None = None,
+) -> pd.DataFrame:
+    """Track ``video`` with the bundle at ``model_path`` and write the requested files
+    (:func:`write_tracked`: a truncated video's under names that say so, and no overlay)."""
+    model = load_model(model_path)
+    table, attrs = track_video(video, model, options)
+    write_tracked(table, attrs, options, csv, exr)
     if overlay is not None:
         from facetrack_cli.pipeline.overlay import write_overlay
 
