@@ -253,7 +253,10 @@ def test_out_dir_marks_a_truncated_video_failed(
     assert lines[0].startswith("failed") and "decoding stopped at frame 7 of 16" in lines[0]
     assert lines[1].startswith("ok")
     assert sorted(p.name for p in out.iterdir()) == [
-        "truncated.partial.csv", "truncated.partial.exr", "video.csv", "video.exr"]
+        "batch.csv", "truncated.partial.csv", "truncated.partial.exr", "video.csv", "video.exr"]
+    batch = pd.read_csv(out / "batch.csv", keep_default_na=False)
+    assert batch["status"].tolist() == ["failed", "ok"]
+    assert "decoding stopped at frame 7 of 16" in batch["error"][0]
 
 
 @pytest.mark.parametrize(
