@@ -394,6 +394,8 @@ def evaluate(
     *,
     reference: str = "a",
     max_lag: int = 30,
+    allow_partial: bool = False,
+    align: str = "frame",
 ) -> Report:
     """Score tracked states against the ground truth (``facetrack eval``).
 
@@ -407,6 +409,12 @@ def evaluate(
         Score ``x.*`` against the activations (the paper's state) or the deformation state.
     max_lag : int
         Lag search range, frames either way.
+    allow_partial : bool
+        Score the frames both cover when states and truth cover different frames (refused
+        otherwise); ``report.to_dict()["coverage"]`` says how many.
+    align : {"frame", "timestamp"}
+        Pair rows by frame number (their timestamps must agree within half a frame) or one
+        to one by nearest timestamp.
 
     Returns
     -------
@@ -429,6 +437,8 @@ def evaluate(
         truth_table,
         reference=reference,
         max_lag_frames=max_lag,
+        allow_partial=allow_partial,
+        align=align,
         states_name=str(states) if isinstance(states, str | os.PathLike) else "states",
         truth_name=str(truth) if isinstance(truth, str | os.PathLike) else "truth",
     )

@@ -182,6 +182,23 @@ def test_evaluate_gives_the_numbers_of_facetrack_eval(
     assert json.loads(json.dumps(report.to_dict())) == expected
 
 
+def test_evaluate_refuses_partial_truth_unless_asked_as_eval_does(tmp_path: Path) -> None:
+    states, truth = ROOT / "fixtures/eval/states.csv", ROOT / "fixtures/eval/truth_first_frames.csv"
+    refused = run_facetrack("eval", states, "--truth", truth, "--quiet")
+    with pytest.raises(FacetrackError) as info:
+        api.evaluate(states, truth)
+    assert refused.code == info.value.exit_code == 1
+    assert refused.message == f"facetrack: error: {info.value}"
+    out = tmp_path / "partial.json"
+    done = run_facetrack("eval", states, "--truth", truth, "--allow-partial", "--json", out,
+                         "--quiet")  # fmt: skip
+    assert done.code == 0, done.stderr
+    report = api.evaluate(states, truth, allow_partial=True)
+    assert report.to_dict()["coverage"] == json.loads(out.read_text())["coverage"]
+    assert report.to_dict()["coverage"]["frames_evaluated"] < \
+        report.to_dict()["coverage"]["frames_states"]
+
+
 def test_evaluate_takes_the_tracked_table_itself(
     states: pd.DataFrame, cli_states: tuple[Path, Path], tmp_path: Path
 ) -> None:
