@@ -27,6 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pandas as pd
+from bench_sweep import ASTRONAUT_LANDMARKS
 from common import write_results
 from skimage import data
 
@@ -43,8 +44,6 @@ from facetrack_cli.pipeline.train import save, train
 from facetrack_cli.render.conditions import Conditions
 
 CACHE = Path(__file__).resolve().parent / ".cache" / "generalize"
-#: Pupils and mouth centre of skimage's astronaut photo (pixels).
-ASTRONAUT_LANDMARKS = (203.0, 101.0, 245.0, 103.0, 224.0, 145.0)
 #: The conditions of the accuracy goal's second row.
 MOTION = Conditions(pose_scale=0.10, pose_roll=10.0, pose_yaw=8.0, pose_shift=0.05,
                     light_gain=0.3, light_bias=15.0, noise=3.0)  # fmt: skip
