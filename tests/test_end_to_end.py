@@ -53,6 +53,8 @@ TEST = [
     "1.5",
     "--labels-per-expression",
     "1",
+    "--label-mixtures",
+    "0",
     "--quiet",
 ]
 

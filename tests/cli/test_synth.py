@@ -146,7 +146,7 @@ def photo_take(
     out = tmp_path_factory.mktemp("photo-take") / "take"
     outcome = facetrack(
         "synth", "--out", out, "--seed", "1", "--duration", "0.2", "--size", "320x240",
-        "--labels-per-expression", "1", "--codec", "mp4v", "--quiet",
+        "--labels-per-expression", "1", "--label-mixtures", "0", "--codec", "mp4v", "--quiet",
         "--texture", astronaut, "--texture-landmarks", landmark_option(ASTRONAUT_LANDMARKS),
     )  # fmt: skip
     assert outcome.code == 0, outcome.stderr
@@ -268,7 +268,8 @@ def test_mp4v_writes_video_mp4(photo_take: Path) -> None:
 @pytest.mark.usefixtures("fast_model")
 def test_default_timeline_fits_a_half_second_take(facetrack: Facetrack, tmp_path: Path) -> None:
     outcome = facetrack("synth", "--out", tmp_path / "take", "--duration", "0.5",
-                        "--size", "160x120", "--labels-per-expression", "1", "--quiet")  # fmt: skip
+                        "--size", "160x120", "--labels-per-expression", "1",
+                        "--label-mixtures", "0", "--quiet")  # fmt: skip
     assert outcome.code == 0, outcome.stderr
     assert len(decode(tmp_path / "take" / "video.mkv")) == 15
 

@@ -145,7 +145,8 @@ def test_estimates_are_held_to_the_controls_bounds(
 @pytest.fixture(scope="module")
 def vga_take(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("vga") / "take"
-    options = SynthOptions(seed=7, duration=0.6, size=(640, 480), labels_per_expression=1)
+    options = SynthOptions(seed=7, duration=0.6, size=(640, 480), labels_per_expression=1,
+                           label_mixtures=0)
     synthesize(out, options, quiet=True)
     return out
 
