@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from facetrack_cli.errors import FacetrackError
 from facetrack_cli.io import livelink
 from facetrack_cli.io.livelink import (
     ARKIT_BLENDSHAPES,
@@ -191,7 +192,7 @@ def test_a_write_failing_midway_leaves_the_old_file(
 
     monkeypatch.setattr(livelink, "_ROWS_PER_WRITE", 10)
     monkeypatch.setattr(livelink, "progress", FailingBar)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(FacetrackError, match=r"take\.csv: cannot write \(disk full\)"):
         write_live_link(target, np.arange(50) / 30, 30.0, np.zeros((50, 52)), np.zeros((50, 9)))
     assert target.read_text() == "mine\n"
     assert [p.name for p in tmp_path.iterdir()] == ["take.csv"]
