@@ -216,7 +216,6 @@ def train(
     templates: str = "local",
     smoothing: float | None = None,
     region_map_path: Path | None = None,
-    standardize: bool = False,
     quiet: bool = False,
 ) -> TrainResult:
     """Learn a model bundle's contents from ``labels_dir`` (see the module docstring)."""
@@ -285,7 +284,6 @@ def train(
         muscle_names=list(MUSCLE_NAMES),
         region_map=region_map,
         smoothing=SMOOTHING_CANDIDATES if smoothing is None else smoothing,
-        standardize=standardize,
         groups=frame_of,
     )
     clean = per_variant[0]
@@ -313,7 +311,7 @@ def train(
         "training_size": [w, h],
         "boxes": {r: list(b) for r, b in boxes.items()},
         "face_template": face_template,
-        "rbf": {"kernel": "linear", "degree": 1, "standardize": standardize,
+        "rbf": {"kernel": "linear", "degree": 1,
                 "smoothing": {region: net.smoothing
                               for region, (net, _, _) in networks.networks.items()}},
         "loo_error": {m: float(v) for m, v in zip(MUSCLE_NAMES, loo, strict=True)},
@@ -340,8 +338,12 @@ def training_summary(manifest: dict[str, Any]) -> str:
         per_region.setdefault(region, []).append(name.split(".", 1)[1])
     lines.append(f"templates {len(manifest['templates'])} ({manifest['template_mode']}):")
     lines += [f"  {r:<6} {len(v):>2}: {', '.join(v)}" for r, v in per_region.items()]
-    chosen = manifest["rbf"]["smoothing"]
-    lines.append("smoothing per network: " + ", ".join(f"{r} {v:g}" for r, v in chosen.items()))
+    chosen = manifest.get("rbf", {}).get("smoothing", 0.0)
+    if isinstance(chosen, dict):
+        lines.append("smoothing per network: "
+                     + ", ".join(f"{r} {v:g}" for r, v in chosen.items()))
+    else:  # a bundle from before the networks chose their own
+        lines.append(f"smoothing {chosen:g}")
     lines.append("leave-one-out error per muscle (activation units):")
     lines += [f"  {m:<22} {e:.4f}" for m, e in manifest["loo_error"].items()]
     return "\n".join(lines)

@@ -11,7 +11,7 @@ import pytest
 
 from facetrack_cli.fem.expressions import LIBRARY, activation_vector
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
-from facetrack_cli.pipeline.train import AUGMENTATIONS, train
+from facetrack_cli.pipeline.train import AUGMENTATIONS, train, training_summary
 
 LABELS = Path(__file__).resolve().parents[2] / "fixtures" / "clip" / "labels"
 
@@ -60,3 +60,11 @@ def test_each_network_chooses_its_smoothing_by_leave_one_out(with_mixtures: Path
     fixed = train(with_mixtures, smoothing=0.0, quiet=True)
     assert set(fixed.manifest["rbf"]["smoothing"].values()) == {0.0}
     assert np.isfinite(result.arrays["loo_error"]).all()
+
+
+def test_the_summary_reads_bundles_from_before_the_smoothing_choice(with_mixtures: Path) -> None:
+    result = train(with_mixtures, smoothing=0.0, quiet=True)
+    assert "smoothing per network: brows 0, eye_l 0, eye_r 0, mouth 0" in result.summary
+    older = {**result.manifest, "rbf": {"kernel": "linear", "degree": 1, "smoothing": 0.0}}
+    lines = training_summary(older).splitlines()
+    assert "smoothing 0" in lines and lines[0] == result.summary.splitlines()[0]
