@@ -45,6 +45,8 @@ STEPS = (
             "2",
             "--labels-per-expression",
             "1",
+            "--label-mixtures",
+            "0",
             "--force",
         ],
     ),
