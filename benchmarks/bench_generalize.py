@@ -28,11 +28,11 @@ import cv2
 import numpy as np
 import pandas as pd
 from bench_sweep import ASTRONAUT_LANDMARKS
-from common import write_results
+from common import cached_take, write_results
 from skimage import data
 
 from facetrack_cli.pipeline.evaluate import evaluate
-from facetrack_cli.pipeline.synth import SynthOptions, synthesize
+from facetrack_cli.pipeline.synth import SynthOptions
 from facetrack_cli.pipeline.track import (
     TrackOptions,
     estimate,
@@ -66,11 +66,7 @@ def _face(face: str) -> SynthOptions:
 
 
 def _take(name: str, options: SynthOptions) -> Path:
-    out = CACHE / name
-    if not (out / "truth.csv").exists():
-        print(f"  rendering {name} ...", flush=True)
-        synthesize(out, options, force=True, quiet=True)
-    return out
+    return cached_take(CACHE, name, options)
 
 
 def _slug(text: str) -> str:

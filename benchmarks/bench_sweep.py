@@ -21,11 +21,11 @@ from pathlib import Path
 
 import cv2
 import pandas as pd
-from common import write_results
+from common import cached_take, write_results
 from skimage import data
 
 from facetrack_cli.pipeline.evaluate import evaluate
-from facetrack_cli.pipeline.synth import SynthOptions, synthesize
+from facetrack_cli.pipeline.synth import SynthOptions
 from facetrack_cli.pipeline.track import (
     FILTERS,
     TrackOptions,
@@ -90,11 +90,7 @@ def _photo() -> Path:
 
 
 def _take(name: str, options: SynthOptions) -> Path:
-    out = CACHE / name
-    if not (out / "truth.csv").exists():
-        print(f"  rendering {name} ...", flush=True)
-        synthesize(out, options, force=True, quiet=True)
-    return out
+    return cached_take(CACHE, name, options)
 
 
 def _model(name: str, options: SynthOptions) -> Path:

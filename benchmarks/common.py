@@ -125,3 +125,15 @@ def write_results(name: str, title: str, rows: list[dict[str, Any]], columns: li
     (RESULTS / f"{name}.md").write_text("\n".join(md))
     print("\n".join(md))
     return json_path
+
+
+def cached_take(cache: Path, name: str, options: Any) -> Path:
+    """``cache/name``: a take rendered by ``facetrack synth`` with ``options`` (a
+    ``SynthOptions``), rendered only when it is missing (takes are deterministic)."""
+    from facetrack_cli.pipeline.synth import synthesize
+
+    out = cache / name
+    if not (out / "truth.csv").exists():
+        print(f"  rendering {name} ...", flush=True)
+        synthesize(out, options, force=True, quiet=True)
+    return out
