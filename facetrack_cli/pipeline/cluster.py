@@ -74,7 +74,10 @@ def connect(jobs: int = 1, scheduler: str | None = None) -> Iterator[distributed
                     # its small HTTP server (health checks) on a free port: by default it
                     # tries 8787 and warns when another cluster holds it
                     scheduler_kwargs={"dashboard_address": ":0"},
-                    silence_logs=logging.ERROR,
+                    # facetrack reports a task's failure itself, in one line; the workers'
+                    # own errors while the cluster shuts down (a heartbeat to a scheduler
+                    # already gone, after Ctrl-C) are noise on the user's terminal
+                    silence_logs=logging.CRITICAL,
                 )
             )
             client = stack.enter_context(distributed.Client(cluster))
