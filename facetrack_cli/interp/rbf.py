@@ -154,7 +154,10 @@ class RBFNetwork:
         )
         self._Z = Z  # the training points as the kernel sees them, in training order
         self._merged = bool(merged)
-        self._loo_residuals: np.ndarray | None = None
+        # leave-one-out residuals by grouping (None: each point alone), computed once each:
+        # train asks for a network's grouped residuals to choose its smoothing and again for
+        # the error it reports
+        self._loo_residuals: dict[bytes | None, np.ndarray] = {}
 
     @property
     def n_inputs(self) -> int:
@@ -204,8 +207,9 @@ class RBFNetwork:
         label = None if groups is None else np.asarray(groups).reshape(-1)
         if label is not None and label.shape != (self.V.shape[0],):
             raise ValueError(f"groups must have one label per training point ({self.V.shape[0]})")
-        if groups is None and self._loo_residuals is not None:
-            return self._loo_residuals
+        key = None if label is None else label.dtype.str.encode() + label.tobytes()
+        if key in self._loo_residuals:
+            return self._loo_residuals[key]
         N = self.V.shape[0]
         residuals = np.full(self.Y.shape, np.nan)
         if label is None:
@@ -213,8 +217,7 @@ class RBFNetwork:
         if np.unique(label).size > 1:
             residuals = self._refit_residuals(label) if self._merged \
                 else self._rippa_residuals(label)
-        if groups is None:
-            self._loo_residuals = residuals
+        self._loo_residuals[key] = residuals
         return residuals
 
     def _system(self) -> np.ndarray:
