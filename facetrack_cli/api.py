@@ -33,6 +33,7 @@ import hashlib
 import json
 import os
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -112,6 +113,9 @@ def synth(
     codec: str = "ffv1",
     labels_per_expression: int = 6,
     label_mixtures: int = 150,
+    label_views: str | Sequence[tuple[float, float]] = "default",
+    labels_per_view: int = 2,
+    view_mixtures: int = 50,
     force: bool = False,
     quiet: bool = True,
 ) -> Take:
@@ -157,6 +161,11 @@ def synth(
     label_mixtures : int
         Training renders of random mixtures of actions (they train the networks, not the
         templates).
+    label_views : str or sequence of (yaw, pitch)
+        Head views labeled beside the front one, degrees: ``"default"`` (yaw ±10° and ±20°,
+        pitch ±10°), ``"none"``, a text ``"YAW:PITCH,..."`` or pairs.
+    labels_per_view, view_mixtures : int
+        Renders per facial action at each of those views, and mixtures at each.
     force : bool
         Replace a non-empty ``out``.
     quiet : bool
@@ -172,7 +181,7 @@ def synth(
     ``__main__`` module again: a script must call this under ``if __name__ == "__main__":``
     (a notebook or an interactive session needs nothing). Same options and seed, same bytes.
     """
-    from facetrack_cli.pipeline.synth import SynthOptions, synthesize
+    from facetrack_cli.pipeline.synth import SynthOptions, parse_views, synthesize
     from facetrack_cli.render.conditions import Conditions
 
     conditions = Conditions(
@@ -200,6 +209,9 @@ def synth(
         codec=codec,
         labels_per_expression=labels_per_expression,
         label_mixtures=label_mixtures,
+        label_views=parse_views(label_views),
+        labels_per_view=labels_per_view,
+        view_mixtures=view_mixtures,
     )
     result = synthesize(Path(out), options, force=force, quiet=quiet)
     return Take(
@@ -375,7 +387,8 @@ def track(
     pandas.DataFrame
         One row per frame, the columns of the state CSV: ``frame``, ``timestamp`` (s),
         ``success`` (0/1), ``confidence`` (0–1), ``x.*`` (estimates), ``y.*`` (observations),
-        ``score.*``, ``peak.*.x|y`` and ``roi.*.x|y|w|h`` (pixels), ``pose.scale|roll|tx|ty``.
+        ``score.*``, ``peak.*.x|y`` and ``roi.*.x|y|w|h`` (pixels), ``pose.scale|roll|tx|ty``, and
+        ``pose.yaw|pitch`` (degrees) from a model with head views.
         ``attrs``: ``fps``, ``source``, ``model_hash``, ``facetrack_version``, ``muscles``,
         ``filter`` (what the EXR header holds).
     """

@@ -47,6 +47,8 @@ STEPS = (
             "1",
             "--label-mixtures",
             "0",
+            "--label-views",
+            "none",
             "--force",
         ],
     ),

@@ -33,7 +33,8 @@ MAX_RMSE_MIXTURES = 0.058
 
 TRAIN = ["--duration", "0.5", "--seed", "11", "--quiet"]  # its labels train the model
 MIXTURES = ["--duration", "10", "--seed", "13", "--timeline", "random",
-            "--labels-per-expression", "1", "--label-mixtures", "0", "--quiet"]  # fmt: skip
+            "--labels-per-expression", "1", "--label-mixtures", "0", "--label-views", "none",
+            "--quiet"]  # fmt: skip
 TEST = [
     "--duration",
     "8",
@@ -55,6 +56,8 @@ TEST = [
     "1",
     "--label-mixtures",
     "0",
+    "--label-views",
+    "none",
     "--quiet",
 ]
 

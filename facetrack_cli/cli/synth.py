@@ -123,6 +123,28 @@ def _amplitude(name: str, help_text: str) -> Callable[[FC], FC]:
     help="Training renders of random mixtures of actions under varied head turn and light "
     "(they train the networks, not the templates).",
 )
+@click.option(
+    "--label-views",
+    default="default",
+    show_default=True,
+    help="Head views labeled beside the front one, YAW:PITCH degrees, comma separated "
+    "('default': -20:0,-10:0,10:0,20:0,0:-10,0:10; 'none': the front view only). Each view "
+    "gets its own templates and networks.",
+)
+@click.option(
+    "--labels-per-view",
+    type=click.IntRange(min=0),
+    default=2,
+    show_default=True,
+    help="Training renders per facial action at each extra view.",
+)
+@click.option(
+    "--view-mixtures",
+    type=click.IntRange(min=0),
+    default=50,
+    show_default=True,
+    help="Mixture renders at each extra view.",
+)
 @click.option("--force", is_flag=True, help="Replace a non-empty --out folder.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def synth(out: Path, **options: Any) -> None:

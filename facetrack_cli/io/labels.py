@@ -13,6 +13,12 @@ Columns of ``labels.csv`` (paper §3.1: example views for known muscle settings)
 - ``template`` (optional) — 1 (the default) where the frame's appearance also gives
   templates, 0 where the frame only trains the networks (``facetrack synth``'s mixtures of
   actions, or every k-th frame of a take);
+- ``view`` (optional) — the name of the head view the frame shows (``front``, ``yaw+20``, …;
+  empty or absent: the first view named in the file, else ``front``). Each view gets its own
+  templates and networks (``facetrack train``); the first view named is the reference whose
+  neutral frame defines the canonical face;
+- ``pose.yaw``, ``pose.pitch`` (optional) — the head's turn in the frame, degrees (signs as
+  ``truth.csv``); with several views they train the head-pose estimate and are required;
 - any other column is ignored.
 
 Every refusal is a :class:`FacetrackError` naming ``labels.csv`` and the CSV line (the header
@@ -28,7 +34,7 @@ import math
 import os
 import posixpath
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import cv2
@@ -39,6 +45,11 @@ from facetrack_cli.errors import FacetrackError, UsageProblem
 REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 ROI_FIELDS = ("x", "y", "w", "h")
 LABELS_FILE = "labels.csv"
+POSE_COLUMNS = ("pose.yaw", "pose.pitch")
+#: The view of rows that name none, when no row names one.
+DEFAULT_VIEW = "front"
+#: Largest head turn a label may state, degrees (beyond it a face shows only one side).
+MAX_POSE_DEGREES = 90.0
 
 
 @dataclass
@@ -65,6 +76,11 @@ class LabelSet:
     templates : np.ndarray
         (N,) bool: whether each frame's appearance also gives templates (the ``template``
         column; all True without it).
+    views : list of str
+        Each row's view name (the ``view`` column; see the module docstring).
+    poses : np.ndarray
+        (N, 2) float64 head yaw and pitch in degrees (the ``pose.*`` columns), NaN without
+        them.
     """
 
     folder: Path
@@ -75,6 +91,13 @@ class LabelSet:
     muscles: list[str]
     sizes: list[tuple[int, int]]
     templates: np.ndarray
+    views: list[str] = field(default_factory=list)
+    poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+    @property
+    def view_names(self) -> list[str]:
+        """The distinct views in order of first appearance (the first is the reference)."""
+        return list(dict.fromkeys(self.views))
 
     def load_image(self, i: int, gray: bool = True) -> np.ndarray:
         """Image ``i`` as float32 in 0–255: (H, W) grey, or (H, W, 3) BGR if ``gray`` is False.
@@ -184,6 +207,8 @@ class _Columns:
     activations: dict[int, int]  # muscle index → column index
     rois: dict[str, list[int]]  # region → column indices of x, y, w, h
     template: int | None
+    view: int | None = None
+    pose: tuple[int, int] | None = None  # columns of pose.yaw, pose.pitch
 
 
 def _check_header(
@@ -235,7 +260,14 @@ def _check_header(
         )
     expression = header.index("expression") if "expression" in header else None
     template = header.index("template") if "template" in header else None
-    return _Columns(header.index("image"), expression, activations, rois, template)
+    view = header.index("view") if "view" in header else None
+    pose_found = [name in header for name in POSE_COLUMNS]
+    if any(pose_found) and not all(pose_found):
+        raise error(f"{' and '.join(POSE_COLUMNS)} come together; only "
+                    f"{POSE_COLUMNS[pose_found.index(True)]} is given")
+    pose = (header.index(POSE_COLUMNS[0]), header.index(POSE_COLUMNS[1])) if all(pose_found) \
+        else None
+    return _Columns(header.index("image"), expression, activations, rois, template, view, pose)
 
 
 def _image_path(table: _Table, line: int, cell: str) -> str:
@@ -327,6 +359,8 @@ def _parse_rows(
     activations = np.zeros((n, len(muscles)))
     rois = {region: np.zeros((n, 4)) for region in columns.rois}
     templates = np.ones(n, dtype=bool)
+    views: list[str] = []
+    poses = np.full((n, 2), np.nan)
     first_line: dict[str, int] = {}
     for i, (line, cells) in enumerate(lines):
         if len(cells) != len(header):
@@ -355,6 +389,17 @@ def _parse_rows(
                     line, f"template = '{cells[columns.template]}' is not 0 or 1 (or empty)"
                 )
             templates[i] = False
+        views.append(cells[columns.view] if columns.view is not None else "")
+        if columns.pose is not None:
+            for k, j in enumerate(columns.pose):
+                poses[i, k] = _number(table, line, header[j], cells[j])
+                if abs(poses[i, k]) > MAX_POSE_DEGREES:
+                    raise table.error(line, f"{header[j]} = {poses[i, k]:g} degrees lies "
+                                            f"outside ±{MAX_POSE_DEGREES:g}")
         for region, indices in columns.rois.items():
             rois[region][i] = _row_box(table, line, cells, header, region, indices, sizes[-1])
-    return LabelSet(root, images, activations, rois, expressions, muscles, sizes, templates)
+    named = [v for v in views if v]
+    default = named[0] if named else DEFAULT_VIEW
+    views = [v or default for v in views]
+    return LabelSet(root, images, activations, rois, expressions, muscles, sizes, templates,
+                    views, poses)

@@ -23,8 +23,8 @@ import queue
 import signal
 import threading
 import traceback
-from collections.abc import Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from importlib.metadata import version
 from multiprocessing.connection import Connection
 from multiprocessing.synchronize import Event as EventType
@@ -75,6 +75,18 @@ LABEL_LIGHT_SWING = 25.0
 #: scores alone cannot tell a turn from an expression. 300 mixtures in turn: 0.953 / 0.045,
 #: 0.898 / 0.079, 0.982 / 0.022, at 3.5× the training time (``--label-mixtures``).
 MIXTURE_SPREADS = ((0.0, 0.0, 0.5), (LABEL_TURN, LABEL_LIGHT_SWING, 1.0))
+#: Head views (yaw, pitch in degrees) labeled beside the front one: each gets templates and
+#: networks of its own in ``facetrack train``, chosen while tracking by the estimated head
+#: turn (paper refs. [3, 4], view-based recognition, carried to head pose).
+#: The grid of yaw 0, ±10°, ±20° by pitch 0, ±10°: with views of yaw and of pitch alone,
+#: a turn that also nods fell between them (on 20 s held-out `random` takes turning yaw ±20°
+#: and pitch ±10°, causal mean r: front view alone 0.51; yaw and pitch views alone 0.73; the
+#: grid 0.89).
+LABEL_VIEWS = tuple((yaw, pitch) for yaw in (-20.0, -10.0, 0.0, 10.0, 20.0)
+                    for pitch in (-10.0, 0.0, 10.0) if (yaw, pitch) != (0.0, 0.0))
+#: Head-turn spread of a view's labels around the view, degrees (yaw ±, pitch ±): half the
+#: grid's spacing, so that the views' labels meet.
+VIEW_TURN = 5.0
 VIDEO_NAMES = {"ffv1": "video.mkv", "mp4v": "video.mp4"}
 #: How many frames the FEM process may run ahead of the renderer (about 50 kB each).
 FEM_AHEAD = 8
@@ -101,6 +113,8 @@ MIN_FPS, MAX_FPS = 1.0, 240.0
 #: (320x240, 2 cores) 216,000 frames are two hours of work.
 MAX_DURATION = 3600.0
 MAX_FRAMES = 216_000
+#: Largest labeled head turn, degrees: beyond it one eye is hidden.
+MAX_VIEW = 45.0
 
 
 @dataclass(frozen=True)
@@ -119,6 +133,9 @@ class SynthOptions:
     codec: str = "ffv1"
     labels_per_expression: int = 6
     label_mixtures: int = 150
+    label_views: tuple[tuple[float, float], ...] = LABEL_VIEWS
+    labels_per_view: int = 2
+    view_mixtures: int = 50
     mesh_resolution: float = 1.0
     substeps: int = 4
 
@@ -129,6 +146,7 @@ class SynthOptions:
             None if self.texture_landmarks is None else list(self.texture_landmarks)
         )
         d["conditions"] = self.conditions.to_dict()
+        d["label_views"] = [list(v) for v in self.label_views]
         return d
 
 
@@ -179,6 +197,16 @@ def check_options(options: SynthOptions) -> int:
         raise UsageProblem(
             f"--labels-per-expression: must be >= 1, got {options.labels_per_expression}"
         )
+    for name in ("labels_per_view", "view_mixtures"):
+        if getattr(options, name) < 0:
+            raise UsageProblem(f"--{name.replace('_', '-')}: must be >= 0, "
+                               f"got {getattr(options, name)}")
+    for yaw, pitch in options.label_views:
+        if not (abs(yaw) <= MAX_VIEW and abs(pitch) <= MAX_VIEW) or (yaw, pitch) == (0, 0):
+            raise UsageProblem(f"--label-views: view {yaw:g}:{pitch:g} must be a turn of at "
+                               f"most ±{MAX_VIEW:g}° other than the front view 0:0")
+    if len(set(options.label_views)) != len(options.label_views):
+        raise UsageProblem("--label-views: a view is listed twice")
     if options.codec not in VIDEO_NAMES:
         raise UsageProblem(f"--codec: unknown codec '{options.codec}' (ffv1 or mp4v)")
     n_frames = frame_count(options.duration, options.fps)
@@ -268,12 +296,13 @@ def truth_row(
 
 def _label_pose(
     rng: np.random.Generator, index: int, turn: float = LABEL_TURN,
-    light_swing: float = LABEL_LIGHT_SWING, wobble: float = 1.0,
+    light_swing: float = LABEL_LIGHT_SWING, wobble: float = 1.0, nod: float | None = None,
 ) -> tuple[Pose, Light]:  # fmt: skip
     """Pose and light variation for label renders; the first one is canonical.
 
     Scale, roll and shift are undone by the tracker's similarity alignment; head turns
-    (yaw ±``turn``, pitch ± half of it) and the light's direction (±``light_swing``)
+    (yaw ±``turn``, pitch ±``nod``, half the turn by default) and the light's direction
+    (±``light_swing``)
     change the face's appearance, so the labels spread over them and the networks learn
     that those changes are not expressions. ``wobble`` scales the scale, roll, shift and
     light-level draws (residual misalignment the alignment leaves).
@@ -284,7 +313,7 @@ def _label_pose(
         scale=1.0 + wobble * rng.uniform(-0.03, 0.03),
         roll=wobble * rng.uniform(-3.0, 3.0),
         yaw=rng.uniform(-turn, turn),
-        pitch=rng.uniform(-turn / 2, turn / 2),
+        pitch=rng.uniform(-1.0, 1.0) * (turn / 2 if nod is None else nod),
         tx=wobble * rng.uniform(-0.01, 0.01),
         ty=wobble * rng.uniform(-0.01, 0.01),
     )
@@ -305,23 +334,29 @@ def write_labels(
     rng: np.random.Generator,
     quiet: bool,
 ) -> None:
-    """K apex renders of every facial action, and ``labels.csv`` (image, expression, a, roi)."""
+    """K apex renders of every facial action, mixtures, the same at other head views, and
+    ``labels.csv`` (image, expression, template, view, pose.yaw|pitch, a, roi)."""
     folder.mkdir()
     rows = []
     names = sorted(LIBRARY)
-    total = len(names) * options.labels_per_expression + options.label_mixtures
+    per_view = len(names) * options.labels_per_view + options.view_mixtures
+    total = (len(names) * options.labels_per_expression + options.label_mixtures
+             + len(options.label_views) * per_view)
     bar = progress(total=total, desc="labels", unit="image", quiet=quiet)
+    view = "front"
 
     def add(name: str, expression: str, a: np.ndarray, pose: Pose, light: Light) -> None:
         displacement = static_response(model, a)
         image = render(scene, displacement, float(a[GAZE]), pose, light, camera)
         image = degrade(image, options.conditions.noise, options.conditions.blur, rng)
+        (folder / name).parent.mkdir(exist_ok=True)
         if not cv2.imwrite(str(folder / name), image):
             raise FacetrackError(f"{folder / name}: could not write image")
         rois = project_rois(scene, displacement, float(a[GAZE]), pose, camera)
         # apexes of named actions give templates; mixtures only train the networks
         row: dict[str, object] = {"image": name, "expression": expression,
-                                  "template": int(bool(expression))}  # fmt: skip
+                                  "template": int(bool(expression)), "view": view,
+                                  "pose.yaw": pose.yaw, "pose.pitch": pose.pitch}  # fmt: skip
         row.update({f"a.{m}": float(v) for m, v in zip(MUSCLE_NAMES, a, strict=True)})
         row.update(_roi_columns(rois))
         rows.append(row)
@@ -336,8 +371,53 @@ def write_labels(
         a = random_mixture(rng)
         pose, light = _label_pose(rng, k + 1, *MIXTURE_SPREADS[k % len(MIXTURE_SPREADS)])
         add(f"mixture_{k:03d}.png", "", a, pose, light)
+    # Other head views, after the front one (whose renders they do not change): the view's
+    # own pose first for every action (its neutral defines where its templates sit), then
+    # renders turned a little around it, and mixtures.
+    for yaw, pitch in options.label_views:
+        view = view_name(yaw, pitch)
+        if options.labels_per_view == 0:
+            continue
+        for expression in names:
+            a = activation_vector(LIBRARY[expression])
+            for k in range(options.labels_per_view):
+                pose, light = _label_pose(rng, k, VIEW_TURN, nod=VIEW_TURN)
+                add(f"{view}/{expression}_{k:02d}.png", expression, a,
+                    replace(pose, yaw=pose.yaw + yaw, pitch=pose.pitch + pitch), light)
+        for k in range(options.view_mixtures):
+            a = random_mixture(rng)
+            pose, light = _label_pose(rng, k + 1, VIEW_TURN, nod=VIEW_TURN)
+            add(f"{view}/mixture_{k:03d}.png", "", a,
+                replace(pose, yaw=pose.yaw + yaw, pitch=pose.pitch + pitch), light)
     bar.close()
     pd.DataFrame(rows).to_csv(folder / "labels.csv", index=False, float_format="%.6f")
+
+
+def parse_views(views: str | Sequence[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
+    """``--label-views``: ``"default"`` (:data:`LABEL_VIEWS`), ``"none"``, ``"YAW:PITCH,..."``
+    in degrees, or (yaw, pitch) pairs; UsageProblem for text that is none of these."""
+    if not isinstance(views, str):
+        return tuple((float(y), float(p)) for y, p in views)
+    text = views.strip()
+    if text == "default":
+        return LABEL_VIEWS
+    if text in ("none", ""):
+        return ()
+    pairs = []
+    for part in text.split(","):
+        try:
+            yaw, pitch = (float(v) for v in part.split(":"))
+        except ValueError:
+            raise UsageProblem(f"--label-views: '{part}' is not YAW:PITCH in degrees "
+                               "(e.g. -20:0,20:0,0:10), 'default' or 'none'") from None
+        pairs.append((yaw, pitch))
+    return tuple(pairs)
+
+
+def view_name(yaw: float, pitch: float) -> str:
+    """A head view's name in ``labels.csv``: ``yaw-20``, ``pitch+10``, ``yaw+10pitch-5``."""
+    parts = [f"{axis}{value:+g}" for axis, value in (("yaw", yaw), ("pitch", pitch)) if value]
+    return "".join(parts) or "front"
 
 
 class _RemoteTraceback(Exception):

@@ -26,7 +26,7 @@ import pandas as pd
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import activation_bounds
-from facetrack_cli.interp.rbf import LocalNetworks
+from facetrack_cli.interp.rbf import LocalNetworks, RBFNetwork
 from facetrack_cli.io.atomic import atomic_path
 from facetrack_cli.io.bundle import bundle_hash, load_bundle, load_bundle_bytes
 from facetrack_cli.io.states import write_states
@@ -43,6 +43,7 @@ from facetrack_cli.match.tracker import (
     FaceTracker,
     one_torch_thread,
 )
+from facetrack_cli.match.views import POSE_REGION, ViewTracker
 from facetrack_cli.progress import progress
 
 FILTERS = ("none", "ctkf", "predictive", "smooth")
@@ -65,8 +66,23 @@ ACTIVATION_RATE = 7.5
 
 
 @dataclass
+class ViewModel:
+    """One head view of a model: its templates, where they sit, and its networks."""
+
+    name: str
+    yaw: float
+    pitch: float
+    local: TemplateBank
+    face: TemplateBank
+    layout: FaceLayout
+    networks: LocalNetworks
+
+
+@dataclass
 class TrackModel:
-    """Everything track needs, loaded from a bundle."""
+    """Everything track needs, loaded from a bundle. ``local``, ``face``, ``layout`` and
+    ``networks`` are the reference (front) view's, ``views`` every view's (the reference
+    first), ``pose`` the head-turn network of a model with several views."""
 
     path: Path
     manifest: dict[str, Any]
@@ -79,6 +95,25 @@ class TrackModel:
     loo: np.ndarray
     muscles: list[str]
     hash: str
+    views: list[ViewModel]
+    pose: RBFNetwork | None
+    pose_index: np.ndarray
+
+    def tracker(self) -> ViewTracker:
+        """A fresh tracker for one video, with a face tracker per view."""
+        trackers = [FaceTracker(v.local, v.face, v.layout) for v in self.views]
+        pose = self.pose
+        index = self.pose_index
+        estimate = None if pose is None else (lambda scores: pose.predict(scores[:, index]))
+        return ViewTracker(trackers, np.array([[v.yaw, v.pitch] for v in self.views]), estimate)
+
+    def observe(self, scores: np.ndarray, view: np.ndarray) -> np.ndarray:
+        """Y(t) (B, k): each frame's scores through its own view's networks."""
+        Y = np.empty((len(scores), len(self.muscles)))
+        for v in np.unique(view):
+            idx = np.flatnonzero(view == v)
+            Y[idx] = self.views[v].networks.predict(scores[idx][:, self.feature_index])
+        return Y
 
     @property
     def size(self) -> tuple[int, int]:
@@ -99,58 +134,69 @@ def model_from_bytes(data: bytes, path: Path) -> TrackModel:
     return _model(path, manifest, arrays, hashlib.sha256(data).hexdigest())
 
 
+def _view(manifest: dict[str, Any], arrays: dict[str, np.ndarray], prefix: str,
+          name: str, yaw: float, pitch: float, boxes: dict[str, Any]) -> ViewModel:
+    """One view of a bundle: arrays ``<prefix>bank.*``, ``<prefix>rbf.*``,
+    ``<prefix>layout.centres`` (the reference view's prefix is empty)."""
+    def part(key: str) -> dict[str, np.ndarray]:
+        head = f"{prefix}{key}."
+        return {k[len(head):]: v for k, v in arrays.items() if k.startswith(head)}
+
+    names, regions = manifest["templates"], manifest["template_regions"]
+    n_local = regions.index("face")
+    local = TemplateBank.from_arrays(part("bank.local"), names[:n_local], regions[:n_local])
+    face = TemplateBank.from_arrays(part("bank.face"), names[n_local:], regions[n_local:])
+    layout = FaceLayout(
+        size=tuple(manifest["training_size"]),
+        centres=arrays[f"{prefix}layout.centres"],
+        boxes={r: tuple(b) for r, b in boxes.items()},
+        face_template=int(manifest["face_template"]),
+    )
+    networks = LocalNetworks.from_arrays(manifest["muscles"], part("rbf"))
+    return ViewModel(name, yaw, pitch, local, face, layout, networks)
+
+
 def _model(
     path: Path, manifest: dict[str, Any], arrays: dict[str, np.ndarray], digest: str
 ) -> TrackModel:
     if manifest.get("kind") != "facetrack-model":
         raise FacetrackError(f"{path}: not a facetrack model bundle")
     try:
-        prefixed = {
-            p: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(p + ".")}
-            for p in ("bank", "rbf", "dynamics")
-        }
-        names, regions = manifest["templates"], manifest["template_regions"]
-        n_local = regions.index("face")
-        banks = {
-            key: TemplateBank.from_arrays(
-                {
-                    k.split(".", 1)[1]: v
-                    for k, v in prefixed["bank"].items()
-                    if k.startswith(key + ".")
-                },
-                part_names,
-                part_regions,
-            )
-            for key, part_names, part_regions in (
-                ("local", names[:n_local], regions[:n_local]),
-                ("face", names[n_local:], regions[n_local:]),
-            )
-        }
-        layout = FaceLayout(
-            size=tuple(manifest["training_size"]),
-            centres=arrays["layout.centres"],
-            boxes={r: tuple(b) for r, b in manifest["boxes"].items()},
-            face_template=int(manifest["face_template"]),
-        )
-        networks = LocalNetworks.from_arrays(manifest["muscles"], prefixed["rbf"])
+        listed = manifest.get("views") or [{"name": "front", "yaw": 0.0, "pitch": 0.0,
+                                            "boxes": manifest["boxes"]}]
+        views = [_view(manifest, arrays, "" if k == 0 else f"view{k}.", v["name"],
+                       float(v["yaw"]), float(v["pitch"]), v["boxes"])
+                 for k, v in enumerate(listed)]
+        pose_arrays = {k[len("pose.rbf."):]: v for k, v in arrays.items()
+                       if k.startswith("pose.rbf.")}
+        pose = RBFNetwork.from_arrays(pose_arrays) if pose_arrays else None
+        pose_index = np.array([i for i, r in enumerate(manifest["template_regions"])
+                               if r == POSE_REGION], dtype=np.int64)
+        if (pose is None) != (len(views) == 1):
+            raise ValueError("the head-turn network and the views disagree")
         feature_index = np.array(
             [manifest["templates"].index(n) for n in manifest["feature_templates"]], dtype=np.int64
         )
         loo = arrays["loo_error"]
-    except (KeyError, ValueError) as exc:
+        dynamics = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith("dynamics.")}
+    except (KeyError, ValueError, TypeError) as exc:
         raise FacetrackError(f"{path}: incomplete model bundle ({exc})") from None
+    ref = views[0]
     return TrackModel(
         path=Path(path),
         manifest=manifest,
-        local=banks["local"],
-        face=banks["face"],
-        layout=layout,
-        networks=networks,
+        local=ref.local,
+        face=ref.face,
+        layout=ref.layout,
+        networks=ref.networks,
         feature_index=feature_index,
-        dynamics=prefixed["dynamics"],
+        dynamics=dynamics,
         loo=loo,
         muscles=list(manifest["muscles"]),
         hash=digest,
+        views=views,
+        pose=pose,
+        pose_index=pose_index,
     )
 
 
@@ -260,7 +306,7 @@ def measure_video(
     whether decoding stopped before the container's frame count (a truncated file)."""
     video = open_video(video_path)
     scale = resolution_scale(video, model)
-    tracker = FaceTracker(model.local, model.face, model.layout)
+    tracker = model.tracker()
     bounds = activation_bounds(model.muscles)
     chunks: list[Rows] = []
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
@@ -273,12 +319,12 @@ def measure_video(
     bar.close()
     if not chunks:
         raise FacetrackError(f"{video_path}: no frames decoded")
-    table = _table(chunks, model.muscles, model.manifest["templates"])
+    table = _table(chunks, model.muscles, model.manifest["templates"], model.pose is not None)
     return table, float(video.fps), video.shortfall()
 
 
 def _measure_group(
-    tracker: FaceTracker,
+    tracker: ViewTracker,
     model: TrackModel,
     frames: np.ndarray,
     stamps: np.ndarray,
@@ -287,11 +333,11 @@ def _measure_group(
 ) -> Rows:
     """One group's rows from its grey frames: confidence, observations, scores, peaks,
     ROIs and pose side by side (:func:`value_columns`), as one float32 block."""
-    m = tracker.track(frames)
+    m, view, pose = tracker.track(frames)
     B = len(frames)
     # Y(t) observes bounded controls: an extrapolating network is held to the range
-    Y = np.clip(model.networks.predict(m.scores[:, model.feature_index]), *bounds)
-    rois = tracker.rois(m.S)
+    Y = np.clip(model.observe(m.scores, view), *bounds)
+    rois = tracker.rois(m.S, view)
     s, angle, tx, ty = align.decompose(m.S)
     values = np.concatenate(
         [
@@ -301,6 +347,7 @@ def _measure_group(
             m.peaks.reshape(B, -1) / scale,
             np.concatenate([rois[r] for r in ROI_REGIONS], axis=1) / scale,
             np.stack([s, angle, tx / scale, ty / scale], axis=1),
+            pose if model.pose is not None else np.empty((B, 0)),
         ],
         axis=1,
         dtype=np.float32,
@@ -370,8 +417,9 @@ class Rows(NamedTuple):
     values: np.ndarray  # (B, len(value_columns(...))) float32
 
 
-def value_columns(muscles: list[str], templates: list[str]) -> list[str]:
-    """The float32 columns of a state table, in order, after ``frame, timestamp, success``."""
+def value_columns(muscles: list[str], templates: list[str], turns: bool = False) -> list[str]:
+    """The float32 columns of a state table, in order, after ``frame, timestamp, success``;
+    ``pose.yaw|pitch`` with ``turns`` (a model with head views estimates them)."""
     return [
         "confidence",
         *(f"y.{m}" for m in muscles),
@@ -379,14 +427,16 @@ def value_columns(muscles: list[str], templates: list[str]) -> list[str]:
         *(f"peak.{t}.{c}" for t in templates for c in "xy"),
         *(f"roi.{r}.{c}" for r in ROI_REGIONS for c in "xywh"),
         *(f"pose.{c}" for c in ("scale", "roll", "tx", "ty")),
+        *(f"pose.{c}" for c in ("yaw", "pitch") if turns),
     ]
 
 
-def _table(chunks: list[Rows], muscles: list[str], templates: list[str]) -> pd.DataFrame:
+def _table(chunks: list[Rows], muscles: list[str], templates: list[str],
+           turns: bool = False) -> pd.DataFrame:
     """The per-frame table from the groups' rows, which are released as they are copied:
     the table's float32 values are one block, held once (memory flat in video length
     but for that block)."""
-    columns = value_columns(muscles, templates)
+    columns = value_columns(muscles, templates, turns)
     n = sum(len(c.timestamp) for c in chunks)
     # column-major: each column (an EXR channel) is contiguous, written without a copy
     values = np.empty((n, len(columns)), np.float32, order="F")

@@ -29,13 +29,14 @@ from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.expressions import LIBRARY
 from facetrack_cli.fem.model import build_face_model
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
-from facetrack_cli.interp.rbf import LocalNetworks
+from facetrack_cli.interp.rbf import LocalNetworks, RBFNetwork, select_smoothing
 from facetrack_cli.interp.regions import DEFAULT_REGION_MAP, load_region_map
 from facetrack_cli.io.bundle import save_bundle
 from facetrack_cli.io.labels import LabelSet, read_labels
 from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank, extract_template
 from facetrack_cli.match.tracker import ROI_REGIONS, FaceLayout, FaceTracker, one_torch_thread
+from facetrack_cli.match.views import POSE_REGION
 from facetrack_cli.progress import progress
 
 LOCAL = ("brows", "eye_l", "eye_r", "mouth")
@@ -46,9 +47,9 @@ AUGMENTATIONS = ((0.0, 0.0), (3.0, 0.0), (1.5, 0.8))
 AUGMENT_SEED = 0
 #: Which template regions feed the networks in each ``--templates`` mode.
 FEATURES = {
-    "local": lambda region: region != "face",
+    "local": lambda region: region not in ("face", POSE_REGION),
     "full": lambda region: region == "face",
-    "both": lambda region: True,
+    "both": lambda region: region != POSE_REGION,
 }
 #: Smoothings each network chooses from by its leave-one-out error (``smoothing=None``):
 #: the scores of mixtures, turns and degraded copies are not exact samples of one function.
@@ -67,15 +68,18 @@ class TrainResult:
     summary: str
 
 
-def _canonical_row(labels: LabelSet) -> int:
-    """The neutral frame: expression 'neutral' first, else the first all-zero activation row."""
+def _canonical_row(labels: LabelSet, view: str | None = None) -> int:
+    """The neutral frame (of ``view``, or of any view): expression 'neutral' first, else the
+    first all-zero activation row."""
+    ok = labels.templates & np.array([view is None or v == view for v in labels.views])
     for i, e in enumerate(labels.expressions):
-        if e == "neutral" and labels.templates[i]:
+        if e == "neutral" and ok[i]:
             return i
-    rest = np.flatnonzero((np.abs(labels.activations).max(axis=1) == 0) & labels.templates)
+    rest = np.flatnonzero((np.abs(labels.activations).max(axis=1) == 0) & ok)
     if rest.size == 0:
+        where = f" of view '{view}'" if view is not None and len(labels.view_names) > 1 else ""
         raise FacetrackError(
-            f"{labels.folder / 'labels.csv'}: no neutral frame "
+            f"{labels.folder / 'labels.csv'}: no neutral frame{where} "
             "(expression 'neutral' or all activations 0) to define the face frame"
         )
     return int(rest[0])
@@ -151,14 +155,16 @@ def _moves(labels: LabelSet, row: int, muscles: Sequence[str]) -> bool:
     return bool(np.abs(labels.activations[row, index]).max(initial=0.0) > 0)
 
 
-def _groups(labels: LabelSet) -> dict[str, list[int]]:
-    """Template rows per facial action: by expression name, else by activation vector.
+def _groups(labels: LabelSet, view: str) -> dict[str, list[int]]:
+    """Template rows of ``view`` per facial action: by expression name, else by activation
+    vector.
 
     Rows marked ``template = 0`` (mixtures, frames of a take) are in no group: they train
     the networks only.
     """
     groups: dict[str, list[int]] = {}
-    for i in np.flatnonzero(labels.templates).tolist():
+    rows = labels.templates & (np.asarray(labels.views) == view)
+    for i in np.flatnonzero(rows).tolist():
         name = labels.expressions[i]
         if name is None:
             name = "a" + "_".join(f"{v:.3g}" for v in labels.activations[i])
@@ -180,8 +186,13 @@ def build_templates(
     neutral: int,
     boxes: dict[str, tuple[float, float, float, float]],
     region_map: dict[str, list[str]],
+    only: Sequence[str] | None = None,
 ) -> tuple[list[str], list[str], list[np.ndarray]]:
-    """Template names ('<region>.<action>'), regions and pixels from the canonical views."""
+    """Template names ('<region>.<action>'), regions and pixels from the canonical views.
+
+    ``only``: exactly these names, none dropped as a near-duplicate (another view's
+    templates, which must match the reference view's one for one).
+    """
     names, regions, pixels = [], [], []
     # Every ``--templates`` mode builds every template: the local ones also align the
     # face (the tracker's anchors) and the neutral face one acquires it; the mode only
@@ -191,7 +202,9 @@ def build_templates(
         kept: list[np.ndarray] = []
         for action, members in ordered:
             is_neutral = neutral in members
-            if region != "face" and not (
+            if only is not None and f"{region}.{action}" not in only:
+                continue
+            if only is None and region != "face" and not (
                 is_neutral or _moves(labels, members[0], region_map.get(region, []))
             ):
                 continue
@@ -202,13 +215,62 @@ def build_templates(
                 )
             else:
                 crop = extract_template(canon_images[action], boxes[region])
-            if not is_neutral and any(_ncc_same_size(crop, k) > DUPLICATE_NCC for k in kept):
+            if only is None and not is_neutral \
+                    and any(_ncc_same_size(crop, k) > DUPLICATE_NCC for k in kept):
                 continue
             kept.append(crop)
             names.append(f"{region}.{action}")
             regions.append(region)
             pixels.append(crop)
     return names, regions, pixels
+
+
+@dataclass
+class _View:
+    """One head view's part of training: its rows, neutral frame, boxes and templates."""
+
+    name: str
+    rows: np.ndarray
+    neutral: int
+    groups: dict[str, list[int]]
+    boxes: dict[str, tuple[float, float, float, float]]
+    canon_images: dict[str, np.ndarray]
+    pixels: list[np.ndarray] | None = None
+    tracker: FaceTracker | None = None
+
+
+def _views(labels: LabelSet, S: np.ndarray, canon: np.ndarray,
+           region_map: dict[str, list[str]], size: tuple[int, int]) -> list[_View]:
+    """Every view's rows, neutral frame, canonical boxes and canonical action images."""
+    if len(labels.view_names) > 1 and np.isnan(labels.poses).any():
+        raise FacetrackError(f"{labels.folder / 'labels.csv'}: {len(labels.view_names)} views "
+                             "need the head turn of every frame (pose.yaw, pose.pitch columns)")
+    views = []
+    for name in labels.view_names:
+        neutral = _canonical_row(labels, name)
+        groups = _groups(labels, name)
+        boxes = _region_boxes(labels, S, groups, neutral, region_map, size)
+        # the canonical view of each action: its first frame (synth renders it unposed)
+        canon_images = {action: canon[members[0]] for action, members in groups.items()}
+        canon_images[_action_of(groups, neutral)] = canon[neutral]
+        rows = np.flatnonzero(np.asarray(labels.views) == name)
+        views.append(_View(name, rows, neutral, groups, boxes, canon_images))
+    return views
+
+
+def _pose_templates(views: list[_View]) -> tuple[list[str], list[np.ndarray], np.ndarray]:
+    """Names, half-resolution pixels and canonical centres of every view's neutral full face
+    (:mod:`facetrack_cli.match.views`); none with a single view."""
+    if len(views) < 2:
+        return [], [], np.zeros((0, 2))
+    names, pixels, centres = [], [], []
+    for view in views:
+        x, y, w, h = view.boxes["face"]
+        neutral = view.canon_images[_action_of(view.groups, view.neutral)]
+        pixels.append(extract_template(cv2.pyrDown(neutral), (x / 2, y / 2, w / 2, h / 2)))
+        names.append(f"{POSE_REGION}.{view.name}")
+        centres.append([x + (w - 1) / 2.0, y + (h - 1) / 2.0])
+    return names, pixels, np.array(centres)
 
 
 def train(
@@ -230,96 +292,152 @@ def train(
     if len(sizes) != 1:
         raise FacetrackError(f"{labels_dir}: labeled images differ in size ({sorted(sizes)})")
     h, w = images[0].shape
-    canonical = _canonical_row(labels)
+    # every view shares the reference view's canonical face frame (its neutral face box)
+    canonical = _canonical_row(labels, labels.view_names[0])
     S_labels = label_similarities(labels.rois["face"], labels.rois["face"][canonical])
-    groups = _groups(labels)
-    boxes = _region_boxes(labels, S_labels, groups, canonical, region_map, (w, h))
-
     stack = np.stack(images).astype(np.float32)
     canon = align.warp_to_canonical(stack, S_labels, (w, h))
-    # the canonical view of each action: its first frame (synth renders it unposed)
-    canon_images = {action: canon[members[0]] for action, members in groups.items()}
-    canon_images[_action_of(groups, canonical)] = canon[canonical]
-    names, regions, pixels = build_templates(
-        canon_images, labels, groups, canonical, boxes, region_map
+    views = _views(labels, S_labels, canon, region_map, (w, h))
+    ref = views[0]
+
+    names, regions, ref.pixels = build_templates(
+        ref.canon_images, labels, ref.groups, ref.neutral, ref.boxes, region_map
     )
+    for view in views[1:]:
+        got, _, pixels = build_templates(view.canon_images, labels, view.groups, view.neutral,
+                                         view.boxes, region_map, only=names)
+        missing = sorted(set(names) - set(got))
+        if missing:
+            raise FacetrackError(
+                f"{labels.folder / 'labels.csv'}: view '{view.name}' lacks the action(s) of "
+                f"template(s) {', '.join(missing)} that view '{ref.name}' has")
+        view.pixels = [pixels[got.index(n)] for n in names]
+    pose_names, pose_pixels, pose_centres = _pose_templates(views)
     n_local = regions.index("face")
-    local = TemplateBank(names[:n_local], regions[:n_local], pixels[:n_local])
-    face = TemplateBank(names[n_local:], regions[n_local:], pixels[n_local:])
-    centres = np.array(
-        [
-            [boxes[r][0] + (boxes[r][2] - 1) / 2.0, boxes[r][1] + (boxes[r][3] - 1) / 2.0]
-            for r in regions
-        ]
-    )
-    face_template = names.index(f"face.{_action_of(groups, canonical)}")
-    layout = FaceLayout(size=(w, h), centres=centres, boxes=boxes, face_template=face_template)
-    tracker = FaceTracker(local, face, layout)
+    face_template = names.index(f"face.{_action_of(ref.groups, ref.neutral)}")
+    all_names = [*names, *pose_names]
+    all_regions = [*regions, *[POSE_REGION] * len(pose_names)]
+    layouts = []
+    for view in views:
+        assert view.pixels is not None
+        pixels = [*view.pixels, *pose_pixels]
+        local = TemplateBank(names[:n_local], regions[:n_local], pixels[:n_local])
+        face = TemplateBank(all_names[n_local:], all_regions[n_local:], pixels[n_local:])
+        centres = np.concatenate([np.array(
+            [[view.boxes[r][0] + (view.boxes[r][2] - 1) / 2.0,
+              view.boxes[r][1] + (view.boxes[r][3] - 1) / 2.0] for r in regions]
+        ).reshape(-1, 2), pose_centres])
+        layout = FaceLayout(size=(w, h), centres=centres, boxes=view.boxes,
+                            face_template=face_template)
+        layouts.append(layout)
+        view.tracker = FaceTracker(local, face, layout)
 
     rng = np.random.default_rng(AUGMENT_SEED)
-    bar = progress(total=len(images) * len(AUGMENTATIONS), desc="scores", unit="image", quiet=quiet)
+    n = len(images)
+    bar = progress(total=n * len(AUGMENTATIONS), desc="scores", unit="image", quiet=quiet)
     per_variant = []
     with one_torch_thread():
         for noise, blur in AUGMENTATIONS:
             variant = degrade_grey(stack, noise, blur, rng)
-            scores = np.empty((len(images), len(names)))
-            for start in range(0, len(images), 16):
-                stop = min(start + 16, len(images))
-                m = tracker.measure(variant[start:stop], S_labels[start:stop])
-                scores[start:stop] = m.scores
-                bar.update(stop - start)
+            scores = np.empty((n, len(all_names)))
+            for view in views:
+                assert view.tracker is not None
+                for start in range(0, len(view.rows), 16):
+                    rows = view.rows[start:start + 16]
+                    scores[rows] = view.tracker.measure(variant[rows], S_labels[rows]).scores
+                    bar.update(len(rows))
             per_variant.append(scores)
     bar.close()
 
-    use = [i for i, r in enumerate(regions) if FEATURES[templates](r)]
+    use = [i for i, r in enumerate(all_regions) if FEATURES[templates](r)]
     # The networks learn from every variant. A labeled frame and its degraded copies are
     # left out together, both to choose each network's smoothing and for the
     # leave-one-out error (the filter's measurement noise), taken on the frames as they are.
-    n = len(images)
+    all_scores = np.concatenate(per_variant)
     frame_of = np.tile(np.arange(n), len(AUGMENTATIONS))
-    networks = LocalNetworks.fit(
-        np.concatenate(per_variant)[:, use],
-        np.tile(labels.activations, (len(AUGMENTATIONS), 1)),
-        template_regions=[regions[i] for i in use],
-        muscle_names=list(MUSCLE_NAMES),
-        region_map=region_map,
-        smoothing=SMOOTHING_CANDIDATES if smoothing is None else smoothing,
-        groups=frame_of,
-    )
-    clean = per_variant[0]
-    loo = networks.loo_error(frame_of, rows=np.arange(n))
+    view_of = np.tile(np.array([labels.view_names.index(v) for v in labels.views]),
+                      len(AUGMENTATIONS))
+    networks, squared = [], np.zeros(len(MUSCLE_NAMES))
+    for k, view in enumerate(views):
+        rows = np.flatnonzero(view_of == k)
+        net = LocalNetworks.fit(
+            all_scores[rows][:, use],
+            np.tile(labels.activations, (len(AUGMENTATIONS), 1))[rows],
+            template_regions=[all_regions[i] for i in use],
+            muscle_names=list(MUSCLE_NAMES),
+            region_map=region_map,
+            smoothing=SMOOTHING_CANDIDATES if smoothing is None else smoothing,
+            groups=frame_of[rows],
+        )
+        networks.append(net)
+        clean = np.flatnonzero(rows < n)  # the first variant is the frames as they are
+        squared += len(view.rows) * net.loo_error(frame_of[rows], rows=clean) ** 2
+    loo = np.sqrt(squared / n)
+    pose_net, pose_error = _pose_network(labels, all_scores, all_regions, n)
     reduced = build_face_model().reduced
 
     arrays: dict[str, np.ndarray] = {}
-    for key, bank in (("local", local), ("face", face)):
-        bank_arrays, _, _ = bank.to_arrays()
-        arrays.update({f"bank.{key}.{k}": v for k, v in bank_arrays.items()})
-    arrays.update({f"rbf.{k}": v for k, v in networks.to_arrays().items()})
+    for k, (view, layout, net) in enumerate(zip(views, layouts, networks, strict=True)):
+        prefix = "" if k == 0 else f"view{k}."
+        assert view.tracker is not None
+        for key, bank in (("local", view.tracker.local), ("face", view.tracker.face)):
+            bank_arrays, _, _ = bank.to_arrays()
+            arrays.update({f"{prefix}bank.{key}.{a}": v for a, v in bank_arrays.items()})
+        arrays.update({f"{prefix}rbf.{a}": v for a, v in net.to_arrays().items()})
+        arrays[f"{prefix}layout.centres"] = layout.centres
+    if pose_net is not None:
+        arrays.update({f"pose.rbf.{a}": v for a, v in pose_net.to_arrays().items()})
     arrays.update({f"dynamics.{k}": v for k, v in reduced.to_arrays().items()})
-    arrays["layout.centres"] = centres
-    arrays["train.scores"] = clean
+    arrays["train.scores"] = per_variant[0]
     arrays["loo_error"] = loo
     manifest: dict[str, Any] = {
         "kind": "facetrack-model",
         "muscles": list(MUSCLE_NAMES),
-        "templates": names,
-        "template_regions": regions,
-        "feature_templates": [names[i] for i in use],
+        "templates": all_names,
+        "template_regions": all_regions,
+        "feature_templates": [all_names[i] for i in use],
         "regions": list(ROI_REGIONS),
         "region_map": region_map,
         "template_mode": templates,
         "training_size": [w, h],
-        "boxes": {r: list(b) for r, b in boxes.items()},
+        "boxes": {r: list(b) for r, b in ref.boxes.items()},
         "face_template": face_template,
         "rbf": {"kernel": "linear", "degree": 1,
                 "smoothing": {region: net.smoothing
-                              for region, (net, _, _) in networks.networks.items()}},
+                              for region, (net, _, _) in networks[0].networks.items()}},
         "loo_error": {m: float(v) for m, v in zip(MUSCLE_NAMES, loo, strict=True)},
-        "labels": {"folder": Path(labels_dir).name, "frames": len(images), "actions": len(groups)},
+        "labels": {"folder": Path(labels_dir).name, "frames": len(images),
+                   "actions": len(ref.groups)},
         "trained_with": __version__,
     }
+    if len(views) > 1:
+        manifest["views"] = [
+            {"name": view.name, "frames": len(view.rows),
+             "yaw": float(np.mean(labels.poses[view.neutral, 0])),
+             "pitch": float(np.mean(labels.poses[view.neutral, 1])),
+             "boxes": {r: list(b) for r, b in view.boxes.items()}}
+            for view in views
+        ]
+        manifest["pose_error"] = {"yaw": float(pose_error[0]), "pitch": float(pose_error[1])}
     summary = training_summary(manifest)
     return TrainResult(manifest=manifest, arrays=arrays, summary=summary)
+
+
+def _pose_network(labels: LabelSet, scores: np.ndarray, regions: list[str],
+                  n: int) -> tuple[RBFNetwork | None, np.ndarray]:
+    """The head-turn estimate: an RBF network from the pose templates' scores to (yaw,
+    pitch), and its leave-one-out RMS error in degrees (None and NaN with one view).
+
+    It learns from the frames as they are (the first n rows), not their degraded copies:
+    the pose templates are whole faces, whose peak scores noise and blur hardly move, and
+    three times the points would cost 27 times the factorization.
+    """
+    inputs = [i for i, r in enumerate(regions) if r == POSE_REGION]
+    if not inputs:
+        return None, np.full(2, np.nan)
+    net = select_smoothing(scores[:n, inputs], labels.poses, SMOOTHING_CANDIDATES)
+    residuals = net.loo_residuals()
+    return net, np.sqrt(np.mean(residuals**2, axis=0))
 
 
 def _action_of(groups: dict[str, list[int]], row: int) -> str:
@@ -344,6 +462,12 @@ def training_summary(manifest: dict[str, Any]) -> str:
                      + ", ".join(f"{r} {v:g}" for r, v in chosen.items()))
     else:  # a bundle from before the networks chose their own
         lines.append(f"smoothing {chosen:g}")
+    if "views" in manifest:
+        lines.append("views " + ", ".join(f"{v['name']} ({v['frames']} frames)"
+                                          for v in manifest["views"]))
+        error = manifest["pose_error"]
+        lines.append(f"head-turn estimate: leave-one-out error yaw {error['yaw']:.2f}°, "
+                     f"pitch {error['pitch']:.2f}°")
     lines.append("leave-one-out error per muscle (activation units):")
     lines += [f"  {m:<22} {e:.4f}" for m, e in manifest["loo_error"].items()]
     return "\n".join(lines)

@@ -29,7 +29,8 @@ REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 ROI_COLUMNS = [f"roi.{r}.{k}" for r in REGIONS for k in "xywh"]
 #: A tiny take; the head rolls a little so that the seed shows in every frame.
 TINY = ("--duration", "0.6", "--size", "160x120", "--labels-per-expression", "1",
-        "--label-mixtures", "4", "--pose-roll", "3", "--quiet")  # fmt: skip
+        "--label-mixtures", "4", "--label-views", "none", "--pose-roll", "3",
+        "--quiet")  # fmt: skip
 TINY_FRAMES = 18  # round(0.6 s × 30 frames/s)
 #: Pixel centres of the image-left eye, image-right eye and mouth of skimage.data.astronaut(),
 #: read off the photo (irises at (204, 101) and (246, 103), the middle of the lips' parting).
@@ -146,7 +147,8 @@ def photo_take(
     out = tmp_path_factory.mktemp("photo-take") / "take"
     outcome = facetrack(
         "synth", "--out", out, "--seed", "1", "--duration", "0.2", "--size", "320x240",
-        "--labels-per-expression", "1", "--label-mixtures", "0", "--codec", "mp4v", "--quiet",
+        "--labels-per-expression", "1", "--label-mixtures", "0", "--label-views", "none",
+        "--codec", "mp4v", "--quiet",
         "--texture", astronaut, "--texture-landmarks", landmark_option(ASTRONAUT_LANDMARKS),
     )  # fmt: skip
     assert outcome.code == 0, outcome.stderr
@@ -195,7 +197,9 @@ def test_truth_columns_and_values(take: Path) -> None:
 def test_labels_hold_an_apex_render_of_every_facial_action_and_mixtures(take: Path) -> None:
     labels = pd.read_csv(take / "labels" / "labels.csv", keep_default_na=False)
     a = [f"a.{m}" for m in MUSCLE_NAMES]
-    assert list(labels.columns) == ["image", "expression", "template", *a, *ROI_COLUMNS]
+    assert list(labels.columns) == ["image", "expression", "template", "view", "pose.yaw",
+                                    "pose.pitch", *a, *ROI_COLUMNS]
+    assert (labels["view"] == "front").all()  # --label-views none
     apex, mixtures = labels[labels["template"] == 1], labels[labels["template"] == 0]
     assert sorted(apex["expression"]) == sorted(LIBRARY)
     assert len(mixtures) == 4 and (mixtures["expression"] == "").all()
@@ -269,7 +273,7 @@ def test_mp4v_writes_video_mp4(photo_take: Path) -> None:
 def test_default_timeline_fits_a_half_second_take(facetrack: Facetrack, tmp_path: Path) -> None:
     outcome = facetrack("synth", "--out", tmp_path / "take", "--duration", "0.5",
                         "--size", "160x120", "--labels-per-expression", "1",
-                        "--label-mixtures", "0", "--quiet")  # fmt: skip
+                        "--label-mixtures", "0", "--label-views", "none", "--quiet")  # fmt: skip
     assert outcome.code == 0, outcome.stderr
     assert len(decode(tmp_path / "take" / "video.mkv")) == 15
 
@@ -388,6 +392,10 @@ def test_unparsable_options_are_usage_errors(
         (["--duration", "0.001"], ["no frame"]),
         (["--timeline", "yawn"], ["--timeline", "yawn"]),
         (["--timeline", "missing.csv"], ["--timeline", "missing.csv"]),
+        (["--label-views", "20"], ["--label-views", "'20' is not YAW:PITCH"]),
+        (["--label-views", "0:0"], ["--label-views", "other than the front view"]),
+        (["--label-views", "60:0"], ["--label-views", "at most ±45°"]),
+        (["--label-views", "10:0,10:0"], ["--label-views", "listed twice"]),
     ],
 )
 def test_bad_values_are_refused_in_one_line(
@@ -413,7 +421,8 @@ def test_bad_values_are_refused_in_one_line(
 def test_non_finite_and_negative_numbers_are_refused(
     facetrack: Facetrack, tmp_path: Path, args: list[str], option: str
 ) -> None:
-    tiny = ["--duration", "0.2", "--size", "64x48", "--labels-per-expression", "1", "--quiet"]
+    tiny = ["--duration", "0.2", "--size", "64x48", "--labels-per-expression", "1",
+            "--label-views", "none", "--quiet"]
     outcome = facetrack("synth", "--out", tmp_path / "take", *tiny, *args)
     assert outcome.code in (1, 2) and "Traceback" not in outcome.stderr, outcome.stderr
     errors = [line for line in outcome.stderr.splitlines()

@@ -129,6 +129,23 @@ def test_template_column_marks_frames_that_only_train_the_networks(folder: Path)
     assert read_labels(folder, MUSCLES, LIBRARY).templates.tolist() == [True] * 3
 
 
+def test_view_and_pose_columns(folder: Path) -> None:
+    header, rows = good_rows()
+    extra = [["", "1.5", "-2"], ["yaw+20", "19", "0.5"], ["", "0", "0"]]
+    write_csv(folder, [*header, "view", "pose.yaw", "pose.pitch"],
+              [r + e for r, e in zip(rows, extra, strict=True)])
+    labels = read_labels(folder, MUSCLES, LIBRARY)
+    # an empty view is the first view named in the file
+    assert labels.views == ["yaw+20"] * 3
+    np.testing.assert_array_equal(labels.poses, [[1.5, -2], [19, 0.5], [0, 0]])
+    write_csv(folder, [*header, "view"], [rows[0] + ["front"], rows[1] + ["up"], rows[2] + [""]])
+    labels = read_labels(folder, MUSCLES, LIBRARY)
+    assert labels.views == ["front", "up", "front"] and labels.view_names == ["front", "up"]
+    assert np.isnan(labels.poses).all()
+    write_csv(folder, *good_rows())
+    assert read_labels(folder, MUSCLES, LIBRARY).views == ["front"] * 3
+
+
 # Fixture folder → (CSV line, problem). Line 1 is the header, line 2 the first data row.
 FIXTURES = {
     "labels_no_csv": (None, "labels.csv: not found"),
@@ -147,6 +164,8 @@ FIXTURES = {
     "labels_roi_outside": (2, r"roi.mouth \(x=25, y=15, w=12, h=6\) lies outside the 32x24"),
     "labels_roi_nonpositive": (2, "roi.eye_l has a non-positive size 0 x 5"),
     "labels_bad_template": (2, "template = 'yes' is not 0 or 1 \\(or empty\\)"),
+    "labels_pose_half": (1, "pose.yaw and pose.pitch come together; only pose.yaw is given"),
+    "labels_pose_range": (2, "pose.yaw = 120 degrees lies outside ±90"),
 }
 
 

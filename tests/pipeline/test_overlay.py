@@ -63,7 +63,8 @@ def decode(path: Path) -> np.ndarray:
 @pytest.fixture(scope="module")
 def tracked(tmp_path_factory: pytest.TempPathFactory) -> Tracked:
     root = tmp_path_factory.mktemp("overlay")
-    options = SynthOptions(duration=1.0, size=SIZE, labels_per_expression=1, label_mixtures=0)
+    options = SynthOptions(duration=1.0, size=SIZE, labels_per_expression=1, label_mixtures=0,
+                           label_views=())
     take = synthesize(root / "take", options, quiet=True)
     model_path = root / "model.ftm"
     save(train(take.labels, quiet=True), model_path)

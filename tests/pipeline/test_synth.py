@@ -37,7 +37,7 @@ TIMELINE = """time,a.jaw_open,a.zygomatic_major_l
 def small(timeline: str, duration: float = 1.2) -> SynthOptions:
     return SynthOptions(
         seed=1, duration=duration, size=(64, 48), timeline=timeline, labels_per_expression=1,
-        label_mixtures=3, mesh_resolution=0.5,
+        label_mixtures=3, mesh_resolution=0.5, label_views=(),
     )  # fmt: skip
 
 

@@ -28,7 +28,7 @@ from facetrack_cli.io.video import open_video
 from facetrack_cli.pipeline.synth import EncoderThread, FemProcess, SynthOptions, synthesize
 
 OPTIONS = SynthOptions(seed=2, duration=0.5, size=(64, 48), labels_per_expression=1,
-                       label_mixtures=3, mesh_resolution=0.5)  # fmt: skip
+                       label_mixtures=3, mesh_resolution=0.5, label_views=())  # fmt: skip
 
 
 def decoded(video: Path) -> np.ndarray:

@@ -146,7 +146,7 @@ def test_estimates_are_held_to_the_controls_bounds(
 def vga_take(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("vga") / "take"
     options = SynthOptions(seed=7, duration=0.6, size=(640, 480), labels_per_expression=1,
-                           label_mixtures=0)
+                           label_mixtures=0, label_views=())
     synthesize(out, options, quiet=True)
     return out
 
