@@ -51,6 +51,15 @@ NEAR_SCALES = np.array([0.9, 1.0, 1.1])
 NEAR_ANGLES = (-10.0, 0.0, 10.0)
 #: Canonical pixels around the search windows in the crop that frames are warped into.
 CROP_MARGIN = 4
+#: The trained face is in view where its best full-face template scores at least
+#: ``FACE_LOST`` (success), and fully trusted from ``FACE_GOOD`` (confidence ramps between).
+#: Local templates match any face's eyes and mouth well (another procedural face scored a
+#: confidence of 0.52 on them alone), the whole face only the trained one. Measured with
+#: the trained face turning (yaw ±20°, pitch ±10°, with head views) or under motion, light
+#: change and noise: p1 0.82, median 0.93; other faces: 0.48 (p95 0.54) and a photo face
+#: 0.37 (a third procedural face, of the same shape and brows, scored 0.90: too alike).
+FACE_LOST = 0.65
+FACE_GOOD = 0.85
 #: Frames below this confidence are doubted: the next group is predicted from the others
 #: when a group has any (and the filters predict through them, pipeline.track).
 TRUSTED_CONFIDENCE = 0.5
@@ -298,6 +307,11 @@ class FaceTracker:
         scale = align.decompose(S2)[0]
         success = (quality >= self.lost_score) & (scale > 0.3) & (scale < 3.0)
         confidence = np.clip((quality - self.lost_score) / (0.9 - self.lost_score), 0.0, 1.0)
+        if "face" in self._region_index:  # is it the trained face, and not another one?
+            face = scores[:, self._region_index["face"]].max(axis=1)
+            success &= face >= FACE_LOST
+            confidence = np.minimum(
+                confidence, np.clip((face - FACE_LOST) / (FACE_GOOD - FACE_LOST), 0.0, 1.0))
         return Measurement(
             scores=scores,
             peaks=frame_peaks,
