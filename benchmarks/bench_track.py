@@ -73,7 +73,6 @@ from facetrack_cli.pipeline.synth import SynthOptions, synthesize  # noqa: E402
 from facetrack_cli.pipeline.track import (  # noqa: E402
     TrackModel,
     TrackOptions,
-    _grey,
     estimate,
     load_model,
     track_video,
@@ -299,8 +298,8 @@ def grey_frames(path: Path, model: TrackModel, count: int) -> np.ndarray:
     video = open_video(path)
     scale = model.size[1] / video.size[1]
     out = []
-    for frames, _ in video.batches(GROUP):
-        out.append(_grey(frames, scale))
+    for frames, _ in video.batches(GROUP, grey=True, scale=scale):
+        out.append(frames.astype(np.float32))
         if sum(len(g) for g in out) >= count:
             break
     return np.concatenate(out)[:count]

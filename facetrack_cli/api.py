@@ -361,7 +361,7 @@ def track(
     Parameters
     ----------
     video : path-like
-        A video file OpenCV's FFmpeg backend decodes, or a folder of numbered images.
+        A video file FFmpeg decodes, or a folder of numbered images.
     model : Model or path-like
         A :class:`Model`, or the path of a ``.ftm`` bundle.
     filter : {"none", "ctkf", "predictive", "smooth"}

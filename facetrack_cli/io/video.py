@@ -1,16 +1,19 @@
 """Streaming video input and atomic video output (DESIGN.md "File contracts").
 
-Input is a video file decoded by OpenCV's FFmpeg backend or a folder of numbered images; either
+Input is a video file decoded by FFmpeg through PyAV, or a folder of numbered images; either
 is read as a stream of fixed-size batches into one reused buffer, so memory does not grow with
-the length of the video. Output goes through :func:`facetrack_cli.io.atomic.atomic_path`:
-lossless FFV1 (``.mkv``) for ground truth, ``mp4v`` (``.mp4``) for previews; both are
-byte-for-byte the same for the same frames (Matroska identifiers are derived from the content,
-:mod:`~facetrack_cli.io.matroska`).
+the length of the video. Video frames come as a player shows them: upright (the container's
+display rotation applied), at the container's presentation times (a variable frame rate keeps
+its true times), in BGR or, for tracking, as grey taken from the luma plane without a detour
+through colour (any size, 4:2:0 to 4:4:4, grey or RGB pixel formats).
+
+Output goes through :func:`facetrack_cli.io.atomic.atomic_path`: lossless FFV1 (``.mkv``) for
+ground truth, ``mp4v`` (``.mp4``) for previews; both are byte-for-byte the same for the same
+frames (Matroska identifiers are derived from the content, :mod:`~facetrack_cli.io.matroska`).
 
 A truncated video file decodes what it can: the stream simply ends early (``frame_count``, read
 from the container, is then larger than the number of frames delivered); after the last batch,
-:meth:`VideoSource.shortfall` says whether decoding stopped early. FFmpeg may print a one-line
-notice such as "File ended prematurely" on stderr.
+:meth:`VideoSource.shortfall` says whether decoding stopped early.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
 
+import av
 import cv2
 import numpy as np
 
@@ -90,56 +94,158 @@ class _Clock:
         return t
 
 
-class _CaptureReader:
-    """Frames of a video file via OpenCV's FFmpeg backend, decoded into caller buffers."""
+#: 8-bit pixel formats whose first plane is the luma Y, full width and height; their grey is
+#: that plane (range-mapped), with no colour conversion.
+LUMA_FORMATS = frozenset({
+    "yuv420p", "yuv422p", "yuv444p", "yuv440p", "yuv411p", "yuv410p", "nv12", "nv21",
+    "yuva420p", "yuva422p", "yuva444p", "yuvj420p", "yuvj422p", "yuvj444p", "yuvj440p",
+    "yuvj411p", "gray",
+})
+#: Limited ("MPEG", 16–235) luma to full-range grey: the grey OpenCV's BGR→grey gives of the
+#: same frame decoded to BGR, since BT.601 luma weights are those of ``cv2.COLOR_BGR2GRAY``.
+_LIMITED_TO_FULL = np.clip(np.round((np.arange(256) - 16) * 255 / 219), 0, 255).astype(np.uint8)
+#: Display rotations (degrees clockwise, the `rotate` tag's sense) as OpenCV rotation codes.
+_ROTATE = {90: cv2.ROTATE_90_CLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_COUNTERCLOCKWISE}
 
-    def __init__(self, path: Path) -> None:
+
+def _clockwise(frame: av.VideoFrame) -> int:
+    """The turn a player gives ``frame`` to show it upright: 0, 90, 180 or 270 degrees
+    clockwise, from its display matrix (FFmpeg gives it counter-clockwise); a turn between
+    quarter turns is rounded to the nearest."""
+    return int(round(-frame.rotation / 90.0)) % 4 * 90
+
+
+def _decoded(container: av.container.InputContainer,
+             stream: av.VideoStream) -> Iterator[av.VideoFrame]:
+    """The decoded frames of ``stream``: a packet the decoder rejects is skipped, as FFmpeg's
+    own tools do; a container that cannot be read further ends the stream there."""
+    packets = container.demux(stream)
+    while True:
+        try:
+            packet = next(packets)
+        except StopIteration:
+            return
+        except av.FFmpegError:
+            return
+        try:
+            yield from packet.decode()
+        except av.FFmpegError:
+            continue
+
+
+class _AvReader:
+    """Frames of a video file decoded by FFmpeg (PyAV) into caller buffers, upright, with the
+    container's presentation times.
+
+    A packet the decoder rejects is skipped, as FFmpeg's own tools do; a container that
+    cannot be read further ends the stream there (:meth:`VideoSource.shortfall` then says so).
+    """
+
+    def __init__(self, path: Path, rotation: int) -> None:
         self.path = path
-        self.capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+        self.rotation = rotation
+        self.container = av.open(str(path))
+        self.stream = self.container.streams.video[0]
+        # frame threads where the codec has them: decoding overlaps matching on the other core
+        self.stream.thread_type = "AUTO"
+        start = self.stream.start_time
+        self.start = 0 if start is None else start
+        self.frames = _decoded(self.container, self.stream)
+        self.size: tuple[int, int] | None = None  # stored (width, height), of the first frame
         self.timestamp: float | None = None
+        self.duration: float | None = None
 
-    def read(self, out: np.ndarray) -> bool:
-        """Decode the next frame into ``out`` (H, W, 3) uint8; False at the end of the stream."""
-        ok, image = self.capture.read(out)
-        if not ok or image is None:
+    def read(self, out: np.ndarray, scale: float = 1.0) -> bool:
+        """Decode the next frame into ``out``: (H, W, 3) uint8 BGR, or (h, w) uint8 grey
+        (full range) resized by ``scale``; False at the end of the stream."""
+        frame = next(self.frames, None)
+        if frame is None:
             return False
-        if not np.shares_memory(image, out):  # OpenCV allocated anew: size or layout changed
-            if image.shape != out.shape:
-                h, w = out.shape[:2]
-                raise FacetrackError(
-                    f"{self.path}: frame size changed mid-stream from {w}x{h} to "
-                    f"{image.shape[1]}x{image.shape[0]}"
-                )
-            out[...] = image
-        msec = self.capture.get(cv2.CAP_PROP_POS_MSEC)
-        self.timestamp = msec / 1000.0 if msec >= 0 else None
+        stored = (frame.width, frame.height)
+        if self.size is None:
+            self.size = stored
+        elif stored != self.size:
+            raise FacetrackError(
+                f"{self.path}: frame size changed mid-stream from {self.size[0]}x{self.size[1]} "
+                f"to {stored[0]}x{stored[1]}"
+            )
+        if out.ndim == 2:
+            luma, full = _stored_grey(frame)
+            _fit(luma, scale, full, self.rotation, out)
+        else:
+            _fit(frame.to_ndarray(format="bgr24"), 1.0, True, self.rotation, out)
+        pts = frame.pts if frame.pts is not None else frame.best_effort_timestamp
+        tb = frame.time_base
+        self.timestamp = None if pts is None or tb is None else float((pts - self.start) * tb)
+        self.duration = float(frame.duration * tb) if frame.duration and tb else None
         return True
 
     def close(self) -> None:
-        self.capture.release()
+        self.container.close()
+
+
+def _stored_grey(frame: av.VideoFrame) -> tuple[np.ndarray, bool]:
+    """(H, W) uint8 grey of a decoded frame as stored, and whether it is full range (else
+    limited, 16–235).
+
+    Where the first plane is luma it is that plane, without a conversion to colour and back;
+    other formats (RGB, more than 8 bits) go through BGR and ``cv2.COLOR_BGR2GRAY`` (full
+    range). Both give the same grey within rounding once the range is mapped: the BT.601
+    luma weights are OpenCV's grey weights.
+    """
+    name = frame.format.name
+    if name not in LUMA_FORMATS:
+        return cv2.cvtColor(frame.to_ndarray(format="bgr24"), cv2.COLOR_BGR2GRAY), True
+    plane = frame.planes[0]
+    rows = np.frombuffer(memoryview(plane), np.uint8).reshape(-1, plane.line_size)
+    if frame.color_range in (1, 2):  # tagged: MPEG (limited) or JPEG (full)
+        full = frame.color_range == 2
+    else:  # untagged: FFmpeg's defaults, limited for YUV, full for yuvj and grey
+        full = name.startswith("yuvj") or name == "gray"
+    return rows[:frame.height, :frame.width], full
+
+
+def _fit(image: np.ndarray, scale: float, full: bool, rotation: int, out: np.ndarray) -> None:
+    """``image`` as stored → ``out``: resized by ``scale`` (area interpolation), limited range
+    mapped to full, turned upright — in that order, so the per-pixel steps run on the smaller
+    image (the grey is the same within a level of rounding)."""
+    if scale != 1.0:
+        image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    if not full:
+        image = cv2.LUT(image, _LIMITED_TO_FULL)
+    turn = _ROTATE.get(rotation)
+    if turn is None:
+        np.copyto(out, image)
+    else:
+        cv2.rotate(image, turn, dst=out)
 
 
 class _FolderReader:
     """Frames of a folder of numbered images, in natural order; no timestamps."""
 
-    def __init__(self, images: list[Path]) -> None:
+    def __init__(self, images: list[Path], size: tuple[int, int]) -> None:
         self.images = images
+        self.size = size  # (width, height) of the first image
         self.index = 0
         self.timestamp: float | None = None
+        self.duration: float | None = None
 
-    def read(self, out: np.ndarray) -> bool:
-        """Load the next image into ``out`` (H, W, 3) uint8 BGR; False after the last one."""
+    def read(self, out: np.ndarray, scale: float = 1.0) -> bool:
+        """Load the next image into ``out``: (H, W, 3) uint8 BGR, or (h, w) uint8 grey
+        (``cv2.COLOR_BGR2GRAY``) resized by ``scale``; False after the last one."""
         if self.index >= len(self.images):
             return False
         path = self.images[self.index]
         image = _read_image(path)
-        if image.shape != out.shape:
-            h, w = out.shape[:2]
+        if image.shape[:2] != self.size[::-1]:
+            h, w = self.size[::-1]
             raise FacetrackError(
                 f"{path}: image is {image.shape[1]}x{image.shape[0]} but the folder's first "
                 f"image is {w}x{h}; all images must have the same size"
             )
-        out[...] = image
+        if out.ndim == 2:
+            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        _fit(image, scale if out.ndim == 2 else 1.0, True, 0, out)
         self.index += 1
         return True
 
@@ -155,20 +261,26 @@ def _read_image(path: Path) -> np.ndarray:
 
 
 class VideoSource:
-    """A stream of BGR frames with timestamps; made by :func:`open_video`.
+    """A stream of upright frames with timestamps; made by :func:`open_video`.
 
     Attributes
     ----------
     path : Path
         The video file or image folder.
     fps : float
-        Frames per second: the container's rate, or 30 for image folders and containers that
-        carry none, unless the caller overrides it.
+        Frames per second: the container's average rate (frames over duration, which a
+        variable-rate file also has), or 30 for image folders and containers that carry
+        none, unless the caller overrides it.
     size : tuple of int
-        Frame size ``(width, height)`` in pixels, from the first decoded frame.
+        Frame size ``(width, height)`` in pixels as delivered: upright, i.e. after the
+        container's display rotation (a phone's portrait clip stored 1920x1080 with
+        ``rotate=90`` is 1080x1920).
     frame_count : int or None
         Number of frames announced by the container (None if unknown), or the number of
-        images. A truncated file announces more than it delivers.
+        images; for containers that store no count (Matroska) it is estimated as duration ×
+        fps. A truncated file announces more than it delivers.
+    rotation : int
+        Degrees (0, 90, 180, 270) each stored frame is turned clockwise to be upright.
     frames_read : int
         Frames delivered so far by the current (or last) :meth:`batches` pass.
     """
@@ -180,47 +292,73 @@ class VideoSource:
         size: tuple[int, int],
         frame_count: int | None,
         images: list[Path] | None = None,
+        rotation: int = 0,
+        duration: float | None = None,
     ) -> None:
         self.path = path
         self.fps = fps
         self.size = size
         self.frame_count = frame_count
+        self.rotation = rotation
         self.frames_read = 0
         self._images = images
+        #: the container's duration (s) where it stores no frame count; see :meth:`shortfall`
+        self._duration = duration
+        self._end = 0.0  # end time (s) of the last frame delivered
 
-    def batches(self, n: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    def batches(
+        self, n: int, grey: bool = False, scale: float = 1.0
+    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """Yield the whole stream, from the first frame, in batches of at most ``n`` frames.
 
-        Each call starts a new pass (the file is reopened). Memory is one (n, H, W, 3) buffer.
+        Each call starts a new pass (the file is reopened). Memory is one (n, H, W, 3) buffer
+        ((n, h, w) for grey).
 
         Parameters
         ----------
         n : int
             Batch size B; the last batch may be shorter.
+        grey : bool
+            Deliver full-range grey frames, the grey of ``cv2.COLOR_BGR2GRAY`` (what
+            ``train`` makes of its images): a video's luma plane where it has one, which
+            skips the conversion to colour.
+        scale : float
+            Grey frames only: resize them by this factor (area interpolation, as
+            ``cv2.resize(fx=scale, fy=scale)`` sizes it), before the per-pixel steps.
 
         Yields
         ------
         frames : np.ndarray
-            (B, H, W, 3) uint8 BGR — a view of one buffer that the next batch overwrites,
-            so copy what you keep.
+            (B, H, W, 3) uint8 BGR, or (B, h, w) uint8 grey — upright, a view of one buffer
+            that the next batch overwrites, so copy what you keep.
         timestamps : np.ndarray
-            (B,) float64 seconds: the container's presentation times where present and
-            increasing, otherwise ``frame / fps`` continued from the last good time
-            (always ``frame / fps`` for image folders).
+            (B,) float64 seconds from the stream's start: the container's presentation times
+            (so a variable frame rate keeps its true times) where present and increasing,
+            otherwise ``frame / fps`` continued from the last good time (always
+            ``frame / fps`` for image folders).
         """
         if n < 1:
             raise ValueError(f"batch size must be >= 1, got {n}")
+        if not (math.isfinite(scale) and scale > 0) or (scale != 1.0 and not grey):
+            raise ValueError(f"scale must be a positive number, for grey frames; got {scale}")
         w, h = self.size
-        frames = np.empty((n, h, w, 3), dtype=np.uint8)
+        if grey:  # the size cv2.resize gives
+            h, w = cv2.resize(np.zeros((h, w), np.uint8), None, fx=scale, fy=scale).shape
+        frames = np.empty((n, h, w) if grey else (n, h, w, 3), dtype=np.uint8)
         times = np.empty(n, dtype=np.float64)
         clock = _Clock(self.fps)
-        reader: _CaptureReader | _FolderReader
-        reader = _CaptureReader(self.path) if self._images is None else _FolderReader(self._images)
+        reader: _AvReader | _FolderReader
+        if self._images is None:
+            reader = _AvReader(self.path, self.rotation)
+        else:
+            reader = _FolderReader(self._images, self.size)
         self.frames_read = 0
+        self._end = 0.0
         b = 0
         try:
-            while reader.read(frames[b]):
+            while reader.read(frames[b], scale):
                 times[b] = clock.next(reader.timestamp)
+                self._end = times[b] + (reader.duration or 1.0 / self.fps)
                 self.frames_read += 1
                 b += 1
                 if b == n:
@@ -231,13 +369,22 @@ class VideoSource:
         finally:
             reader.close()
 
-
     def shortfall(self) -> TruncatedVideo | None:
-        """After a whole :meth:`batches` pass: the error to report if decoding stopped more
-        than :data:`FRAME_COUNT_TOLERANCE` frames before ``frame_count``, else None."""
-        if self.frame_count is None or self.frames_read >= self.frame_count - FRAME_COUNT_TOLERANCE:
+        """After a whole :meth:`batches` pass: the error to report if decoding stopped early,
+        else None.
+
+        Early means more than :data:`FRAME_COUNT_TOLERANCE` frames before the container's
+        frame count; where the container stores no count (``frame_count`` is then duration
+        × fps), more than that many frame periods before its duration, so that a
+        variable-rate file, whose frames are not 1/fps apart, is not taken for a cut one.
+        """
+        if self.frame_count is None:
             return None
-        return TruncatedVideo(self.path, self.frames_read, self.frame_count)
+        if self._duration is None:
+            complete = self.frames_read >= self.frame_count - FRAME_COUNT_TOLERANCE
+        else:
+            complete = self._end >= self._duration - FRAME_COUNT_TOLERANCE / self.fps
+        return None if complete else TruncatedVideo(self.path, self.frames_read, self.frame_count)
 
 
 def open_video(path: str | os.PathLike[str], fps: float | None = None) -> VideoSource:
@@ -251,7 +398,7 @@ def open_video(path: str | os.PathLike[str], fps: float | None = None) -> VideoS
     Parameters
     ----------
     path : path-like
-        Video file (any format OpenCV's FFmpeg backend decodes) or folder of images.
+        Video file (any format FFmpeg decodes) or folder of images.
     fps : float, optional
         Frame rate overriding the container's (or the default of 30 for image folders).
 
@@ -302,21 +449,35 @@ def _open_file(path: Path, fps: float | None) -> VideoSource:
         raise FacetrackError(f"{path}: cannot read ({e.strerror})") from e
     if empty:
         raise FacetrackError(f"{path}: file is empty (0 bytes)")
-    capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
     try:
-        if not capture.isOpened():
-            raise FacetrackError(f"{path}: not a video file OpenCV's FFmpeg backend can decode")
-        ok, first = capture.read()
-        if not ok or first is None:
+        container = av.open(str(path))
+    except av.FFmpegError as e:
+        raise FacetrackError(f"{path}: not a video file FFmpeg can decode ({e.strerror})") from e
+    with container:
+        if not container.streams.video:
+            raise FacetrackError(f"{path}: holds no video stream")
+        stream = container.streams.video[0]
+        first = next(_decoded(container, stream), None)
+        if first is None:
             raise FacetrackError(f"{path}: no decodable video frame (corrupt or truncated file)")
-        container_fps = capture.get(cv2.CAP_PROP_FPS)
-        count = capture.get(cv2.CAP_PROP_FRAME_COUNT)
-    finally:
-        capture.release()
+        rotation = _clockwise(first)
+        rate = stream.average_rate or stream.guessed_rate
+        count = stream.frames
+        duration = None
+        if stream.duration is not None and stream.time_base is not None:
+            duration = float(stream.duration * stream.time_base)
+        elif container.duration is not None:
+            duration = container.duration / av.time_base
     if fps is None:
-        fps = container_fps if math.isfinite(container_fps) and container_fps > 0 else DEFAULT_FPS
-    frame_count = int(count) if math.isfinite(count) and count > 0 else None
-    return VideoSource(path, fps, (first.shape[1], first.shape[0]), frame_count)
+        fps = float(rate) if rate is not None and rate > 0 else DEFAULT_FPS
+    width, height = first.width, first.height
+    size = (height, width) if rotation in (90, 270) else (width, height)
+    if count > 0:
+        return VideoSource(path, fps, size, count, rotation=rotation)
+    # no stored count: estimated from the duration, and a pass judged against the duration
+    estimate = round(duration * fps) if duration and duration > 0 else None
+    return VideoSource(path, fps, size, estimate, rotation=rotation,
+                       duration=duration if estimate else None)
 
 
 class VideoSink:

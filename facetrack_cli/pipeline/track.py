@@ -19,7 +19,6 @@ from pathlib import Path
 from queue import Empty, Queue
 from typing import Any, NamedTuple
 
-import cv2
 import numpy as np
 import pandas as pd
 
@@ -170,8 +169,8 @@ def prefetch(
     depth: int = 2,
 ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Decode ahead in a background thread, so that on two cores decoding and matching
-    overlap: OpenCV releases the GIL while decoding and in ``convert`` (the grey
-    conversion), which runs there too. ``convert`` must return new arrays, as the
+    overlap: FFmpeg (PyAV) and OpenCV release the GIL while decoding and resizing, and
+    ``convert`` runs there too. ``convert`` must return new arrays, as the
     reader reuses its buffer."""
     queue: Queue[tuple[np.ndarray, np.ndarray] | BaseException | None] = Queue(maxsize=depth)
     stop = threading.Event()
@@ -230,17 +229,6 @@ def regroup(
         yield np.concatenate(frames_buf), np.concatenate(stamps_buf)
 
 
-def _grey(frames: np.ndarray, scale: float) -> np.ndarray:
-    """(B, H, W, 3) uint8 BGR → (B, h, w) float32 grey, resized by ``scale`` when ≠ 1."""
-    out = []
-    for f in frames:
-        g = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
-        if scale != 1.0:
-            g = cv2.resize(g, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        out.append(g)
-    return np.stack(out).astype(np.float32)
-
-
 def resolution_scale(video: VideoSource, model: TrackModel) -> float:
     """Factor that brings the video to the model's training resolution (same aspect ratio)."""
     vw, vh = video.size
@@ -266,7 +254,8 @@ def measure_video(
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
     # one torch thread for matching; the second core decodes ahead (prefetch)
     with one_torch_thread():
-        grey = prefetch(video.batches(options.batch), lambda frames: _grey(frames, scale))
+        grey = prefetch(video.batches(options.batch, grey=True, scale=scale),
+                        lambda frames: frames.astype(np.float32))
         for frames, stamps in regroup(grey, GROUP):
             chunks.append(_measure_group(tracker, model, frames, stamps, scale, bounds))
             bar.update(len(frames))

@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from support.video import opencv_frames
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.video import VideoSink, _Clock, natural_key, open_video
@@ -30,19 +31,6 @@ def read_all(source, n: int) -> tuple[np.ndarray, np.ndarray]:
         frames.append(batch.copy())
         times.append(stamps)
     return np.concatenate(frames), np.concatenate(times)
-
-
-def opencv_frames(path: Path) -> np.ndarray:
-    """Independent decode of every frame with a plain cv2.VideoCapture loop."""
-    capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
-    frames = []
-    while True:
-        ok, frame = capture.read()
-        if not ok:
-            break
-        frames.append(frame)
-    capture.release()
-    return np.stack(frames)
 
 
 
@@ -126,6 +114,34 @@ def test_grey_ffv1_round_trip(tmp_path: Path) -> None:
     decoded, _ = read_all(open_video(path), 3)
     for channel in range(3):
         np.testing.assert_array_equal(decoded[..., channel], grey)
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.5, 1.5])
+def test_grey_batches_are_opencvs_grey_resized(tmp_path: Path, scale: float) -> None:
+    """For an RGB video and an image folder, grey batches are exactly what track made of
+    colour frames before: ``cv2.COLOR_BGR2GRAY``, then an area resize."""
+    frames = random_frames(np.random.default_rng(8), 5)
+    path = tmp_path / "clip.mkv"
+    write_clip(path, frames)
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for i, frame in enumerate(frames):
+        cv2.imwrite(str(folder / f"f{i}.png"), frame)
+    expected = np.stack([
+        cv2.resize(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY), None, fx=scale, fy=scale,
+                   interpolation=cv2.INTER_AREA) for f in frames])
+    for source in (open_video(path), open_video(folder)):
+        grey = np.concatenate([b.copy() for b, _ in source.batches(2, grey=True, scale=scale)])
+        np.testing.assert_array_equal(grey, expected)
+
+
+def test_scale_is_for_grey_frames_only(tmp_path: Path) -> None:
+    path = tmp_path / "clip.mkv"
+    write_clip(path, random_frames(np.random.default_rng(9), 2))
+    with pytest.raises(ValueError, match="scale"):
+        next(open_video(path).batches(2, scale=0.5))
+    with pytest.raises(ValueError, match="scale"):
+        next(open_video(path).batches(2, grey=True, scale=0.0))
 
 
 def test_sink_leaves_nothing_when_the_block_fails(tmp_path: Path) -> None:

@@ -17,3 +17,17 @@ def first_frames(video: Path, count: int) -> list[np.ndarray]:
         assert ok, f"{video} has fewer than {count} frames"
         frames.append(frame)
     return frames
+
+
+def opencv_frames(video: Path) -> np.ndarray:
+    """Every frame of ``video``, (N, H, W, 3) uint8 BGR, by OpenCV's own capture (which turns
+    rotated videos upright by itself)."""
+    capture = cv2.VideoCapture(str(video), cv2.CAP_FFMPEG)
+    frames = []
+    while True:
+        ok, frame = capture.read()
+        if not ok:
+            break
+        frames.append(frame)
+    capture.release()
+    return np.stack(frames)
