@@ -45,13 +45,23 @@ FRAME_COUNT_TOLERANCE = 1
 
 
 class TruncatedVideo(FacetrackError):
-    """Decoding stopped before the container's frame count (a truncated or damaged file)."""
+    """Decoding stopped before the container's frame count (a truncated or damaged file), or
+    the decoder rejected some of the stream's packets (a damaged file)."""
 
-    def __init__(self, path: Path, frames_read: int, frame_count: int) -> None:
-        super().__init__(f"{path}: decoding stopped at frame {frames_read} of {frame_count} "
-                         "(truncated or damaged file)")
+    def __init__(
+        self, path: Path, frames_read: int, frame_count: int | None, rejected: int = 0
+    ) -> None:
+        if rejected:
+            of = "" if frame_count is None else f" of {frame_count}"
+            message = (f"{path}: {rejected} damaged packet{'s' if rejected > 1 else ''} "
+                       f"skipped, {frames_read} frames decoded{of} (damaged file)")
+        else:
+            message = (f"{path}: decoding stopped at frame {frames_read} of {frame_count} "
+                       "(truncated or damaged file)")
+        super().__init__(message)
         self.frames_read = frames_read
         self.frame_count = frame_count
+        self.rejected = rejected
 
 
 def natural_key(name: str) -> list[int | str]:
@@ -115,31 +125,28 @@ def _clockwise(frame: av.VideoFrame) -> int:
     return int(round(-frame.rotation / 90.0)) % 4 * 90
 
 
-def _decoded(container: av.container.InputContainer,
-             stream: av.VideoStream) -> Iterator[av.VideoFrame]:
+def _decoded(container: av.container.InputContainer, stream: av.VideoStream,
+             rejected: list[int] | None = None) -> Iterator[av.VideoFrame]:
     """The decoded frames of ``stream``: a packet the decoder rejects is skipped, as FFmpeg's
-    own tools do; a container that cannot be read further ends the stream there."""
+    own tools do, and counted in ``rejected[0]``; a container that cannot be read further
+    ends the stream there."""
     packets = container.demux(stream)
     while True:
         try:
             packet = next(packets)
-        except StopIteration:
-            return
-        except av.FFmpegError:
+        except (StopIteration, av.FFmpegError):  # the end, or no more that can be read
             return
         try:
             yield from packet.decode()
         except av.FFmpegError:
-            continue
+            if rejected is not None:
+                rejected[0] += 1
 
 
 class _AvReader:
     """Frames of a video file decoded by FFmpeg (PyAV) into caller buffers, upright, with the
-    container's presentation times.
-
-    A packet the decoder rejects is skipped, as FFmpeg's own tools do; a container that
-    cannot be read further ends the stream there (:meth:`VideoSource.shortfall` then says so).
-    """
+    container's presentation times (:func:`_decoded`; :meth:`VideoSource.shortfall` says
+    whether the stream ended early or had damaged packets)."""
 
     def __init__(self, path: Path, rotation: int) -> None:
         self.path = path
@@ -150,7 +157,8 @@ class _AvReader:
         self.stream.thread_type = "AUTO"
         start = self.stream.start_time
         self.start = 0 if start is None else start
-        self.frames = _decoded(self.container, self.stream)
+        self.rejected = [0]  # packets the decoder rejected
+        self.frames = _decoded(self.container, self.stream, self.rejected)
         self.size: tuple[int, int] | None = None  # stored (width, height), of the first frame
         self.timestamp: float | None = None
         self.duration: float | None = None
@@ -229,6 +237,7 @@ class _FolderReader:
         self.index = 0
         self.timestamp: float | None = None
         self.duration: float | None = None
+        self.rejected = [0]  # an image that cannot be read is an error, never skipped
 
     def read(self, out: np.ndarray, scale: float = 1.0) -> bool:
         """Load the next image into ``out``: (H, W, 3) uint8 BGR, or (h, w) uint8 grey
@@ -305,6 +314,7 @@ class VideoSource:
         #: the container's duration (s) where it stores no frame count; see :meth:`shortfall`
         self._duration = duration
         self._end = 0.0  # end time (s) of the last frame delivered
+        self._rejected = 0  # packets the decoder rejected in the last pass
 
     def batches(
         self, n: int, grey: bool = False, scale: float = 1.0
@@ -354,6 +364,7 @@ class VideoSource:
             reader = _FolderReader(self._images, self.size)
         self.frames_read = 0
         self._end = 0.0
+        self._rejected = 0
         b = 0
         try:
             while reader.read(frames[b], scale):
@@ -367,24 +378,28 @@ class VideoSource:
             if b:
                 yield frames[:b], times[:b].copy()
         finally:
+            self._rejected = reader.rejected[0]
             reader.close()
 
     def shortfall(self) -> TruncatedVideo | None:
-        """After a whole :meth:`batches` pass: the error to report if decoding stopped early,
-        else None.
+        """After a whole :meth:`batches` pass: the error to report if decoding stopped early
+        or skipped damaged packets, else None.
 
         Early means more than :data:`FRAME_COUNT_TOLERANCE` frames before the container's
         frame count; where the container stores no count (``frame_count`` is then duration
         × fps), more than that many frame periods before its duration, so that a
         variable-rate file, whose frames are not 1/fps apart, is not taken for a cut one.
         """
-        if self.frame_count is None:
-            return None
-        if self._duration is None:
-            complete = self.frames_read >= self.frame_count - FRAME_COUNT_TOLERANCE
-        else:
-            complete = self._end >= self._duration - FRAME_COUNT_TOLERANCE / self.fps
-        return None if complete else TruncatedVideo(self.path, self.frames_read, self.frame_count)
+        if self.frame_count is not None:
+            if self._duration is None:
+                complete = self.frames_read >= self.frame_count - FRAME_COUNT_TOLERANCE
+            else:
+                complete = self._end >= self._duration - FRAME_COUNT_TOLERANCE / self.fps
+            if not complete:
+                return TruncatedVideo(self.path, self.frames_read, self.frame_count)
+        if self._rejected:
+            return TruncatedVideo(self.path, self.frames_read, self.frame_count, self._rejected)
+        return None
 
 
 def open_video(path: str | os.PathLike[str], fps: float | None = None) -> VideoSource:

@@ -1,5 +1,6 @@
 """``facetrack track`` (and ``eval``) on the fixture clip as other recorders store it: at a
-variable frame rate, rotated with a display matrix, and a container without video.
+variable frame rate, rotated with a display matrix; a container without video and a damaged
+one.
 
 The takes are made here with PyAV from the clip's own frames (read by OpenCV), so the truth
 of every frame is known: a variable-rate take keeps a subset of the frames at their original
@@ -27,8 +28,8 @@ CLIP = FIXTURES / "clip"
 #: frames, as a recorder that drops frames under load writes them.
 KEPT = [i for i in range(120) if i % 7 not in (2, 3) and i % 11 != 5 and not 40 <= i < 44]
 #: Mean r of x.* against the truth's a.* over the moving muscles, paired by timestamp: the
-#: clip's own take scores 0.940 (tests/cli/test_track.py); this one measured 0.93 (H.264
-#: frames, a third of them missing), the margin as there.
+#: clip's own take scores 0.940 (tests/cli/test_track.py); this one measured 0.923 (.mp4) and
+#: 0.920 (.mkv) (H.264 frames, 45 of the 120 missing), a margin of 0.05 as there.
 MIN_MEAN_R = 0.87
 
 
@@ -93,7 +94,8 @@ def test_rotated_take_is_tracked_upright(
     facetrack: Facetrack, tmp_path: Path, clip_model: Path, clip_frames: list[np.ndarray]
 ) -> None:
     """A take stored a quarter turn clockwise, with rotate=270 (the display matrix turns it
-    back), tracks as the upright take does: same size, the same ROIs within a pixel."""
+    back), tracks as the upright take does: same size, the same ROIs within a pixel
+    (measured: 0.19 px at most)."""
     frames = clip_frames[:32]
     upright, rotated = tmp_path / "upright.mp4", tmp_path / "rotated.mp4"
     pts = list(range(len(frames)))
@@ -123,3 +125,18 @@ def test_a_container_without_video_is_refused(
     outcome.assert_refused(str(video), "holds no video stream")
     assert outcome.code == 1
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_damaged_video_fails_and_keeps_partial_states(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    """One damaged packet in the middle: the frames decoded are tracked, but the run says so
+    (exit 1, states under a .partial name), as for a truncated file."""
+    video = FIXTURES / "video" / "damaged_middle.mkv"
+    csv = tmp_path / "states.csv"
+    outcome = facetrack("track", video, "-m", clip_model, "-o", csv, "--quiet")
+    outcome.assert_refused(str(video), "damaged packet skipped", "of 12 (damaged file)",
+                           "states.partial.csv")
+    assert outcome.code == 1
+    assert not csv.exists()
+    assert 0 < len(pd.read_csv(tmp_path / "states.partial.csv")) < 12

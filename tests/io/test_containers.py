@@ -189,10 +189,32 @@ def test_a_file_without_video_is_refused_in_one_line() -> None:
     assert "\n" not in str(info.value)
 
 
+def test_a_damaged_packet_is_skipped_and_reported() -> None:
+    """400 bytes overwritten in the middle: the frames before and after decode, and the pass
+    says that the stream was damaged (Matroska stores no frame count and the last frame is
+    there, so only the rejected packet tells)."""
+    path = VIDEO / "damaged_middle.mkv"
+    source = open_video(path)
+    frames, times = read_all(source, grey=True)
+    assert 0 < len(frames) < 12 and source.frame_count == 12  # frames in flight are lost too
+    assert np.all(np.diff(times) > 0)
+    shortfall = source.shortfall()
+    assert shortfall is not None and shortfall.rejected >= 1
+    assert str(shortfall).startswith(f"{path}: ")
+    assert "damaged packet" in str(shortfall) and str(shortfall).endswith("(damaged file)")
+    # the frames that decode are the frames written at those times (25 fps, lossless, each
+    # frame coded on its own)
+    make = generator()
+    for ours, t in zip(frames, times, strict=True):
+        image = make.pattern(64, 48, int(round(t * 25)))
+        grey = image.astype(np.float64) @ np.array([0.114, 0.587, 0.299])
+        assert np.abs(ours - grey).max() <= 2
+
+
 def test_fixtures_are_small() -> None:
     sizes = {p.name: p.stat().st_size for p in VIDEO.iterdir() if p.suffix in {".mp4", ".mkv",
                                                                               ".mka"}}
-    assert len(sizes) == 12
+    assert len(sizes) == 13
     assert max(sizes.values()) < 100_000
 
 
