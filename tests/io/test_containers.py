@@ -28,10 +28,10 @@ VIDEO = Path(__file__).resolve().parents[2] / "fixtures" / "video"
 VFR_MS = [0, 40, 80, 120, 160, 200, 960, 1000, 1040, 1050, 1060, 1070]
 #: Largest difference (grey levels) allowed between facetrack's grey and numpy's BT.601 grey
 #: of PyAV's RGB decode. Limited-range luma is mapped to full range through a rounded table
-#: (±0.5), and the RGB decode rounds each channel (±0.5 each, ≤ 0.5 in the weighted sum) and
-#: FFmpeg's fast YUV→RGB path has its own fixed-point rounding (measured up to 2 levels on
-#: H.264, always within 3).
-GREY_TOLERANCE = 3
+#: (±0.5), the RGB decode rounds each channel (≤ 0.5 in the weighted sum) and FFmpeg's YUV→RGB
+#: path has its own fixed-point rounding. Measured: 0.97 (4:2:0, 4:4:4), 0.5 (RGB), 0 (grey),
+#: 1.52 (full-range 4:2:0 H.264).
+GREY_TOLERANCE = 2
 
 
 def generator() -> ModuleType:
@@ -137,11 +137,13 @@ def test_every_pixel_format_gives_the_same_grey(
     assert grey.shape == (len(reference), size[1], size[0])
     for ours, frame in zip(grey, reference, strict=True):
         assert np.abs(ours - bt601_grey(frame)).max() <= GREY_TOLERANCE
-    # colour frames are PyAV's BGR decode as it is; their grey is the grey above
+    # colour frames are PyAV's BGR decode as it is; their grey (the old path: BGR, then
+    # COLOR_BGR2GRAY, both rounded) is the grey above within the same tolerance (measured ≤ 2)
     bgr, _ = read_all(source, grey=False)
     np.testing.assert_array_equal(bgr, [f.to_ndarray(format="bgr24") for f in reference])
     for colour, ours in zip(bgr, grey, strict=True):
-        assert np.abs(cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY).astype(int) - ours).max() <= 3
+        grey_of_colour = cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY).astype(int)
+        assert np.abs(grey_of_colour - ours).max() <= GREY_TOLERANCE
 
 
 @pytest.mark.parametrize("name", ["odd_ffv1_yuv420p.mkv", "odd_ffv1_yuv444p.mkv",
