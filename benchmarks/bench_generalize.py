@@ -1,11 +1,13 @@
 """Generalization: a model trained as the README says tracks takes that no training saw.
 
-For each face (procedural faces 0 and 3, and the astronaut photo of scikit-image), two
+For each face (procedural faces 0 and 3, and the astronaut photo of scikit-image), three
 models are trained from the labels of a still take, side by side in one run:
 
-- ``apex``: apex renders of every facial action only (``--label-mixtures 0``), the
-  training facetrack had before mixture labels;
-- ``default``: ``facetrack synth``'s default labels (apexes and mixtures of actions).
+- ``apex``: apex renders of every facial action only, at the front view
+  (``--label-mixtures 0 --label-views none``), the training facetrack had first;
+- ``mixtures``: apexes and mixtures of actions at the front view (``--label-views none``);
+- ``default``: ``facetrack synth``'s default labels, which add the head views (a grid of
+  yaw 0/±10/±20° by pitch 0/±10°, each with its own templates and networks).
 
 Each tracks held-out takes of the same face (another seed) with the causal ``predictive``
 filter: a ``random`` timeline (mixtures of actions), still and with head motion, light and
@@ -53,7 +55,12 @@ TESTS = {
     "random, yaw ±20° pitch ±10°": ("random", Conditions(pose_yaw=20.0, pose_pitch=10.0)),
     "default, still": ("default", Conditions()),
 }
-MODELS = {"apex": 0, "default": SynthOptions().label_mixtures}
+#: Each model's label options, as changes to synth's defaults.
+MODELS: dict[str, dict[str, object]] = {
+    "apex": {"label_mixtures": 0, "label_views": ()},
+    "mixtures": {"label_views": ()},
+    "default": {},
+}
 
 
 def _face(face: str) -> SynthOptions:
@@ -83,10 +90,11 @@ def main() -> None:
     for face in args.faces.split(","):
         base = _face(face)
         models = {}
-        for kind, mixtures in MODELS.items():
+        for kind, changes in MODELS.items():
             # only the labels of the training take are used: its video can be short
-            labels = _take(f"train-f{face}-{kind}", replace(
-                base, seed=1, duration=0.2, label_mixtures=mixtures)) / "labels"
+            cached = "views" if kind == "default" else kind  # a name no older labels had
+            labels = _take(f"train-f{face}-{cached}", replace(
+                base, seed=1, duration=0.2, **changes)) / "labels"  # type: ignore[arg-type]
             start = time.perf_counter()
             path = CACHE / f"model-f{face}-{kind}.ftm"
             save(train(labels, quiet=True), path)
@@ -94,7 +102,7 @@ def main() -> None:
         for test, (timeline, conditions) in TESTS.items():
             take = _take(f"test-f{face}-{_slug(test)}-{int(args.duration)}", replace(
                 base, seed=7, duration=args.duration, timeline=timeline, conditions=conditions,
-                labels_per_expression=1, label_mixtures=0))  # fmt: skip
+                labels_per_expression=1, label_mixtures=0, label_views=()))  # fmt: skip
             truth = pd.read_csv(take / "truth.csv")
             for kind, (model, seconds) in models.items():
                 table, fps, _ = measure_video(next(take.glob("video.*")), model,
@@ -118,7 +126,9 @@ def main() -> None:
     notes = (
         "Causal `predictive` filter; r, RMSE and lag compare x̂ with the true activations "
         f"over {args.duration:.0f} s test takes (seed 7) that no training saw. `apex`: the "
-        "labels' apex renders only (`--label-mixtures 0`); `default`: synth's default labels. "
+        "labels' apex renders only (`--label-mixtures 0 --label-views none`); `mixtures`: "
+        "apexes and mixtures at the front view (`--label-views none`); `default`: synth's "
+        "default labels, with the head views. "
         "Per-muscle r of every row is in the JSON (`muscle_r`)."
     )
     write_results("generalize", "Generalization: held-out takes, mixtures and head turns",

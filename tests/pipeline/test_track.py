@@ -301,3 +301,28 @@ def test_an_image_folder_tracks_like_the_video(tmp_path: Path, clip_model: Path)
     assert fps == 30.0
     columns = [c for c in from_video.columns if c != "timestamp"]
     pd.testing.assert_frame_equal(from_folder[columns], from_video[columns], check_exact=True)
+
+
+def test_another_face_is_not_tracked_and_the_trained_one_is_reacquired(
+    clip_model: Path, tmp_path: Path
+) -> None:
+    """The fixture clip's face (face 0), another procedural face, then the clip again at
+    another place: rows of the other face say success 0, and the trained face is found
+    again on its first frame back."""
+    other = synthesize(tmp_path / "other", SynthOptions(
+        face=5, seed=9, duration=1.0, timeline="random", labels_per_expression=1,
+        label_mixtures=0, label_views=()), quiet=True)  # fmt: skip
+    clip = first_frames(VIDEO, 30)
+    stranger = first_frames(other.video, 30)
+    moved = [np.roll(f, (12, -20), axis=(0, 1)) for f in clip]
+    spliced = tmp_path / "spliced.mkv"
+    with VideoSink(spliced, 30.0, (320, 240)) as sink:
+        for frame in [*clip, *stranger, *moved]:
+            sink.write(frame)
+    table, _, _ = measure_video(spliced, load_model(clip_model), TrackOptions(quiet=True))
+    success, confidence = table["success"].to_numpy(), table["confidence"].to_numpy()
+    assert success[:30].all() and success[60:].all()
+    assert not success[30:60].any() and (confidence[30:60] == 0).all()
+    # where the trained face is back, its ROI follows it to the shifted place
+    shift = table.loc[60:, "roi.face.x"].to_numpy() - table.loc[:29, "roi.face.x"].to_numpy()
+    assert np.allclose(shift, -20, atol=2.0), shift
