@@ -60,6 +60,16 @@ CROP_MARGIN = 4
 #: 0.37 (a third procedural face, of the same shape and brows, scored 0.90: too alike).
 FACE_LOST = 0.65
 FACE_GOOD = 0.85
+#: While the face is lost (another face, a cut, a turn beyond the templates), a frame is
+#: searched for it at most every ``SEARCH_EVERY`` frames, over the whole frame at the scales
+#: and angles near the last good pose (a sixth of the cost of every scale and angle), and at
+#: every scale and angle at most every ``FULL_SEARCH_EVERY`` frames; the frames between are
+#: measured where the face was last. Measured on a take turning ±20° with a model of the
+#: front view only (31 % of frames lost): 34 ms per frame searching every lost frame, 22 with
+#: full searches every 6th, 12 also rationing the searches and starting a lost group where
+#: the face was last (CPU time, one thread, loaded machine).
+SEARCH_EVERY = 3
+FULL_SEARCH_EVERY = 6
 #: Frames below this confidence are doubted: the next group is predicted from the others
 #: when a group has any (and the filters predict through them, pipeline.track).
 TRUSTED_CONFIDENCE = 0.5
@@ -168,6 +178,11 @@ class FaceTracker:
         self._plan_searches()
         self._history: list[np.ndarray] = []  # the last two good similarities
         self._gap = 0  # frames since the last of them
+        self._last_good: np.ndarray | None = None  # the last good similarity, kept when lost
+        self._frames = 0  # frames tracked before the current group
+        # frames of the last search and of the last full search, and the latter's S
+        self._searched, self._searched_full = -SEARCH_EVERY, -FULL_SEARCH_EVERY
+        self._searched_S = np.zeros((2, 3))
         # the neutral full-face template, half resolution like the face bank
         self._face = face.templates[layout.face_template - self.n_local].astype(np.float32)
 
@@ -347,7 +362,12 @@ class FaceTracker:
         """
         B = frames.shape[0]
         if not self._history:
-            S, _ = self.acquire(frames[0])
+            # lost: start where the face was last seen (the searches are _recover's, rationed
+            # as in _reacquire), or find it anywhere in the first frame of the video
+            if self._last_good is not None:
+                S = self._last_good
+            else:
+                S, _ = self.acquire(frames[0])
             self._history = [S]
             self._gap = 1
             S0 = np.repeat(S[None], B, axis=0)
@@ -362,8 +382,10 @@ class FaceTracker:
         if not trusted.any():
             trusted = m.success
         good = np.flatnonzero(trusted)
+        self._frames += B
         if good.size:
             last = good[-1]
+            self._last_good = m.S[last]
             self._history = (
                 [m.S[last - 1], m.S[last]] if last >= 1 and trusted[last - 1] else [m.S[last]]
             )
@@ -382,9 +404,10 @@ class FaceTracker:
         """
         B = frames.shape[0]
         b = int(np.flatnonzero(~m.success)[0])
-        last = self._history[-1] if self._history else None
+        last = self._last_good if self._last_good is not None else (
+            self._history[-1] if self._history else None)
         while b < B:
-            self._replace(m, b, self._reacquire(frames[b], last))
+            self._replace(m, b, self._reacquire(frames[b], last, self._frames + b))
             if not m.success[b]:
                 b += 1
                 continue
@@ -395,17 +418,27 @@ class FaceTracker:
             b = b + 1 + int(failed[0]) if failed.size else B
         return m
 
-    def _reacquire(self, frame: np.ndarray, last: np.ndarray | None) -> Measurement:
-        """Acquire and measure one frame: first at scales and angles near the last good
-        similarity (a ninth of the full search), then, if that fails, everywhere."""
+    def _reacquire(self, frame: np.ndarray, last: np.ndarray | None, index: int) -> Measurement:
+        """Acquire and measure frame ``index``: first at scales and angles near the last good
+        similarity (a sixth of the full search), then, if that fails and no full search ran
+        in the last :data:`FULL_SEARCH_EVERY` frames, everywhere; within
+        :data:`SEARCH_EVERY` frames of the last search, only where the face was last."""
+        if index - self._searched < SEARCH_EVERY:
+            S = self._last_good if self._last_good is not None else self._searched_S
+            return self.measure(frame[None], S[None])
+        self._searched = index
+        recent = index - self._searched_full < FULL_SEARCH_EVERY
         if last is not None:
             scale, angle = (float(v) for v in align.decompose(last)[:2])
             S, _ = self.acquire(frame, scales=scale * NEAR_SCALES,
                                 angles=tuple(angle + a for a in NEAR_ANGLES))
             near = self.measure(frame[None], S[None])
-            if near.success[0]:
+            if near.success[0] or recent:
                 return near
+        elif recent:  # lost from the start: the last full search's pose, measured again
+            return self.measure(frame[None], self._searched_S[None])
         S, _ = self.acquire(frame)
+        self._searched_full, self._searched_S = index, S
         return self.measure(frame[None], S[None])
 
     @staticmethod

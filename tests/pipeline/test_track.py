@@ -16,7 +16,7 @@ from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import MUSCLE_NAMES, activation_bounds
 from facetrack_cli.io.video import VideoSink
 from facetrack_cli.match import align
-from facetrack_cli.match.tracker import FaceTracker, Measurement
+from facetrack_cli.match.tracker import SEARCH_EVERY, FaceTracker, Measurement
 from facetrack_cli.pipeline import track as track_module
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize
 from facetrack_cli.pipeline.track import (
@@ -308,7 +308,7 @@ def test_another_face_is_not_tracked_and_the_trained_one_is_reacquired(
 ) -> None:
     """The fixture clip's face (face 0), another procedural face, then the clip again at
     another place: rows of the other face say success 0, and the trained face is found
-    again on its first frame back."""
+    again within the frames between two searches for it (``SEARCH_EVERY``)."""
     other = synthesize(tmp_path / "other", SynthOptions(
         face=5, seed=9, duration=1.0, timeline="random", labels_per_expression=1,
         label_mixtures=0, label_views=()), quiet=True)  # fmt: skip
@@ -321,8 +321,10 @@ def test_another_face_is_not_tracked_and_the_trained_one_is_reacquired(
             sink.write(frame)
     table, _, _ = measure_video(spliced, load_model(clip_model), TrackOptions(quiet=True))
     success, confidence = table["success"].to_numpy(), table["confidence"].to_numpy()
-    assert success[:30].all() and success[60:].all()
+    back = 60 + SEARCH_EVERY
+    assert success[:30].all() and success[back:].all()
     assert not success[30:60].any() and (confidence[30:60] == 0).all()
     # where the trained face is back, its ROI follows it to the shifted place
-    shift = table.loc[60:, "roi.face.x"].to_numpy() - table.loc[:29, "roi.face.x"].to_numpy()
+    x = table["roi.face.x"].to_numpy()
+    shift = x[back:] - x[back - 60:30]
     assert np.allclose(shift, -20, atol=2.0), shift
