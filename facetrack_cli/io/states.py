@@ -1,6 +1,7 @@
 """Per-frame state tables as CSV (pandas) or OpenEXR (DESIGN.md "File contracts": States).
 
-CSV is written with pandas' shortest round-trip float repr, so float64 and float32 values both
+CSV is written with pandas' shortest round-trip float repr (the very text ``to_csv`` writes,
+formatted in bulk by :mod:`facetrack_cli.io.csvtext`), so float64 and float32 values both
 read back bit-exactly (a float32 column reads back as float64 holding the same value; cast it
 back with ``astype(np.float32)``). A fixed ``'%.9g'`` would round-trip float32 but truncate
 float64 timestamps. CSV carries no attributes.
@@ -28,6 +29,7 @@ import pandas as pd
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.atomic import atomic_path
+from facetrack_cli.io.csvtext import write_csv
 
 INTEGER_COLUMNS = ("frame", "success")
 # Attributes every EXR header has, or that this module writes itself.
@@ -92,7 +94,7 @@ def write_states(
     try:
         with atomic_path(target) as tmp:
             if kind == "csv":
-                df.to_csv(tmp, index=False)
+                write_csv(tmp, df)
             else:
                 _write_exr(tmp, df, dict(attrs or {}))
     except OSError as e:
