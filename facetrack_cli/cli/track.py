@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import click
@@ -54,10 +55,10 @@ import click
 @click.option(
     "--jobs",
     type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Videos tracked at once, by a local Dask cluster of this many worker processes "
-    "(with --out-dir).",
+    default=None,
+    help="Processes. One video: segments of it tracked in parallel (default: every core "
+    "for a video of 3000 frames or more). --out-dir: videos tracked at once by a local "
+    "Dask cluster of this many workers (default 1).",
 )
 @click.option(
     "--scheduler",
@@ -81,7 +82,7 @@ def track(
     out_dir: Path | None,
     filter_: str,
     overlay: Path | None,
-    jobs: int,
+    jobs: int | None,
     scheduler: str | None,
     allow_truncated: bool,
     force: bool,
@@ -101,6 +102,7 @@ def track(
 
     options = TrackOptions(filter=filter_, quiet=quiet, allow_truncated=allow_truncated)
     if out_dir is None:
+        options = dataclasses.replace(options, jobs=jobs)
         if scheduler is not None:
             raise UsageProblem("--scheduler runs many videos: give --out-dir DIR")
         if len(videos) != 1:
@@ -128,7 +130,8 @@ def track(
     from facetrack_cli.pipeline.batch import BATCH_CSV, track_many  # Dask: many videos only
 
     results = track_many(
-        list(videos), model_path, out_dir, options, jobs=jobs, scheduler=scheduler, force=force
+        list(videos), model_path, out_dir, options, jobs=jobs or 1, scheduler=scheduler,
+        force=force,
     )
     failed = 0
     for r in results:

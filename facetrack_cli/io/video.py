@@ -182,11 +182,22 @@ class _AvReader:
             _fit(luma, scale, full, self.rotation, out)
         else:
             _fit(frame.to_ndarray(format="bgr24"), 1.0, True, self.rotation, out)
+        self._time(frame)
+        return True
+
+    def skip(self) -> bool:
+        """Decode the next frame and drop it (its time is kept); False at the end."""
+        frame = next(self.frames, None)
+        if frame is None:
+            return False
+        self._time(frame)
+        return True
+
+    def _time(self, frame: av.VideoFrame) -> None:
         pts = frame.pts if frame.pts is not None else frame.best_effort_timestamp
         tb = frame.time_base
         self.timestamp = None if pts is None or tb is None else float((pts - self.start) * tb)
         self.duration = float(frame.duration * tb) if frame.duration and tb else None
-        return True
 
     def close(self) -> None:
         self.container.close()
@@ -258,6 +269,11 @@ class _FolderReader:
         self.index += 1
         return True
 
+    def skip(self) -> bool:
+        """Pass over the next image; False after the last one."""
+        self.index += 1
+        return self.index <= len(self.images)
+
     def close(self) -> None:
         pass
 
@@ -317,9 +333,10 @@ class VideoSource:
         self._rejected = 0  # packets the decoder rejected in the last pass
 
     def batches(
-        self, n: int, grey: bool = False, scale: float = 1.0
+        self, n: int, grey: bool = False, scale: float = 1.0, start: int = 0
     ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        """Yield the whole stream, from the first frame, in batches of at most ``n`` frames.
+        """Yield the stream from frame ``start`` (0: the whole stream) to its end, in
+        batches of at most ``n`` frames.
 
         Each call starts a new pass (the file is reopened). Memory is one (n, H, W, 3) buffer
         ((n, h, w) for grey).
@@ -335,6 +352,10 @@ class VideoSource:
         scale : float
             Grey frames only: resize them by this factor (area interpolation, as
             ``cv2.resize(fx=scale, fy=scale)`` sizes it), before the per-pixel steps.
+        start : int
+            First frame delivered. The frames before it are decoded and dropped (exact
+            whatever the container, and the pass then ends as a whole one does:
+            ``frames_read`` counts them and :meth:`shortfall` holds).
 
         Yields
         ------
@@ -367,6 +388,9 @@ class VideoSource:
         self._rejected = 0
         b = 0
         try:
+            while self.frames_read < start and reader.skip():
+                self._end = clock.next(reader.timestamp) + (reader.duration or 1.0 / self.fps)
+                self.frames_read += 1
             while reader.read(frames[b], scale):
                 times[b] = clock.next(reader.timestamp)
                 self._end = times[b] + (reader.duration or 1.0 / self.fps)

@@ -207,6 +207,9 @@ class TrackOptions:
     #: Write the states of a truncated video under the requested names and succeed; by
     #: default they go to ``<name>.partial.<ext>`` and the run fails (:func:`track_one`).
     allow_truncated: bool = False
+    #: Processes for one video, each tracking a segment of it (None: every core for a
+    #: long video, :mod:`facetrack_cli.pipeline.segments`).
+    jobs: int | None = 1
 
 
 def prefetch(
@@ -293,23 +296,48 @@ def measure_video(
     """Scores V, peaks, ROIs, pose and observations Y for every frame decoded; the fps; and
     whether decoding stopped before the container's frame count (a truncated file)."""
     video = open_video(video_path)
-    scale = resolution_scale(video, model)
-    tracker = model.tracker()
-    bounds = activation_bounds(model.muscles)
-    chunks: list[Rows] = []
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
-    # one torch thread for matching; the second core decodes ahead (prefetch)
-    with one_torch_thread():
-        grey = prefetch(video.batches(options.batch, grey=True, scale=scale),
-                        lambda frames: frames.astype(np.float32))
-        for frames, stamps in regroup(grey, GROUP):
-            chunks.append(_measure_group(tracker, model, frames, stamps, scale, bounds))
-            bar.update(len(frames))
-    bar.close()
+    try:
+        chunks = measure_rows(video, model, options, on_group=bar.update)
+    finally:
+        bar.close()
     if not chunks:
         raise FacetrackError(f"{video_path}: no frames decoded")
     table = _table(chunks, model.muscles, model.manifest["templates"], model.pose is not None)
     return table, float(video.fps), video.shortfall()
+
+
+def measure_rows(
+    video: VideoSource,
+    model: TrackModel,
+    options: TrackOptions,
+    start: int = 0,
+    stop: int | None = None,
+    on_group: Callable[[int], object] = lambda n: None,
+) -> list[Rows]:
+    """The rows of frames ``start`` to ``stop`` (None: the end) of ``video``, tracked
+    from a fresh tracker at ``start``; ``on_group(n)`` after each group of n frames.
+    ``start`` and ``stop`` should be multiples of :data:`GROUP`, so that the groups are
+    those of a whole pass."""
+    scale = resolution_scale(video, model)
+    tracker = model.tracker()
+    bounds = activation_bounds(model.muscles)
+    chunks: list[Rows] = []
+    left = None if stop is None else stop - start
+    # one torch thread for matching; the second core decodes ahead (prefetch)
+    with one_torch_thread():
+        grey = prefetch(video.batches(options.batch, grey=True, scale=scale, start=start),
+                        lambda frames: frames.astype(np.float32))
+        for frames, stamps in regroup(grey, GROUP):
+            if left is not None:
+                frames, stamps = frames[:left], stamps[:left]
+                left -= len(frames)
+            if len(frames):
+                chunks.append(_measure_group(tracker, model, frames, stamps, scale, bounds))
+                on_group(len(frames))
+            if left == 0:
+                break
+    return chunks
 
 
 def _measure_group(
@@ -383,7 +411,7 @@ def track_video(
     ``truncated``, the one-line message, when decoding stopped early)."""
     if options.filter not in FILTERS:
         raise FacetrackError(f"--filter: unknown filter '{options.filter}'", 2)
-    table, fps, shortfall = measure_video(video_path, model, options)
+    table, fps, shortfall = _measure_all(video_path, model, options)
     X = estimate(table, model, options.filter, fps)
     attrs = {
         "fps": fps,
@@ -396,6 +424,22 @@ def track_video(
     if shortfall is not None:
         attrs["truncated"] = str(shortfall)
     return with_estimates(table, X, model.muscles), attrs
+
+
+def _measure_all(
+    video_path: Path, model: TrackModel, options: TrackOptions
+) -> tuple[pd.DataFrame, float, TruncatedVideo | None]:
+    """:func:`measure_video`, in parallel segments when ``options.jobs`` asks for them."""
+    if options.jobs == 1:
+        return measure_video(video_path, model, options)
+    from facetrack_cli.pipeline import segments
+
+    frame_count = open_video(video_path).frame_count
+    count = segments.segment_count(frame_count, options.jobs)
+    if count == 1 or frame_count is None:
+        return measure_video(video_path, model, options)
+    return segments.measure_segments(
+        video_path, model, options, segments.plan(frame_count, count))
 
 
 class Rows(NamedTuple):

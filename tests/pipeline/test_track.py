@@ -92,15 +92,6 @@ def test_prefetch_converts_in_order_and_hands_errors_over() -> None:
         next(stream)
 
 
-@pytest.fixture(scope="module")
-def clip_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The default model on the fixture clip's labels (shared with tests/cli, same file name)."""
-    path = tmp_path_factory.getbasetemp() / "clip-model.ftm"
-    if not path.exists():
-        save(train(CLIP / "labels", quiet=True), path)
-    return path
-
-
 def test_chunk_size_does_not_change_the_rows(clip_model: Path) -> None:
     model = load_model(clip_model)
     one, fps_one, _ = measure_video(VIDEO, model, TrackOptions(batch=1, quiet=True))

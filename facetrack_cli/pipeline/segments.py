@@ -1,0 +1,184 @@
+"""One long video on every core: segments tracked in parallel processes, then joined.
+
+The video is cut at seams (multiples of the tracker's group, so each segment's groups are
+those of a whole pass). Each later segment starts ``overlap`` frames before its seam with a
+fresh tracker, which acquires the face there; by the seam its pose search has settled on
+the pose a whole pass holds, and the overlap's rows are dropped. The filters then run once
+over the joined observations Y(t) in the parent (:func:`~facetrack_cli.pipeline.track.
+estimate`), so X̂(t) carries across the seams exactly; what differs from a whole pass is
+only what the tracker measured just after a seam (tests/pipeline/test_segments.py).
+
+The first segment is tracked in the calling process while spawned workers track the others
+(spawned, not forked: torch's thread pools do not survive a fork).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import multiprocessing.pool
+import os
+import signal
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import pandas as pd
+
+from facetrack_cli.errors import FacetrackError
+from facetrack_cli.io.video import TruncatedVideo, open_video
+from facetrack_cli.match.tracker import GROUP
+from facetrack_cli.pipeline.track import (
+    Rows,
+    TrackModel,
+    TrackOptions,
+    _table,
+    load_model,
+    measure_rows,
+    resolution_scale,
+)
+from facetrack_cli.progress import progress
+
+#: Frames tracked before each seam and dropped (about 2 s at 30 fps). On the fixture clip
+#: a fresh tracker's pose is within 0.17 px of a whole pass's 16 to 48 frames after it
+#: acquired the face, against 0.4–2 px at the frame of acquisition.
+OVERLAP = 64
+#: Videos shorter than this are tracked in one process. Two segments save half the
+#: tracking time but add a worker's start (imports and the model: about 2 s idle, far
+#: more on a loaded machine), so they pay from about 2 × start × frames/s of one
+#: process: some 1,600 frames at 400 frames/s.
+MIN_FRAMES = 3000
+
+
+class Segment(NamedTuple):
+    """Frames ``begin`` to ``stop`` are tracked (``stop`` None: to the end of the stream);
+    the rows from ``seam`` on are kept."""
+
+    begin: int
+    seam: int
+    stop: int | None
+
+
+def available_cores() -> int:
+    """Cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def segment_count(frame_count: int | None, jobs: int | None, overlap: int = OVERLAP) -> int:
+    """Segments to cut a video of ``frame_count`` frames into: ``jobs`` (None: the cores
+    for a video of :data:`MIN_FRAMES` frames or more, else 1), at most one per
+    2 × ``overlap`` frames; 1 when the container does not announce its length."""
+    if frame_count is None:
+        return 1
+    if jobs is None:
+        jobs = available_cores() if frame_count >= MIN_FRAMES else 1
+    return max(1, min(jobs, frame_count // max(2 * overlap, 2 * GROUP)))
+
+
+def plan(frame_count: int, segments: int, overlap: int = OVERLAP) -> list[Segment]:
+    """Cut ``frame_count`` frames into ``segments`` near-equal segments at multiples of
+    :data:`GROUP`; each later one begins ``overlap`` (rounded up to a group) before its seam."""
+    overlap = -(-overlap // GROUP) * GROUP
+    seams = [GROUP * (frame_count * i // segments // GROUP) for i in range(segments)]
+    stops: list[int | None] = [*seams[1:], None]
+    return [Segment(max(0, seam - overlap), seam, stop)
+            for seam, stop in zip(seams, stops, strict=True)]
+
+
+def measure_segments(
+    video_path: Path, model: TrackModel, options: TrackOptions, segments: list[Segment]
+) -> tuple[pd.DataFrame, float, TruncatedVideo | None]:
+    """:func:`~facetrack_cli.pipeline.track.measure_video` by segments, the later ones in
+    worker processes. A segment that ends before its stop (a truncated file) ends the
+    table there, as a whole pass would; the last segment's pass, which decodes the whole
+    file (:meth:`~facetrack_cli.io.video.VideoSource.batches` drops the frames before its
+    start), says whether decoding stopped early or met damaged packets."""
+    video = open_video(video_path)
+    resolution_scale(video, model)  # refused here, before any worker starts
+    bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
+    quiet = TrackOptions(filter=options.filter, batch=options.batch, quiet=True)
+    pool = None
+    try:
+        with _interrupt_deferred():  # a Ctrl-C while the pool starts, once it has started
+            pool = _workers(len(segments) - 1)
+        later = [pool.apply_async(_measure, (video_path, model.path, quiet, s))
+                 for s in segments[1:]]
+        first = segments[0]
+        parts = [_kept(measure_rows(video, model, options, first.begin, first.stop,
+                                    on_group=bar.update), first)]
+        shortfall = None
+        for result in later:
+            rows, shortfall = result.get()
+            parts.append(rows)
+            bar.update(len(rows.timestamp))
+        pool.close()
+    except BaseException:  # an error or Ctrl-C here: the workers' segments are not needed
+        if pool is not None:
+            pool.terminate()
+        raise
+    finally:
+        if pool is not None:
+            pool.join()
+        bar.close()
+    chunks = []
+    for rows, segment in zip(parts, segments, strict=True):
+        if len(rows.timestamp):
+            chunks.append(rows)
+        if segment.stop is not None and segment.seam + len(rows.timestamp) < segment.stop:
+            break  # the stream ended inside this segment
+    if not chunks:
+        raise FacetrackError(f"{video_path}: no frames decoded")
+    table = _table(chunks, model.muscles, model.manifest["templates"], model.pose is not None)
+    return table, float(video.fps), None if shortfall is None else TruncatedVideo(*shortfall)
+
+
+@contextlib.contextmanager
+def _interrupt_deferred() -> Iterator[None]:
+    """Hold a SIGINT that arrives in the block until it ends (in the main thread): a pool
+    interrupted half-built could be neither used nor ended."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda number, frame: caught.append(number))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
+def _workers(n: int) -> multiprocessing.pool.Pool:
+    """``n`` spawned worker processes that ignore SIGINT (from before they import torch):
+    Ctrl-C is this process's to handle, which ends them, and no worker prints a traceback
+    of its own."""
+    return multiprocessing.get_context("spawn").Pool(n, initializer=signal.signal,
+                                                     initargs=(signal.SIGINT, signal.SIG_IGN))
+
+
+def _measure(
+    video_path: Path, model_path: Path, options: TrackOptions, segment: Segment
+) -> tuple[Rows, tuple[Path, int, int | None, int] | None]:
+    """A worker's segment: its kept rows as one block, and its pass's shortfall as the
+    arguments of :class:`~facetrack_cli.io.video.TruncatedVideo` (which does not pickle)."""
+    video = open_video(video_path)
+    model = load_model(model_path)
+    rows = _kept(measure_rows(video, model, options, segment.begin, segment.stop), segment)
+    short = video.shortfall() if segment.stop is None else None
+    if short is None:
+        return rows, None
+    return rows, (video.path, short.frames_read, short.frame_count, short.rejected)
+
+
+def _kept(chunks: list[Rows], segment: Segment) -> Rows:
+    """The rows of a segment from its seam on, as one block."""
+    drop = segment.seam - segment.begin
+    if not chunks:
+        return Rows(np.empty(0), np.empty(0, np.int64), np.empty((0, 0), np.float32))
+    return Rows(*(np.concatenate(part)[drop:] for part in zip(*chunks, strict=True)))

@@ -1,0 +1,183 @@
+"""Segments of one video tracked in parallel (facetrack_cli.pipeline.segments) and the
+frame-exact start they rely on (``VideoSource.batches(n, start=...)``)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+import pandas as pd
+import psutil
+import pytest
+
+from facetrack_cli.io.video import VideoSink, open_video
+from facetrack_cli.match.tracker import GROUP
+from facetrack_cli.pipeline import segments
+from facetrack_cli.pipeline.track import (
+    MIN_NOISE,
+    TrackOptions,
+    load_model,
+    measure_rows,
+    measure_video,
+)
+
+VIDEO = Path(__file__).resolve().parents[2] / "fixtures" / "clip" / "video.mp4"
+N = 300
+
+
+def numbered(i: int) -> np.ndarray:
+    """A 320×240 frame showing ``i`` in 12 large binary blocks (survives lossy codecs)."""
+    frame = np.zeros((240, 320, 3), np.uint8)
+    for b in range(12):
+        if (i >> b) & 1:
+            frame[(b // 6) * 60:(b // 6) * 60 + 50, (b % 6) * 50:(b % 6) * 50 + 45] = 255
+    return frame
+
+
+def number(frame: np.ndarray) -> int:
+    centres = [((b // 6) * 60 + 25, (b % 6) * 50 + 22) for b in range(12)]
+    return sum(1 << b for b, (y, x) in enumerate(centres) if frame[y, x].mean() > 128)
+
+
+@pytest.fixture(scope="module", params=["mp4v", "h264", "ffv1"])
+def numbered_video(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Path:
+    folder = tmp_path_factory.mktemp(request.param)
+    if request.param == "h264":  # OpenCV cannot write H.264; libx264 through PyAV (B-frames)
+        path = folder / "v.mp4"
+        with av.open(str(path), "w") as out:
+            stream = out.add_stream("libx264", rate=30)
+            stream.width, stream.height, stream.pix_fmt = 320, 240, "yuv420p"
+            for i in range(N):
+                out.mux(stream.encode(av.VideoFrame.from_ndarray(numbered(i), format="bgr24")))
+            out.mux(stream.encode())
+        return path
+    path = folder / ("v.mp4" if request.param == "mp4v" else "v.mkv")
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*request.param.upper()), 30,
+                             (320, 240))
+    for i in range(N):
+        writer.write(numbered(i))
+    writer.release()
+    return path
+
+
+def whole(video: Path, start: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    frames, stamps = zip(*((f.copy(), t) for f, t in open_video(video).batches(7, start=start)),
+                         strict=True)
+    return np.concatenate(frames), np.concatenate(stamps)
+
+
+def test_a_pass_from_a_frame_reads_exactly_the_frames_of_a_whole_pass(numbered_video: Path) -> None:
+    frames, stamps = whole(numbered_video)
+    assert [number(f) for f in frames] == list(range(N))
+    for start in (1, 8, 13, 120, 250, N - 1):
+        part, part_stamps = whole(numbered_video, start)
+        np.testing.assert_array_equal(part, frames[start:])  # the same decoded pixels
+        np.testing.assert_array_equal(part_stamps, stamps[start:])
+
+
+def test_plan_cuts_at_groups_with_the_overlap_before_each_seam() -> None:
+    plan = segments.plan(18_000, 2, overlap=60)
+    assert plan == [segments.Segment(0, 0, 9000), segments.Segment(8936, 9000, None)]
+    plan = segments.plan(1001, 3, overlap=8)
+    assert [s.seam for s in plan] == [0, 328, 664] and all(s.seam % GROUP == 0 for s in plan)
+    assert [s.begin for s in plan] == [0, 320, 656]
+    assert segments.segment_count(None, 2) == 1
+    assert segments.segment_count(segments.MIN_FRAMES - 1, None) == 1
+    assert segments.segment_count(segments.MIN_FRAMES, 2) == 2
+    assert segments.segment_count(200, 4, overlap=64) == 1  # each longer than two overlaps
+
+
+def pose_and_y(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    return table[["pose.tx", "pose.ty"]].to_numpy(), table.filter(like="y.").to_numpy()
+
+
+SEAM = 56  # where plan() cuts the 120-frame clip in two
+
+
+@pytest.mark.parametrize("overlap, converged", [(32, True), (0, False)])
+def test_a_segment_started_before_its_seam_measures_what_a_whole_pass_does(
+    clip_model: Path, overlap: int, converged: bool
+) -> None:
+    """Tolerances: the pose within a quarter pixel in the first group after the seam, and
+    the observations Y within the filters' noise floor (MIN_NOISE, RMS): a difference
+    below it is one the filters cannot tell from measurement noise. A tracker that
+    acquires the face at the seam itself (no overlap) is 1.7 px and 0.015 off."""
+    model = load_model(clip_model)
+    sequential, _, _ = measure_video(VIDEO, model, TrackOptions(quiet=True))
+    (segment,) = [s for s in segments.plan(120, 2, overlap) if s.seam == SEAM]
+    rows = segments._kept(measure_rows(open_video(VIDEO), model, TrackOptions(quiet=True),
+                                       segment.begin, segment.stop), segment)
+    tail = sequential.iloc[SEAM:]
+    pose, y = pose_and_y(tail)
+    columns = list(sequential.columns[3:])
+    part_pose = rows.values[:, [columns.index("pose.tx"), columns.index("pose.ty")]]
+    part_y = rows.values[:, [c.startswith("y.") for c in columns]]
+    pose_error = np.abs(part_pose - pose)[:GROUP].max()
+    y_rms = np.sqrt(np.nanmean((part_y - y) ** 2))
+    assert (pose_error < 0.25 and y_rms < MIN_NOISE) == converged, (pose_error, y_rms)
+
+
+def test_joined_segments_from_worker_processes_are_the_whole_table_and_repeat(
+    clip_model: Path,
+) -> None:
+    model = load_model(clip_model)
+    options = TrackOptions(quiet=True)
+    sequential, fps, _ = measure_video(VIDEO, model, options)
+    plan = segments.plan(120, 2, overlap=32)
+    joined, joined_fps, shortfall = segments.measure_segments(VIDEO, model, options, plan)
+    assert joined_fps == fps and shortfall is None
+    assert list(joined.columns) == list(sequential.columns)
+    np.testing.assert_array_equal(joined["frame"], np.arange(120))
+    np.testing.assert_array_equal(joined["timestamp"], sequential["timestamp"])
+    pd.testing.assert_frame_equal(joined.iloc[:SEAM], sequential.iloc[:SEAM], check_exact=True)
+    (pose, y), (joined_pose, joined_y) = (pose_and_y(t.iloc[SEAM:]) for t in (sequential, joined))
+    assert np.abs(joined_pose - pose)[:GROUP].max() < 0.25  # the tolerances of the test above
+    assert np.sqrt(np.nanmean((joined_y - y) ** 2)) < MIN_NOISE
+    again, _, _ = segments.measure_segments(VIDEO, model, options, plan)
+    pd.testing.assert_frame_equal(again, joined, check_exact=True)  # deterministic
+
+
+def test_ctrl_c_ends_the_workers_and_exits_in_one_line(tmp_path: Path, clip_model: Path) -> None:
+    """Provably mid-run: the process is stopped (SIGSTOP) once it has a worker, sent SIGINT
+    and continued; then it and every worker it had are gone, with the one-line message."""
+    long = tmp_path / "long.mp4"
+    frames = [f[0].copy() for f, _ in open_video(VIDEO).batches(1)]
+    with VideoSink(long, 30.0, (320, 240), codec="mp4v") as sink:
+        for frame in frames * 4:  # 480 frames: two segments
+            sink.write(frame)
+    csv = tmp_path / "states.csv"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "facetrack_cli", "track", str(long), "-m", str(clip_model),
+         "-o", str(csv), "--jobs", "2"],
+        cwd=tmp_path, env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        watched = psutil.Process(process.pid)
+        deadline = time.monotonic() + 120
+        while not (workers := watched.children(recursive=True)):
+            assert process.poll() is None, process.communicate()
+            assert time.monotonic() < deadline, "no worker was started"
+            time.sleep(0.01)
+        process.send_signal(signal.SIGSTOP)
+        assert process.poll() is None and not csv.exists()
+        process.send_signal(signal.SIGINT)  # pending until it runs again
+        process.send_signal(signal.SIGCONT)
+        stdout, stderr = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 1, (stdout, stderr)
+    assert stderr.strip().splitlines() == ["facetrack: interrupted; nothing was written"], stderr
+    _, alive = psutil.wait_procs(workers, timeout=30)
+    assert not alive and not csv.exists()
