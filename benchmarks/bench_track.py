@@ -368,9 +368,9 @@ main()
 """
 
 
-def track_memory(video: Path, model_path: Path, tmp: Path) -> dict[str, float]:
+def track_memory(video: Path, model_path: Path, tmp: Path, *more: str) -> dict[str, float]:
     """Peak RSS and RSS at exit (MiB) and wall time (s) of
-    ``facetrack track VIDEO -m MODEL -o CSV`` run in its own process.
+    ``facetrack track VIDEO -m MODEL -o CSV [MORE...]`` run in its own process.
 
     The peak is the child's own VmHWM, not ``ru_maxrss`` from ``wait4``/RUSAGE_CHILDREN:
     Linux carries the high-water mark of the forking process (this one, with its cached
@@ -379,7 +379,7 @@ def track_memory(video: Path, model_path: Path, tmp: Path) -> dict[str, float]:
     env = {**os.environ, "OMP_NUM_THREADS": str(THREADS)}
     status = tmp / "status.txt"
     cmd = [sys.executable, "-c", CHILD, str(status), "track", str(video), "-m", str(model_path),
-           "-o", str(tmp / "rss.csv"), "--force", "--quiet"]
+           "-o", str(tmp / "rss.csv"), "--force", "--quiet", *more]
     start = time.perf_counter()
     done = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                           check=False)
