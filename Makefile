@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 THREADS ?= 2
 
-.PHONY: setup test lint bench demo clean
+.PHONY: setup test lint bench bench-peers peers-venv demo clean
 
 setup: $(STAMP)
 
@@ -26,7 +26,24 @@ lint: setup
 	$(VENV)/bin/ruff check facetrack_cli tests benchmarks
 	$(VENV)/bin/mypy
 
-bench: setup
+# MediaPipe, the peer of bench_peers/bench_real, in a venv of its own: it pins numpy < 2 and
+# its own OpenCV, so it never enters facetrack's dependencies. Its face models ship in the wheel.
+PEERS_VENV := benchmarks/.peers-venv
+PEERS_STAMP := $(PEERS_VENV)/.installed
+MEDIAPIPE := mediapipe==0.10.21
+
+peers-venv: $(PEERS_STAMP)
+
+$(PEERS_STAMP):
+	test -x $(PEERS_VENV)/bin/python || $(PYTHON) -m venv $(PEERS_VENV)
+	$(PEERS_VENV)/bin/python -m pip install -q --disable-pip-version-check $(MEDIAPIPE)
+	touch $(PEERS_STAMP)
+
+bench-peers: setup peers-venv
+	$(PY) benchmarks/bench_peers.py
+	$(PY) benchmarks/bench_real.py
+
+bench: setup peers-venv
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 	$(PY) benchmarks/summary.py
 
@@ -34,4 +51,4 @@ demo: setup
 	$(PY) -m facetrack_cli.demo
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(PEERS_VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,78 @@
+"""MediaPipe FaceMesh landmarks → facetrack-comparable curves, agreement and shot statistics.
+
+Pure numpy (runs in facetrack's venv on the worker's ``.npz``). FaceMesh's 468 landmark
+indices used (its canonical mesh; "left" is the subject's left, the image's right on an
+unmirrored frame, as facetrack's ``_l`` muscles):
+
+- inner lips: 13 (upper), 14 (lower); mouth corners 61 (subject's right), 291 (left);
+- right eye: corners 33 (outer), 133 (inner), lids 159 (upper), 145 (lower);
+- left eye: corners 263 (outer), 362 (inner), lids 386 (upper), 374 (lower).
+
+Every proxy is a ratio of in-image distances, so it does not change with the face's scale,
+place or roll: the lips' gap and the mouth's width over the outer eye corners' distance, and
+each eye's lid gap over its own corners' distance (an eye aspect ratio).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+UPPER_LIP, LOWER_LIP, MOUTH_R, MOUTH_L = 13, 14, 61, 291
+EYE_R = (33, 133, 159, 145)  # outer, inner, upper lid, lower lid
+EYE_L = (263, 362, 386, 374)
+
+#: (proxy, facetrack muscle, expected sign of the correlation): an eye closes as
+#: orbicularis_oculi contracts, so its opening falls.
+PAIRS: tuple[tuple[str, str, int], ...] = (
+    ("mouth_opening", "jaw_open", 1),
+    ("eye_opening_l", "orbicularis_oculi_l", -1),
+    ("eye_opening_r", "orbicularis_oculi_r", -1),
+    ("mouth_width", "zygomatic_major_l", 1),
+    ("mouth_width", "zygomatic_major_r", 1),
+)
+
+
+def _distance(points: np.ndarray, i: int, j: int) -> np.ndarray:
+    return np.linalg.norm(points[:, i, :2] - points[:, j, :2], axis=1)
+
+
+def landmark_proxies(landmarks: np.ndarray) -> dict[str, np.ndarray]:
+    """Proxy curves of (frames, 468, 2 or 3) landmarks in pixels; NaN rows stay NaN.
+
+    Returns
+    -------
+    dict of (frames,) float64 arrays: ``mouth_opening`` and ``mouth_width`` (over the outer
+    eye corners' distance), ``eye_opening_l`` and ``eye_opening_r`` (lid gap over the eye's
+    corners' distance).
+    """
+    points = np.asarray(landmarks, np.float64)
+    ocular = _distance(points, EYE_R[0], EYE_L[0])
+    out = {
+        "mouth_opening": _distance(points, UPPER_LIP, LOWER_LIP) / ocular,
+        "mouth_width": _distance(points, MOUTH_R, MOUTH_L) / ocular,
+    }
+    for side, (outer, inner, upper, lower) in (("r", EYE_R), ("l", EYE_L)):
+        out[f"eye_opening_{side}"] = (_distance(points, upper, lower)
+                                      / _distance(points, outer, inner))
+    return out
+
+
+def pearson(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson r over the frames where both are finite; NaN with < 3 such frames or no spread."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    keep = np.isfinite(a) & np.isfinite(b)
+    if keep.sum() < 3:
+        return float("nan")
+    a, b = a[keep] - a[keep].mean(), b[keep] - b[keep].mean()
+    denominator = np.sqrt((a * a).sum() * (b * b).sum())
+    return float((a * b).sum() / denominator) if denominator > 0 else float("nan")
+
+
+def shots(labels: np.ndarray) -> list[tuple[int, int, object]]:
+    """Runs of equal consecutive labels: (first frame, end frame exclusive, label) each."""
+    labels = np.asarray(labels)
+    if len(labels) == 0:
+        return []
+    starts = np.flatnonzero(np.r_[True, labels[1:] != labels[:-1]])
+    ends = np.r_[starts[1:], len(labels)]
+    return [(int(s), int(e), labels[s].item()) for s, e in zip(starts, ends, strict=True)]
