@@ -116,11 +116,13 @@ def main() -> None:
         rows.append(row)
     ratio = fps["facetrack"] / fps["mediapipe"]
     ratio_marginal = rows[1]["ms_per_frame_marginal"] / rows[0]["ms_per_frame_marginal"]
+    ratio_cpu = rows[1]["cpu_s"] / rows[0]["cpu_s"]
     worker = runs["mediapipe"][0]
     notes = (
         f"Same 640×480 mp4v video ({frames} frames, astronaut photo face), both as child "
         f"processes taking turns, median of {repeats}. **facetrack / MediaPipe frames/s, whole "
-        f"process: {ratio:.2f}×** (goal ≥ 10×); per frame (marginal): {ratio_marginal:.2f}×. "
+        f"process: {ratio:.2f}×** (goal ≥ 10×); per frame (marginal): {ratio_marginal:.2f}×; "
+        f"by CPU time of the whole process: {ratio_cpu:.2f}×. "
         f"MediaPipe {worker['mediapipe']} (legacy `solutions.face_mesh`, video mode, one face; "
         f"numpy {worker['numpy']}, OpenCV {worker['opencv']}) ran with network: "
         f"{worker['network']}; it found a face in {100 * rows[1]['found']:.1f} % of frames. "
@@ -135,7 +137,8 @@ def main() -> None:
         extra={"mediapipe_fps_640x480": fps["mediapipe"],
                "facetrack_fps_640x480": fps["facetrack"],
                "ratio_facetrack_over_mediapipe": ratio,
-               "ratio_marginal_per_frame": ratio_marginal, "goal_ratio": 10.0,
+               "ratio_marginal_per_frame": ratio_marginal, "ratio_cpu_time": ratio_cpu,
+               "goal_ratio": 10.0,
                "video": {"size": list(SIZE), "frames": frames, "codec": "mp4v",
                          "source": "facetrack synth, astronaut texture, random timeline"},
                "mediapipe": {k: worker[k] for k in ("mediapipe", "numpy", "opencv",

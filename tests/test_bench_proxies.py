@@ -64,3 +64,13 @@ def test_shots_are_runs_of_equal_labels() -> None:
     labels = np.array(["a", "a", "b", "b", "b", "a", "c"])
     assert proxies.shots(labels) == [(0, 2, "a"), (2, 5, "b"), (5, 6, "a"), (6, 7, "c")]
     assert proxies.shots(np.array([])) == []
+
+
+def test_the_calibrated_threshold_separates_best_and_is_the_lowest_such() -> None:
+    confidence = np.array([0.9, 0.95, 0.99, 0.4, 0.1, 0.5, 0.92])
+    own = np.array([True, True, True, False, False, False, False])
+    # 0.9 accepts every own frame and one other (0.92): balanced accuracy (1 + 3/4) / 2;
+    # 0.95 rejects 0.9 and 0.92: (2/3 + 1) / 2, lower; nothing does better than 0.9
+    assert proxies.calibrated_threshold(confidence, own) == pytest.approx(0.9)
+    # perfectly separable: the lowest own confidence
+    assert proxies.calibrated_threshold(confidence[:6], own[:6]) == pytest.approx(0.9)

@@ -76,3 +76,15 @@ def shots(labels: np.ndarray) -> list[tuple[int, int, object]]:
     starts = np.flatnonzero(np.r_[True, labels[1:] != labels[:-1]])
     ends = np.r_[starts[1:], len(labels)]
     return [(int(s), int(e), labels[s].item()) for s, e in zip(starts, ends, strict=True)]
+
+
+def calibrated_threshold(confidence: np.ndarray, own: np.ndarray) -> float:
+    """The confidence threshold that best tells the labeled person's frames (``own``) from
+    another's: the highest balanced accuracy (mean of the two rates), the lowest such."""
+    best, threshold = -1.0, 0.0
+    for t in np.unique(confidence):
+        accepted = confidence >= t
+        score = (accepted[own].mean() + (~accepted[~own]).mean()) / 2
+        if score > best:
+            best, threshold = score, float(t)
+    return threshold
