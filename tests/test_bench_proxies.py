@@ -66,11 +66,14 @@ def test_shots_are_runs_of_equal_labels() -> None:
     assert proxies.shots(np.array([])) == []
 
 
-def test_the_calibrated_threshold_separates_best_and_is_the_lowest_such() -> None:
+def test_the_calibrated_threshold_separates_best_with_a_margin() -> None:
     confidence = np.array([0.9, 0.95, 0.99, 0.4, 0.1, 0.5, 0.92])
     own = np.array([True, True, True, False, False, False, False])
     # 0.9 accepts every own frame and one other (0.92): balanced accuracy (1 + 3/4) / 2;
-    # 0.95 rejects 0.9 and 0.92: (2/3 + 1) / 2, lower; nothing does better than 0.9
-    assert proxies.calibrated_threshold(confidence, own) == pytest.approx(0.9)
-    # perfectly separable: the lowest own confidence
-    assert proxies.calibrated_threshold(confidence[:6], own[:6]) == pytest.approx(0.9)
+    # 0.95 rejects 0.9 and 0.92: (2/3 + 1) / 2, lower; nothing does better than 0.9, and
+    # halfway down to the next lower confidence (0.5) is 0.7
+    assert proxies.calibrated_threshold(confidence, own) == pytest.approx(0.7)
+    # perfectly separable: halfway between the others' highest and the own lowest
+    assert proxies.calibrated_threshold(confidence[:6], own[:6]) == pytest.approx(0.7)
+    assert proxies.calibrated_threshold(np.array([0.2, 1.0, 1.0]),
+                                        np.array([False, True, True])) == pytest.approx(0.6)

@@ -80,11 +80,11 @@ def shots(labels: np.ndarray) -> list[tuple[int, int, object]]:
 
 def calibrated_threshold(confidence: np.ndarray, own: np.ndarray) -> float:
     """The confidence threshold that best tells the labeled person's frames (``own``) from
-    another's: the highest balanced accuracy (mean of the two rates), the lowest such."""
-    best, threshold = -1.0, 0.0
-    for t in np.unique(confidence):
-        accepted = confidence >= t
-        score = (accepted[own].mean() + (~accepted[~own]).mean()) / 2
-        if score > best:
-            best, threshold = score, float(t)
-    return threshold
+    another's: of the confidences seen, the lowest with the highest balanced accuracy (mean
+    of the two rates), moved halfway down to the next lower confidence seen, so that it keeps
+    a margin on both sides (a take's own confidences often sit exactly at 1)."""
+    values = np.unique(confidence)
+    scores = [((confidence >= t)[own].mean() + (confidence < t)[~own].mean()) / 2
+              for t in values]
+    k = int(np.argmax(scores))
+    return float(values[k] if k == 0 else (values[k - 1] + values[k]) / 2)
