@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import tempfile
 from pathlib import Path
 
@@ -32,3 +33,10 @@ def unwritable_dir(tmp_path: Path) -> Path:
     os.close(fd)
     os.unlink(name)
     pytest.skip("no unwritable directory available to root here")
+
+
+# A shell starts background jobs with SIGINT ignored, and a process inherits that: the
+# tests that interrupt facetrack with SIGINT would then see it ignored. A handler installed
+# here is reset to the default in every process the tests start.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)

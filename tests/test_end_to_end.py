@@ -1,9 +1,10 @@
 """synth → train → track → eval on a short take, with thresholds set from measurements.
 
-The model is trained on the labels of one still take (apexes of every facial action and
-mixtures of them, as ``facetrack synth`` writes by default) and tracks other takes of the
-same face (other seeds): the default timeline with head motion, a light change and noise,
-and a ``random`` timeline of mixtures of actions that training never showed.
+The model is trained on the labels of one still take (apexes of every facial action,
+mixtures of them and head views, as ``facetrack synth`` writes by default) and tracks other
+takes of the same face (other seeds): the default timeline with head motion, a light change
+and noise, a ``random`` timeline of mixtures of actions that training never showed, and one
+whose head turns out of the image plane (yaw ±20°, pitch ±10°).
 The thresholds are the values measured when they were set, minus a margin (each is
 noted beside it), so a regression in any stage shows here.
 """
@@ -13,6 +14,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 from click.testing import CliRunner
 
@@ -31,7 +34,18 @@ MIN_R_SMOOTH = 0.94
 MIN_R_MIXTURES = 0.935
 MAX_RMSE_MIXTURES = 0.058
 
+# A random timeline turning yaw ±20° and pitch ±10°, measured when set (2026-12-16): the
+# model trained with the default labels (head views) tracks every frame, RMSE 0.080, r 0.72,
+# head-turn error median 0.32° (yaw) and 0.35° (pitch); the same labels' front view alone
+# loses 33 % of the frames (turned beyond its templates) and has RMSE 0.101 on the others.
+MIN_R_TURNING = 0.65
+MAX_RMSE_TURNING = 0.09
+MAX_TURN_ERROR = 1.0  # degrees, median
+
 TRAIN = ["--duration", "0.5", "--seed", "11", "--quiet"]  # its labels train the model
+TURNING = ["--duration", "8", "--seed", "14", "--timeline", "random", "--pose-yaw", "20",
+           "--pose-pitch", "10", "--labels-per-expression", "1", "--label-mixtures", "0",
+           "--label-views", "none", "--quiet"]  # fmt: skip
 MIXTURES = ["--duration", "10", "--seed", "13", "--timeline", "random",
             "--labels-per-expression", "1", "--label-mixtures", "0", "--label-views", "none",
             "--quiet"]  # fmt: skip
@@ -74,6 +88,7 @@ def takes(tmp_path_factory: pytest.TempPathFactory) -> Path:
     run("synth", "--out", str(root / "train"), *TRAIN)
     run("synth", "--out", str(root / "test"), *TEST)
     run("synth", "--out", str(root / "mixtures"), *MIXTURES)
+    run("synth", "--out", str(root / "turning"), *TURNING)
     run("train", str(root / "train" / "labels"), "-o", str(root / "face.ftm"), "--quiet")
     return root
 
@@ -132,3 +147,16 @@ def test_mixtures_of_actions_are_read_as_mixtures(takes: Path) -> None:
     assert s["mean_r"] >= MIN_R_MIXTURES
     assert s["mean_rmse"] <= MAX_RMSE_MIXTURES
     assert abs(s["median_lag_frames"]) <= 1.0
+
+
+def test_turning_heads_are_read_through_the_head_views(takes: Path) -> None:
+    s = scores(takes, "predictive", "turning")
+    assert s["success_rate"] == 1.0
+    assert s["mean_r"] >= MIN_R_TURNING
+    assert s["mean_rmse"] <= MAX_RMSE_TURNING
+    assert abs(s["median_lag_frames"]) <= 1.0
+    states = pd.read_csv(takes / "turning-predictive.csv")
+    truth = pd.read_csv(takes / "turning" / "truth.csv")
+    for axis in ("yaw", "pitch"):  # the head turn, estimated from the pose templates
+        error = np.abs(states[f"pose.{axis}"] - truth[f"pose.{axis}"])
+        assert np.median(error) <= MAX_TURN_ERROR, (axis, np.median(error))

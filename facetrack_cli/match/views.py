@@ -46,7 +46,8 @@ class ViewTracker:
 
     Each group of frames is measured with the view chosen for the previous group; a frame
     whose estimated turn lies nearer another view is measured again with that one (from the
-    similarity already found), and the next group starts from the view of the last frame.
+    similarity already found; kept where it succeeds), and the next group starts from the
+    view of the last good frame.
     """
 
     def __init__(self, trackers: Sequence[FaceTracker], views: np.ndarray,
@@ -83,9 +84,11 @@ class ViewTracker:
         view = np.full(len(frames), self.current)
         pose = self._pose(m.scores)
         if len(self.trackers) > 1:
+            # a frame the current view failed is tried with the view of its estimated turn
+            # too: the face may be there but turned (the first frames of a video, say)
             want = self._nearest(pose)
-            for v in np.unique(want[m.success & (want != view)]):
-                idx = np.flatnonzero(m.success & (want == v) & (view != v))
+            for v in np.unique(want[want != view]):
+                idx = np.flatnonzero((want == v) & (view != v))
                 again = self.trackers[v].measure(frames[idx], m.S[idx])
                 ok = again.success
                 for name in ("scores", "peaks", "S", "success", "confidence"):

@@ -237,9 +237,10 @@ def test_a_brief_loss_is_recovered_near_the_last_pose(
     states, _ = track_video(video, load_model(clip_model), TrackOptions(quiet=True))
     success = states["success"].to_numpy()
     assert success[:20].all() and not success[20:22].any() and success[22:].all()
-    # the first acquisition searches everywhere; the lost frames try near the last pose
-    # first, fail, and search everywhere; the face's return is found near the last pose
-    assert searched == [11, 3, 11, 3, 11, 3]
+    # the first acquisition searches everywhere; the first lost frame tries near the last
+    # pose, fails, and searches everywhere; the frames after it (within SEARCH_EVERY) are
+    # measured where the face was last, which finds its return with no search at all
+    assert searched == [11, 3, 11]
     # and tracked as well as without the loss (ROI centres within 0.5 px of it)
     plain, _ = track_video(VIDEO, load_model(clip_model), TrackOptions(quiet=True))
     after = states.iloc[22:].reset_index(drop=True)
