@@ -52,7 +52,10 @@ STEPS = (
             "--force",
         ],
     ),
-    ("train templates and RBF networks", ["train", "{out}/train/labels", "-o", "{out}/face.ftm"]),
+    (
+        "train templates and RBF networks",
+        ["train", "{out}/train/labels", "-o", "{out}/face.ftm", "--force"],
+    ),
     (
         "track the test take",
         [
