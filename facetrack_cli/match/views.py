@@ -29,6 +29,10 @@ from facetrack_cli.match.tracker import FaceTracker, Measurement
 
 #: Region of the pose templates (the neutral full face of each view) in a view's face bank.
 POSE_REGION = "pose"
+#: What a :class:`FaceTracker` remembers of the video (pose history, the last good pose,
+#: the searches made while lost): handed to the view that measures the next group.
+_TRACKING_STATE = ("_history", "_gap", "_last_good", "_frames", "_searched",
+                   "_searched_full", "_searched_S")
 
 
 class ViewTracker:
@@ -100,7 +104,8 @@ class ViewTracker:
             if good.size:
                 self.current = int(self._nearest(pose[good[-1:]])[0])
             nxt = self.trackers[self.current]
-            nxt._history, nxt._gap = first._history, first._gap
+            for name in _TRACKING_STATE:  # one face, whichever view follows it
+                setattr(nxt, name, getattr(first, name))
         pose[~m.success] = np.nan
         return m, view, pose
 
