@@ -317,6 +317,8 @@ def train(
     templates: str = "local",
     smoothing: float | None = None,
     region_map: PathLike | None = None,
+    takes: Sequence[PathLike] = (),
+    take_every: int = 3,
     quiet: bool = True,
 ) -> Model:
     """Learn templates and RBF networks from a labels folder (``facetrack train``).
@@ -324,7 +326,8 @@ def train(
     Parameters
     ----------
     labels : path-like
-        Folder with ``labels.csv`` and its images (e.g. :attr:`Take.labels`).
+        Folder with ``labels.csv`` and its images (e.g. :attr:`Take.labels`), or a take
+        that ``synth`` wrote (its ``labels/``, and its own frames as if in ``takes``).
     output : path-like, optional
         Also write the bundle here (``.ftm``); checked before training.
     force : bool
@@ -336,6 +339,10 @@ def train(
         network chooses its own by leave-one-out error.
     region_map : path-like, optional
         JSON ``{region: [muscles]}`` (default: brows, eyes, mouth).
+    takes : sequence of path-like
+        Takes ``synth`` wrote (video and ``truth.csv``) whose frames also train the networks.
+    take_every : int
+        Of each take, every k-th frame.
     quiet : bool
         No progress bar (the default here).
 
@@ -346,10 +353,14 @@ def train(
     from facetrack_cli.io.bundle import save_bundle
     from facetrack_cli.pipeline.track import load_model as load
     from facetrack_cli.pipeline.train import train as run
+    from facetrack_cli.pipeline.train import training_sources
 
     target = None if output is None else _check_output(output, (".ftm",), force)
+    labels_dir, sources = training_sources(Path(labels), [Path(t) for t in takes])
     result = run(
-        Path(labels),
+        labels_dir,
+        takes=sources,
+        take_every=take_every,
         templates=templates,
         smoothing=smoothing,
         region_map_path=None if region_map is None else Path(region_map),

@@ -44,6 +44,21 @@ def _finite(value: float) -> float:
     default=None,
     help="JSON {region: [muscles]} (default: brows, eyes, mouth).",
 )
+@click.option(
+    "--take",
+    "takes",
+    multiple=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="A take synth wrote (video and truth.csv) whose frames also train the networks "
+    "(repeatable).",
+)
+@click.option(
+    "--take-every",
+    type=click.IntRange(min=1),
+    default=3,
+    show_default=True,
+    help="Of each take, every k-th frame.",
+)
 @click.option("--force", is_flag=True, help="Overwrite an existing bundle.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def train(
@@ -52,14 +67,20 @@ def train(
     templates: str,
     smoothing: float | None,
     region_map: Path | None,
+    takes: tuple[Path, ...],
+    take_every: int,
     force: bool,
     quiet: bool,
 ) -> None:
     """Learn templates and RBF networks from labeled frames.
 
+    LABELS_DIR is a labels folder, or a take synth wrote: its labels, and every
+    --take-every-th frame of its video with the truth of what it shows (networks only).
+
     \b
-    Example:
+    Examples:
       facetrack train take1/labels -o face.ftm --templates both
+      facetrack train take1 -o face.ftm --take take2
     """
     from facetrack_cli import api
 
@@ -70,6 +91,8 @@ def train(
         templates=templates,
         smoothing=smoothing,
         region_map=region_map,
+        takes=takes,
+        take_every=take_every,
         quiet=quiet,
     )
     click.echo(model.summary)

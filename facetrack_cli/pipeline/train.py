@@ -32,7 +32,8 @@ from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.interp.rbf import LocalNetworks, RBFNetwork, select_smoothing
 from facetrack_cli.interp.regions import DEFAULT_REGION_MAP, load_region_map
 from facetrack_cli.io.bundle import save_bundle
-from facetrack_cli.io.labels import LabelSet, read_labels
+from facetrack_cli.io.labels import REGIONS, LabelSet, read_labels
+from facetrack_cli.io.takes import TakeFrames, read_take_frames
 from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank, extract_template
 from facetrack_cli.match.tracker import ROI_REGIONS, FaceLayout, FaceTracker, one_torch_thread
@@ -54,6 +55,8 @@ FEATURES = {
 #: Smoothings each network chooses from by its leave-one-out error (``smoothing=None``):
 #: the scores of mixtures, turns and degraded copies are not exact samples of one function.
 SMOOTHING_CANDIDATES = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3)
+#: Of a training take (``--take``), every k-th frame trains the networks.
+TAKE_EVERY = 3
 #: Templates whose pixels correlate above this with a kept one add nothing.
 DUPLICATE_NCC = 0.995
 #: Margin added around each region box (fraction of its size) so that the moving
@@ -83,6 +86,55 @@ def _canonical_row(labels: LabelSet, view: str | None = None) -> int:
             "(expression 'neutral' or all activations 0) to define the face frame"
         )
     return int(rest[0])
+
+
+def training_sources(folder: Path, takes: Sequence[Path]) -> tuple[Path, list[Path]]:
+    """The labels folder and the takes to train from: ``folder`` is a labels folder, or a
+    take ``synth`` wrote (``labels/`` beside ``truth.csv``), which then also lends its frames."""
+    if not (folder / "labels.csv").is_file() and (folder / "labels" / "labels.csv").is_file() \
+            and (folder / "truth.csv").is_file():
+        return folder / "labels", [folder, *takes]
+    return folder, list(takes)
+
+
+def with_takes(labels: LabelSet, images: list[np.ndarray],
+               takes: Sequence[TakeFrames]) -> tuple[LabelSet, list[np.ndarray]]:
+    """The labels and their images followed by the frames of ``takes``, as frames that
+    train the networks but give no template.
+
+    Each take frame joins the view nearest to its head turn (the mean turn of each view's
+    labeled frames); with a single view, all of them join it.
+    """
+    if not takes:
+        return labels, images
+    names = labels.view_names
+    views = np.asarray(labels.views)
+    centres = np.array([np.nanmean(labels.poses[views == v], axis=0) if len(names) > 1
+                        else np.zeros(2) for v in names])
+    extra_views: list[str] = []
+    for take in takes:
+        if len(names) > 1 and np.isnan(take.poses).any():
+            raise FacetrackError(f"{take.folder / 'truth.csv'}: the labels have "
+                                 f"{len(names)} views, which need the take's head turn "
+                                 "(pose.yaw, pose.pitch columns)")
+        d = ((take.poses[:, None, :] - centres[None]) ** 2).sum(axis=2)
+        nearest = np.argmin(np.nan_to_num(d, nan=0.0), axis=1)
+        extra_views += [names[v] for v in nearest]
+    merged = LabelSet(
+        folder=labels.folder,
+        images=[*labels.images, *(t.folder / f"frame {f}" for t in takes for f in t.frames)],
+        activations=np.concatenate([labels.activations, *(t.activations for t in takes)]),
+        rois={r: np.concatenate([b, *(t.rois[r] for t in takes)])
+              for r, b in labels.rois.items()},
+        expressions=[*labels.expressions, *(None for t in takes for _ in t.frames)],
+        muscles=labels.muscles,
+        sizes=[*labels.sizes, *(labels.sizes[0] for t in takes for _ in t.frames)],
+        templates=np.concatenate([labels.templates,
+                                  np.zeros(sum(len(t.frames) for t in takes), dtype=bool)]),
+        views=[*labels.views, *extra_views],
+        poses=np.concatenate([labels.poses, *(t.poses for t in takes)]),
+    )
+    return merged, [*images, *(im for t in takes for im in t.images)]
 
 
 def degrade_grey(
@@ -279,8 +331,11 @@ def train(
     smoothing: float | None = None,
     region_map_path: Path | None = None,
     quiet: bool = False,
+    takes: Sequence[Path] = (),
+    take_every: int = TAKE_EVERY,
 ) -> TrainResult:
-    """Learn a model bundle's contents from ``labels_dir`` (see the module docstring)."""
+    """Learn a model bundle's contents from ``labels_dir`` (see the module docstring), and
+    every ``take_every``-th frame of each of ``takes`` (:func:`with_takes`)."""
     if templates not in FEATURES:
         raise FacetrackError(f"--templates: unknown mode '{templates}' (local, full or both)", 2)
     region_map = (
@@ -292,6 +347,9 @@ def train(
     if len(sizes) != 1:
         raise FacetrackError(f"{labels_dir}: labeled images differ in size ({sorted(sizes)})")
     h, w = images[0].shape
+    read = [read_take_frames(t, labels.muscles, REGIONS, take_every, (w, h)) for t in takes]
+    labeled = len(images)
+    labels, images = with_takes(labels, images, read)
     # every view shares the reference view's canonical face frame (its neutral face box)
     canonical = _canonical_row(labels, labels.view_names[0])
     S_labels = label_similarities(labels.rois["face"], labels.rois["face"][canonical])
@@ -406,8 +464,10 @@ def train(
                 "smoothing": {region: net.smoothing
                               for region, (net, _, _) in networks[0].networks.items()}},
         "loo_error": {m: float(v) for m, v in zip(MUSCLE_NAMES, loo, strict=True)},
-        "labels": {"folder": Path(labels_dir).name, "frames": len(images),
+        "labels": {"folder": Path(labels_dir).name, "frames": labeled,
                    "actions": len(ref.groups)},
+        "takes": [{"folder": t.folder.name, "frames": len(t.frames), "every": take_every}
+                  for t in read],
         "trained_with": __version__,
     }
     if len(views) > 1:
@@ -451,6 +511,9 @@ def training_summary(manifest: dict[str, Any]) -> str:
         f"labeled frames {manifest['labels']['frames']} ({manifest['labels']['actions']} actions), "
         f"training size {manifest['training_size'][0]}x{manifest['training_size'][1]}"
     ]
+    for take in manifest.get("takes", []):
+        lines.append(f"take frames {take['frames']} of {take['folder']} (every "
+                     f"{take['every']}), training the networks only")
     per_region: dict[str, list[str]] = {}
     for name, region in zip(manifest["templates"], manifest["template_regions"], strict=True):
         per_region.setdefault(region, []).append(name.split(".", 1)[1])
