@@ -13,10 +13,14 @@ templates are 48×32 (w×h) crops of the first frame with noise added; the windo
 tracker's (``RegionSearch``): the templates fall into 5 regions whose members share a centre,
 searched ±3 px, by today's engines (``method="auto"``: ``conv2d`` or real FFTs per window)
 and, taking turns call by call with them, by kornia's ``filter2d`` (``method="kornia"``).
-The tracker's own window kinds (the trained clip model's template sizes, templates per
-window and searches, 8 frames) are timed the same way, every engine in turn, with the
-largest difference of kornia's score maps from today's.  Times are medians after a
-warm-up, in ms per frame; torch and
+The tracker's own windows (those of the three searches of a trained model's
+``FaceTracker``, with its templates, on the first 8 frames of its take warped into the
+canonical crop; bench_track's model and take unless ``--model``/``--video`` name others)
+are timed the same way, every engine in turn, with the largest difference of kornia's score
+maps from today's, and the numerators alone of today's engine beside kornia's other layouts
+(``filter2d`` over a view with the frames as channels, ``filter2d`` with the roles of window
+and template swapped, ``extract_tensor_patches`` + one GEMM, ``fft_conv``); ``--windows-only``
+times just those and prints them.  Times are medians after a warm-up, in ms per frame; torch and
 OpenCV use the same thread count, 2 then 1 (``--threads``; ``facetrack track`` matches on one
 thread while another decodes), and OpenMP threads wait passively unless ``OMP_WAIT_POLICY``
 says otherwise.  Targets (issue 7): ≥ 1.5× the OpenCV loop windowed, ≥ 3× full frame.
@@ -28,6 +32,7 @@ import argparse
 import functools
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,14 +45,17 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from skimage import color, data  # noqa: E402
 from skimage.feature import match_template  # noqa: E402
+from torch.nn import functional  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from common import interleaved, markdown_table, measure, write_results  # noqa: E402
 
 from facetrack_cli.match.bank import TemplateBank  # noqa: E402
-from facetrack_cli.match.ncc import FLAT_RTOL, NCCMatcher  # noqa: E402
+from facetrack_cli.match.ncc import FLAT_RTOL, NCCMatcher, frame_moments  # noqa: E402
 from facetrack_cli.match.regions import RegionSearch  # noqa: E402
+from facetrack_cli.match.tracker import GROUP, FaceTracker  # noqa: E402
+from facetrack_cli.pipeline.track import TrackModel, load_model  # noqa: E402
 
 THREADS = (2, 1)
 SIZES = ((320, 240), (640, 480))
@@ -59,23 +67,11 @@ SEARCH = (16, 16)
 REGIONS = 5
 REGION_SEARCH = 3
 TARGETS = {"full": 3.0, "windowed": 1.5, "region": 1.5}
-#: The tracker's window kinds (those of the default model on fixtures/clip): template (h, w),
-#: templates sharing the window, search half-width (px). The coarse pass searches one anchor
-#: per region at half resolution, the fine pass every template, the face at half resolution.
-TRACKER_WINDOWS = {
-    "coarse: eye anchor": ((14, 20), 1, 6),
-    "coarse: mouth anchor": ((15, 56), 1, 6),
-    "coarse: brows anchor": ((23, 38), 1, 6),
-    "fine: eye": ((28, 40), 5, 3),
-    "fine: mouth": ((29, 112), 4, 3),
-    "fine: brows": ((45, 75), 11, 3),
-    "fine: face": ((86, 60), 15, 1),
-}
-#: Engines timed on the tracker's window kinds; "auto" is what the tracker runs today.
+#: Engines timed on the tracker's windows; "auto" is what the tracker runs today.
 ENGINES = ("auto", "direct", "fft", "kornia")
-WINDOW_BATCH = 8
-#: Pixels of canvas around each window kind's window (the tracker's crop margin).
-CANVAS_MARGIN = 4
+#: The searches of FaceTracker.measure: (pass, tracker attribute); the coarse pass and the
+#: full-face templates search the half-resolution crop, the local templates the full one.
+PASSES = (("coarse", "_coarse_search"), ("fine", "_local_search"), ("fine face", "_face_search"))
 
 
 def photo_frames(size: tuple[int, int], n: int, rng: np.random.Generator) -> np.ndarray:
@@ -247,45 +243,157 @@ def run_case(mode: str, frames: np.ndarray, templates: list[np.ndarray], centres
     return row
 
 
-def window_kind_rows(frames: np.ndarray, rng: np.random.Generator, repeats: int
+def tracker_canvases(model_path: Path | None, video_path: Path | None
+                     ) -> tuple[TrackModel, dict[str, np.ndarray], str]:
+    """A trained model, the canvases its tracker searches in one group of frames (by search
+    attribute) and a label of the inputs. The frames are the first group of the video, warped
+    into the canonical crop at the similarities the tracker itself found in them (and
+    halved by ``cv2.pyrDown``, as the tracker halves them). Without ``model_path``: the model
+    and 320×240 take of ``bench_track.py`` (cached under benchmarks/.cache)."""
+    import bench_track
+
+    if model_path is None:
+        take = bench_track.cached_take(bench_track.SIZES[0], 6.0)
+        model_path, video_path = bench_track.cached_model(take), take / "video.mp4"
+    elif video_path is None:
+        raise SystemExit("bench_ncc: --model needs --video (frames of the model's size)")
+    model = load_model(model_path)
+    grey = bench_track.grey_frames(video_path, model, GROUP)
+    tracker = FaceTracker(model.local, model.face, model.layout)
+    crop = tracker._warp(grey, tracker.track(grey).S)
+    half = np.stack([cv2.pyrDown(c) for c in crop])
+    canvases = {"_coarse_search": half, "_local_search": crop, "_face_search": half}
+    return model, canvases, f"{model_path.name} on {video_path}"
+
+
+def kornia_gemm(cut: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Numerators (B, G, n, n) by kornia's ``extract_tensor_patches`` (im2col: every placement's
+    h×w patch, (B, n², 1, h, w)) and one GEMM against the (h·w, G) template matrix."""
+    from kornia.contrib import extract_tensor_patches
+
+    (B, H, _), (G, _, h, w) = cut.shape, weights.shape
+    n = H - h + 1
+    patches = extract_tensor_patches(cut[:, None], (h, w)).view(B * n * n, h * w)
+    return (patches @ weights.view(G, h * w).t()).view(B, n, n, G).permute(0, 3, 1, 2)
+
+
+def kornia_channels(cut: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Numerators (B, G, n, n) by one ``filter2d`` call with the templates as its kernel
+    batch and the frames as the channels of a G-sample view of the windows (each sample's
+    channels share its kernel); filter2d's reshape copies the view, and its convolution is
+    grouped (B·G groups of one channel) as in the pairs layout of the engine."""
+    from kornia.filters import filter2d
+
+    return filter2d(cut[None].expand(len(weights), *cut.shape), weights[:, 0],
+                    padding="valid").transpose(0, 1)
+
+
+def kornia_swapped(cut: torch.Tensor, padded: torch.Tensor) -> torch.Tensor:
+    """Numerators (B, G, n, n) by ``filter2d`` with the roles swapped, so that each call is an
+    ungrouped convolution: each frame's window is the one kernel, correlated with the
+    templates zero-padded by 2s (``padded``, (G, 1, h + 4s, w + 4s)) as a batch of images;
+    placement (u, v) of the numerator is that output's (2s − u, 2s − v)."""
+    from kornia.filters import filter2d
+
+    return torch.stack([filter2d(padded, window[None], padding="valid")[:, 0]
+                        for window in cut]).flip(-2, -1)
+
+
+def kornia_fft_conv(cut: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Numerators (B, 1, n, n) of a lone template by kornia's ``fft_conv`` (FFT correlation,
+    ``padding="valid"``): kornia's FFT filter takes one kernel shared by the batch."""
+    from kornia.filters import fft_conv
+
+    return fft_conv(cut[:, None], weights[:, 0], padding="valid")
+
+
+def window_kind_rows(model: TrackModel, canvases: dict[str, np.ndarray], repeats: int
                      ) -> list[dict[str, Any]]:
-    """Each of the tracker's window kinds searched by every engine in turn (ms per frame),
-    with kornia's time over today's (``auto``) and conv2d's, in wall and in process CPU time
-    (the steadier of the two when other work shares the machine; one thread), and its
-    largest score-map difference. Each kind is searched on a canvas of its window and a
-    margin of ``CANVAS_MARGIN`` px cut from the middle of ``frames``, as the tracker searches
-    a crop that holds its windows (so the frame moments cost what they cost there)."""
-    H, W = frames.shape[1:]
+    """Every window of the tracker's three searches (each region's templates of one size,
+    the trained model's own templates) searched by every engine in turn, in ms per frame, with
+    kornia's time over today's (``auto``) and conv2d's in process CPU time (the steadier
+    measure when other work shares the machine; one thread), and its largest score-map
+    difference; then the numerators alone (Σ t'·f at every placement, the part the engines
+    differ in) of today's engine beside kornia's other candidate layouts: im2col + GEMM, and
+    the FFT filter for windows of one template. Last, one row per engine for the tracker's
+    three searches together (FaceTracker(method=...))."""
+    tracker = FaceTracker(model.local, model.face, model.layout)
+    banks = {"_coarse_search": tracker._coarse, "_local_search": model.local,
+             "_face_search": model.face}
     rows = []
-    for kind, ((h, w), count, search) in TRACKER_WINDOWS.items():
-        ch, cw = h + 2 * (search + CANVAS_MARGIN), w + 2 * (search + CANVAS_MARGIN)
-        canvas = np.ascontiguousarray(frames[:, (H - ch) // 2:(H + ch) // 2,
-                                             (W - cw) // 2:(W + cw) // 2])
-        x, y = (cw - w) // 2, (ch - h) // 2
-        templates = [np.ascontiguousarray(canvas[0, y:y + h, x:x + w]
-                                          + rng.normal(0, 4, (h, w)).astype(np.float32))
-                     for _ in range(count)]
-        bank = TemplateBank([f"t{i}" for i in range(count)], ["r"] * count, templates)
-        centre = np.full((count, 2), [x + (w - 1) / 2, y + (h - 1) / 2])
-        size = (canvas.shape[2], canvas.shape[1])
-        searches = {e: RegionSearch(bank, centre, search, size, e) for e in ENGINES}
-        maps = {e: s.maps(canvas).numpy() for e, s in searches.items()}
-        times = interleaved({e: functools.partial(s.maps, canvas) for e, s in searches.items()},
-                            repeats)
-        ms = {e: 1e3 * t["median"] / len(frames) for e, t in times.items()}
-        cpu = {e: t["cpu_median"] for e, t in times.items()}
-        today = "conv2d" if searches["auto"].windows[0].fft_size is None else "fft"
-        rows.append({"threads": torch.get_num_threads(), "kind": kind,
-                     "template_hw": f"{h}x{w}", "templates": count, "search": search,
-                     "batch": len(frames), "today": today, "auto_ms": ms["auto"],
-                     "conv2d_ms": ms["direct"], "fft_ms": ms["fft"], "kornia_ms": ms["kornia"],
-                     "kornia_vs_today": ms["kornia"] / ms["auto"],
-                     "kornia_vs_conv2d": ms["kornia"] / ms["direct"],
-                     "kornia_vs_today_cpu": cpu["kornia"] / cpu["auto"],
-                     "kornia_vs_conv2d_cpu": cpu["kornia"] / cpu["direct"],
-                     "kornia_max_map_diff": float(np.abs(maps["kornia"] - maps["auto"]).max())})
-        print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()},
-              flush=True)
+    for pass_name, attribute in PASSES:
+        full, images, bank = getattr(tracker, attribute), canvases[attribute], banks[attribute]
+        s, size = full.search, (images.shape[2], images.shape[1])
+        mean = frame_moments(torch.from_numpy(images)[:, None])[0].numpy()
+        centred = images - mean[:, None, None]  # as RegionSearch.maps centres its windows
+        for win in full.windows:
+            members = full.order[win.start:win.start + len(win.weights)]
+            (x0, y0), (h, w) = win.origin, win.template_size
+            sub = TemplateBank([bank.names[t] for t in members], [bank.regions[t] for t in members],
+                               [bank.templates[t] for t in members])
+            centre = np.tile([x0 + s + (w - 1) / 2, y0 + s + (h - 1) / 2], (len(members), 1))
+            searches = {e: RegionSearch(sub, centre, s, size, e) for e in ENGINES}
+            today = searches["auto"].windows[0]
+            cut = torch.from_numpy(np.ascontiguousarray(
+                centred[:, y0:y0 + h + 2 * s, x0:x0 + w + 2 * s]))
+            calls: dict[str, Callable[[], object]] = {
+                e: functools.partial(search.maps, images) for e, search in searches.items()}
+            padded = functional.pad(today.weights, (2 * s,) * 4)
+            numerators: dict[str, Callable[[], torch.Tensor]] = {
+                "numerator today": functools.partial(today.numerator, cut, s),
+                "numerator kornia gemm": functools.partial(kornia_gemm, cut, today.weights),
+                "numerator kornia channels": functools.partial(kornia_channels, cut,
+                                                               today.weights),
+                "numerator kornia swapped": functools.partial(kornia_swapped, cut, padded)}
+            if len(members) == 1:
+                numerators["numerator kornia fft_conv"] = functools.partial(
+                    kornia_fft_conv, cut, today.weights)
+            reference = numerators["numerator today"]().numpy()
+            differences = {k: float(np.abs(f().numpy() - reference).max())
+                           for k, f in numerators.items()}
+            maps = {e: search.maps(images).numpy() for e, search in searches.items()}
+            times = interleaved({**calls, **numerators}, repeats)
+            ms = {e: 1e3 * t["median"] / len(images) for e, t in times.items()}
+            cpu = {e: t["cpu_median"] for e, t in times.items()}
+            row = {"threads": torch.get_num_threads(), "pass": pass_name,
+                   "region": bank.regions[members[0]], "template_hw": f"{h}x{w}",
+                   "templates": len(members), "search": s, "batch": len(images),
+                   "today": "conv2d" if today.fft_size is None else "fft",
+                   "auto_ms": ms["auto"], "conv2d_ms": ms["direct"], "fft_ms": ms["fft"],
+                   "kornia_ms": ms["kornia"],
+                   "kornia_vs_today_cpu": cpu["kornia"] / cpu["auto"],
+                   "kornia_vs_conv2d_cpu": cpu["kornia"] / cpu["direct"],
+                   "kornia_max_map_diff": float(np.abs(maps["kornia"] - maps["auto"]).max()),
+                   "numerator_today_ms": ms["numerator today"],
+                   **{f"{k}_vs_today_cpu": cpu[f"numerator kornia {k}"] / cpu["numerator today"]
+                      for k in ("channels", "swapped", "gemm")},
+                   **{f"{k}_max_diff": differences[f"numerator kornia {k}"]
+                      for k in ("channels", "swapped", "gemm")}}
+            if len(members) == 1:
+                row["fft_conv_vs_today_cpu"] = (cpu["numerator kornia fft_conv"]
+                                                / cpu["numerator today"])
+                row["fft_conv_max_diff"] = differences["numerator kornia fft_conv"]
+            rows.append(row)
+            print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()},
+                  flush=True)
+    trackers = {e: FaceTracker(model.local, model.face, model.layout, method=e) for e in ENGINES}
+
+    def all_searches(t: FaceTracker) -> None:
+        for _, attribute in PASSES:
+            getattr(t, attribute).maps(canvases[attribute])
+
+    times = interleaved({e: functools.partial(all_searches, t) for e, t in trackers.items()},
+                        repeats)
+    ms = {e: 1e3 * t["median"] / GROUP for e, t in times.items()}
+    cpu = {e: t["cpu_median"] for e, t in times.items()}
+    rows.append({"threads": torch.get_num_threads(), "pass": "all three searches",
+                 "templates": len(model.local) + len(model.face) + len(tracker._coarse),
+                 "batch": GROUP, "today": "auto", "auto_ms": ms["auto"],
+                 "conv2d_ms": ms["direct"], "fft_ms": ms["fft"], "kornia_ms": ms["kornia"],
+                 "kornia_vs_today_cpu": cpu["kornia"] / cpu["auto"],
+                 "kornia_vs_conv2d_cpu": cpu["kornia"] / cpu["direct"]})
+    print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()},
+          flush=True)
     return rows
 
 
@@ -295,8 +403,16 @@ def main() -> None:
                         help="comma-separated torch/OpenCV thread counts to run (default 2,1)")
     parser.add_argument("--quick", action="store_true", help="320x240, batches 1 and 8 only")
     parser.add_argument("--window-repeats", type=int, default=101,
-                        help="rounds of the engines on the tracker's window kinds (default 101)")
+                        help="rounds of the engines on the tracker's windows (default 101)")
+    parser.add_argument("--model", type=Path, default=None,
+                        help="bundle whose tracker's windows are timed (default: bench_track's "
+                             "model, trained on its 320x240 take)")
+    parser.add_argument("--video", type=Path, default=None,
+                        help="video of --model's frame size, whose first group is searched")
+    parser.add_argument("--windows-only", action="store_true",
+                        help="time only the tracker's windows and print them (writes no results)")
     args = parser.parse_args()
+    model, canvases, inputs = tracker_canvases(args.model, args.video)
     thread_counts = [int(t) for t in args.threads.split(",")]
     sizes, batches = (SIZES[:1], BATCHES[:2]) if args.quick else (SIZES, BATCHES)
     rows: list[dict[str, Any]] = []
@@ -305,10 +421,8 @@ def main() -> None:
         torch.set_num_threads(threads)
         cv2.setNumThreads(threads)
         rng = np.random.default_rng(0)  # the same frames, templates and centres at each count
-        kind_rng = np.random.default_rng(1)
-        kinds += window_kind_rows(photo_frames(SIZES[0], WINDOW_BATCH, kind_rng), kind_rng,
-                                  args.window_repeats)
-        for size in sizes:
+        kinds += window_kind_rows(model, canvases, args.window_repeats)
+        for size in [] if args.windows_only else sizes:
             all_frames = photo_frames(size, max(batches), rng)
             for count in TEMPLATE_COUNTS:
                 templates, truth = make_templates(all_frames[0], count, rng)
@@ -329,10 +443,29 @@ def main() -> None:
     columns = ["threads", "mode", "frame", "templates", "batch", "facetrack_ms", "ncc_maps_ms",
                "kornia_ms", "kornia_time_ratio", "opencv_ms", "skimage_ms", "speedup_vs_opencv",
                "target", "met", "median_score_diff", "max_score_diff", "peaks_moved"]
-    kind_columns = ["threads", "kind", "template_hw", "templates", "search", "batch", "today",
-                    "auto_ms", "conv2d_ms", "fft_ms", "kornia_ms", "kornia_vs_today",
-                    "kornia_vs_conv2d", "kornia_vs_today_cpu", "kornia_vs_conv2d_cpu",
-                    "kornia_max_map_diff"]
+    kind_columns = ["threads", "pass", "region", "template_hw", "templates", "search", "batch",
+                    "today", "auto_ms", "conv2d_ms", "fft_ms", "kornia_ms",
+                    "kornia_vs_today_cpu", "kornia_vs_conv2d_cpu", "kornia_max_map_diff",
+                    "numerator_today_ms", "channels_vs_today_cpu", "swapped_vs_today_cpu",
+                    "gemm_vs_today_cpu", "fft_conv_vs_today_cpu", "channels_max_diff",
+                    "swapped_max_diff", "gemm_max_diff", "fft_conv_max_diff"]
+    kind_notes = (
+        f"The tracker's windows ({inputs}): every window of FaceTracker.measure's three "
+        "searches, with the trained templates that share it, on the first group's canonical "
+        f"crops; RegionSearch.maps of one window of G templates, {GROUP} frames, engines "
+        f"taking turns, {args.window_repeats} rounds; ms per frame; today: the engine 'auto' "
+        "picks; kornia: filter2d (method 'kornia'). The *_cpu ratios are of process CPU time. "
+        "numerator_today_ms: Σ t'·f of today's engine alone, beside kornia's other layouts: "
+        "channels: one filter2d call, the templates as kernel batch, the frames as channels "
+        "of a G-sample view; swapped: filter2d of the zero-padded templates with each window "
+        "as the kernel (ungrouped); gemm: kornia's "
+        "extract_tensor_patches (im2col) and one GEMM against the (h·w, G) templates; "
+        "fft_conv: kornia.filters.fft_conv (one kernel per call: windows of one template); "
+        "their *_max_diff from today's numerators. The last row: the three searches together "
+        "(FaceTracker(method=...)).\n\n" + markdown_table(kinds, kind_columns))
+    if args.windows_only:
+        print(kind_notes)
+        return
     notes = ("ms per frame, medians after a warm-up (IQR in the JSON). facetrack_ms: "
              "TemplateBank.match_full / .match (NCC + peak + sub-pixel refinement; windowed: "
              f"each template ±{SEARCH[0]} px around its own centre), RegionSearch for mode "
@@ -348,11 +481,7 @@ def main() -> None:
              "so a little higher); peaks_moved: (frame, template) pairs whose peaks are > 1 px "
              "apart, and how many of those are OpenCV peaks on a flat window (its float32 sums "
              "give a spurious score, often 1.0, where skimage's float64 and facetrack give 0).\n\n"
-             "The tracker's window kinds (RegionSearch.maps, one window of G templates, "
-             f"{WINDOW_BATCH} frames, engines taking turns, {args.window_repeats} rounds; ms per "
-             "frame; today: the engine 'auto' picks; the *_cpu ratios are of process CPU "
-             "time):\n\n"
-             + markdown_table(kinds, kind_columns))
+             + kind_notes)
     write_results("bench_ncc", "NCC engine vs OpenCV and skimage (same frames and templates)",
                   rows, columns, notes, extra={"thread_counts": thread_counts,
                                                "omp_wait_policy": os.environ["OMP_WAIT_POLICY"],

@@ -14,16 +14,26 @@ per (template, size) removes most of the per-call cost (``benchmarks/bench_track
 
 A third engine, ``"kornia"``, computes every numerator with ``kornia.filters.filter2d``
 (correlation, ``padding="valid"``), the same numbers as ``conv2d`` (difference 0.0 on the
-tracker's windows here). filter2d pairs channel c of sample b with kernel b, a grouped
-(depthwise) convolution, and has no form in which one window meets several kernels, as
-``conv2d`` with G output channels does. So each (frame, template) pair is a sample of its own:
-the window repeated once per template, the templates once per frame (kept per batch size, so
-that filter2d's own kernel broadcast copies nothing). oneDNN then interleaves those B·G
-channels into its 16-channel blocks, and its depthwise kernels do not reuse a window across
-templates. On the tracker's window kinds (8 frames, one thread, ``benchmarks/bench_ncc.py``)
-it took 1.3–2.4× the CPU time of ``conv2d`` on the fine pass's (the most on the brows' and
-face's, 11 and 15 templates) and 1.2–1.4× that of the FFTs on the coarse anchors, so
-``"auto"`` does not choose it.
+tracker's windows here). It is the benchmarks' comparison, not the default, because no
+layout makes filter2d share one window among a region's templates: its kernel batch is 1 or
+the input's, each sample's channels share the sample's kernel, and it always calls
+``conv2d`` with one group per (sample, channel), a grouped (depthwise) convolution of one
+channel in and one out. Here each (frame, template) pair is a sample of its own: the window
+repeated once per template, the templates once per frame (kept per batch size, so that
+filter2d's own kernel broadcast copies nothing). On a trained model's windows (the three
+searches of :class:`~facetrack_cli.match.tracker.FaceTracker` on one group of its take, 8
+frames, one thread, CPU time, ``benchmarks/bench_ncc.py --windows-only``) the maps took
+1.1–1.3× today's on the fine pass's eye and brow windows (4–5 templates), 2.1× and 2.6× on
+the mouth's and the face's (11 and 15), 1.2–1.4× on the coarse anchors (FFTs today), and
+2.2–2.5× for the three searches together. kornia's other layouts and primitives, numerators
+alone against today's: the templates as kernel batch over a G-sample view of the windows
+(the frames its channels: grouped as well) 1.3–5.1×; the roles swapped (each window the one
+kernel over the zero-padded templates: ungrouped but one output channel) 7–13×;
+``extract_tensor_patches`` (im2col) and one GEMM against the (h·w, G) templates 1.4–2.5×;
+``fft_conv`` on the coarse anchors (one kernel shared by the batch, transformed on every
+call) 1.4–1.7× today's FFTs. Where kornia's own code applies a bank of kernels to one
+channel (``median_blur``, ``spatial_gradient``), it calls ``conv2d`` with the bank as its
+output channels, which is the direct engine here.
 
 The score is the NCC of :mod:`~facetrack_cli.match.ncc` (OpenCV's ``TM_CCOEFF_NORMED``), with
 the window norms from float64 integral images and flat windows scoring exactly 0.

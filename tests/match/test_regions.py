@@ -106,6 +106,50 @@ def test_flat_windows_score_zero(method: str) -> None:
     assert scores[0, 0] == 0.0
 
 
+def float64_ncc(window: np.ndarray, template: np.ndarray) -> np.ndarray:
+    """TM_CCOEFF_NORMED of every placement of ``template`` in ``window`` by its definition
+    (Lewis 1995, eq. 2), float64 sliding windows; 0 where the window is exactly flat."""
+    t = template.astype(np.float64) - template.mean()
+    windows = np.lib.stride_tricks.sliding_window_view(window.astype(np.float64), t.shape)
+    centred = windows - windows.mean(axis=(-2, -1), keepdims=True)
+    energy = (centred**2).sum(axis=(-2, -1))
+    num = np.einsum("uvij,ij->uv", centred, t)
+    return np.where(energy > 0, num / np.sqrt(np.where(energy > 0, energy, 1.0) * (t**2).sum()),
+                    0.0)
+
+
+@pytest.mark.parametrize("method", ["auto", "direct", "fft", "kornia"])
+def test_every_engine_equals_the_float64_definition_on_random_windows(method: str) -> None:
+    """Random frames with a flat patch, windows shared by 1 to 6 random templates: every map
+    equals the float64 definition, and windows inside the patch score exactly 0."""
+    rng = np.random.default_rng(14)
+    f = rng.normal(100.0, 20.0, (3, 90, 120)).astype(np.float32)
+    f[:, 50:90, 70:120] = 42.0  # flat: holds the whole window of region "flat"
+    sizes = {"a": ((12, 18), 6), "b": ((20, 14), 3), "c": ((9, 30), 1), "flat": ((10, 16), 2)}
+    centres = {"a": (30.0, 20.5), "b": (40.5, 60.0), "c": (95.5, 20.0), "flat": (95.0, 70.5)}
+    names, regions, templates, c = [], [], [], []
+    for region, ((h, w), count) in sizes.items():
+        for k in range(count):
+            names.append(f"{region}{k}")
+            regions.append(region)
+            templates.append(rng.normal(0.0, 1.0, (h, w)).astype(np.float32))
+            c.append(centres[region])
+    bank = TemplateBank(names, regions, templates)
+    search = RegionSearch(bank, np.array(c), 2, (120, 90), method)
+    assert len(search.windows) == len(sizes)
+    maps = search.maps(f).numpy()
+    for row, t in enumerate(search.order):
+        h, w = templates[t].shape
+        x0 = int(np.rint(c[t][0] - (w - 1) / 2)) - 2
+        y0 = int(np.rint(c[t][1] - (h - 1) / 2)) - 2
+        for b in range(len(f)):
+            expected = float64_ncc(f[b, y0:y0 + h + 4, x0:x0 + w + 4], templates[t])
+            if regions[t] == "flat":
+                assert not expected.any() and not maps[b, row].any()
+            else:
+                np.testing.assert_allclose(maps[b, row], expected, atol=1e-6, rtol=0)
+
+
 def test_engines_follow_the_cost_model() -> None:
     """A small search of many placements' worth of work goes direct; a single template
     searched far, by FFT."""
