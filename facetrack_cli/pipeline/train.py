@@ -98,43 +98,56 @@ def training_sources(folder: Path, takes: Sequence[Path]) -> tuple[Path, list[Pa
 
 
 def with_takes(labels: LabelSet, images: list[np.ndarray],
-               takes: Sequence[TakeFrames]) -> tuple[LabelSet, list[np.ndarray]]:
+               takes: Sequence[TakeFrames]) -> tuple[LabelSet, list[np.ndarray], list[int]]:
     """The labels and their images followed by the frames of ``takes``, as frames that
-    train the networks but give no template.
+    train the networks but give no template; and how many frames of each take joined.
 
     Each take frame joins the view nearest to its head turn (the mean turn of each view's
-    labeled frames); with a single view, all of them join it.
+    labeled frames); with a single view, all of them join it. A frame identical to one
+    already in (a take holds still, or shows the neutral labeled frame) adds nothing and
+    is left out: the networks would only merge the duplicates.
     """
     if not takes:
-        return labels, images
+        return labels, images, []
     names = labels.view_names
     views = np.asarray(labels.views)
     centres = np.array([np.nanmean(labels.poses[views == v], axis=0) if len(names) > 1
                         else np.zeros(2) for v in names])
-    extra_views: list[str] = []
+    seen = {im.tobytes() for im in images}
+    parts: list[tuple[TakeFrames, np.ndarray, list[str]]] = []
     for take in takes:
         if len(names) > 1 and np.isnan(take.poses).any():
             raise FacetrackError(f"{take.folder / 'truth.csv'}: the labels have "
                                  f"{len(names)} views, which need the take's head turn "
                                  "(pose.yaw, pose.pitch columns)")
-        d = ((take.poses[:, None, :] - centres[None]) ** 2).sum(axis=2)
+        keep = []
+        for i, image in enumerate(take.images):
+            key = image.tobytes()
+            if key not in seen:
+                seen.add(key)
+                keep.append(i)
+        idx = np.array(keep, dtype=np.int64)
+        d = ((take.poses[idx, None, :] - centres[None]) ** 2).sum(axis=2)
         nearest = np.argmin(np.nan_to_num(d, nan=0.0), axis=1)
-        extra_views += [names[v] for v in nearest]
+        parts.append((take, idx, [names[v] for v in nearest]))
+    added = sum(len(idx) for _, idx, _ in parts)
     merged = LabelSet(
         folder=labels.folder,
-        images=[*labels.images, *(t.folder / f"frame {f}" for t in takes for f in t.frames)],
-        activations=np.concatenate([labels.activations, *(t.activations for t in takes)]),
-        rois={r: np.concatenate([b, *(t.rois[r] for t in takes)])
+        images=[*labels.images,
+                *(t.folder / f"frame {t.frames[i]}" for t, idx, _ in parts for i in idx)],
+        activations=np.concatenate([labels.activations,
+                                    *(t.activations[idx] for t, idx, _ in parts)]),
+        rois={r: np.concatenate([b, *(t.rois[r][idx] for t, idx, _ in parts)])
               for r, b in labels.rois.items()},
-        expressions=[*labels.expressions, *(None for t in takes for _ in t.frames)],
+        expressions=[*labels.expressions, *([None] * added)],
         muscles=labels.muscles,
-        sizes=[*labels.sizes, *(labels.sizes[0] for t in takes for _ in t.frames)],
-        templates=np.concatenate([labels.templates,
-                                  np.zeros(sum(len(t.frames) for t in takes), dtype=bool)]),
-        views=[*labels.views, *extra_views],
-        poses=np.concatenate([labels.poses, *(t.poses for t in takes)]),
+        sizes=[*labels.sizes, *([labels.sizes[0]] * added)],
+        templates=np.concatenate([labels.templates, np.zeros(added, dtype=bool)]),
+        views=[*labels.views, *(v for _, _, vs in parts for v in vs)],
+        poses=np.concatenate([labels.poses, *(t.poses[idx] for t, idx, _ in parts)]),
     )
-    return merged, [*images, *(im for t in takes for im in t.images)]
+    extra = [t.images[i] for t, idx, _ in parts for i in idx]
+    return merged, [*images, *extra], [len(idx) for _, idx, _ in parts]
 
 
 def degrade_grey(
@@ -349,7 +362,7 @@ def train(
     h, w = images[0].shape
     read = [read_take_frames(t, labels.muscles, REGIONS, take_every, (w, h)) for t in takes]
     labeled = len(images)
-    labels, images = with_takes(labels, images, read)
+    labels, images, joined = with_takes(labels, images, read)
     # every view shares the reference view's canonical face frame (its neutral face box)
     canonical = _canonical_row(labels, labels.view_names[0])
     S_labels = label_similarities(labels.rois["face"], labels.rois["face"][canonical])
@@ -466,8 +479,8 @@ def train(
         "loo_error": {m: float(v) for m, v in zip(MUSCLE_NAMES, loo, strict=True)},
         "labels": {"folder": Path(labels_dir).name, "frames": labeled,
                    "actions": len(ref.groups)},
-        "takes": [{"folder": t.folder.name, "frames": len(t.frames), "every": take_every}
-                  for t in read],
+        "takes": [{"folder": t.folder.name, "frames": k, "every": take_every}
+                  for t, k in zip(read, joined, strict=True)],
         "trained_with": __version__,
     }
     if len(views) > 1:
