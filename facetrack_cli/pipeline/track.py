@@ -42,7 +42,7 @@ from facetrack_cli.match.tracker import (
     FaceTracker,
     one_torch_thread,
 )
-from facetrack_cli.match.views import POSE_REGION, ViewTracker
+from facetrack_cli.match.views import POSE_REGION, Readings, ViewTracker
 from facetrack_cli.progress import progress
 
 FILTERS = ("none", "ctkf", "predictive", "smooth")
@@ -106,12 +106,17 @@ class TrackModel:
         estimate = None if pose is None else (lambda scores: pose.predict(scores[:, index]))
         return ViewTracker(trackers, np.array([[v.yaw, v.pitch] for v in self.views]), estimate)
 
-    def observe(self, scores: np.ndarray, view: np.ndarray) -> np.ndarray:
-        """Y(t) (B, k): each frame's scores through its own view's networks."""
-        Y = np.empty((len(scores), len(self.muscles)))
-        for v in np.unique(view):
-            idx = np.flatnonzero(view == v)
-            Y[idx] = self.views[v].networks.predict(scores[idx][:, self.feature_index])
+    def observe(self, readings: Readings) -> np.ndarray:
+        """Y(t) (B, k) = Σ_v w_v · f_v(V_v(t)): the networks f_v of the views around each
+        frame's head turn on their own scores, weighted as ``readings`` says (a frame
+        inside a view's cell, and every frame of a one-view model: its view's alone)."""
+        W = readings.weights
+        Y = np.zeros((len(W), len(self.muscles)))
+        for v, scores in readings.scores.items():
+            idx = np.flatnonzero(W[:, v] > 0)
+            if idx.size:
+                Y[idx] += W[idx, v, None] * self.views[v].networks.predict(
+                    scores[idx][:, self.feature_index])
         return Y
 
     @property
@@ -349,12 +354,14 @@ def _measure_group(
     bounds: tuple[np.ndarray, np.ndarray],
 ) -> Rows:
     """One group's rows from its grey frames: confidence, observations, scores, peaks,
-    ROIs and pose side by side (:func:`value_columns`), as one float32 block."""
-    m, view, pose = tracker.track(frames)
+    ROIs and pose side by side (:func:`value_columns`), as one float32 block. The scores,
+    peaks and ROIs are those of the view each frame was tracked with; Y(t) and the
+    confidence blend the views around its head turn (:meth:`TrackModel.observe`)."""
+    m, readings, pose = tracker.track(frames)
     B = len(frames)
     # Y(t) observes bounded controls: an extrapolating network is held to the range
-    Y = np.clip(model.observe(m.scores, view), *bounds)
-    rois = tracker.rois(m.S, view)
+    Y = np.clip(model.observe(readings), *bounds)
+    rois = tracker.rois(m.S, readings.view)
     s, angle, tx, ty = align.decompose(m.S)
     values = np.concatenate(
         [

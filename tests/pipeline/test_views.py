@@ -1,11 +1,12 @@
 """View-based models: templates and networks per head view, chosen by the estimated head turn.
 
 The oracle is the renderer: a synthetic take's ``truth.csv`` holds the head's true yaw and
-pitch, which the tracker never sees.
+pitch, which the tracker never sees. The blending weights are checked in closed form.
 """
 
 from __future__ import annotations
 
+import functools
 import shutil
 from pathlib import Path
 
@@ -14,7 +15,11 @@ import pandas as pd
 import pytest
 
 from facetrack_cli.errors import FacetrackError
+from facetrack_cli.fem.muscles import activation_bounds
 from facetrack_cli.io.bundle import load_bundle
+from facetrack_cli.match import views as views_module
+from facetrack_cli.match.views import BLEND_BAND, blend_weights, grid_of
+from facetrack_cli.pipeline import track as track_module
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize, view_name
 from facetrack_cli.pipeline.track import TrackOptions, load_model, measure_video
 from facetrack_cli.pipeline.train import save, train
@@ -75,10 +80,17 @@ def test_model_holds_a_tracker_per_view_with_the_same_templates(takes: Path) -> 
         np.testing.assert_array_equal(view.face.templates[k], model.face.templates[k])
 
 
-def test_head_turn_is_estimated_and_exported(takes: Path) -> None:
+@pytest.fixture(scope="module")
+def tracked(takes: Path) -> pd.DataFrame:
+    """The test take's states by the view model (the default blend)."""
     model = load_model(takes / "views.ftm")
-    video = next((takes / "test").glob("video.*"))
-    table, _, _ = measure_video(video, model, TrackOptions(quiet=True))
+    table, _, _ = measure_video(next((takes / "test").glob("video.*")), model,
+                                TrackOptions(quiet=True))
+    return table
+
+
+def test_head_turn_is_estimated_and_exported(takes: Path, tracked: pd.DataFrame) -> None:
+    table = tracked
     truth = pd.read_csv(takes / "test" / "truth.csv")
     assert table["success"].all()
     yaw, true_yaw = table["pose.yaw"].to_numpy(), truth["pose.yaw"].to_numpy()
@@ -132,3 +144,114 @@ def test_a_view_without_an_action_of_the_reference_is_refused(takes: Path,
     with pytest.raises(FacetrackError, match=r"view 'yaw\+15' lacks the action\(s\) of "
                                              r"template\(s\) .*mouth.smile"):
         train(folder, quiet=True)
+
+
+GRID_VIEWS = np.array([[y, p] for y in (0.0, -10.0, 10.0, -20.0, 20.0) for p in (0.0, -10.0, 10.0)])
+
+
+def test_views_on_a_yaw_pitch_grid_are_indexed_by_it() -> None:
+    grid = grid_of(GRID_VIEWS)
+    assert grid is not None and grid.shape == (5, 3)
+    for i, yaw in enumerate((-20, -10, 0, 10, 20)):
+        for j, pitch in enumerate((-10, 0, 10)):
+            assert tuple(GRID_VIEWS[grid[i, j]]) == (yaw, pitch)
+    assert grid_of(GRID_VIEWS[1:]) is None  # a node missing
+    assert grid_of(np.array([[0.0, 0.0], [10.0, 5.0]])) is None  # no grid: not blended
+
+
+@pytest.mark.parametrize("band", [0.25, BLEND_BAND, 0.75])
+def test_blend_weights_are_a_partition_of_unity_and_one_view_inside_a_cell(band: float) -> None:
+    grid = grid_of(GRID_VIEWS)
+    assert grid is not None
+    rng = np.random.default_rng(0)
+    pose = rng.uniform([-25.0, -15.0], [25.0, 15.0], size=(2000, 2))
+    W = blend_weights(pose, GRID_VIEWS, grid, band)
+    assert np.all(W >= 0.0)
+    np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-12)
+    # only the views at the corners of the frame's grid cell share it
+    far = np.abs(pose[:, None, :] - GRID_VIEWS[None]) >= 10.0
+    assert np.all(W[far.any(axis=2)] == 0.0)
+    assert np.all((W > 0).sum(axis=1) <= 4)
+    # the weight of the nearest view; a frame further than band/2 of the spacing (10°)
+    # from both its cell's borders (at ±5° from the node) is read by that view alone
+    nearest = np.argmin(((pose[:, None, :] - GRID_VIEWS[None]) ** 2).sum(axis=2), axis=1)
+    offset = np.abs(np.clip(pose, [-20.0, -10.0], [20.0, 10.0]) - GRID_VIEWS[nearest])
+    inside = np.all(offset < 5.0 - 10.0 * band / 2, axis=1)
+    assert inside.sum() > 20 and (~inside).sum() > 20
+    np.testing.assert_array_equal(W[inside, nearest[inside]], 1.0)
+    assert np.all(W[~inside].max(axis=1) < 1.0)
+    # on the border of two cells (and away from the others) the two views share equally
+    border = np.array([[5.0, 0.0], [-15.0, 0.0], [0.0, 5.0], [20.0, -5.0]])
+    Wb = blend_weights(border, GRID_VIEWS, grid, band)
+    assert np.all(np.sort(Wb, axis=1)[:, -2:] == 0.5)
+
+
+def test_bilinear_band_interpolates_the_views_turns() -> None:
+    """band 1 is bilinear interpolation: the weighted turns of the views are the frame's
+    turn, and so is the weighted product yaw·pitch (exact for a bilinear function)."""
+    grid = grid_of(GRID_VIEWS)
+    assert grid is not None
+    pose = np.random.default_rng(1).uniform([-20.0, -10.0], [20.0, 10.0], size=(500, 2))
+    W = blend_weights(pose, GRID_VIEWS, grid, 1.0)
+    np.testing.assert_allclose(W @ GRID_VIEWS, pose, atol=1e-9)
+    np.testing.assert_allclose(W @ (GRID_VIEWS[:, 0] * GRID_VIEWS[:, 1]), pose[:, 0] * pose[:, 1],
+                               atol=1e-9)
+    # past the outermost views, the nearest edge of the grid
+    W = blend_weights(np.array([[30.0, 0.0], [0.0, -25.0]]), GRID_VIEWS, grid, 1.0)
+    np.testing.assert_array_equal(W @ GRID_VIEWS, [[20.0, 0.0], [0.0, -10.0]])
+
+
+def test_a_frame_inside_a_cell_is_read_by_its_views_networks_alone(
+        takes: Path, tracked: pd.DataFrame) -> None:
+    """Y(t) from the exported scores: a frame well inside a view's cell is that view's
+    networks on them; near a border it blends views, whose scores the table does not hold."""
+    model = load_model(takes / "views.ftm")
+    views = np.array([[v.yaw, v.pitch] for v in model.views])
+    grid = grid_of(views)
+    assert grid is not None
+    pose = tracked[["pose.yaw", "pose.pitch"]].to_numpy(np.float64)
+    # well inside: one view even with a band 1.5 times as wide
+    W = blend_weights(pose, views, grid, 1.5 * BLEND_BAND)
+    inside = W.max(axis=1) == 1.0
+    assert 10 < inside.sum() < len(tracked) - 10, inside.sum()
+    scores = tracked[[f"score.{n}" for n in model.manifest["templates"]]].to_numpy(np.float64)
+    y = tracked[[f"y.{m}" for m in model.muscles]].to_numpy(np.float64)
+    lo, hi = activation_bounds(model.muscles)
+    alone = np.empty_like(y)
+    for v in range(len(views)):
+        rows = np.flatnonzero(W[:, v] == 1.0)
+        alone[rows] = model.views[v].networks.predict(scores[rows][:, model.feature_index])
+    np.testing.assert_allclose(y[inside], np.clip(alone[inside], lo, hi), atol=2e-3)
+    # between views, the blend is no one view's reading of the exported scores
+    shared = blend_weights(pose, views, grid, BLEND_BAND).max(axis=1) < 0.9
+    assert shared.sum() > 10
+    nearest = np.argmin(((pose[:, None, :] - views[None]) ** 2).sum(axis=2), axis=1)
+    for v in range(len(views)):
+        rows = np.flatnonzero(shared & (nearest == v))
+        alone[rows] = model.views[v].networks.predict(scores[rows][:, model.feature_index])
+    assert np.median(np.abs(y[shared] - np.clip(alone[shared], lo, hi)).max(axis=1)) > 0.01
+
+
+def test_only_the_frames_turned_between_views_are_blended(
+        takes: Path, tracked: pd.DataFrame, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Against the nearest view alone (band 0): the tracking, and so every exported score,
+    is the same; Y(t) differs only on the frames that the renderer turned between two
+    views (the views at 0 and ±15° share the frames near ±7.5°)."""
+    model = load_model(takes / "views.ftm")
+    monkeypatch.setattr(track_module, "ViewTracker",
+                        functools.partial(views_module.ViewTracker, band=0.0))
+    nearest, _, _ = measure_video(next((takes / "test").glob("video.*")), model,
+                                  TrackOptions(quiet=True))
+    kept = [c for c in tracked.columns if c.startswith(("score.", "peak.", "roi.", "pose."))]
+    np.testing.assert_array_equal(tracked[kept].to_numpy(), nearest[kept].to_numpy())
+    y = [f"y.{m}" for m in model.muscles]
+    blended = np.abs(tracked[y].to_numpy() - nearest[y].to_numpy()).max(axis=1) > 1e-6
+    truth = pd.read_csv(takes / "test" / "truth.csv")
+    from_border = np.abs(np.abs(truth["pose.yaw"].to_numpy()) - 7.5)  # degrees
+    half_band = 15.0 * BLEND_BAND / 2
+    assert blended.sum() > 10 and (~blended).sum() > 10
+    assert np.median(from_border[blended]) < half_band, np.median(from_border[blended])
+    assert np.mean(blended[from_border > half_band + 3.0]) < 0.1
+    assert np.mean(blended[from_border < half_band - 1.0]) > 0.8
+    # a blended frame's confidence is its views' (weighted as their outputs are)
+    assert np.all(tracked["confidence"][~blended] == nearest["confidence"][~blended])
