@@ -16,11 +16,14 @@ noise; a ``random`` timeline turning yaw ±20° and pitch ±10°; the default ti
     .venv/bin/python benchmarks/bench_generalize.py [--faces 0,3,photo] [--duration 20]
 
 Takes are rendered by facetrack into ``benchmarks/.cache/generalize`` (kept between runs).
+A run of some faces keeps the other faces' rows of the results it replaces, each with the
+date it was measured (``measured`` in the JSON).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from dataclasses import replace
@@ -30,7 +33,7 @@ import cv2
 import numpy as np
 import pandas as pd
 from bench_sweep import ASTRONAUT_LANDMARKS
-from common import cached_take, write_results
+from common import RESULTS, cached_take, write_results
 from skimage import data
 
 from facetrack_cli.pipeline.evaluate import evaluate
@@ -46,6 +49,7 @@ from facetrack_cli.pipeline.train import save, train
 from facetrack_cli.render.conditions import Conditions
 
 CACHE = Path(__file__).resolve().parent / ".cache" / "generalize"
+FACES = ("0", "3", "photo")
 #: The conditions of the accuracy goal's second row.
 MOTION = Conditions(pose_scale=0.10, pose_roll=10.0, pose_yaw=8.0, pose_shift=0.05,
                     light_gain=0.3, light_bias=15.0, noise=3.0)  # fmt: skip
@@ -82,7 +86,7 @@ def _slug(text: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--faces", default="0,3,photo")
+    parser.add_argument("--faces", default=",".join(FACES))
     parser.add_argument("--duration", type=float, default=20.0, help="test take length, s")
     args = parser.parse_args()
     CACHE.mkdir(parents=True, exist_ok=True)
@@ -123,6 +127,16 @@ def main() -> None:
                 })  # fmt: skip
                 print(f"{face:>5} {kind:<8} {test:<30} r {s['mean_r']:.3f} "
                       f"RMSE {s['mean_rmse']:.4f} | {rows[-1]['weakest']}", flush=True)
+    faces = args.faces.split(",")
+    earlier = RESULTS / "generalize.json"
+    last = json.loads(earlier.read_text()) if earlier.exists() else {"rows": []}
+    if last.get("duration", 20.0) == args.duration:  # older results: 20 s takes
+        kept = [row for row in last["rows"] if row["face"] not in faces]
+        for row in kept:
+            row.setdefault("measured", last["machine"]["date"])
+        order = [*FACES, *faces]
+        rows = sorted(rows + kept, key=lambda row: order.index(row["face"]))
+    dates = sorted({row["measured"] for row in rows if "measured" in row})
     notes = (
         "Causal `predictive` filter; r, RMSE and lag compare x̂ with the true activations "
         f"over {args.duration:.0f} s test takes (seed 7) that no training saw. `apex`: the "
@@ -130,10 +144,13 @@ def main() -> None:
         "apexes and mixtures at the front view (`--label-views none`); `default`: synth's "
         "default labels, with the head views. "
         "Per-muscle r of every row is in the JSON (`muscle_r`)."
+        + (f" Faces {', '.join(faces)} were measured in this run; the others' rows are "
+           f"those of the run of {', '.join(dates)}." if dates else "")
     )
     write_results("generalize", "Generalization: held-out takes, mixtures and head turns",
                   rows, ["face", "test", "model", "mean_r", "mean_rmse", "median_lag_frames",
-                         "success_rate", "weakest", "train_s"], notes=notes)  # fmt: skip
+                         "success_rate", "weakest", "train_s"], notes=notes,
+                  extra={"duration": args.duration})  # fmt: skip
 
 
 if __name__ == "__main__":
