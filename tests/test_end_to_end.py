@@ -38,8 +38,11 @@ MAX_RMSE_MIXTURES = 0.058
 # model trained with the default labels (head views) tracks every frame, RMSE 0.080, r 0.72,
 # head-turn error median 0.32° (yaw) and 0.35° (pitch); the same labels' front view alone
 # loses 33 % of the frames (turned beyond its templates) and has RMSE 0.101 on the others.
-MIN_R_TURNING = 0.65
-MAX_RMSE_TURNING = 0.09
+# Blending the views around a frame near the border of two views' cells (2026-12-17): RMSE
+# 0.0795 → 0.0689, r 0.717 → 0.728; the thresholds lie between, so reading every frame with
+# its nearest view alone again shows.
+MIN_R_TURNING = 0.72
+MAX_RMSE_TURNING = 0.075
 MAX_TURN_ERROR = 1.0  # degrees, median
 
 TRAIN = ["--duration", "0.5", "--seed", "11", "--quiet"]  # its labels train the model
