@@ -82,13 +82,16 @@ def test_a_take_folder_trains_on_its_labels_and_its_frames(
 def test_take_frames_fit_the_networks(take_model: tuple[Path, str], clip_model: Path) -> None:
     """In-sample: networks trained on the take's frames read them better than networks that
     never saw them (the truth of a frame is what it shows, q.*)."""
+    from facetrack_cli.match.views import Readings
     from facetrack_cli.pipeline.track import load_model
 
     take = read_take_frames(CLIP, MUSCLE_NAMES, REGIONS, 6, (320, 240))
     scores = _manifest(take_model[0])[1][34:]  # the take frames' scores, as both models score
     errors = []
     for path in (clip_model, take_model[0]):
-        Y = load_model(path).observe(scores, np.zeros(len(scores), dtype=int))
+        front = Readings(view=np.zeros(len(scores), dtype=int),
+                         weights=np.ones((len(scores), 1)), scores={0: scores})
+        Y = load_model(path).observe(front)
         errors.append(float(np.sqrt(np.mean((Y - take.activations) ** 2))))
     assert errors[1] < 0.7 * errors[0], errors
 
