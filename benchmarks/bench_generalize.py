@@ -64,7 +64,12 @@ MODELS: dict[str, dict[str, object]] = {
     "apex": {"label_mixtures": 0, "label_views": ()},
     "mixtures": {"label_views": ()},
     "default": {},
+    "take": {},  # the default labels, and the frames of TRAINING_TAKE
 }
+#: The training take of the ``take`` model (README: ``synth --timeline random --duration
+#: 60``, then ``train`` on its folder): every 3rd frame also trains the networks.
+TRAINING_TAKE = {"seed": 11, "duration": 60.0, "timeline": "random",
+                 "labels_per_expression": 1, "label_mixtures": 0, "label_views": ()}
 
 
 def _face(face: str) -> SynthOptions:
@@ -87,22 +92,33 @@ def _slug(text: str) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--faces", default=",".join(FACES))
+    parser.add_argument("--models", default=",".join(MODELS),
+                        help="models to measure; the other models' rows are kept")
     parser.add_argument("--duration", type=float, default=20.0, help="test take length, s")
+    parser.add_argument("--keep-models", action="store_true",
+                        help="reuse model files already in the cache (when only tracking "
+                        "changed since they were trained)")
     args = parser.parse_args()
+    kinds = args.models.split(",")
     CACHE.mkdir(parents=True, exist_ok=True)
     rows = []
     for face in args.faces.split(","):
         base = _face(face)
         models = {}
-        for kind, changes in MODELS.items():
+        for kind in kinds:
+            changes = MODELS[kind]
             # only the labels of the training take are used: its video can be short
-            cached = "views" if kind == "default" else kind  # a name no older labels had
+            cached = "views" if kind in ("default", "take") else kind  # a new name
             labels = _take(f"train-f{face}-{cached}", replace(
                 base, seed=1, duration=0.2, **changes)) / "labels"  # type: ignore[arg-type]
+            takes = [_take(f"train-f{face}-random60", replace(base, **TRAINING_TAKE))] \
+                if kind == "take" else []  # type: ignore[arg-type]
             start = time.perf_counter()
             path = CACHE / f"model-f{face}-{kind}.ftm"
-            save(train(labels, quiet=True), path)
-            models[kind] = (load_model(path), time.perf_counter() - start)
+            reuse = args.keep_models and path.exists()
+            if not reuse:
+                save(train(labels, quiet=True, takes=takes), path)
+            models[kind] = (load_model(path), None if reuse else time.perf_counter() - start)
         for test, (timeline, conditions) in TESTS.items():
             take = _take(f"test-f{face}-{_slug(test)}-{int(args.duration)}", replace(
                 base, seed=7, duration=args.duration, timeline=timeline, conditions=conditions,
@@ -131,21 +147,26 @@ def main() -> None:
     earlier = RESULTS / "generalize.json"
     last = json.loads(earlier.read_text()) if earlier.exists() else {"rows": []}
     if last.get("duration", 20.0) == args.duration:  # older results: 20 s takes
-        kept = [row for row in last["rows"] if row["face"] not in faces]
+        kept = [row for row in last["rows"]
+                if row["face"] not in faces or row["model"] not in kinds]
         for row in kept:
             row.setdefault("measured", last["machine"]["date"])
         order = [*FACES, *faces]
-        rows = sorted(rows + kept, key=lambda row: order.index(row["face"]))
+        tests, names = list(TESTS), list(MODELS)
+        rows = sorted(rows + kept, key=lambda row: (order.index(row["face"]),
+                                                     tests.index(row["test"]),
+                                                     names.index(row["model"])))
     dates = sorted({row["measured"] for row in rows if "measured" in row})
     notes = (
         "Causal `predictive` filter; r, RMSE and lag compare x̂ with the true activations "
         f"over {args.duration:.0f} s test takes (seed 7) that no training saw. `apex`: the "
         "labels' apex renders only (`--label-mixtures 0 --label-views none`); `mixtures`: "
         "apexes and mixtures at the front view (`--label-views none`); `default`: synth's "
-        "default labels, with the head views. "
+        "default labels, with the head views; `take`: the same labels and every 3rd frame of a "
+        "60 s `random` training take (seed 11; `train TAKE_DIR`). "
         "Per-muscle r of every row is in the JSON (`muscle_r`)."
-        + (f" Faces {', '.join(faces)} were measured in this run; the others' rows are "
-           f"those of the run of {', '.join(dates)}." if dates else "")
+        + (f" Faces {', '.join(faces)} with models {', '.join(kinds)} were measured in this "
+           f"run; the other rows are those of the run of {', '.join(dates)}." if dates else "")
     )
     write_results("generalize", "Generalization: held-out takes, mixtures and head turns",
                   rows, ["face", "test", "model", "mean_r", "mean_rmse", "median_lag_frames",

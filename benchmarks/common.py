@@ -101,6 +101,8 @@ def markdown_table(rows: list[dict[str, Any]], columns: list[str]) -> str:
     """A GitHub markdown table of ``rows`` over ``columns`` (floats to 4 significant digits)."""
 
     def cell(v: Any) -> str:
+        if v is None:
+            return ""
         if isinstance(v, float):
             return f"{v:.4g}"
         return str(v)
