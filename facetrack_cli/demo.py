@@ -1,8 +1,9 @@
 """``make demo``: the whole pipeline on built-in data, synth → train → track → eval.
 
-Two takes of the same procedural face: a still, evenly lit training take whose apex
-labels train the model, and a test take with head motion, light change and noise that
-the model has not seen. Outputs go to ``demo-out/`` (or the folder given as argument).
+Two takes of the same procedural face: a still, evenly lit training take of mixtures of
+actions, whose labels (apexes, mixtures, head views) and every 3rd frame train the model,
+and a test take with head motion, light change and noise that the model has not seen.
+Outputs go to ``demo-out/`` (or the folder given as argument).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from facetrack_cli.cli.main import cli
 STEPS = (
     (
         "render the training take",
-        ["synth", "--out", "{out}/train", "--duration", "20", "--seed", "1", "--force"],
+        ["synth", "--out", "{out}/train", "--duration", "60", "--seed", "1", "--timeline",
+         "random", "--force"],
     ),
     (
         "render a test take with head motion, light change and noise",
@@ -54,7 +56,7 @@ STEPS = (
     ),
     (
         "train templates and RBF networks",
-        ["train", "{out}/train/labels", "-o", "{out}/face.ftm", "--force"],
+        ["train", "{out}/train", "-o", "{out}/face.ftm", "--force"],
     ),
     (
         "track the test take",

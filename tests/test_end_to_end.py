@@ -1,7 +1,8 @@
 """synth → train → track → eval on a short take, with thresholds set from measurements.
 
-The model is trained on the labels of one still take (apexes of every facial action,
-mixtures of them and head views, as ``facetrack synth`` writes by default) and tracks other
+The model is trained on one still take of mixtures of actions, its labels (apexes of every
+facial action, mixtures of them and head views, as ``facetrack synth`` writes by default)
+and every 3rd frame of its video (``train TAKE_DIR``), and tracks other
 takes of the same face (other seeds): the default timeline with head motion, a light change
 and noise, a ``random`` timeline of mixtures of actions that training never showed, and one
 whose head turns out of the image plane (yaw ±20°, pitch ±10°).
@@ -21,18 +22,22 @@ from click.testing import CliRunner
 
 from facetrack_cli.cli.main import cli
 
-# Measured when set (this machine, 2026-12-13): predictive r 0.966, RMSE 0.041, lag +0.08
-# frames; smooth r 0.975, RMSE 0.034, lag −0.00; raw observations (none) RMSE 0.038.
-MIN_R_PREDICTIVE = 0.93
-MAX_RMSE_PREDICTIVE = 0.06
-MIN_R_SMOOTH = 0.94
+# Measured when set (this machine, 2026-12-17), trained on the training take's labels and
+# its frames: predictive r 0.977, RMSE 0.029, lag +0.09 frames; smooth r 0.980, RMSE 0.028,
+# lag −0.02; raw observations (none) RMSE 0.030. Trained on the labels alone (before
+# `train TAKE_DIR`): predictive r 0.966, RMSE 0.041; the thresholds lie between.
+MIN_R_PREDICTIVE = 0.97
+MAX_RMSE_PREDICTIVE = 0.036
+MIN_R_SMOOTH = 0.97
 
-# A random timeline (mixtures of actions) on a still take, measured when set (2026-12-16):
-# predictive r 0.945, RMSE 0.050; the same take tracked by a model trained on apex labels
-# alone (`--label-mixtures 0`, facetrack before mixture labels) r 0.924, RMSE 0.069. The
-# thresholds lie between the two, so a regression to apex-only training shows.
-MIN_R_MIXTURES = 0.935
-MAX_RMSE_MIXTURES = 0.058
+# A random timeline (mixtures of actions) on a still take, measured when set (2026-12-17):
+# predictive r 0.932, RMSE 0.047 (the labels alone: r 0.945, RMSE 0.050: on this 10 s take
+# the take's frames lower the error, and r with it); the same take
+# tracked by a model trained on apex labels alone (`--label-mixtures 0`, facetrack before
+# mixture labels) r 0.924, RMSE 0.069. The thresholds lie between, so a regression to
+# apex-only training shows.
+MIN_R_MIXTURES = 0.926
+MAX_RMSE_MIXTURES = 0.055
 
 # A random timeline turning yaw ±20° and pitch ±10°, measured when set (2026-12-16): the
 # model trained with the default labels (head views) tracks every frame, RMSE 0.080, r 0.72,
@@ -45,7 +50,8 @@ MIN_R_TURNING = 0.72
 MAX_RMSE_TURNING = 0.075
 MAX_TURN_ERROR = 1.0  # degrees, median
 
-TRAIN = ["--duration", "0.5", "--seed", "11", "--quiet"]  # its labels train the model
+# its labels and every 3rd frame of its mixtures of actions train the model
+TRAIN = ["--duration", "20", "--seed", "11", "--timeline", "random", "--quiet"]
 TURNING = ["--duration", "8", "--seed", "14", "--timeline", "random", "--pose-yaw", "20",
            "--pose-pitch", "10", "--labels-per-expression", "1", "--label-mixtures", "0",
            "--label-views", "none", "--quiet"]  # fmt: skip
@@ -92,7 +98,7 @@ def takes(tmp_path_factory: pytest.TempPathFactory) -> Path:
     run("synth", "--out", str(root / "test"), *TEST)
     run("synth", "--out", str(root / "mixtures"), *MIXTURES)
     run("synth", "--out", str(root / "turning"), *TURNING)
-    run("train", str(root / "train" / "labels"), "-o", str(root / "face.ftm"), "--quiet")
+    run("train", str(root / "train"), "-o", str(root / "face.ftm"), "--quiet")
     return root
 
 
