@@ -167,19 +167,93 @@ def inverse_window_norms(images: Tensor, template_size: tuple[int, int],
     return torch.from_numpy(np.reciprocal(inverse, out=inverse))
 
 
-def frame_moments(frames: Tensor) -> tuple[Tensor, Tensor]:
-    """Mean (B,) float32 and variance (B,) float64 of each frame (B, 1, H, W).
+def image_moments(images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (B,) float32 and variance (B,) float64 of each image (B, H, W) float32.
 
     The variance defines "flat" (``FLAT_RTOL``); ``cv2.meanStdDev`` is exact (double sums) and
-    several times faster here than ``torch.var``.  A frame holding NaN or inf (whose moments
-    are not finite) is refused with ValueError.
+    several times faster here than ``torch.var`` or numpy's float64 reductions.  An image
+    holding NaN or inf (whose moments are not finite) is refused with ValueError.
     """
-    moments = np.array([cv2.meanStdDev(frame[0].numpy()) for frame in frames]).reshape(-1, 2)
+    moments = np.array([cv2.meanStdDev(image) for image in images]).reshape(-1, 2)
     if not np.isfinite(moments).all():
         bad = int(np.flatnonzero(~np.isfinite(moments).all(axis=1))[0])
         raise ValueError(f"frames: frame {bad} contains NaN or infinite values")
-    return (torch.from_numpy(moments[:, 0].astype(np.float32)),
-            torch.from_numpy(np.square(moments[:, 1])))
+    return moments[:, 0].astype(np.float32), np.square(moments[:, 1])
+
+
+def frame_moments(frames: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`image_moments` of frames (B, 1, H, W) float32, as tensors."""
+    mean, variance = image_moments(frames[:, 0].numpy())
+    return torch.from_numpy(mean), torch.from_numpy(variance)
+
+
+class WindowNorms:
+    """:func:`inverse_window_norms` of several windows of every image of a batch, in one pass.
+
+    Window k (``windows[k]``, (H, W) pixels) is searched with templates of ``templates[k]``
+    (h, w): its norms are those of its (H − h + 1)·(W − w + 1) placements, row by row.  Each
+    window gets its own float64 integral images (one ``cv2.integral2`` of its B images
+    stacked), from which only the four corners of every placement are read (one index of
+    precomputed offsets, in place of whole shifted copies of the integral); the energies and
+    the flat test of all windows are then one set of array operations.  The arithmetic and
+    its order are those of :func:`inverse_window_norms`, so the norms are the same bits.
+
+    Parameters
+    ----------
+    windows : sequence of (int, int)
+        (H, W) of each window.
+    templates : sequence of (int, int)
+        (h, w) of the templates searched in it, h ≤ H and w ≤ W.
+    """
+
+    def __init__(self, windows: list[tuple[int, int]], templates: list[tuple[int, int]]) -> None:
+        self.windows = [(int(H), int(W)) for H, W in windows]
+        corners, counts = [], []
+        for (H, W), (h, w) in zip(self.windows, templates, strict=True):
+            y, x = np.mgrid[0:H - h + 1, 0:W - w + 1]
+            y, x = y.ravel(), x.ravel()
+            # integral-image offsets [y0 or y1][x0 or x1] of each placement, within one image
+            corners.append(np.stack([np.stack([y * (W + 1) + x, y * (W + 1) + x + w]),
+                                     np.stack([(y + h) * (W + 1) + x,
+                                               (y + h) * (W + 1) + x + w])]))
+            counts.append(np.full(y.size, h * w, dtype=np.float64))
+        self._corners = corners
+        #: Pixels n = h·w of the placements of every window, concatenated: (P,) float64.
+        self.pixels = np.concatenate(counts)
+        self._flat = self.pixels * FLAT_RTOL**2
+        self._index: dict[int, list[np.ndarray]] = {}  # batch size → corners of every image
+
+    def _corners_for(self, B: int) -> list[np.ndarray]:
+        """(B, 2, 2, P_k) flat indices into each window's stacked (B·H + 1, W + 1) integral."""
+        if B not in self._index:
+            self._index[B] = [c[None] + (np.arange(B) * H * (W + 1))[:, None, None, None]
+                              for c, (H, W) in zip(self._corners, self.windows, strict=True)]
+        return self._index[B]
+
+    def __call__(self, windows: list[np.ndarray], reference_var: np.ndarray) -> np.ndarray:
+        """Reciprocal norms (B, P) float32 of every placement of every window, 0 where flat.
+
+        ``windows[k]`` is (B, H, W) float32, contiguous, best centred on its frame's mean;
+        ``reference_var`` (B,) float64 defines "flat" per image (its frame's variance).
+        """
+        B = windows[0].shape[0]
+        sums: list[np.ndarray] = []
+        squares: list[np.ndarray] = []
+        for cut, (H, W), index in zip(windows, self.windows, self._corners_for(B), strict=True):
+            s, q = cv2.integral2(cut.reshape(B * H, W), sdepth=cv2.CV_64F, sqdepth=cv2.CV_64F)
+            for integral, out in ((s, sums), (q, squares)):
+                v = integral.ravel()[index]
+                # (x1 − x0 at y1) − (x1 − x0 at y0), the order of inverse_window_norms
+                out.append((v[:, 1, 1] - v[:, 1, 0]) - (v[:, 0, 1] - v[:, 0, 0]))
+        s1 = np.concatenate(sums, axis=1) if len(sums) > 1 else sums[0]
+        energy = np.concatenate(squares, axis=1) if len(squares) > 1 else squares[0]
+        s1 *= s1
+        energy -= s1 / self.pixels
+        flat = energy <= self._flat * reference_var[:, None]
+        np.putmask(energy, flat, np.inf)
+        inverse = energy.astype(np.float32)
+        np.sqrt(inverse, out=inverse)
+        return np.reciprocal(inverse, out=inverse)
 
 
 def ncc_into(frames: Tensor, spectrum: Tensor, template_size: tuple[int, int],

@@ -36,7 +36,10 @@ channel (``median_blur``, ``spatial_gradient``), it calls ``conv2d`` with the ba
 output channels, which is the direct engine here.
 
 The score is the NCC of :mod:`~facetrack_cli.match.ncc` (OpenCV's ``TM_CCOEFF_NORMED``), with
-the window norms from float64 integral images and flat windows scoring exactly 0.
+the window norms from float64 integral images and flat windows scoring exactly 0: one
+integral per window, and the norms of every placement of every window of a search by one
+:class:`~facetrack_cli.match.ncc.WindowNorms` call (four corners read by one index per
+window, the rest one set of array operations for all windows).
 """
 
 from __future__ import annotations
@@ -50,8 +53,8 @@ from torch.nn import functional
 
 from facetrack_cli.match.bank import TemplateBank
 from facetrack_cli.match.ncc import (
-    frame_moments,
-    inverse_window_norms,
+    WindowNorms,
+    image_moments,
     next_fast_len,
     normalize_templates,
 )
@@ -192,6 +195,14 @@ class RegionSearch:
         self._offset = np.array([[win.origin[0] + (win.template_size[1] - 1) / 2,
                                   win.origin[1] + (win.template_size[0] - 1) / 2]
                                  for win in windows for _ in range(len(win.weights))])
+        n = 2 * s + 1
+        self._norms = WindowNorms([(h + n - 1, w + n - 1) for h, w in
+                                   (win.template_size for win in windows)],
+                                  [win.template_size for win in windows])
+        # canvas slices of each window, and its rows of the maps
+        self._cuts = [(slice(win.origin[1], win.origin[1] + win.template_size[0] + n - 1),
+                       slice(win.origin[0], win.origin[0] + win.template_size[1] + n - 1),
+                       slice(win.start, win.start + len(win.weights))) for win in windows]
 
     def __len__(self) -> int:
         return len(self.order)
@@ -203,17 +214,17 @@ class RegionSearch:
             raise ValueError(f"images: expected (B, {self.canvas[1]}, {self.canvas[0]}), "
                              f"got {f.shape}")
         B, s = f.shape[0], self.search
-        mean, variance = frame_moments(torch.from_numpy(f)[:, None])
-        centre = mean.numpy()[:, None, None]
-        out = torch.empty(B, len(self.order), 2 * s + 1, 2 * s + 1)
-        for win in self.windows:
-            (x0, y0), (h, w) = win.origin, win.template_size
-            # centred on the frame mean: exact for the NCC (Σ t' = 0), and keeps the float64
-            # sums and the float32 convolution well conditioned
-            cut = torch.from_numpy(f[:, y0:y0 + h + 2 * s, x0:x0 + w + 2 * s] - centre)
-            inv_norm = inverse_window_norms(cut, (h, w), variance)
-            torch.mul(win.numerator(cut, s), inv_norm[:, None],
-                      out=out[:, win.start:win.start + len(win.weights)])
+        n = 2 * s + 1
+        mean, variance = image_moments(f)
+        # centred on the frame mean: exact for the NCC (Σ t' = 0), and keeps the float64
+        # sums and the float32 convolution well conditioned
+        centre = mean[:, None, None]
+        cuts = [f[:, rows, cols] - centre for rows, cols, _ in self._cuts]
+        inv_norm = torch.from_numpy(self._norms(cuts, variance)).view(B, len(cuts), 1, n, n)
+        out = torch.empty(B, len(self.order), n, n)
+        for k, (win, cut, (_, _, maps)) in enumerate(zip(self.windows, cuts, self._cuts,
+                                                          strict=True)):
+            torch.mul(win.numerator(torch.from_numpy(cut), s), inv_norm[:, k], out=out[:, maps])
         return out.clamp_(-1.0, 1.0)
 
     def __call__(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,7 @@ from skimage import color, data
 from skimage.feature import match_template
 
 import facetrack_cli.match.ncc as ncc_module
-from facetrack_cli.match.ncc import NCCMatcher, ncc, next_fast_len
+from facetrack_cli.match.ncc import NCCMatcher, WindowNorms, image_moments, ncc, next_fast_len
 
 
 @cache
@@ -209,3 +209,46 @@ def test_next_fast_len_is_the_smallest_7_smooth_size() -> None:
     for n in range(1, 700):
         m = next_fast_len(n)
         assert m >= n and smooth(m) and not any(smooth(k) for k in range(n, m))
+
+
+def test_window_norms_equal_float64_sums_and_flat_windows_are_exactly_zero() -> None:
+    """Windows of three sizes cut from large-offset random images with flat patches: every
+    placement's 1/‖f − f̄‖ equals the float64 definition (sliding windows, two passes), and
+    placements inside a flat patch (or of a flat image) are exactly 0."""
+    rng = np.random.default_rng(5)
+    images = rng.normal(1000.0, 15.0, (3, 40, 50)).astype(np.float32)
+    images[0, 5:25, 10:40] = 1003.0  # flat: holds every placement of window 0 in image 0
+    images[2] = 7.0  # a flat image: its variance is 0, so every window of it is flat
+    shapes = [((20, 30), (12, 18)), ((9, 9), (5, 3)), ((14, 40), (14, 40))]
+    origins = [(10, 5), (0, 30), (8, 20)]  # (x, y) in the images
+    norms = WindowNorms([s for s, _ in shapes], [t for _, t in shapes])
+    mean = images.reshape(3, -1).astype(np.float64).mean(axis=1)
+    variance = images.reshape(3, -1).astype(np.float64).var(axis=1)
+    centre = mean[:, None, None].astype(np.float32)
+    cuts = [np.ascontiguousarray(images[:, y:y + H, x:x + W] - centre)
+            for ((H, W), _), (x, y) in zip(shapes, origins, strict=True)]
+    got = norms(cuts, variance)
+    expected = []
+    for cut, (_, (h, w)) in zip(cuts, shapes, strict=True):
+        windows = np.lib.stride_tricks.sliding_window_view(cut.astype(np.float64), (h, w),
+                                                           axis=(1, 2))
+        centred = windows - windows.mean(axis=(-2, -1), keepdims=True)
+        energy = (centred**2).sum(axis=(-2, -1)).reshape(3, -1)
+        flat = energy <= h * w * 1e-8 * variance[:, None]
+        expected.append(np.where(flat, 0.0, 1.0 / np.sqrt(np.where(flat, 1.0, energy))))
+    expected_all = np.concatenate(expected, axis=1)
+    assert got.shape == expected_all.shape == (3, 9 * 13 + 5 * 7 + 1) and got.dtype == np.float32
+    assert not got[0, :9 * 13].any() and not got[2].any()
+    np.testing.assert_allclose(got, expected_all, rtol=2e-6, atol=0)
+
+
+def test_image_moments_equal_float64_mean_and_variance() -> None:
+    rng = np.random.default_rng(6)
+    images = rng.normal(300.0, 40.0, (4, 30, 20)).astype(np.float32)
+    mean, variance = image_moments(images)
+    f = images.reshape(4, -1).astype(np.float64)
+    np.testing.assert_allclose(mean, f.mean(axis=1), rtol=1e-7)
+    np.testing.assert_allclose(variance, f.var(axis=1), rtol=1e-9)
+    images[1, 3, 4] = np.nan
+    with pytest.raises(ValueError, match="frame 1"):
+        image_moments(images)
