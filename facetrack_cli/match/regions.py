@@ -5,14 +5,27 @@ template is searched around its trained centre, which is the same in every frame
 template of one face region (the brow templates of all expressions, say) shares that centre.
 So the search windows are fixed slices of the canonical image, and the templates of a region
 share one: it is cut, centred and normalized once, and one correlation correlates it with all
-of the region's templates in every frame of a batch: a direct convolution (oneDNN's
-``conv2d``) for the ±1–3 px searches of the fine pass, where it does fewer operations than an
-FFT, and real FFTs for the single anchors of the coarse pass, searched ±6 px (169
-placements), where the direct engine is a third as fast (the cost model of
+of the region's templates in every frame of a batch: a direct correlation for the ±1–3 px
+searches of the fine pass, where it does fewer operations than an FFT, and real FFTs for the
+single anchors of the coarse pass, searched ±6 px (169 placements), where oneDNN's
+``conv2d`` is a third as fast (the cost model of
 :func:`~facetrack_cli.match.windows.direct_is_cheaper`). One call per region instead of one
 per (template, size) removes most of the per-call cost (``benchmarks/bench_track.py``).
 
-A third engine, ``"kornia"``, computes every numerator with ``kornia.filters.filter2d``
+The direct correlation of ``"auto"`` (and ``"gemm"``) is GEMMs (BLAS), not ``conv2d``: the
+templates of a window are laid out once as a Toeplitz matrix (:func:`toeplitz`, each template
+once per horizontal placement, rows of the window's width), and the h rows of the window from
+each row of placements on, flattened, times that matrix are every template's correlation at
+that row of placements. It does (w + 2s)/w of the direct multiply-adds (5–15 % more here) at
+GEMM speed: on the tracker's windows (8 frames, one thread) 2–2.5× as fast as ``conv2d`` on
+the brows, the eyes and the face, the same on the mouth (11 templates, where ``conv2d`` is
+already at GEMM speed); measure() took 0.72–0.85× the CPU time of ``conv2d``. Its scores
+equal ``conv2d``'s within float32 rounding (≤ 4.3e-6 on two trained models' maps of a
+600-frame take); where a map's two highest samples are that close, the peak may be the other.
+``"direct"`` stays ``conv2d``. The cost model was measured on ``conv2d`` and still sends the
+coarse anchors to FFTs, where GEMMs measured 1.5–1.8× as fast (not recalibrated yet).
+
+One more engine, ``"kornia"``, computes every numerator with ``kornia.filters.filter2d``
 (correlation, ``padding="valid"``), the same numbers as ``conv2d`` (difference 0.0 on the
 tracker's windows here). It is the benchmarks' comparison, not the default, because no
 layout makes filter2d share one window among a region's templates: its kernel batch is 1 or
@@ -61,8 +74,36 @@ from facetrack_cli.match.ncc import (
 from facetrack_cli.match.peaks import subpixel_peak
 from facetrack_cli.match.windows import METHODS, direct_is_cheaper
 
-#: Engines of :class:`RegionSearch`: those of the windowed search, and kornia's filter2d.
-ENGINES = (*METHODS, "kornia")
+#: Engines of :class:`RegionSearch`: those of the windowed search, the Toeplitz GEMM and
+#: kornia's filter2d.
+ENGINES = (*METHODS, "gemm", "kornia")
+
+#: Searches of at most this many rows of placements multiply each row's band of the window
+#: by the Toeplitz matrix in its own GEMM (no copy); larger ones copy the bands once for one
+#: batched GEMM (measured on the tracker's windows, 8 frames, one thread: ±1 px 2× faster
+#: by bands, ±3 px even, ±6 px 1.6–2.4× faster copied).
+BAND_GEMM_ROWS = 7
+
+
+def toeplitz(weights: Tensor, width: int) -> Tensor:
+    """The templates as one matrix that correlates rows of a window: (h·W, G·n), n = W − w + 1.
+
+    Column g·n + dx holds template g shifted right by dx within rows W wide: entry
+    (i·W + j, g·n + dx) is t_g(i, j − dx) for dx ≤ j < dx + w, else 0. The h rows of a window
+    from row dy on, flattened (h·W values), times this matrix are then the correlations of
+    every template at every placement (dx, dy): one GEMM per row of placements.
+
+    >>> t = torch.arange(1.0, 5.0).view(1, 1, 2, 2)
+    >>> toeplitz(t, 3).T
+    tensor([[1., 2., 0., 3., 4., 0.],
+            [0., 1., 2., 0., 3., 4.]])
+    """
+    G, _, h, w = weights.shape
+    n = width - w + 1
+    matrix = weights.new_zeros(G, n, h, width)
+    for dx in range(n):
+        matrix[:, dx, :, dx:dx + w] = weights[:, 0]
+    return matrix.reshape(G * n, h * width).T.contiguous()
 
 
 @dataclass(frozen=True)
@@ -79,6 +120,8 @@ class SharedWindow:
         (:func:`~facetrack_cli.match.windows.direct_is_cheaper`) or asked for.
     spectra : Tensor (G, P, Q // 2 + 1) complex64, conj(rfft2) of the weights (FFT engine).
     kornia : whether the direct correlation is kornia's ``filter2d`` (else ``conv2d``).
+    rows : Tensor (h·(w + 2s), G·(2s + 1)) float32, the templates as a :func:`toeplitz`
+        matrix, where the direct correlation is GEMMs by it (else None).
     """
 
     origin: tuple[int, int]
@@ -88,6 +131,7 @@ class SharedWindow:
     fft_size: tuple[int, int] | None
     spectra: Tensor | None
     kornia: bool = False
+    rows: Tensor | None = None
     #: batch size B → the (B·G, h, w) kernels of filter2d, the templates once per frame
     _kernels: dict[int, Tensor] = field(default_factory=dict, repr=False, compare=False)
 
@@ -97,10 +141,25 @@ class SharedWindow:
         n = 2 * search + 1
         if self.kornia:
             return self._filter2d(cut).view(cut.shape[0], len(self.weights), n, n)
+        if self.rows is not None:
+            return self._gemm(cut, n).view(cut.shape[0], n, len(self.weights), n).transpose(1, 2)
         if self.fft_size is None:
             return functional.conv2d(cut[:, None], self.weights)
         spectrum = torch.fft.rfft2(cut, s=self.fft_size)[:, None] * self.spectra
         return torch.fft.irfft2(spectrum, s=self.fft_size)[..., :n, :n]
+
+    def _gemm(self, cut: Tensor, n: int) -> Tensor:
+        """(B, n, G·n): row dy the window's rows dy … dy + h − 1 times :attr:`rows`."""
+        assert self.rows is not None
+        B, H, W = cut.shape
+        band = self.template_size[0] * W
+        if n > BAND_GEMM_ROWS:
+            return torch.matmul(cut.as_strided((B, n, band), (H * W, W, 1)), self.rows)
+        flat = cut.view(B, H * W)
+        out = cut.new_empty(B, n, self.rows.shape[1])
+        for dy in range(n):
+            torch.mm(flat[:, dy * W:dy * W + band], self.rows, out=out[:, dy])
+        return out
 
     def _filter2d(self, cut: Tensor) -> Tensor:
         """kornia's filter2d correlation (B·G, 1, 2s + 1, 2s + 1), row b·G + g the pair of
@@ -134,9 +193,9 @@ class RegionSearch:
         Search half-width (≥ 0), the same along x and y.
     canvas : (int, int)
         (width, height) of the images to be searched; every window must lie inside.
-    method : {"auto", "direct", "fft", "kornia"}
-        Correlation engine of every window: ``conv2d``, real FFTs or kornia's ``filter2d``
-        (module docstring); ``"auto"`` picks ``conv2d`` or FFTs per window by
+    method : {"auto", "direct", "fft", "gemm", "kornia"}
+        Correlation engine of every window: ``conv2d``, real FFTs, Toeplitz GEMMs or kornia's
+        ``filter2d`` (module docstring); ``"auto"`` picks GEMMs or FFTs per window by
         :func:`~facetrack_cli.match.windows.direct_is_cheaper`. All give the same scores
         within float32 rounding.
 
@@ -182,9 +241,11 @@ class RegionSearch:
             direct = direct_is_cheaper((h, w), (s, s), size) if method == "auto" \
                 else method != "fft"
             spectra = None if direct else torch.fft.rfft2(weights[:, 0], s=size).conj()
+            gemm = direct and method in ("auto", "gemm")
             windows.append(SharedWindow((x0, y0), (h, w), len(order), weights,
                                         None if direct else size, spectra,
-                                        kornia=method == "kornia"))
+                                        kornia=method == "kornia",
+                                        rows=toeplitz(weights, w + 2 * s) if gemm else None))
             order.extend(members)
         #: The distinct windows, each with its templates.
         self.windows = windows

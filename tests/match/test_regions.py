@@ -224,3 +224,40 @@ def test_kornia_engine_equals_conv2d_and_opencv_on_the_trackers_windows(
     np.testing.assert_allclose(b.scores, a.scores, atol=2e-5, rtol=0)
     np.testing.assert_allclose(b.peaks, a.peaks, atol=2e-3, rtol=0)
     np.testing.assert_allclose(b.S, a.S, atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize(("search", "frames"), [(1, 3), (3, 1), (4, 3), (7, 2)])
+def test_gemm_engine_equals_the_float64_definition_both_ways(search: int, frames: int) -> None:
+    """The Toeplitz GEMMs, row by row of placements (±1, ±3) and over copied bands (±4, ±7),
+    for one frame or several: every map equals the float64 definition, a flat window scores
+    exactly 0, and "auto" uses them wherever the cost model picks a direct correlation."""
+    rng = np.random.default_rng(search)
+    f = rng.normal(120.0, 25.0, (frames, 80, 110)).astype(np.float32)
+    f[:, 45:80, 60:110] = 9.0
+    sizes = {"wide": ((11, 31), 3), "tall": ((25, 9), 1), "flat": ((12, 14), 2)}
+    centres = {"wide": (30.0, 18.5), "tall": (80.5, 22.0), "flat": (85.0, 62.5)}
+    names, regions, templates, c = [], [], [], []
+    for region, ((h, w), count) in sizes.items():
+        for k in range(count):
+            names.append(f"{region}{k}")
+            regions.append(region)
+            templates.append(rng.normal(0.0, 1.0, (h, w)).astype(np.float32))
+            c.append(centres[region])
+    bank = TemplateBank(names, regions, templates)
+    search_ = RegionSearch(bank, np.array(c), search, (110, 80), "gemm")
+    assert all(w.rows is not None for w in search_.windows)
+    auto = RegionSearch(bank, np.array(c), search, (110, 80))
+    assert [w.rows is not None for w in auto.windows] == [w.fft_size is None for w in auto.windows]
+    maps = search_.maps(f).numpy()
+    assert maps.shape == (frames, len(bank), 2 * search + 1, 2 * search + 1)
+    for row, t in enumerate(search_.order):
+        h, w = templates[t].shape
+        x0 = int(np.rint(c[t][0] - (w - 1) / 2)) - search
+        y0 = int(np.rint(c[t][1] - (h - 1) / 2)) - search
+        for b in range(frames):
+            window = f[b, y0:y0 + h + 2 * search, x0:x0 + w + 2 * search]
+            expected = float64_ncc(window, templates[t])
+            if regions[t] == "flat":
+                assert not expected.any() and not maps[b, row].any()
+            else:
+                np.testing.assert_allclose(maps[b, row], expected, atol=1e-6, rtol=0)
