@@ -118,6 +118,38 @@ def float64_ncc(window: np.ndarray, template: np.ndarray) -> np.ndarray:
                     0.0)
 
 
+def random_bank(rng: np.random.Generator, sizes: dict[str, tuple[tuple[int, int], int]],
+                centres: dict[str, tuple[float, float]]) -> tuple[TemplateBank, np.ndarray]:
+    """``count`` random normal templates of size (h, w) per region, all at its centre."""
+    names, regions, templates, c = [], [], [], []
+    for region, ((h, w), count) in sizes.items():
+        for k in range(count):
+            names.append(f"{region}{k}")
+            regions.append(region)
+            templates.append(rng.normal(0.0, 1.0, (h, w)).astype(np.float32))
+            c.append(centres[region])
+    return TemplateBank(names, regions, templates), np.array(c)
+
+
+def assert_maps_equal_the_definition(search: RegionSearch, bank: TemplateBank,
+                                     centres: np.ndarray, f: np.ndarray) -> None:
+    """Every map of ``search`` on ``f`` equals :func:`float64_ncc` of its window; those of
+    region "flat" are exactly 0 (and so is the definition there)."""
+    s = search.search
+    maps = search.maps(f).numpy()
+    assert maps.shape == (len(f), len(bank), 2 * s + 1, 2 * s + 1)
+    for row, t in enumerate(search.order):
+        h, w = bank.templates[t].shape
+        x0 = int(np.rint(centres[t][0] - (w - 1) / 2)) - s
+        y0 = int(np.rint(centres[t][1] - (h - 1) / 2)) - s
+        for b in range(len(f)):
+            expected = float64_ncc(f[b, y0:y0 + h + 2 * s, x0:x0 + w + 2 * s], bank.templates[t])
+            if bank.regions[t] == "flat":
+                assert not expected.any() and not maps[b, row].any()
+            else:
+                np.testing.assert_allclose(maps[b, row], expected, atol=1e-6, rtol=0)
+
+
 @pytest.mark.parametrize("method", ["auto", "direct", "fft", "kornia"])
 def test_every_engine_equals_the_float64_definition_on_random_windows(method: str) -> None:
     """Random frames with a flat patch, windows shared by 1 to 6 random templates: every map
@@ -127,27 +159,10 @@ def test_every_engine_equals_the_float64_definition_on_random_windows(method: st
     f[:, 50:90, 70:120] = 42.0  # flat: holds the whole window of region "flat"
     sizes = {"a": ((12, 18), 6), "b": ((20, 14), 3), "c": ((9, 30), 1), "flat": ((10, 16), 2)}
     centres = {"a": (30.0, 20.5), "b": (40.5, 60.0), "c": (95.5, 20.0), "flat": (95.0, 70.5)}
-    names, regions, templates, c = [], [], [], []
-    for region, ((h, w), count) in sizes.items():
-        for k in range(count):
-            names.append(f"{region}{k}")
-            regions.append(region)
-            templates.append(rng.normal(0.0, 1.0, (h, w)).astype(np.float32))
-            c.append(centres[region])
-    bank = TemplateBank(names, regions, templates)
-    search = RegionSearch(bank, np.array(c), 2, (120, 90), method)
+    bank, c = random_bank(rng, sizes, centres)
+    search = RegionSearch(bank, c, 2, (120, 90), method)
     assert len(search.windows) == len(sizes)
-    maps = search.maps(f).numpy()
-    for row, t in enumerate(search.order):
-        h, w = templates[t].shape
-        x0 = int(np.rint(c[t][0] - (w - 1) / 2)) - 2
-        y0 = int(np.rint(c[t][1] - (h - 1) / 2)) - 2
-        for b in range(len(f)):
-            expected = float64_ncc(f[b, y0:y0 + h + 4, x0:x0 + w + 4], templates[t])
-            if regions[t] == "flat":
-                assert not expected.any() and not maps[b, row].any()
-            else:
-                np.testing.assert_allclose(maps[b, row], expected, atol=1e-6, rtol=0)
+    assert_maps_equal_the_definition(search, bank, c, f)
 
 
 def test_engines_follow_the_cost_model() -> None:
@@ -236,28 +251,9 @@ def test_gemm_engine_equals_the_float64_definition_both_ways(search: int, frames
     f[:, 45:80, 60:110] = 9.0
     sizes = {"wide": ((11, 31), 3), "tall": ((25, 9), 1), "flat": ((12, 14), 2)}
     centres = {"wide": (30.0, 18.5), "tall": (80.5, 22.0), "flat": (85.0, 62.5)}
-    names, regions, templates, c = [], [], [], []
-    for region, ((h, w), count) in sizes.items():
-        for k in range(count):
-            names.append(f"{region}{k}")
-            regions.append(region)
-            templates.append(rng.normal(0.0, 1.0, (h, w)).astype(np.float32))
-            c.append(centres[region])
-    bank = TemplateBank(names, regions, templates)
-    search_ = RegionSearch(bank, np.array(c), search, (110, 80), "gemm")
-    assert all(w.rows is not None for w in search_.windows)
-    auto = RegionSearch(bank, np.array(c), search, (110, 80))
+    bank, c = random_bank(rng, sizes, centres)
+    gemm = RegionSearch(bank, c, search, (110, 80), "gemm")
+    assert all(w.rows is not None for w in gemm.windows)
+    auto = RegionSearch(bank, c, search, (110, 80))
     assert [w.rows is not None for w in auto.windows] == [w.fft_size is None for w in auto.windows]
-    maps = search_.maps(f).numpy()
-    assert maps.shape == (frames, len(bank), 2 * search + 1, 2 * search + 1)
-    for row, t in enumerate(search_.order):
-        h, w = templates[t].shape
-        x0 = int(np.rint(c[t][0] - (w - 1) / 2)) - search
-        y0 = int(np.rint(c[t][1] - (h - 1) / 2)) - search
-        for b in range(frames):
-            window = f[b, y0:y0 + h + 2 * search, x0:x0 + w + 2 * search]
-            expected = float64_ncc(window, templates[t])
-            if regions[t] == "flat":
-                assert not expected.any() and not maps[b, row].any()
-            else:
-                np.testing.assert_allclose(maps[b, row], expected, atol=1e-6, rtol=0)
+    assert_maps_equal_the_definition(gemm, bank, c, f)
