@@ -49,10 +49,10 @@ channel (``median_blur``, ``spatial_gradient``), it calls ``conv2d`` with the ba
 output channels, which is the direct engine here.
 
 The score is the NCC of :mod:`~facetrack_cli.match.ncc` (OpenCV's ``TM_CCOEFF_NORMED``), with
-the window norms from float64 integral images and flat windows scoring exactly 0: one
-integral per window, and the norms of every placement of every window of a search by one
-:class:`~facetrack_cli.match.ncc.WindowNorms` call (four corners read by one index per
-window, the rest one set of array operations for all windows).
+the window norms from float64 sums and flat windows scoring exactly 0: the norms of every
+placement of every window of a search by one :class:`~facetrack_cli.match.ncc.WindowNorms`
+call (two float64 products with band matrices per window, the rest one set of array
+operations for all windows).
 """
 
 from __future__ import annotations
