@@ -49,22 +49,21 @@ def subpixel_peak(scores: Tensor) -> tuple[Tensor, Tensor]:
     s = scores.detach().to(torch.float32).numpy()
     B, T, h, w = s.shape
     flat = s.reshape(B * T, h * w)
-    rows = np.arange(B * T)
-    index = flat.argmax(axis=-1)
-    s0 = flat[rows, index]
+    index = flat.argmax(axis=-1)[:, None]
     iy, ix = np.divmod(index, w)
+    index += np.arange(0, B * T * h * w, h * w)[:, None]  # into the flat maps
+    at = np.concatenate((ix, iy), axis=1)  # (B·T, 2) sampled peak (x, y)
     # A neighbour off the map is replaced by the peak itself: zero curvature, so no offset.
-    dx = ((ix > 0) & (ix < w - 1)).astype(np.int64)
-    dy = ((iy > 0) & (iy < h - 1)).astype(np.int64) * w
-    minus = np.stack((flat[rows, index - dx], flat[rows, index - dy]), axis=-1)
-    plus = np.stack((flat[rows, index + dx], flat[rows, index + dy]), axis=-1)
-    s0 = s0[:, None]
+    step = ((at > 0) & (at < (w - 1, h - 1))) * np.array([1, w])
+    # the peak, then its neighbours before (x, y), then after: one gather
+    taken = flat.ravel()[np.concatenate((index, index - step, index + step), axis=1)]
+    s0, minus, plus = taken[:, :1], taken[:, 1:3], taken[:, 3:]
     curvature = minus - 2 * s0 + plus
     strict = curvature < 0
     d = np.where(strict, (minus - plus) / np.where(strict, 2 * curvature, -1), 0).clip(-0.5, 0.5)
     gain = (0.5 * (plus - minus) + 0.5 * curvature * d) * d
     peak = s0[:, 0]
-    values = np.maximum(np.minimum(peak + gain.sum(axis=-1), 1), peak).reshape(B, T)
-    position = (np.stack((ix, iy), axis=-1) + d).reshape(B, T, 2)
+    values = np.maximum(np.minimum(peak + (gain[:, 0] + gain[:, 1]), 1), peak).reshape(B, T)
+    position = (at + d).reshape(B, T, 2)
     return (torch.from_numpy(values.astype(np.float32)),
             torch.from_numpy(position.astype(np.float32)))
