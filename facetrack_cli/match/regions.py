@@ -120,8 +120,7 @@ class SharedWindow:
         (:func:`~facetrack_cli.match.windows.direct_is_cheaper`) or asked for.
     spectra : Tensor (G, P, Q // 2 + 1) complex64, conj(rfft2) of the weights (FFT engine).
     kornia : whether the direct correlation is kornia's ``filter2d`` (else ``conv2d``).
-    rows : Tensor (h·(w + 2s), G·(2s + 1)) float32, the templates as a :func:`toeplitz`
-        matrix, where the direct correlation is GEMMs by it (else None).
+    gemm : whether the direct correlation is GEMMs by :meth:`rows` (else ``conv2d``).
     """
 
     origin: tuple[int, int]
@@ -131,7 +130,9 @@ class SharedWindow:
     fft_size: tuple[int, int] | None
     spectra: Tensor | None
     kornia: bool = False
-    rows: Tensor | None = None
+    gemm: bool = False
+    #: the Toeplitz matrix once built (a model's views that are never tracked build none)
+    _rows: list[Tensor] = field(default_factory=list, repr=False, compare=False)
     #: batch size B → the (B·G, h, w) kernels of filter2d, the templates once per frame
     _kernels: dict[int, Tensor] = field(default_factory=dict, repr=False, compare=False)
 
@@ -141,24 +142,31 @@ class SharedWindow:
         n = 2 * search + 1
         if self.kornia:
             return self._filter2d(cut).view(cut.shape[0], len(self.weights), n, n)
-        if self.rows is not None:
+        if self.gemm:
             return self._gemm(cut, n).view(cut.shape[0], n, len(self.weights), n).transpose(1, 2)
         if self.fft_size is None:
             return functional.conv2d(cut[:, None], self.weights)
         spectrum = torch.fft.rfft2(cut, s=self.fft_size)[:, None] * self.spectra
         return torch.fft.irfft2(spectrum, s=self.fft_size)[..., :n, :n]
 
+    def rows(self, width: int) -> Tensor:
+        """The templates as a :func:`toeplitz` matrix (h·width, G·(width − w + 1)) float32 for
+        windows ``width`` pixels wide, built on first use."""
+        if not self._rows:
+            self._rows.append(toeplitz(self.weights, width))
+        return self._rows[0]
+
     def _gemm(self, cut: Tensor, n: int) -> Tensor:
-        """(B, n, G·n): row dy the window's rows dy … dy + h − 1 times :attr:`rows`."""
-        assert self.rows is not None
+        """(B, n, G·n): row dy the window's rows dy … dy + h − 1 times :meth:`rows`."""
         B, H, W = cut.shape
+        rows = self.rows(W)
         band = self.template_size[0] * W
         if n > BAND_GEMM_ROWS:
-            return torch.matmul(cut.as_strided((B, n, band), (H * W, W, 1)), self.rows)
+            return torch.matmul(cut.as_strided((B, n, band), (H * W, W, 1)), rows)
         flat = cut.view(B, H * W)
-        out = cut.new_empty(B, n, self.rows.shape[1])
+        out = cut.new_empty(B, n, rows.shape[1])
         for dy in range(n):
-            torch.mm(flat[:, dy * W:dy * W + band], self.rows, out=out[:, dy])
+            torch.mm(flat[:, dy * W:dy * W + band], rows, out=out[:, dy])
         return out
 
     def _filter2d(self, cut: Tensor) -> Tensor:
@@ -244,8 +252,7 @@ class RegionSearch:
             gemm = direct and method in ("auto", "gemm")
             windows.append(SharedWindow((x0, y0), (h, w), len(order), weights,
                                         None if direct else size, spectra,
-                                        kornia=method == "kornia",
-                                        rows=toeplitz(weights, w + 2 * s) if gemm else None))
+                                        kornia=method == "kornia", gemm=gemm))
             order.extend(members)
         #: The distinct windows, each with its templates.
         self.windows = windows

@@ -253,7 +253,7 @@ def test_gemm_engine_equals_the_float64_definition_both_ways(search: int, frames
     centres = {"wide": (30.0, 18.5), "tall": (80.5, 22.0), "flat": (85.0, 62.5)}
     bank, c = random_bank(rng, sizes, centres)
     gemm = RegionSearch(bank, c, search, (110, 80), "gemm")
-    assert all(w.rows is not None for w in gemm.windows)
+    assert all(w.gemm for w in gemm.windows)
     auto = RegionSearch(bank, c, search, (110, 80))
-    assert [w.rows is not None for w in auto.windows] == [w.fft_size is None for w in auto.windows]
+    assert [w.gemm for w in auto.windows] == [w.fft_size is None for w in auto.windows]
     assert_maps_equal_the_definition(gemm, bank, c, f)
