@@ -167,19 +167,88 @@ def inverse_window_norms(images: Tensor, template_size: tuple[int, int],
     return torch.from_numpy(np.reciprocal(inverse, out=inverse))
 
 
-def frame_moments(frames: Tensor) -> tuple[Tensor, Tensor]:
-    """Mean (B,) float32 and variance (B,) float64 of each frame (B, 1, H, W).
+def image_moments(images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (B,) float32 and variance (B,) float64 of each image (B, H, W) float32.
 
     The variance defines "flat" (``FLAT_RTOL``); ``cv2.meanStdDev`` is exact (double sums) and
-    several times faster here than ``torch.var``.  A frame holding NaN or inf (whose moments
-    are not finite) is refused with ValueError.
+    several times faster here than ``torch.var`` or numpy's float64 reductions.  An image
+    holding NaN or inf (whose moments are not finite) is refused with ValueError.
     """
-    moments = np.array([cv2.meanStdDev(frame[0].numpy()) for frame in frames]).reshape(-1, 2)
+    moments = np.array([cv2.meanStdDev(image) for image in images]).reshape(-1, 2)
     if not np.isfinite(moments).all():
         bad = int(np.flatnonzero(~np.isfinite(moments).all(axis=1))[0])
         raise ValueError(f"frames: frame {bad} contains NaN or infinite values")
-    return (torch.from_numpy(moments[:, 0].astype(np.float32)),
-            torch.from_numpy(np.square(moments[:, 1])))
+    return moments[:, 0].astype(np.float32), np.square(moments[:, 1])
+
+
+def frame_moments(frames: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`image_moments` of frames (B, 1, H, W) float32, as tensors."""
+    mean, variance = image_moments(frames[:, 0].numpy())
+    return torch.from_numpy(mean), torch.from_numpy(variance)
+
+
+class WindowNorms:
+    """:func:`inverse_window_norms` of several windows of every image of a batch, in one pass.
+
+    Window k (``windows[k]``, (H, W) pixels) is searched with templates of ``templates[k]``
+    (h, w): its norms are those of its (H − h + 1)·(W − w + 1) placements, row by row.  The
+    sums S₁ = Σ f and S₂ = Σ f² of every placement are float64 products with two band
+    matrices of ones, B_y (H − h + 1, H) and B_x (W, W − w + 1): S = B_y · F · B_x, where
+    F is f (or f²) in float64.  For windows whose placements are few (the tracker's ±1–6 px)
+    this reads each pixel once, as an integral image would, but without its running totals
+    (which only cancel in the four-corner differences), and took 0.4–0.7× the time of
+    ``cv2.integral2`` with the corners read by index (8 frames, one thread).  The energies
+    S₂ − S₁²/n and the flat test of all windows are then one set of array operations, as in
+    :func:`inverse_window_norms` (the same float32 norms but for the last bit).
+
+    Parameters
+    ----------
+    windows : sequence of (int, int)
+        (H, W) of each window.
+    templates : sequence of (int, int)
+        (h, w) of the templates searched in it, h ≤ H and w ≤ W.
+    """
+
+    def __init__(self, windows: list[tuple[int, int]], templates: list[tuple[int, int]]) -> None:
+        self.windows = [(int(H), int(W)) for H, W in windows]
+        self._bands: list[tuple[np.ndarray, np.ndarray]] = []
+        counts = []
+        for (H, W), (h, w) in zip(self.windows, templates, strict=True):
+            ny, nx = H - h + 1, W - w + 1
+            rows, cols = np.zeros((ny, H)), np.zeros((W, nx))
+            for dy in range(ny):
+                rows[dy, dy:dy + h] = 1.0
+            for dx in range(nx):
+                cols[dx:dx + w, dx] = 1.0
+            self._bands.append((rows, cols))
+            counts.append(np.full(ny * nx, h * w, dtype=np.float64))
+        #: Pixels n = h·w of the placements of every window, concatenated: (P,) float64.
+        self.pixels = np.concatenate(counts)
+        self._flat = self.pixels * FLAT_RTOL**2
+
+    def __call__(self, windows: list[np.ndarray], reference_var: np.ndarray) -> np.ndarray:
+        """Reciprocal norms (B, P) float32 of every placement of every window, 0 where flat.
+
+        ``windows[k]`` is (B, H, W) float32, best centred on its frame's mean;
+        ``reference_var`` (B,) float64 defines "flat" per image (its frame's variance).
+        """
+        B = windows[0].shape[0]
+        sums: list[np.ndarray] = []
+        squares: list[np.ndarray] = []
+        for cut, (rows, cols) in zip(windows, self._bands, strict=True):
+            f = cut.astype(np.float64)
+            sums.append((rows @ (f @ cols)).reshape(B, -1))
+            np.multiply(f, f, out=f)
+            squares.append((rows @ (f @ cols)).reshape(B, -1))
+        s1 = np.concatenate(sums, axis=1) if len(sums) > 1 else sums[0]
+        energy = np.concatenate(squares, axis=1) if len(squares) > 1 else squares[0]
+        s1 *= s1
+        energy -= s1 / self.pixels
+        flat = energy <= self._flat * reference_var[:, None]
+        np.putmask(energy, flat, np.inf)
+        inverse = energy.astype(np.float32)
+        np.sqrt(inverse, out=inverse)
+        return np.reciprocal(inverse, out=inverse)
 
 
 def ncc_into(frames: Tensor, spectrum: Tensor, template_size: tuple[int, int],
