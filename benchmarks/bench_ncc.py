@@ -11,7 +11,7 @@ in every frame), the same work as a loop of ``cv2.matchTemplate(TM_CCOEFF_NORMED
 templates are 48×32 (w×h) crops of the first frame with noise added; the windowed search is
 ±16 px, i.e. 80×64 windows, each template around its own centre; the region search is the
 tracker's (``RegionSearch``): the templates fall into 5 regions whose members share a centre,
-searched ±3 px, by today's engines (``method="auto"``: ``conv2d`` or real FFTs per window)
+searched ±3 px, by today's engines (``method="auto"``: GEMMs or real FFTs per window)
 and, taking turns call by call with them, by kornia's ``filter2d`` (``method="kornia"``).
 The tracker's own windows (those of the three searches of a trained model's
 ``FaceTracker``, with its templates, on the first 8 frames of its take warped into the
@@ -358,7 +358,8 @@ def window_kind_rows(model: TrackModel, canvases: dict[str, np.ndarray], repeats
             row = {"threads": torch.get_num_threads(), "pass": pass_name,
                    "region": bank.regions[members[0]], "template_hw": f"{h}x{w}",
                    "templates": len(members), "search": s, "batch": len(images),
-                   "today": "conv2d" if today.fft_size is None else "fft",
+                   "today": "fft" if today.fft_size is not None else
+                            "gemm" if today.gemm else "conv2d",
                    "auto_ms": ms["auto"], "conv2d_ms": ms["direct"], "fft_ms": ms["fft"],
                    "kornia_ms": ms["kornia"],
                    "kornia_vs_today_cpu": cpu["kornia"] / cpu["auto"],

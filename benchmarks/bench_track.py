@@ -152,7 +152,7 @@ class KorniaRegionSearch(RegionSearch):
         super().__init__(bank, centres, search, canvas, "kornia")
 
 
-#: The region search of each pipeline engine: today's (torch: conv2d and real FFTs), kornia's
+#: The region search of each pipeline engine: today's (torch: GEMMs and real FFTs), kornia's
 #: filter2d, and a cv2.matchTemplate loop.
 SEARCHES = {"torch": RegionSearch, "kornia": KorniaRegionSearch, "opencv": OpenCVRegionSearch}
 
