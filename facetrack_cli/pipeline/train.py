@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -113,7 +114,8 @@ def with_takes(labels: LabelSet, images: list[np.ndarray],
     views = np.asarray(labels.views)
     centres = np.array([np.nanmean(labels.poses[views == v], axis=0) if len(names) > 1
                         else np.zeros(2) for v in names])
-    seen = {im.tobytes() for im in images}
+    # digests, not the pixels: a set of the images' bytes would copy every one of them
+    seen = {_digest(im) for im in images}
     parts: list[tuple[TakeFrames, np.ndarray, list[str]]] = []
     for take in takes:
         if len(names) > 1 and np.isnan(take.poses).any():
@@ -122,7 +124,7 @@ def with_takes(labels: LabelSet, images: list[np.ndarray],
                                  "(pose.yaw, pose.pitch columns)")
         keep = []
         for i, image in enumerate(take.images):
-            key = image.tobytes()
+            key = _digest(image)
             if key not in seen:
                 seen.add(key)
                 keep.append(i)
@@ -148,6 +150,10 @@ def with_takes(labels: LabelSet, images: list[np.ndarray],
     )
     extra = [t.images[i] for t, idx, _ in parts for i in idx]
     return merged, [*images, *extra], [len(idx) for _, idx, _ in parts]
+
+
+def _digest(image: np.ndarray) -> bytes:
+    return hashlib.blake2b(np.ascontiguousarray(image).data, digest_size=16).digest()
 
 
 def degrade_grey(

@@ -113,3 +113,24 @@ def test_bad_takes_are_refused_naming_the_file(
     assert outcome.code == code, outcome.stderr
     outcome.assert_refused(message, str(BAD / take))
     assert not out.exists()
+
+
+def test_frames_already_in_are_left_out() -> None:
+    """A take frame equal to a labeled image, or to an earlier take frame, joins nothing."""
+    from dataclasses import replace
+
+    from facetrack_cli.fem.expressions import LIBRARY
+    from facetrack_cli.io.labels import read_labels
+    from facetrack_cli.pipeline.train import with_takes
+
+    labels = read_labels(CLIP / "labels", list(MUSCLE_NAMES), LIBRARY)
+    images = [labels.load_image(i) for i in range(len(labels.images))]
+    take = read_take_frames(CLIP, MUSCLE_NAMES, REGIONS, 30, (320, 240))  # frames 0, 30, 60, 90
+    copies = take.images.copy()
+    copies[1] = images[5]  # a labeled image
+    copies[3] = copies[2]  # a frame seen just before
+    merged, joined, counts = with_takes(labels, images, [replace(take, images=copies)])
+    assert counts == [2]
+    assert [str(p) for p in merged.images[-2:]] == [f"{CLIP}/frame 0", f"{CLIP}/frame 60"]
+    np.testing.assert_array_equal(merged.activations[-2:], take.activations[[0, 2]])
+    assert len(joined) == len(images) + 2 and not merged.templates[-2:].any()
