@@ -243,9 +243,12 @@ def test_only_the_frames_turned_between_views_are_blended(
     nearest, _, _ = measure_video(next((takes / "test").glob("video.*")), model,
                                   TrackOptions(quiet=True))
     kept = [c for c in tracked.columns if c.startswith(("score.", "peak.", "roi.", "pose."))]
-    np.testing.assert_array_equal(tracked[kept].to_numpy(), nearest[kept].to_numpy())
+    # the same up to the float32 rounding of the GEMMs, whose blocking follows the batch
+    # (a group that measures extra views for the blend may round a score's last bits apart)
+    np.testing.assert_allclose(tracked[kept].to_numpy(), nearest[kept].to_numpy(),
+                               rtol=0, atol=1e-4)
     y = [f"y.{m}" for m in model.muscles]
-    blended = np.abs(tracked[y].to_numpy() - nearest[y].to_numpy()).max(axis=1) > 1e-6
+    blended = np.abs(tracked[y].to_numpy() - nearest[y].to_numpy()).max(axis=1) > 1e-4
     truth = pd.read_csv(takes / "test" / "truth.csv")
     from_border = np.abs(np.abs(truth["pose.yaw"].to_numpy()) - 7.5)  # degrees
     half_band = 15.0 * BLEND_BAND / 2
