@@ -165,6 +165,43 @@ def test_to_arrays_round_trip() -> None:
         RBFNetwork.from_arrays({k: v for k, v in arrays.items() if k != "smoothing"})
 
 
+@pytest.mark.parametrize(("degree", "d"), [(1, 3), (0, 2), (1, 30)])
+def test_restored_solution_predicts_as_a_fresh_solve(degree: int, d: int) -> None:
+    # (1, 30): 20 points cannot hold an affine tail over 30 scores, the tail falls back to
+    # a constant, and the restored network must too; duplicates are merged either way
+    rng = np.random.default_rng(12)
+    V = scores(rng, 20, d)
+    V[5] = V[2]
+    Y = rng.normal(size=(20, 2))
+    net = RBFNetwork(V, Y, smoothing=0.2, degree=degree, standardize=True)
+    arrays = net.to_arrays()
+    assert set(RBFNetwork.SOLUTION) <= set(arrays)
+    restored = RBFNetwork.from_arrays(arrays)
+    solved = RBFNetwork.from_arrays({k: v for k, v in arrays.items()
+                                     if k not in RBFNetwork.SOLUTION})  # an older bundle's
+    oracle = RBFInterpolator((V - net.mean) / net.scale, Y, kernel="linear",
+                             degree=net.degree, smoothing=0.2)
+    V_new = scores(rng, 9, d)
+    np.testing.assert_array_equal(restored.predict(V_new), solved.predict(V_new))
+    np.testing.assert_array_equal(restored.predict(V_new), net.predict(V_new))
+    np.testing.assert_allclose(restored.predict(V_new), oracle((V_new - net.mean) / net.scale),
+                               rtol=1e-6, atol=1e-8)
+    assert restored.degree == solved.degree == net.degree
+    assert len(restored.notes) == len(net.notes)
+    np.testing.assert_array_equal(restored.loo_error(), solved.loo_error())
+
+
+def test_solution_that_does_not_fit_the_points_is_refused() -> None:
+    rng = np.random.default_rng(13)
+    arrays = RBFNetwork(scores(rng, 12, 3), rng.normal(size=(12, 2))).to_arrays()
+    with pytest.raises(ValueError, match="do not match"):
+        RBFNetwork.from_arrays({**arrays, "coeffs": arrays["coeffs"][:-1]})
+    with pytest.raises(ValueError, match="of its solution only"):
+        RBFNetwork.from_arrays({k: v for k, v in arrays.items() if k != "shift"})
+    with pytest.raises(ValueError, match="tail degree"):
+        RBFNetwork.from_arrays({**arrays, "tail_degree": np.array(2)})
+
+
 @pytest.mark.parametrize(
     ("V", "Y", "kwargs", "message"),
     [
