@@ -10,7 +10,7 @@ import pytest
 from support.video import opencv_frames
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
-from facetrack_cli.io.video import VideoSink, _Clock, natural_key, open_video
+from facetrack_cli.io.video import VideoSink, _Clock, _shrink, natural_key, open_video
 
 W, H = 32, 24
 
@@ -116,7 +116,7 @@ def test_grey_ffv1_round_trip(tmp_path: Path) -> None:
         np.testing.assert_array_equal(decoded[..., channel], grey)
 
 
-@pytest.mark.parametrize("scale", [1.0, 0.5, 1.5])
+@pytest.mark.parametrize("scale", [1.0, 0.5, 1.5, 1 / 3, 1 / 5])
 def test_grey_batches_are_opencvs_grey_resized(tmp_path: Path, scale: float) -> None:
     """For an RGB video and an image folder, grey batches are exactly what track made of
     colour frames before: ``cv2.COLOR_BGR2GRAY``, then an area resize."""
@@ -267,3 +267,23 @@ def test_a_complete_video_has_no_shortfall(fixtures_dir: Path) -> None:
     read_all(source, 32)
     assert source.frames_read == source.frame_count == 120
     assert source.shortfall() is None
+
+
+@pytest.mark.parametrize("k", [3, 5, 7])
+@pytest.mark.parametrize("size", [(720, 1280), (239, 321), (97, 98), (31, 47), (22, 20)])
+def test_odd_integer_shrink_is_opencvs_area_resize(k: int, size: tuple[int, int]) -> None:
+    """The box-filter shrink gives OpenCV's INTER_AREA bytes: whole blocks, the blocks the
+    border cuts (where OpenCV's size rounds up) and every block sum 0 … 255·k²."""
+    rng = np.random.default_rng(k)
+    H, W = size
+    sums = np.arange(k * k * 255 + 1)
+    side = int(np.ceil(np.sqrt(sums.size)))
+    blocks = np.zeros((side * side, k * k), np.int64)
+    blocks[:sums.size] = np.clip(sums[:, None] - 255 * np.arange(k * k), 0, 255)
+    every_sum = blocks.reshape(side, side, k, k).transpose(0, 2, 1, 3).reshape(side * k, -1)
+    images = [rng.integers(0, 256, size, dtype=np.uint8),
+              (np.add.outer(np.arange(H), 3 * np.arange(W)) % 256).astype(np.uint8),
+              every_sum.astype(np.uint8)]
+    for image in images:
+        expected = cv2.resize(image, None, fx=1 / k, fy=1 / k, interpolation=cv2.INTER_AREA)
+        np.testing.assert_array_equal(_shrink(image, k, expected.shape), expected)
