@@ -122,23 +122,36 @@ def _halfway(value: np.ndarray) -> np.ndarray:
 def _positional(integer: np.ndarray, places: np.ndarray, negative: np.ndarray) -> np.ndarray:
     """(n, SLOT) uint8: ``±N·10**-places`` written as numpy writes a float32 positionally
     (at least one digit after the point, a zero before it), 0 where no byte is written:
-    the whole part right-aligned before the point, the fraction after it."""
+    the whole part right-aligned before the point, the fraction after it.
+
+    One pass per digit position, over as many positions as the longest whole part and
+    fraction of the block need (3 and 12 for a state table, not the slot's 9 and 13), each
+    pass a division by the constant 10 (which numpy does by multiplication)."""
     shown = np.maximum(places, 1)  # 3 → "3.0"
     whole, fraction = np.divmod(integer * _POW10_INT[shown - places], _POW10_INT[shown])
     out = np.zeros((len(integer), SLOT), np.uint8)
     width = np.maximum(np.searchsorted(_POW10_INT, whole, side="right"), 1)
-    for r in range(_POINT - 1):  # digit r from the right of the whole part
-        whole, digit = np.divmod(whole, 10)
-        out[:, _POINT - 1 - r] = np.where(r < width, digit + ord("0"), 0)
+    for r in range(int(width.max(initial=1))):  # digit r from the right of the whole part
+        whole = _digit_into(out[:, _POINT - 1 - r], whole, r < width)
     out[np.flatnonzero(negative), (_POINT - 1 - width)[negative]] = ord("-")
     out[:, _POINT] = ord(".")
     # the fraction's digits, left-aligned after the point, written from the right
-    room = SLOT - _POINT - 1
-    fraction *= _POW10_INT[room - shown]
-    for j in range(room - 1, -1, -1):
-        fraction, digit = np.divmod(fraction, 10)
-        out[:, _POINT + 1 + j] = np.where(j < shown, digit + ord("0"), 0)
+    most = int(shown.max(initial=1))
+    fraction *= _POW10_INT[most - shown]
+    for j in range(most - 1, -1, -1):
+        fraction = _digit_into(out[:, _POINT + 1 + j], fraction, j < shown)
     return out
+
+
+def _digit_into(column: np.ndarray, number: np.ndarray, written: np.ndarray) -> np.ndarray:
+    """Write the last decimal digit of each ``number`` into ``column`` as ASCII where
+    ``written`` (else 0); the numbers without it."""
+    rest = number // 10
+    digit = (number - rest * 10).astype(np.uint8)
+    digit += ord("0")
+    digit *= written
+    column[:] = digit
+    return rest
 
 
 def _slots(block: np.ndarray) -> np.ndarray:
