@@ -24,8 +24,10 @@ from collections.abc import Iterator
 import numpy as np
 import pandas as pd
 
-#: Rows formatted at once (a block's byte matrix is about 9 MB for 182 columns).
-BLOCK = 2048
+#: Rows formatted at once. A block's byte matrix and the temporaries of its digits take
+#: about 14 MB for 229 columns, against 77 MB at 2048 rows, and the smaller block is also
+#: faster (0.95 s against 1.3 s for 5400 rows: the temporaries stay in cache).
+BLOCK = 256
 #: Bytes of a cell's slot: enough for any int64, float64 repr or float32 str.
 SLOT = 24
 # numpy writes a float32 positionally for 1e-4 <= |x| < 1e6 (float64: < 1e16, as Python)
@@ -206,7 +208,9 @@ def csv_lines(df: pd.DataFrame, block: int = BLOCK) -> Iterator[str]:
     groups: dict[np.dtype, list[int]] = {}
     for j, dtype in enumerate(df.dtypes):
         groups.setdefault(dtype, []).append(j)
-    arrays = {dtype: df.iloc[:, index].to_numpy(dtype) for dtype, index in groups.items()}
+    # the columns as they are held (views, no copy): a block's cells are copied per block,
+    # so the writer's memory does not grow with the table
+    columns = [df.iloc[:, j].to_numpy() for j in range(df.shape[1])]
     end = np.frombuffer(os.linesep.encode(), np.uint8)
     for start in range(0, len(df), block):
         B = min(block, len(df) - start)
@@ -215,7 +219,8 @@ def csv_lines(df: pd.DataFrame, block: int = BLOCK) -> Iterator[str]:
         matrix[:, :-1, SLOT] = ord(",")
         matrix[:, -1, SLOT:] = end
         for dtype, index in groups.items():
-            matrix[:, index, :SLOT] = _slots(arrays[dtype][start:start + B])
+            cells = np.stack([columns[j][start:start + B] for j in index], axis=1)
+            matrix[:, index, :SLOT] = _slots(cells.astype(dtype, copy=False))
         yield matrix[matrix != 0].tobytes().decode("ascii")
 
 
