@@ -158,6 +158,23 @@ def test_exr_round_trip(tracked: tuple[Path, Path], clip_model: Path) -> None:
 # --- many videos ---------------------------------------------------------------------------
 
 
+def test_another_process_writes_the_same_bytes(
+    tracked: tuple[Path, Path], clip_model: Path, tmp_path: Path
+) -> None:
+    """Same inputs, same bytes: the clip tracked again in a fresh process (another hash
+    seed, its own thread pools and allocations) gives the CSV and EXR of the run above."""
+    csv, exr = tmp_path / "states.csv", tmp_path / "states.exr"
+    done = subprocess.run(
+        [sys.executable, "-m", "facetrack_cli", "track", str(VIDEO), "-m", str(clip_model),
+         "-o", str(csv), "--exr", str(exr), "--quiet"],
+        env={**os.environ, "PYTHONHASHSEED": "12345"}, capture_output=True, text=True,
+        timeout=600, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert csv.read_bytes() == tracked[0].read_bytes()
+    assert exr.read_bytes() == tracked[1].read_bytes()
+
+
 def test_out_dir_refuses_videos_whose_outputs_collide(
     facetrack: Facetrack, tmp_path: Path, clip_model: Path
 ) -> None:
