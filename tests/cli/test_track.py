@@ -24,6 +24,7 @@ import pytest
 from support.video import first_frames
 
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.interp.rbf import RBFNetwork
 from facetrack_cli.io.bundle import load_bundle, save_bundle
 from facetrack_cli.io.states import read_exr_attributes, read_states
 from facetrack_cli.io.video import VideoSink
@@ -297,6 +298,46 @@ def test_a_bundle_that_is_not_a_model_is_refused(facetrack: Facetrack, tmp_path:
     outcome = facetrack("track", VIDEO, "-m", other, "-o", tmp_path / "s.csv", "--quiet")
     outcome.assert_refused(str(other), "not a facetrack model")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["other.ftm"]
+
+
+def resaved(model: Path, target: Path, change: Callable[[dict[str, Any]], None]) -> Path:
+    """``model`` saved again to ``target`` with its arrays changed in place by ``change``."""
+    manifest, arrays = load_bundle(model)
+    change(arrays)
+    content = {k: v for k, v in manifest.items()
+               if k not in ("schema_version", "facetrack_version", "created_by", "arrays")}
+    save_bundle(target, content, arrays)
+    return target
+
+
+def test_a_bundle_without_solved_networks_tracks_the_same(
+    facetrack: Facetrack, tracked: tuple[Path, Path], clip_model: Path, tmp_path: Path
+) -> None:
+    """A bundle written before they carried their networks' solved systems: the networks
+    are solved on load, and the states are the same bytes."""
+    def strip(arrays: dict[str, Any]) -> None:
+        solved = [k for k in arrays if k.rsplit(".", 1)[-1] in RBFNetwork.SOLUTION]
+        assert solved  # the fixture's bundle has them
+        for key in solved:
+            del arrays[key]
+
+    older = resaved(clip_model, tmp_path / "older.ftm", strip)
+    csv = tmp_path / "states.csv"
+    outcome = facetrack("track", VIDEO, "-m", older, "-o", csv, "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    assert csv.read_bytes() == tracked[0].read_bytes()
+
+
+def test_a_solution_that_does_not_fit_its_network_is_refused(
+    facetrack: Facetrack, clip_model: Path, tmp_path: Path
+) -> None:
+    def cut(arrays: dict[str, Any]) -> None:
+        arrays["rbf.mouth.coeffs"] = arrays["rbf.mouth.coeffs"][:-1]
+
+    bad = resaved(clip_model, tmp_path / "bad.ftm", cut)
+    outcome = facetrack("track", VIDEO, "-m", bad, "-o", tmp_path / "s.csv", "--quiet")
+    outcome.assert_refused(str(bad), "incomplete model bundle", "do not match")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.ftm"]
 
 
 @pytest.mark.parametrize(
