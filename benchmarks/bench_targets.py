@@ -11,7 +11,8 @@ top of ``SUMMARY.md`` (with the MediaPipe row when ``results/peers.json`` exists
   the synthetic takes of ``bench_track.py`` looped forwards and backwards: 1280×720 H.264
   (libx264 through PyAV), 640×480 and 320×240 mp4v; models trained on a 426×240 and a
   320×240 take;
-- start-up: the wall time of a process that imports the track pipeline and loads the model;
+- start-up: the wall time of a process that imports the track pipeline and loads the model,
+  and its parts (imports, model load, the trackers built before the first frame), wall and CPU;
 - matching alone: ``FaceTracker.measure`` on decoded grey 320×240 frames at a reference
   run's similarities, torch on one thread, the trained bank;
 - peak RSS of ``facetrack track --jobs 1`` (one process holds everything) on a 10- and a
@@ -66,13 +67,21 @@ TARGETS = {
     "matching alone, ms per frame": ("<=", 0.4),
     "peak RSS 10 min / 1 min": ("<=", 1.1),
 }
+#: Start-up before the first frame, in parts: imports, model load, the trackers built
+#: (wall s each, then CPU s each).
 STARTUP = """
 import sys, time
-start = time.perf_counter()
+marks = [(time.perf_counter(), time.process_time())]
 from facetrack_cli.pipeline.track import load_model, track_one
-load_model(sys.argv[1])
-print(time.perf_counter() - start)
+marks.append((time.perf_counter(), time.process_time()))
+model = load_model(sys.argv[1])
+marks.append((time.perf_counter(), time.process_time()))
+model.tracker()
+marks.append((time.perf_counter(), time.process_time()))
+for clock in (0, 1):
+    print(*(b[clock] - a[clock] for a, b in zip(marks, marks[1:])))
 """
+STARTUP_PARTS = ("imports", "model load", "trackers built")
 
 
 def met(name: str, value: float) -> tuple[str, str]:
@@ -122,8 +131,10 @@ def main() -> None:
         startup = subprocess.run([sys.executable, "-c", STARTUP, str(model_path)], check=True,
                                  capture_output=True, text=True,
                                  env={**os.environ, "PYTHONPATH": str(ROOT)})
-        rows.append({"case": "start-up: imports and model load", "wall_s":
-                     float(startup.stdout.split()[-1])})
+        wall, cpu = ([float(v) for v in line.split()] for line in startup.stdout.splitlines())
+        rows.append({"case": "start-up: imports and model load", "wall_s": wall[0] + wall[1]})
+        for part, w, c in zip(STARTUP_PARTS, wall, cpu, strict=True):
+            rows.append({"case": f"start-up part: {part} (CPU {c:.2f} s)", "wall_s": w})
         peaks = []
         for s in memory_seconds:
             m = track_memory(cached_loop(small, s * fps), model_path, folder, "--jobs", "1")
