@@ -135,8 +135,7 @@ class RBFNetwork:
             self.mean = np.zeros(V.shape[1])
             self.scale = np.ones(V.shape[1])
         centres, targets, counts = self._centres()
-        if solution is not None:
-            self._restore(centres, targets, counts, solution)
+        if solution is not None and self._restore(centres, targets, counts, solution):
             return
         self.degree, why = _tail_degree(centres, self.requested_degree)
         self._set_notes(len(counts), why)
@@ -289,10 +288,14 @@ class RBFNetwork:
         return error
 
     def _restore(self, centres: np.ndarray, targets: np.ndarray, counts: np.ndarray,
-                 solution: Mapping[str, np.ndarray]) -> None:
+                 solution: Mapping[str, np.ndarray]) -> bool:
         """The interpolant from its solved system (:data:`SOLUTION` arrays of
         :meth:`to_arrays`) rather than solving it again: scipy's own state (its pickle
-        layout), so that predictions are bit for bit those of the network saved."""
+        layout), so that predictions are bit for bit those of the network saved.
+
+        Returns False, having set nothing, under a scipy whose RBFInterpolator does not
+        define that state (older releases): the caller then solves the system again.
+        """
         degree = int(solution["tail_degree"])
         # in the layout it was solved in (LAPACK's column-major): another would round the
         # products differently
@@ -308,6 +311,8 @@ class RBFNetwork:
         if coeffs.shape != (P + len(powers), targets.shape[1]) \
                 or shift.shape != (d,) or domain.shape != (d,):
             raise ValueError("RBF solution arrays do not match the training points")
+        if "__setstate__" not in vars(RBFInterpolator):
+            return False
         self.degree = degree
         self._set_notes(P, None if degree == self.requested_degree else
                         "a degree-1 tail needs affinely independent training points; "
@@ -318,6 +323,7 @@ class RBFNetwork:
              self.smoothing / counts, KERNEL, 1.0, powers),
             (shift, domain, coeffs)))
         self._interpolator = interpolator
+        return True
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Training points, targets and settings as numeric arrays, and the solved system

@@ -191,6 +191,21 @@ def test_restored_solution_predicts_as_a_fresh_solve(degree: int, d: int) -> Non
     np.testing.assert_array_equal(restored.loo_error(), solved.loo_error())
 
 
+def test_a_scipy_without_the_interpolator_state_solves_again(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # the restore sets scipy's pickled state; a release without that state must not get a
+    # half-built interpolator but the system solved again, with the same predictions
+    rng = np.random.default_rng(14)
+    V = scores(rng, 15, 3)
+    net = RBFNetwork(V, rng.normal(size=(15, 2)), smoothing=0.1, standardize=True)
+    arrays = net.to_arrays()
+    monkeypatch.delattr(RBFInterpolator, "__setstate__")
+    again = RBFNetwork.from_arrays(arrays)
+    V_new = scores(rng, 6, 3)
+    np.testing.assert_array_equal(again.predict(V_new), net.predict(V_new))
+    assert again.degree == net.degree
+
+
 def test_solution_that_does_not_fit_the_points_is_refused() -> None:
     rng = np.random.default_rng(13)
     arrays = RBFNetwork(scores(rng, 12, 3), rng.normal(size=(12, 2))).to_arrays()
