@@ -236,10 +236,12 @@ class WindowNorms:
         sums: list[np.ndarray] = []
         squares: list[np.ndarray] = []
         for cut, (rows, cols) in zip(windows, self._bands, strict=True):
-            f = cut.astype(np.float64)
-            sums.append((rows @ (f @ cols)).reshape(B, -1))
-            np.multiply(f, f, out=f)
-            squares.append((rows @ (f @ cols)).reshape(B, -1))
+            f = np.empty((2, *cut.shape))  # f and f², float64: one product pair for both
+            f[0] = cut
+            np.multiply(f[0], f[0], out=f[1])
+            both = rows @ (f @ cols)
+            sums.append(both[0].reshape(B, -1))
+            squares.append(both[1].reshape(B, -1))
         s1 = np.concatenate(sums, axis=1) if len(sums) > 1 else sums[0]
         energy = np.concatenate(squares, axis=1) if len(squares) > 1 else squares[0]
         s1 *= s1

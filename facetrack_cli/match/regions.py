@@ -5,12 +5,11 @@ template is searched around its trained centre, which is the same in every frame
 template of one face region (the brow templates of all expressions, say) shares that centre.
 So the search windows are fixed slices of the canonical image, and the templates of a region
 share one: it is cut, centred and normalized once, and one correlation correlates it with all
-of the region's templates in every frame of a batch: a direct correlation for the ±1–3 px
-searches of the fine pass, where it does fewer operations than an FFT, and real FFTs for the
-single anchors of the coarse pass, searched ±6 px (169 placements), where oneDNN's
-``conv2d`` is a third as fast (the cost model of
-:func:`~facetrack_cli.match.windows.direct_is_cheaper`). One call per region instead of one
-per (template, size) removes most of the per-call cost (``benchmarks/bench_track.py``).
+of the region's templates in every frame of a batch, by GEMMs where they cost less than FFTs
+(:func:`gemm_is_cheaper`, calibrated on GEMMs): every search of the tracker, the ±1–3 px
+searches of the fine pass and the single anchors of the coarse pass, searched ±6 px (169
+placements), where GEMMs took 0.4–0.55× the time of real FFTs. One call per region instead
+of one per (template, size) removes most of the per-call cost (``benchmarks/bench_track.py``).
 
 The direct correlation of ``"auto"`` (and ``"gemm"``) is GEMMs (BLAS), not ``conv2d``: the
 templates of a window are laid out once as a Toeplitz matrix (:func:`toeplitz`, each template
@@ -22,8 +21,13 @@ the brows, the eyes and the face, the same on the mouth (11 templates, where ``c
 already at GEMM speed); measure() took 0.72–0.85× the CPU time of ``conv2d``. Its scores
 equal ``conv2d``'s within float32 rounding (≤ 4.3e-6 on two trained models' maps of a
 600-frame take); where a map's two highest samples are that close, the peak may be the other.
-``"direct"`` stays ``conv2d``. The cost model was measured on ``conv2d`` and still sends the
-coarse anchors to FFTs, where GEMMs measured 1.5–1.8× as fast (not recalibrated yet).
+``"direct"`` stays ``conv2d``.
+
+On one thread (the tracker's), a frame's maps do not depend on the frames searched with it,
+bit for bit, whatever the engine: MKL rounds a product alike whatever its number of rows,
+but for a product of one row (a GEMV) and a transform of a batch of one, so the GEMMs never
+have fewer than 3 rows a frame and the FFT engine transforms frame by frame. (On two threads
+MKL splits a product's sums by its shape, and so would the scores.)
 
 One more engine, ``"kornia"``, computes every numerator with ``kornia.filters.filter2d``
 (correlation, ``padding="valid"``), the same numbers as ``conv2d`` (difference 0.0 on the
@@ -72,18 +76,35 @@ from facetrack_cli.match.ncc import (
     normalize_templates,
 )
 from facetrack_cli.match.peaks import subpixel_peak
-from facetrack_cli.match.windows import METHODS, direct_is_cheaper
+from facetrack_cli.match.windows import METHODS
 
 #: Engines of :class:`RegionSearch`: those of the windowed search, the Toeplitz GEMM and
 #: kornia's filter2d.
 ENGINES = (*METHODS, "gemm", "kornia")
 
-#: Searches of at most this many rows of placements multiply each row's band of the window
-#: by the Toeplitz matrix in its own GEMM (no copy); larger ones copy the bands once for one
-#: batched GEMM (measured on the tracker's windows, 8 frames, one thread: ±1 px 2× faster
-#: by bands, ±3 px even, ±6 px 1.6–2.4× faster copied).
-BAND_GEMM_ROWS = 7
+#: Multiply-adds of the Toeplitz GEMMs that cost as much as one FFT point·log₂ of the FFT
+#: engine: GEMMs win below this ratio (:func:`gemm_is_cheaper`). Measured on 105 windows
+#: (templates 14×20 to 86×60, 1–15 of them, searched ±1–16 px; 8 frames, one thread, CPU
+#: time): the crossover lies at 10–25 (lower for larger templates), a fit of all of them at
+#: 18; at 16 the engine picked took on average 1.06× the time of the faster one.
+GEMM_COST_RATIO = 16.0
 
+
+def gemm_is_cheaper(template_size: tuple[int, int], search: int,
+                    fft_size: tuple[int, int]) -> bool:
+    """Whether the Toeplitz GEMMs beat the FFT engine on a window searched ± ``search`` px.
+
+    GEMMs: (2s + 1)² placements × h·(w + 2s) multiply-adds (each template once per
+    placement along a row of the window, :func:`toeplitz`). FFT: a transform of P × Q
+    points, ∝ P·Q·log₂(P·Q). Both per template. The coarse pass's anchors (±6 px) go to
+    GEMMs, a template searched ±16 px to FFTs:
+
+    >>> gemm_is_cheaper((14, 20), 6, (27, 32)), gemm_is_cheaper((32, 48), 16, (64, 80))
+    (True, False)
+    """
+    (h, w), (P, Q) = template_size, fft_size
+    n = 2 * search + 1
+    return bool(n * n * h * (w + 2 * search) < GEMM_COST_RATIO * P * Q * np.log2(max(P * Q, 2)))
 
 def toeplitz(weights: Tensor, width: int) -> Tensor:
     """The templates as one matrix that correlates rows of a window: (h·W, G·n), n = W − w + 1.
@@ -117,7 +138,7 @@ class SharedWindow:
     start : position of its first template among :attr:`RegionSearch.order`.
     weights : Tensor (G, 1, h, w) float32, the zero-mean unit-norm templates.
     fft_size : (P, Q) of the FFT engine, or None where a direct correlation is cheaper
-        (:func:`~facetrack_cli.match.windows.direct_is_cheaper`) or asked for.
+        (:func:`gemm_is_cheaper`) or asked for.
     spectra : Tensor (G, P, Q // 2 + 1) complex64, conj(rfft2) of the weights (FFT engine).
     kornia : whether the direct correlation is kornia's ``filter2d`` (else ``conv2d``).
     gemm : whether the direct correlation is GEMMs by :meth:`rows` (else ``conv2d``).
@@ -146,8 +167,11 @@ class SharedWindow:
             return self._gemm(cut, n).view(cut.shape[0], n, len(self.weights), n).transpose(1, 2)
         if self.fft_size is None:
             return functional.conv2d(cut[:, None], self.weights)
-        spectrum = torch.fft.rfft2(cut, s=self.fft_size)[:, None] * self.spectra
-        return torch.fft.irfft2(spectrum, s=self.fft_size)[..., :n, :n]
+        # frame by frame: MKL transforms a batch of one differently from a larger batch
+        # (a frame's scores 1.2e-7 apart), so a frame's scores would follow its companions
+        return torch.stack([
+            torch.fft.irfft2(torch.fft.rfft2(frame, s=self.fft_size) * self.spectra,
+                             s=self.fft_size)[..., :n, :n] for frame in cut])
 
     def rows(self, width: int) -> Tensor:
         """The templates as a :func:`toeplitz` matrix (h·width, G·(width − w + 1)) float32 for
@@ -157,17 +181,19 @@ class SharedWindow:
         return self._rows[0]
 
     def _gemm(self, cut: Tensor, n: int) -> Tensor:
-        """(B, n, G·n): row dy the window's rows dy … dy + h − 1 times :meth:`rows`."""
+        """(B, n, G·n): row dy of frame b the window's rows dy … dy + h − 1 times :meth:`rows`.
+
+        One GEMM for the whole batch, its rows every (frame, row of placements) pair: the
+        Toeplitz matrix is read once. MKL sums each product's terms in an order that does
+        not depend on how many rows there are, except for a 1-row product (a GEMV, which
+        rounded a frame's scores up to 1.6e-6 apart alone and in its group): there are at
+        least 3 rows a frame when searched ± 1 px or more, so a frame's scores do not depend
+        on the frames measured with it (tests/match/test_regions.py checks it).
+        """
         B, H, W = cut.shape
-        rows = self.rows(W)
         band = self.template_size[0] * W
-        if n > BAND_GEMM_ROWS:
-            return torch.matmul(cut.as_strided((B, n, band), (H * W, W, 1)), rows)
-        flat = cut.view(B, H * W)
-        out = cut.new_empty(B, n, rows.shape[1])
-        for dy in range(n):
-            torch.mm(flat[:, dy * W:dy * W + band], rows, out=out[:, dy])
-        return out
+        bands = cut.as_strided((B, n, band), (H * W, W, 1)).reshape(B * n, band)
+        return torch.mm(bands, self.rows(W)).view(B, n, -1)
 
     def _filter2d(self, cut: Tensor) -> Tensor:
         """kornia's filter2d correlation (B·G, 1, 2s + 1, 2s + 1), row b·G + g the pair of
@@ -204,8 +230,7 @@ class RegionSearch:
     method : {"auto", "direct", "fft", "gemm", "kornia"}
         Correlation engine of every window: ``conv2d``, real FFTs, Toeplitz GEMMs or kornia's
         ``filter2d`` (module docstring); ``"auto"`` picks GEMMs or FFTs per window by
-        :func:`~facetrack_cli.match.windows.direct_is_cheaper`. All give the same scores
-        within float32 rounding.
+        :func:`gemm_is_cheaper`. All give the same scores within float32 rounding.
 
     Examples
     --------
@@ -246,7 +271,7 @@ class RegionSearch:
             stack = torch.from_numpy(np.stack([bank.templates[t] for t in members]))[:, None]
             weights = normalize_templates(stack)
             size = (next_fast_len(h + 2 * s), next_fast_len(w + 2 * s))
-            direct = direct_is_cheaper((h, w), (s, s), size) if method == "auto" \
+            direct = gemm_is_cheaper((h, w), s, size) if method == "auto" \
                 else method != "fft"
             spectra = None if direct else torch.fft.rfft2(weights[:, 0], s=size).conj()
             gemm = direct and method in ("auto", "gemm")

@@ -15,7 +15,7 @@ from support.video import first_frames
 from facetrack_cli.match.bank import TemplateBank
 from facetrack_cli.match.peaks import subpixel_peak
 from facetrack_cli.match.regions import RegionSearch
-from facetrack_cli.match.tracker import GROUP, FaceTracker
+from facetrack_cli.match.tracker import GROUP, FaceTracker, one_torch_thread
 from facetrack_cli.match.windows import windowed_ncc
 from facetrack_cli.pipeline.track import TrackModel, load_model
 from facetrack_cli.pipeline.train import save, train
@@ -166,16 +166,36 @@ def test_every_engine_equals_the_float64_definition_on_random_windows(method: st
 
 
 def test_engines_follow_the_cost_model() -> None:
-    """A small search of many placements' worth of work goes direct; a single template
-    searched far, by FFT."""
+    """GEMMs for the tracker's searches (±3 px; ±6 px, the coarse pass's); FFTs for a
+    search of many placements' worth of work (±16 px)."""
     f = images()[0]
     bank = TemplateBank(["big", "small"], ["a", "b"], [f[20:65, 20:95], f[60:74, 100:120]])
-    near = RegionSearch(bank, np.array([[57.0, 42.0], [109.5, 66.5]]), 3, (160, 120))
-    far = RegionSearch(bank, np.array([[57.0, 42.0], [109.5, 66.5]]), 6, (160, 120))
-    assert [w.fft_size is None for w in near.windows] == [True, True]
-    assert [w.fft_size is None for w in far.windows] == [False, False]
+    c = np.array([[57.0, 42.0], [109.5, 66.5]])
+    for search, gemm in ((3, True), (6, True), (16, False)):
+        windows = RegionSearch(bank, c, search, (160, 120)).windows
+        assert [w.gemm for w in windows] == [gemm, gemm], search
+        assert [w.fft_size is None for w in windows] == [gemm, gemm], search
     with pytest.raises(ValueError, match="method"):
-        RegionSearch(bank, np.array([[57.0, 42.0], [109.5, 66.5]]), 3, (160, 120), "conv")
+        RegionSearch(bank, c, 3, (160, 120), "conv")
+
+
+@pytest.mark.parametrize("method", ["auto", "gemm", "fft", "direct", "kornia"])
+def test_a_frames_maps_do_not_depend_on_the_frames_searched_with_it(method: str) -> None:
+    """Bit for bit, on one thread (the tracker's): each frame's maps searched alone, in pairs
+    and in the reversed batch are those of the whole batch (the tracker measures a frame
+    alone, or a few frames of a group with another view, and must read it as it does in
+    its group)."""
+    rng = np.random.default_rng(3)
+    f = rng.normal(100.0, 20.0, (8, 90, 120)).astype(np.float32)
+    sizes = {"a": ((12, 18), 5), "b": ((20, 30), 1), "c": ((9, 14), 11)}
+    centres = {"a": (30.0, 20.5), "b": (60.5, 60.0), "c": (95.5, 20.0)}
+    bank, c = random_bank(rng, sizes, centres)
+    with one_torch_thread():
+        for s in (1, 3, 6):
+            search = RegionSearch(bank, c, s, (120, 90), method)
+            whole = search.maps(f).numpy()
+            for frames in ([0], [7], [3, 5], [6, 2], list(range(7, -1, -1))):
+                np.testing.assert_array_equal(search.maps(f[frames]).numpy(), whole[frames])
 
 
 def test_refuses_windows_off_the_canvas_and_bad_images() -> None:
@@ -206,7 +226,7 @@ def clip_model(tmp_path_factory: pytest.TempPathFactory) -> TrackModel:
 def test_kornia_engine_equals_conv2d_and_opencv_on_the_trackers_windows(
         clip_model: TrackModel) -> None:
     """On the clip's first group, warped as the tracker warps it, every pass's search gives
-    the same maps through kornia's filter2d as through conv2d / FFTs and cv2.matchTemplate;
+    the same maps through kornia's filter2d as through today's GEMMs and cv2.matchTemplate;
     and the tracker's measurement (V(t), peaks, pose) does not change."""
     grey = np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in first_frames(
         CLIP / "video.mp4", GROUP)]).astype(np.float32)
@@ -234,7 +254,7 @@ def test_kornia_engine_equals_conv2d_and_opencv_on_the_trackers_windows(
                     expected = cv2.matchTemplate(window, bank.templates[t], cv2.TM_CCOEFF_NORMED)
                     np.testing.assert_allclose(maps_kornia[b, win.start + j], expected,
                                                atol=2e-4)
-    assert engines == {True, False}  # both of today's engines were compared with kornia
+    assert engines == {True}  # today's engine on every search of the tracker: GEMMs
     a, b = today.measure(grey, S), ours.measure(grey, S)
     np.testing.assert_allclose(b.scores, a.scores, atol=2e-5, rtol=0)
     np.testing.assert_allclose(b.peaks, a.peaks, atol=2e-3, rtol=0)

@@ -7,7 +7,11 @@ pitch, which the tracker never sees. The blending weights are checked in closed 
 from __future__ import annotations
 
 import functools
+import itertools
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,11 +21,13 @@ import pytest
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import activation_bounds
 from facetrack_cli.io.bundle import load_bundle
+from facetrack_cli.io.video import open_video
 from facetrack_cli.match import views as views_module
+from facetrack_cli.match.tracker import GROUP, one_torch_thread
 from facetrack_cli.match.views import BLEND_BAND, blend_weights, grid_of
 from facetrack_cli.pipeline import track as track_module
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize, view_name
-from facetrack_cli.pipeline.track import TrackOptions, load_model, measure_video
+from facetrack_cli.pipeline.track import TrackOptions, load_model, measure_video, track_one
 from facetrack_cli.pipeline.train import save, train
 from facetrack_cli.render.conditions import Conditions
 
@@ -243,12 +249,9 @@ def test_only_the_frames_turned_between_views_are_blended(
     nearest, _, _ = measure_video(next((takes / "test").glob("video.*")), model,
                                   TrackOptions(quiet=True))
     kept = [c for c in tracked.columns if c.startswith(("score.", "peak.", "roi.", "pose."))]
-    # the same up to the float32 rounding of the GEMMs, whose blocking follows the batch
-    # (a group that measures extra views for the blend may round a score's last bits apart)
-    np.testing.assert_allclose(tracked[kept].to_numpy(), nearest[kept].to_numpy(),
-                               rtol=0, atol=1e-4)
+    np.testing.assert_array_equal(tracked[kept].to_numpy(), nearest[kept].to_numpy())
     y = [f"y.{m}" for m in model.muscles]
-    blended = np.abs(tracked[y].to_numpy() - nearest[y].to_numpy()).max(axis=1) > 1e-4
+    blended = np.abs(tracked[y].to_numpy() - nearest[y].to_numpy()).max(axis=1) > 1e-6
     truth = pd.read_csv(takes / "test" / "truth.csv")
     from_border = np.abs(np.abs(truth["pose.yaw"].to_numpy()) - 7.5)  # degrees
     half_band = 15.0 * BLEND_BAND / 2
@@ -258,3 +261,35 @@ def test_only_the_frames_turned_between_views_are_blended(
     assert np.mean(blended[from_border < half_band - 1.0]) > 0.8
     # a blended frame's confidence is its views' (weighted as their outputs are)
     assert np.all(tracked["confidence"][~blended] == nearest["confidence"][~blended])
+
+
+def test_every_view_measures_a_frame_alone_as_in_its_group(takes: Path) -> None:
+    """Bit for bit, on the tracker's one thread: a view measures a frame alone (a
+    re-acquisition, a frame another view hands over, a blend) as it measures it among the
+    frames of its group. (On two threads MKL splits a product's sums by its shape.)"""
+    model = load_model(takes / "views.ftm")
+    video = open_video(next((takes / "test").glob("video.*")))
+    tracker = model.tracker()
+    with one_torch_thread():
+        for frames, _ in itertools.islice(video.batches(GROUP, grey=True), 4):
+            frames = frames.astype(np.float32)
+            S = tracker.track(frames)[0].S
+            for view in tracker.trackers:
+                group = view.measure(frames, S)
+                for b in (0, 5):
+                    alone = view.measure(frames[b:b + 1], S[b:b + 1])
+                    for name in ("scores", "peaks", "S", "confidence"):
+                        np.testing.assert_array_equal(getattr(alone, name)[0],
+                                                      getattr(group, name)[b], err_msg=name)
+
+
+def test_tracking_a_video_twice_writes_the_same_bytes(takes: Path, tmp_path: Path) -> None:
+    """Here, after the other tests' tracking, and in a fresh process on one OpenMP thread:
+    the same states, byte for byte."""
+    video = next((takes / "test").glob("video.*"))
+    here, fresh = tmp_path / "here.csv", tmp_path / "fresh.csv"
+    track_one(video, takes / "views.ftm", TrackOptions(quiet=True), here)
+    subprocess.run([sys.executable, "-m", "facetrack_cli", "track", str(video), "-m",
+                    str(takes / "views.ftm"), "-o", str(fresh), "--quiet"],
+                   env={**os.environ, "OMP_NUM_THREADS": "1"}, check=True, capture_output=True)
+    assert here.read_bytes() == fresh.read_bytes()
