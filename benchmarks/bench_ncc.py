@@ -20,10 +20,12 @@ are timed the same way, every engine in turn, with the largest difference of kor
 maps from today's, and the numerators alone of today's engine beside kornia's other layouts
 (``filter2d`` over a view with the frames as channels, ``filter2d`` with the roles of window
 and template swapped, ``extract_tensor_patches`` + one GEMM, ``fft_conv``); ``--windows-only``
-times just those and prints them.  Times are medians after a warm-up, in ms per frame; torch and
-OpenCV use the same thread count, 2 then 1 (``--threads``; ``facetrack track`` matches on one
-thread while another decodes), and OpenMP threads wait passively unless ``OMP_WAIT_POLICY``
-says otherwise.  Targets (issue 7): ≥ 1.5× the OpenCV loop windowed, ≥ 3× full frame.
+times just those and prints them; ``--cost-model`` times GEMMs against FFTs on random windows
+and fits the ``GEMM_COST_RATIO`` by which ``"auto"`` picks between them.  Times are medians
+after a warm-up, in ms per frame; torch and OpenCV use the same thread count, 2 then 1
+(``--threads``; ``facetrack track`` matches on one thread while another decodes), and OpenMP
+threads wait passively unless ``OMP_WAIT_POLICY`` says otherwise.  Targets (issue 7): ≥ 1.5×
+the OpenCV loop windowed, ≥ 3× full frame.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ from common import interleaved, markdown_table, measure, write_results  # noqa: 
 
 from facetrack_cli.match.bank import TemplateBank  # noqa: E402
 from facetrack_cli.match.ncc import FLAT_RTOL, NCCMatcher, frame_moments  # noqa: E402
-from facetrack_cli.match.regions import RegionSearch  # noqa: E402
+from facetrack_cli.match.regions import GEMM_COST_RATIO, RegionSearch  # noqa: E402
 from facetrack_cli.match.tracker import GROUP, FaceTracker  # noqa: E402
 from facetrack_cli.pipeline.track import TrackModel, load_model  # noqa: E402
 
@@ -398,6 +400,61 @@ def window_kind_rows(model: TrackModel, canvases: dict[str, np.ndarray], repeats
     return rows
 
 
+#: The GEMM/FFT calibration's windows: template sizes (the tracker's, coarse to full face),
+#: templates sharing a window, and search half-widths.
+COST_SIZES = ((14, 20), (15, 56), (23, 38), (29, 112), (45, 75), (86, 60))
+COST_TEMPLATES = (1, 5, 15)
+COST_SEARCHES = (1, 3, 6, 9, 12, 16)
+
+
+def cost_model_rows(repeats: int) -> list[dict[str, Any]]:
+    """GEMMs against FFTs on random windows (RegionSearch's numerators, GROUP frames, one
+    thread, taking turns): each window's time ratio beside the cost model's ratio
+    (:func:`~facetrack_cli.match.regions.gemm_is_cheaper`), which GEMM_COST_RATIO divides."""
+    rng = np.random.default_rng(0)
+    rows = []
+    for h, w in COST_SIZES:
+        for G in COST_TEMPLATES:
+            for s in COST_SEARCHES:
+                bank = TemplateBank([f"t{g}" for g in range(G)], ["r"] * G,
+                                    [rng.random((h, w), dtype=np.float32) for _ in range(G)])
+                c = np.tile([[2 + s + (w - 1) / 2, 2 + s + (h - 1) / 2]], (G, 1))
+                canvas = (w + 2 * s + 4, h + 2 * s + 4)
+                win = {m: RegionSearch(bank, c, s, canvas, m).windows[0] for m in ("gemm", "fft")}
+                cut = torch.from_numpy(rng.random((GROUP, h + 2 * s, w + 2 * s), dtype=np.float32))
+                t = interleaved({m: functools.partial(v.numerator, cut, s) for m, v in win.items()},
+                                repeats)
+                assert win["fft"].fft_size is not None
+                P, Q = win["fft"].fft_size
+                n = 2 * s + 1
+                cost = n * n * h * (w + 2 * s) / (P * Q * np.log2(P * Q))
+                rows.append({"template_hw": f"{h}x{w}", "templates": G, "search": s,
+                             "gemm_ms": t["gemm"]["cpu_median"] * 1e3 / GROUP,
+                             "fft_ms": t["fft"]["cpu_median"] * 1e3 / GROUP,
+                             "time_ratio": t["gemm"]["cpu_median"] / t["fft"]["cpu_median"],
+                             "cost_ratio": float(cost)})
+                print({k: (round(v, 3) if isinstance(v, float) else v)
+                       for k, v in rows[-1].items()}, flush=True)
+    return rows
+
+
+def print_cost_model(rows: list[dict[str, Any]]) -> None:
+    """The crossover of a log-log fit of time ratio on cost ratio, and for candidate values
+    of GEMM_COST_RATIO the mean and worst time of the engine picked over the faster one."""
+    time_ratio = np.array([r["time_ratio"] for r in rows])
+    cost_ratio = np.array([r["cost_ratio"] for r in rows])
+    slope, intercept = np.polyfit(np.log(cost_ratio), np.log(time_ratio), 1)
+    print(f"fit: time ratio = {np.exp(intercept):.3g} * cost ratio^{slope:.2f}; "
+          f"crossover at cost ratio {np.exp(-intercept / slope):.1f} "
+          f"(GEMM_COST_RATIO today {GEMM_COST_RATIO})")
+    best = np.minimum(time_ratio, 1.0)
+    for candidate in (8, 12, 16, 20, 24):
+        picked = np.where(cost_ratio < candidate, time_ratio, 1.0)
+        wrong = int(((time_ratio < 1) != (cost_ratio < candidate)).sum())
+        print(f"GEMM_COST_RATIO {candidate}: picked / fastest mean {np.mean(picked / best):.3f}, "
+              f"worst {np.max(picked / best):.2f}, wrong {wrong} of {len(rows)}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", default=",".join(map(str, THREADS)),
@@ -412,7 +469,14 @@ def main() -> None:
                         help="video of --model's frame size, whose first group is searched")
     parser.add_argument("--windows-only", action="store_true",
                         help="time only the tracker's windows and print them (writes no results)")
+    parser.add_argument("--cost-model", action="store_true",
+                        help="calibrate GEMM_COST_RATIO: GEMMs against FFTs on random windows, "
+                             "one thread (writes no results)")
     args = parser.parse_args()
+    if args.cost_model:
+        torch.set_num_threads(1)
+        print_cost_model(cost_model_rows(repeats=15))
+        return
     model, canvases, inputs = tracker_canvases(args.model, args.video)
     thread_counts = [int(t) for t in args.threads.split(",")]
     sizes, batches = (SIZES[:1], BATCHES[:2]) if args.quick else (SIZES, BATCHES)

@@ -187,63 +187,118 @@ def frame_moments(frames: Tensor) -> tuple[Tensor, Tensor]:
     return torch.from_numpy(mean), torch.from_numpy(variance)
 
 
+#: Windows of at most this many placements that overlap share one integral image in
+#: :class:`WindowNorms` (the full-face templates of a views model, several sizes searched ±1
+#: px at one place: 0.34× the time of their band products); windows of more placements keep
+#: band products (an integral image over the coarse pass's anchors, ±6 px, took 1.4×, over
+#: the fine pass's eyes and brows, ±3 px, 1.6×: reading every placement's corners costs more).
+SHARED_INTEGRAL_PLACEMENTS = 9
+
+
 class WindowNorms:
     """:func:`inverse_window_norms` of several windows of every image of a batch, in one pass.
 
-    Window k (``windows[k]``, (H, W) pixels) is searched with templates of ``templates[k]``
-    (h, w): its norms are those of its (H − h + 1)·(W − w + 1) placements, row by row.  The
-    sums S₁ = Σ f and S₂ = Σ f² of every placement are float64 products with two band
-    matrices of ones, B_y (H − h + 1, H) and B_x (W, W − w + 1): S = B_y · F · B_x, where
-    F is f (or f²) in float64.  For windows whose placements are few (the tracker's ±1–6 px)
-    this reads each pixel once, as an integral image would, but without its running totals
-    (which only cancel in the four-corner differences), and took 0.4–0.7× the time of
-    ``cv2.integral2`` with the corners read by index (8 frames, one thread).  The energies
-    S₂ − S₁²/n and the flat test of all windows are then one set of array operations, as in
-    :func:`inverse_window_norms` (the same float32 norms but for the last bit).
+    Window k (``windows[k]``, (H, W) pixels at ``origins[k]`` of the images) is searched with
+    templates of ``templates[k]`` (h, w): its norms are those of its (H − h + 1)·(W − w + 1)
+    placements, row by row.  The sums S₁ = Σ f and S₂ = Σ f² of every placement are float64
+    products with two band matrices of ones, B_y (H − h + 1, H) and B_x (W, W − w + 1):
+    S = B_y · F · B_x, where F is f (or f²) in float64.  For windows whose placements are few
+    (the tracker's ±1–6 px) this reads each pixel once, as an integral image would, but
+    without its running totals (which only cancel in the four-corner differences), and took
+    0.4–0.7× the time of ``cv2.integral2`` with the corners read by index (8 frames, one
+    thread).  Windows of few placements that overlap (:data:`SHARED_INTEGRAL_PLACEMENTS`)
+    share instead one pair of float64 integral images over the box around them (Lewis 1995,
+    eq. 10; one ``cv2.integral2`` call for every image of the batch, stacked), where a
+    window's sums are four corners.  The energies S₂ − S₁²/n and the flat test of all
+    windows are then one set of array operations, as in :func:`inverse_window_norms` (the
+    same float32 norms but for the last bit).
 
     Parameters
     ----------
+    origins : sequence of (int, int)
+        (x, y) image pixel of each window's top-left corner.
     windows : sequence of (int, int)
         (H, W) of each window.
     templates : sequence of (int, int)
         (h, w) of the templates searched in it, h ≤ H and w ≤ W.
     """
 
-    def __init__(self, windows: list[tuple[int, int]], templates: list[tuple[int, int]]) -> None:
+    def __init__(self, origins: list[tuple[int, int]], windows: list[tuple[int, int]],
+                 templates: list[tuple[int, int]]) -> None:
         self.windows = [(int(H), int(W)) for H, W in windows]
-        self._bands: list[tuple[np.ndarray, np.ndarray]] = []
-        counts = []
-        for (H, W), (h, w) in zip(self.windows, templates, strict=True):
-            ny, nx = H - h + 1, W - w + 1
-            rows, cols = np.zeros((ny, H)), np.zeros((W, nx))
-            for dy in range(ny):
-                rows[dy, dy:dy + h] = 1.0
-            for dx in range(nx):
-                cols[dx:dx + w, dx] = 1.0
-            self._bands.append((rows, cols))
-            counts.append(np.full(ny * nx, h * w, dtype=np.float64))
+        boxes = [(int(x), int(y), int(x) + W, int(y) + H)
+                 for (x, y), (H, W) in zip(origins, self.windows, strict=True)]
+        shapes = [(H - h + 1, W - w + 1)
+                  for (H, W), (h, w) in zip(self.windows, templates, strict=True)]
+        first = np.cumsum([0, *(ny * nx for ny, nx in shapes)])
+        #: Windows that share one integral image (lists of window indices; a window alone
+        #: has band products).
+        self.groups = _overlapping(boxes, [ny * nx <= SHARED_INTEGRAL_PLACEMENTS
+                                           for ny, nx in shapes])
+        # per group: its window or box, its columns of the norms, band matrices or corners
+        self._bands: list[tuple[int, slice, np.ndarray, np.ndarray]] = []
+        self._corners: list[tuple[tuple[slice, slice], np.ndarray, np.ndarray, int]] = []
+        for members in self.groups:
+            x0 = min(boxes[k][0] for k in members)
+            y0 = min(boxes[k][1] for k in members)
+            x1 = max(boxes[k][2] for k in members)
+            y1 = max(boxes[k][3] for k in members)
+            columns = np.concatenate([np.arange(first[k], first[k + 1]) for k in members])
+            if len(members) == 1:
+                (ny, nx), (h, w) = shapes[members[0]], templates[members[0]]
+                rows, cols = np.zeros((ny, y1 - y0)), np.zeros((x1 - x0, nx))
+                for dy in range(ny):
+                    rows[dy, dy:dy + h] = 1.0
+                for dx in range(nx):
+                    cols[dx:dx + w, dx] = 1.0
+                self._bands.append((members[0], slice(first[members[0]], first[members[0] + 1]),
+                                    rows, cols))
+                continue
+            stride = x1 - x0 + 1  # a row of the integral images
+            corners = []
+            for k in members:
+                (ny, nx), (h, w) = shapes[k], templates[k]
+                y, x = np.mgrid[boxes[k][1] - y0:boxes[k][1] - y0 + ny,
+                                boxes[k][0] - x0:boxes[k][0] - x0 + nx]
+                top = (y * stride + x).ravel()
+                corners.append(np.stack([top + h * stride + w, top + w, top + h * stride,
+                                         top]))
+            self._corners.append(((slice(y0, y1), slice(x0, x1)), columns,
+                                  np.concatenate(corners, axis=1), (y1 - y0) * stride))
         #: Pixels n = h·w of the placements of every window, concatenated: (P,) float64.
-        self.pixels = np.concatenate(counts)
+        self.pixels = np.concatenate([np.full(ny * nx, h * w, dtype=np.float64)
+                                      for (ny, nx), (h, w) in zip(shapes, templates,
+                                                                  strict=True)])
         self._flat = self.pixels * FLAT_RTOL**2
 
-    def __call__(self, windows: list[np.ndarray], reference_var: np.ndarray) -> np.ndarray:
+    def __call__(self, cuts: list[np.ndarray], images: np.ndarray, centre: np.ndarray,
+                 reference_var: np.ndarray) -> np.ndarray:
         """Reciprocal norms (B, P) float32 of every placement of every window, 0 where flat.
 
-        ``windows[k]`` is (B, H, W) float32, best centred on its frame's mean;
-        ``reference_var`` (B,) float64 defines "flat" per image (its frame's variance).
+        ``images`` (B, H, W) float32 hold the windows, ``cuts[k]`` (B, H_k, W_k) float32 is
+        window k of them minus ``centre`` (B,) float32 (their frame's mean keeps the float64
+        sums well conditioned); ``reference_var`` (B,) float64 defines "flat" per image (its
+        frame's variance).
         """
-        B = windows[0].shape[0]
-        sums: list[np.ndarray] = []
-        squares: list[np.ndarray] = []
-        for cut, (rows, cols) in zip(windows, self._bands, strict=True):
-            f = np.empty((2, *cut.shape))  # f and f², float64: one product pair for both
-            f[0] = cut
-            np.multiply(f[0], f[0], out=f[1])
-            both = rows @ (f @ cols)
-            sums.append(both[0].reshape(B, -1))
-            squares.append(both[1].reshape(B, -1))
-        s1 = np.concatenate(sums, axis=1) if len(sums) > 1 else sums[0]
-        energy = np.concatenate(squares, axis=1) if len(squares) > 1 else squares[0]
+        B = images.shape[0]
+        s1 = np.empty((B, len(self.pixels)))
+        energy = np.empty((B, len(self.pixels)))
+        offset = centre.astype(np.float32)[:, None, None]
+        for k, columns, rows, cols in self._bands:
+            f = cuts[k].astype(np.float64)
+            s1[:, columns] = (rows @ (f @ cols)).reshape(B, -1)
+            np.multiply(f, f, out=f)
+            energy[:, columns] = (rows @ (f @ cols)).reshape(B, -1)
+        for (y, x), placed, corners, step in self._corners:
+            box = images[:, y, x] - offset
+            sums, squares = cv2.integral2(box.reshape(-1, box.shape[2]), sdepth=cv2.CV_64F,
+                                          sqdepth=cv2.CV_64F)
+            # image b's box starts b box heights down the stacked integral images (the
+            # totals of the images above it cancel in each four-corner difference)
+            at = corners[:, None, :] + (step * np.arange(B))[None, :, None]
+            for total, into in ((sums, s1), (squares, energy)):
+                c = total.ravel()[at]
+                into[:, placed] = c[0] - c[1] - c[2] + c[3]
         s1 *= s1
         energy -= s1 / self.pixels
         flat = energy <= self._flat * reference_var[:, None]
@@ -251,6 +306,22 @@ class WindowNorms:
         inverse = energy.astype(np.float32)
         np.sqrt(inverse, out=inverse)
         return np.reciprocal(inverse, out=inverse)
+
+
+def _overlapping(boxes: list[tuple[int, int, int, int]], few: list[bool]) -> list[list[int]]:
+    """Windows (x0, y0, x1, y1) grouped, in order, with every earlier window of few
+    placements (``few``) whose box overlaps theirs; a window of many stays alone."""
+    groups: list[list[int]] = []
+    for k, box in enumerate(boxes):
+        for group in groups if few[k] else []:
+            if few[group[0]] and any(boxes[j][0] < box[2] and box[0] < boxes[j][2]
+                                     and boxes[j][1] < box[3] and box[1] < boxes[j][3]
+                                     for j in group):
+                group.append(k)
+                break
+        else:
+            groups.append([k])
+    return groups
 
 
 def ncc_into(frames: Tensor, spectrum: Tensor, template_size: tuple[int, int],

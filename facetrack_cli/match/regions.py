@@ -8,7 +8,7 @@ share one: it is cut, centred and normalized once, and one correlation correlate
 of the region's templates in every frame of a batch, by GEMMs where they cost less than FFTs
 (:func:`gemm_is_cheaper`, calibrated on GEMMs): every search of the tracker, the ±1–3 px
 searches of the fine pass and the single anchors of the coarse pass, searched ±6 px (169
-placements), where GEMMs took 0.4–0.55× the time of real FFTs. One call per region instead
+placements), where GEMMs took 0.15–0.33× the time of real FFTs. One call per region instead
 of one per (template, size) removes most of the per-call cost (``benchmarks/bench_track.py``).
 
 The direct correlation of ``"auto"`` (and ``"gemm"``) is GEMMs (BLAS), not ``conv2d``: the
@@ -55,8 +55,8 @@ output channels, which is the direct engine here.
 The score is the NCC of :mod:`~facetrack_cli.match.ncc` (OpenCV's ``TM_CCOEFF_NORMED``), with
 the window norms from float64 sums and flat windows scoring exactly 0: the norms of every
 placement of every window of a search by one :class:`~facetrack_cli.match.ncc.WindowNorms`
-call (two float64 products with band matrices per window, the rest one set of array
-operations for all windows).
+call (two float64 products with band matrices per window, or per group of overlapping
+windows, the rest one set of array operations for all windows).
 """
 
 from __future__ import annotations
@@ -83,11 +83,14 @@ from facetrack_cli.match.windows import METHODS
 ENGINES = (*METHODS, "gemm", "kornia")
 
 #: Multiply-adds of the Toeplitz GEMMs that cost as much as one FFT point·log₂ of the FFT
-#: engine: GEMMs win below this ratio (:func:`gemm_is_cheaper`). Measured on 105 windows
+#: engine: GEMMs win below this ratio (:func:`gemm_is_cheaper`). Measured on 108 windows
 #: (templates 14×20 to 86×60, 1–15 of them, searched ±1–16 px; 8 frames, one thread, CPU
-#: time): the crossover lies at 10–25 (lower for larger templates), a fit of all of them at
-#: 18; at 16 the engine picked took on average 1.06× the time of the faster one.
-GEMM_COST_RATIO = 16.0
+#: time, the engines taking turns; ``benchmarks/bench_ncc.py --cost-model``): the crossover
+#: lies at 20–45 (lower for larger templates and more of them); at 32 the engine picked took
+#: on average 1.01× the time of the faster one (at worst 1.55×, 6 windows of 108 on the
+#: slower one). The coarse pass's anchors (±6 px, cost ratio 8–12) took 0.15–0.33× the time
+#: of FFTs frame by frame.
+GEMM_COST_RATIO = 32.0
 
 
 def gemm_is_cheaper(template_size: tuple[int, int], search: int,
@@ -289,7 +292,8 @@ class RegionSearch:
                                   win.origin[1] + (win.template_size[0] - 1) / 2]
                                  for win in windows for _ in range(len(win.weights))])
         n = 2 * s + 1
-        self._norms = WindowNorms([(h + n - 1, w + n - 1) for h, w in
+        self._norms = WindowNorms([win.origin for win in windows],
+                                  [(h + n - 1, w + n - 1) for h, w in
                                    (win.template_size for win in windows)],
                                   [win.template_size for win in windows])
         # canvas slices of each window, and its rows of the maps
@@ -313,7 +317,8 @@ class RegionSearch:
         # sums and the float32 convolution well conditioned
         centre = mean[:, None, None]
         cuts = [f[:, rows, cols] - centre for rows, cols, _ in self._cuts]
-        inv_norm = torch.from_numpy(self._norms(cuts, variance)).view(B, len(cuts), 1, n, n)
+        inv_norm = torch.from_numpy(self._norms(cuts, f, mean, variance))
+        inv_norm = inv_norm.view(B, len(cuts), 1, n, n)
         out = torch.empty(B, len(self.order), n, n)
         for k, (win, cut, (_, _, maps)) in enumerate(zip(self.windows, cuts, self._cuts,
                                                           strict=True)):

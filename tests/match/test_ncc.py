@@ -219,15 +219,18 @@ def test_window_norms_equal_float64_sums_and_flat_windows_are_exactly_zero() -> 
     images = rng.normal(1000.0, 15.0, (3, 40, 50)).astype(np.float32)
     images[0, 5:25, 10:40] = 1003.0  # flat: holds every placement of window 0 in image 0
     images[2] = 7.0  # a flat image: its variance is 0, so every window of it is flat
-    shapes = [((20, 30), (12, 18)), ((9, 9), (5, 3)), ((14, 40), (14, 40))]
-    origins = [(10, 5), (0, 30), (8, 20)]  # (x, y) in the images
-    norms = WindowNorms([s for s, _ in shapes], [t for _, t in shapes])
+    # the last two: 3×3 placements each, overlapping (one integral image for both)
+    shapes = [((20, 30), (12, 18)), ((9, 9), (5, 3)), ((14, 40), (14, 40)),
+              ((12, 14), (10, 12)), ((13, 15), (11, 13))]
+    origins = [(10, 5), (0, 30), (8, 20), (12, 8), (14, 4)]  # (x, y) in the images
+    norms = WindowNorms(origins, [s for s, _ in shapes], [t for _, t in shapes])
+    assert norms.groups == [[0], [1], [2], [3, 4]]
     mean = images.reshape(3, -1).astype(np.float64).mean(axis=1)
     variance = images.reshape(3, -1).astype(np.float64).var(axis=1)
     centre = mean[:, None, None].astype(np.float32)
     cuts = [np.ascontiguousarray(images[:, y:y + H, x:x + W] - centre)
             for ((H, W), _), (x, y) in zip(shapes, origins, strict=True)]
-    got = norms(cuts, variance)
+    got = norms(cuts, images, mean.astype(np.float32), variance)
     expected = []
     for cut, (_, (h, w)) in zip(cuts, shapes, strict=True):
         windows = np.lib.stride_tricks.sliding_window_view(cut.astype(np.float64), (h, w),
@@ -237,9 +240,15 @@ def test_window_norms_equal_float64_sums_and_flat_windows_are_exactly_zero() -> 
         flat = energy <= h * w * 1e-8 * variance[:, None]
         expected.append(np.where(flat, 0.0, 1.0 / np.sqrt(np.where(flat, 1.0, energy))))
     expected_all = np.concatenate(expected, axis=1)
-    assert got.shape == expected_all.shape == (3, 9 * 13 + 5 * 7 + 1) and got.dtype == np.float32
+    assert got.shape == expected_all.shape == (3, 9 * 13 + 5 * 7 + 1 + 2 * 9)
+    assert got.dtype == np.float32
     assert not got[0, :9 * 13].any() and not got[2].any()
     np.testing.assert_allclose(got, expected_all, rtol=2e-6, atol=0)
+    for (shape, template), origin, cut, alone in zip(shapes, origins, cuts, expected,
+                                                     strict=True):
+        own = WindowNorms([origin], [shape], [template])  # alone: band products
+        np.testing.assert_allclose(own([cut], images, centre[:, 0, 0], variance), alone,
+                                   rtol=2e-6, atol=0)
 
 
 def test_image_moments_equal_float64_mean_and_variance() -> None:

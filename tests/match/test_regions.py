@@ -166,15 +166,15 @@ def test_every_engine_equals_the_float64_definition_on_random_windows(method: st
 
 
 def test_engines_follow_the_cost_model() -> None:
-    """GEMMs for the tracker's searches (±3 px; ±6 px, the coarse pass's); FFTs for a
-    search of many placements' worth of work (±16 px)."""
+    """GEMMs for the tracker's searches (±3 px; ±6 px, the coarse pass's); an FFT for a
+    large template searched ±16 px, where a small one still goes to GEMMs."""
     f = images()[0]
     bank = TemplateBank(["big", "small"], ["a", "b"], [f[20:65, 20:95], f[60:74, 100:120]])
     c = np.array([[57.0, 42.0], [109.5, 66.5]])
-    for search, gemm in ((3, True), (6, True), (16, False)):
+    for search, gemm in ((3, [True, True]), (6, [True, True]), (16, [False, True])):
         windows = RegionSearch(bank, c, search, (160, 120)).windows
-        assert [w.gemm for w in windows] == [gemm, gemm], search
-        assert [w.fft_size is None for w in windows] == [gemm, gemm], search
+        assert [w.gemm for w in windows] == gemm, search
+        assert [w.fft_size is None for w in windows] == gemm, search
     with pytest.raises(ValueError, match="method"):
         RegionSearch(bank, c, 3, (160, 120), "conv")
 
