@@ -18,10 +18,11 @@ each row of placements on, flattened, times that matrix are every template's cor
 that row of placements. It does (w + 2s)/w of the direct multiply-adds (5–15 % more here) at
 GEMM speed: on the tracker's windows (8 frames, one thread) 2–2.5× as fast as ``conv2d`` on
 the brows, the eyes and the face, the same on the mouth (11 templates, where ``conv2d`` is
-already at GEMM speed); measure() took 0.72–0.85× the CPU time of ``conv2d``. Its scores
-equal ``conv2d``'s within float32 rounding (≤ 4.3e-6 on two trained models' maps of a
-600-frame take); where a map's two highest samples are that close, the peak may be the other.
-``"direct"`` stays ``conv2d``.
+already at GEMM speed); measure() took 0.72–0.85× the CPU time of ``conv2d`` (and the
+three searches of a 15-view model 0.63×, with every frame's rows in one GEMM a window,
+``bench_ncc.py --windows-only``). Its scores equal ``conv2d``'s within float32 rounding
+(≤ 4.3e-6 on two trained models' maps of a 600-frame take); where a map's two highest
+samples are that close, the peak may be the other. ``"direct"`` stays ``conv2d``.
 
 On one thread (the tracker's), a frame's maps do not depend on the frames searched with it,
 bit for bit, whatever the engine: MKL rounds a product alike whatever its number of rows,
