@@ -8,10 +8,7 @@ from __future__ import annotations
 
 import functools
 import itertools
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +24,7 @@ from facetrack_cli.match.tracker import GROUP, one_torch_thread
 from facetrack_cli.match.views import BLEND_BAND, blend_weights, grid_of
 from facetrack_cli.pipeline import track as track_module
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize, view_name
-from facetrack_cli.pipeline.track import TrackOptions, load_model, measure_video, track_one
+from facetrack_cli.pipeline.track import TrackOptions, load_model, measure_video
 from facetrack_cli.pipeline.train import save, train
 from facetrack_cli.render.conditions import Conditions
 
@@ -283,13 +280,11 @@ def test_every_view_measures_a_frame_alone_as_in_its_group(takes: Path) -> None:
                                                       getattr(group, name)[b], err_msg=name)
 
 
-def test_tracking_a_video_twice_writes_the_same_bytes(takes: Path, tmp_path: Path) -> None:
-    """Here, after the other tests' tracking, and in a fresh process on one OpenMP thread:
-    the same states, byte for byte."""
-    video = next((takes / "test").glob("video.*"))
-    here, fresh = tmp_path / "here.csv", tmp_path / "fresh.csv"
-    track_one(video, takes / "views.ftm", TrackOptions(quiet=True), here)
-    subprocess.run([sys.executable, "-m", "facetrack_cli", "track", str(video), "-m",
-                    str(takes / "views.ftm"), "-o", str(fresh), "--quiet"],
-                   env={**os.environ, "OMP_NUM_THREADS": "1"}, check=True, capture_output=True)
-    assert here.read_bytes() == fresh.read_bytes()
+def test_tracking_a_video_twice_gives_the_same_table(takes: Path, tracked: pd.DataFrame) -> None:
+    """After the other tests' tracking in this process (other heap, other trackers built),
+    the take tracks to the same table, bit for bit, as the first time (the views measure
+    frames in other batches than in their groups: re-acquisitions, hand-overs, blends).
+    tests/cli/test_track.py checks the CSV bytes of a fresh process."""
+    again, _, _ = measure_video(next((takes / "test").glob("video.*")),
+                                load_model(takes / "views.ftm"), TrackOptions(quiet=True))
+    pd.testing.assert_frame_equal(again, tracked, check_exact=True)
