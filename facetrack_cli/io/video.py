@@ -19,6 +19,7 @@ from the container, is then larger than the number of frames delivered); after t
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import os
 import re
@@ -125,12 +126,11 @@ def _clockwise(frame: av.VideoFrame) -> int:
     return int(round(-frame.rotation / 90.0)) % 4 * 90
 
 
-def _decoded(container: av.container.InputContainer, stream: av.VideoStream,
+def _decoded(packets: Iterator[av.Packet],
              rejected: list[int] | None = None) -> Iterator[av.VideoFrame]:
-    """The decoded frames of ``stream``: a packet the decoder rejects is skipped, as FFmpeg's
-    own tools do, and counted in ``rejected[0]``; a container that cannot be read further
-    ends the stream there."""
-    packets = container.demux(stream)
+    """The decoded frames of a stream's ``packets`` (``container.demux(stream)``): a packet
+    the decoder rejects is skipped, as FFmpeg's own tools do, and counted in
+    ``rejected[0]``; a container that cannot be read further ends the stream there."""
     while True:
         try:
             packet = next(packets)
@@ -143,6 +143,62 @@ def _decoded(container: av.container.InputContainer, stream: av.VideoStream,
                 rejected[0] += 1
 
 
+#: Packets demuxed past the frame a pass starts at, to see any that a keyframe before it
+#: would show earlier (an open GOP's leading frames, or odd reordering): H.264 and HEVC
+#: reorder at most 16 frames.
+REORDER_WINDOW = 32
+
+
+def _keyframe_plan(path: Path, start: int) -> tuple[int, int, list[int]] | None:
+    """Where decoding may begin for a pass that starts at frame ``start``: ``(k, pts,
+    earlier)`` for the last keyframe packet k ≤ ``start`` (in decode order) that shows as
+    frame k of a whole decode, its pts, and the pts of the k packets before it in display
+    order; None where that is not proven by the packets alone (demuxed, not decoded).
+
+    Packet k shows as frame k when the stream's first packet is a keyframe, each packet
+    before ``start`` + :data:`REORDER_WINDOW` carries a distinct pts (and is neither empty,
+    corrupt nor to be discarded), every packet before k shows before it and every one after
+    it shows after it (a closed GOP). A decode from packet k then gives the frames a whole
+    decode gives from frame k, unless a packet before k would be rejected by the decoder,
+    which only decoding tells (:meth:`VideoSource.batches`).
+    """
+    stamps: list[int] = []
+    keys: list[int] = []
+    with contextlib.suppress(av.FFmpegError), av.open(str(path)) as container:
+        for packet in container.demux(container.streams.video[0]):
+            if packet.size == 0 and packet.pts is None:  # the end: the decoder's flush
+                break
+            if packet.pts is None or packet.size == 0 or packet.is_corrupt or packet.is_discard:
+                return None
+            if packet.is_keyframe:
+                keys.append(len(stamps))
+            stamps.append(packet.pts)
+            if len(stamps) > start + REORDER_WINDOW:
+                break
+        else:
+            return None  # the container could not be read to its end
+    k = _closed_keyframe(stamps, keys, start)
+    return None if k is None else (k, stamps[k], sorted(stamps[:k]))
+
+
+def _closed_keyframe(stamps: list[int], keys: list[int], start: int) -> int | None:
+    """The last keyframe packet k in 1 … ``start`` that shows as frame k, from the packets'
+    pts ``stamps`` in decode order and the keyframes' indices ``keys`` into them: every
+    packet before it shows before it and every one after it (of those given) after it; None
+    if there is none, or if the first packet is no keyframe or two share a pts.
+
+    >>> _closed_keyframe([0, 2, 1, 3, 5, 4], [0, 3], 4)  # closed GOPs: I B b I B b
+    3
+    >>> _closed_keyframe([0, 3, 1, 2, 6, 4, 5], [0, 1, 4], 6)  # 1, 4 open: b frames follow
+    """
+    if not keys or keys[0] != 0 or len(set(stamps)) != len(stamps):
+        return None
+    for k in reversed(keys):
+        if 0 < k <= start and max(stamps[:k]) < stamps[k] < min(stamps[k + 1:], default=math.inf):
+            return k
+    return None
+
+
 class _AvReader:
     """Frames of a video file decoded by FFmpeg (PyAV) into caller buffers, upright, with the
     container's presentation times (:func:`_decoded`; :meth:`VideoSource.shortfall` says
@@ -151,17 +207,21 @@ class _AvReader:
     def __init__(self, path: Path, rotation: int) -> None:
         self.path = path
         self.rotation = rotation
-        self.container = av.open(str(path))
+        self._open()
+        self.size: tuple[int, int] | None = None  # stored (width, height), of the first frame
+        self.timestamp: float | None = None
+        self.duration: float | None = None
+
+    def _open(self) -> None:
+        """Open the file to be read from its first frame."""
+        self.container = av.open(str(self.path))
         self.stream = self.container.streams.video[0]
         # frame threads where the codec has them: decoding overlaps matching on the other core
         self.stream.thread_type = "AUTO"
         start = self.stream.start_time
         self.start = 0 if start is None else start
         self.rejected = [0]  # packets the decoder rejected
-        self.frames = _decoded(self.container, self.stream, self.rejected)
-        self.size: tuple[int, int] | None = None  # stored (width, height), of the first frame
-        self.timestamp: float | None = None
-        self.duration: float | None = None
+        self.frames = _decoded(self.container.demux(self.stream), self.rejected)
 
     def read(self, out: np.ndarray, scale: float = 1.0) -> bool:
         """Decode the next frame into ``out``: (H, W, 3) uint8 BGR, or (h, w) uint8 grey
@@ -184,6 +244,39 @@ class _AvReader:
             _fit(frame.to_ndarray(format="bgr24"), 1.0, True, self.rotation, out)
         self._time(frame)
         return True
+
+    def pass_over(self, start: int) -> list[float | None]:
+        """Demux the packets of frames before ``start`` without decoding them, up to the
+        last keyframe where a decode gives the frames a whole decode gives
+        (:func:`_keyframe_plan`), so that reading goes on from that keyframe; the times of
+        the frames passed over, in display order (none if the keyframe cannot be used, and
+        reading goes on from the first frame).
+
+        The first frame decoded from the keyframe must carry the keyframe's pts, else the
+        file is reopened to be read from its start.
+        """
+        plan = _keyframe_plan(self.path, start)
+        if plan is None:
+            return []
+        k, pts, earlier = plan
+        packets = self.container.demux(self.stream)
+        try:
+            for _ in range(k):
+                next(packets)
+            key = next(packets)
+        except (StopIteration, av.FFmpegError):
+            key = None
+        if key is not None and key.pts == pts and key.is_keyframe:
+            frames = _decoded(itertools.chain([key], packets), self.rejected)
+            first = next(frames, None)
+            if (first is not None and first.pts == pts
+                    and first.time_base == self.stream.time_base):
+                self.frames = itertools.chain([first], frames)
+                tb = self.stream.time_base
+                return [None if tb is None else float((p - self.start) * tb) for p in earlier]
+        self.close()  # not the frame a whole decode gives there: read from the start
+        self._open()
+        return []
 
     def skip(self) -> bool:
         """Decode the next frame and drop it (its time is kept); False at the end."""
@@ -386,9 +479,16 @@ class VideoSource:
             Grey frames only: resize them by this factor (area interpolation, as
             ``cv2.resize(fx=scale, fy=scale)`` sizes it), before the per-pixel steps.
         start : int
-            First frame delivered. The frames before it are decoded and dropped (exact
-            whatever the container, and the pass then ends as a whole one does:
-            ``frames_read`` counts them and :meth:`shortfall` holds).
+            First frame delivered. A video's frames before it are passed over: their
+            packets are read without decoding up to the last keyframe that is proven to
+            show as the frame of the same number in a whole decode (a closed GOP, checked
+            on the packets' timestamps and on the first frame decoded from it,
+            :meth:`_AvReader.pass_over`), the frames from there on are decoded and dropped;
+            where nothing is proven, all of them are (720p H.264 with a keyframe every 250
+            frames: at most 249 decoded instead of ``start``). Either way the pass then
+            ends as a whole one does: ``frames_read`` counts them and :meth:`shortfall`
+            holds, except that it does not see a damaged packet before the keyframe (only
+            decoding finds one).
 
         Yields
         ------
@@ -421,6 +521,10 @@ class VideoSource:
         self._rejected = 0
         b = 0
         try:
+            if start > 0 and isinstance(reader, _AvReader):
+                for stamp in reader.pass_over(start):  # their packets are not decoded
+                    self._end = clock.next(stamp) + 1.0 / self.fps  # a decoded frame follows
+                    self.frames_read += 1
             while self.frames_read < start and reader.skip():
                 self._end = clock.next(reader.timestamp) + (reader.duration or 1.0 / self.fps)
                 self.frames_read += 1
@@ -529,7 +633,7 @@ def _open_file(path: Path, fps: float | None) -> VideoSource:
         if not container.streams.video:
             raise FacetrackError(f"{path}: holds no video stream")
         stream = container.streams.video[0]
-        first = next(_decoded(container, stream), None)
+        first = next(_decoded(container.demux(stream)), None)
         if first is None:
             raise FacetrackError(f"{path}: no decodable video frame (corrupt or truncated file)")
         rotation = _clockwise(first)

@@ -4,13 +4,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import av
 import cv2
 import numpy as np
 import pytest
 from support.video import opencv_frames
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
-from facetrack_cli.io.video import VideoSink, _Clock, _shrink, natural_key, open_video
+from facetrack_cli.io import video
+from facetrack_cli.io.video import (
+    VideoSink,
+    _Clock,
+    _closed_keyframe,
+    _keyframe_plan,
+    _shrink,
+    natural_key,
+    open_video,
+)
 
 W, H = 32, 24
 
@@ -287,3 +297,110 @@ def test_odd_integer_shrink_is_opencvs_area_resize(k: int, size: tuple[int, int]
     for image in images:
         expected = cv2.resize(image, None, fx=1 / k, fy=1 / k, interpolation=cv2.INTER_AREA)
         np.testing.assert_array_equal(_shrink(image, k, expected.shape), expected)
+
+
+def write_h264(path: Path, frames: np.ndarray, options: dict[str, str]) -> None:
+    """An H.264 clip by libx264 through PyAV (yuv420p), with the encoder ``options``."""
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream("libx264", rate=25, options=options)
+        stream.width, stream.height = frames.shape[2], frames.shape[1]
+        stream.pix_fmt = "yuv420p"
+        for frame in frames:
+            out.mux(stream.encode(av.VideoFrame.from_ndarray(frame, format="bgr24")))
+        out.mux(stream.encode())
+
+
+def moving_frames(n: int) -> np.ndarray:
+    """(n, 48, 64, 3) uint8 frames, each unlike the others, that a codec predicts well (a
+    gradient sliding a pixel a frame, and noise fixed over the clip)."""
+    yy, xx = np.mgrid[0:48, 0:64]
+    noise = np.random.default_rng(11).integers(0, 40, (48, 64, 3))
+    frames = [np.stack([(xx + t) * 3, yy * 4 + t, (xx + yy) * 2 + 5 * t], -1) + noise
+              for t in range(n)]
+    return (np.stack(frames) % 256).astype(np.uint8)
+
+
+def passes_from(path: Path, starts: list[int]) -> None:
+    """For each start k, the pass from k delivers the frames (BGR and grey, bytes) and times
+    of a whole pass from frame k on, counts the frames before k and has no shortfall."""
+    source = open_video(path)
+    whole, whole_times = read_all(source, 5)
+    whole_grey = np.concatenate([b.copy() for b, _ in source.batches(5, grey=True)])
+    assert len(whole) == source.frame_count
+    for k in starts:
+        passed = [(b.copy(), t) for b, t in source.batches(3, start=k)]
+        frames = np.concatenate([whole[:0], *(b for b, _ in passed)])
+        times = np.concatenate([whole_times[:0], *(t for _, t in passed)])
+        np.testing.assert_array_equal(frames, whole[k:], err_msg=f"start={k}")
+        np.testing.assert_array_equal(times, whole_times[k:], err_msg=f"start={k}")
+        grey = [b.copy() for b, _ in source.batches(4, grey=True, start=k)]
+        np.testing.assert_array_equal(np.concatenate([whole_grey[:0], *grey]), whole_grey[k:],
+                                      err_msg=f"start={k}")
+        assert source.frames_read == len(whole)
+        assert source.shortfall() is None
+
+
+def test_h264_with_b_frames_starts_at_a_keyframe_with_exact_numbering(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Closed GOPs of 8 with 2 B-frames (decode order differs from display order): a pass
+    from k decodes from the last keyframe at or before k, and gives a whole pass's frames."""
+    path = tmp_path / "clip.mp4"
+    write_h264(path, moving_frames(40), {"g": "8", "bf": "2", "x264-params": "scenecut=0"})
+    with av.open(str(path)) as container:
+        packets = [p for p in container.demux(container.streams.video[0]) if p.size]
+    assert any(p.pts != p.dts for p in packets)  # reordered: B-frames
+    assert [i for i, p in enumerate(packets) if p.is_keyframe] == [0, 8, 16, 24, 32]
+    assert [(_keyframe_plan(path, k) or (None,))[0] for k in (0, 7, 8, 13, 30, 39)] == [
+        None, None, 8, 8, 24, 32]
+    passes_from(path, [1, 8, 13, 30, 39, 40])
+    decoded = []
+
+    def counted(packets, rejected=None):  # type: ignore[no-untyped-def]
+        for frame in decode(packets, rejected):
+            decoded.append(frame.pts)
+            yield frame
+
+    decode = video._decoded
+    monkeypatch.setattr(video, "_decoded", counted)
+    assert sum(len(batch) for batch, _ in open_video(path).batches(4, start=30)) == 10
+    assert len(decoded) == 1 + 40 - 24  # open_video's first frame, then from keyframe 24 on
+
+
+def test_only_a_keyframe_of_a_closed_gop_is_started_at() -> None:
+    """Packet pts in decode order (H.264 with B-frames, written out by hand): a keyframe
+    that a later packet shows before (an open GOP's leading B-frames) or an earlier one
+    after is never started at; the last one of a closed GOP at or before the start is."""
+    closed = [0, 3, 1, 2, 4, 7, 5, 6, 8, 9]  # I P B B | I P B B | I P: keys 0, 4, 8
+    assert [_closed_keyframe(closed, [0, 4, 8], k) for k in (0, 3, 4, 7, 8, 9)] == [
+        None, None, 4, 4, 8, 8]
+    open_gop = [0, 3, 1, 2, 6, 4, 5, 9, 7, 8]  # I P B B I B B P B B: B 4, 5 after the I 6
+    assert _closed_keyframe(open_gop, [0, 4], 9) is None
+    assert _closed_keyframe([0, 2, 1, 4, 3, 5], [0, 3, 5], 5) == 5
+    assert _closed_keyframe([0, 2, 1, 4, 3, 5], [0, 3], 5) is None  # packet 4 shows first
+    assert _closed_keyframe([0, 1, 2, 3], [1, 2], 3) is None  # the stream starts mid-GOP
+    assert _closed_keyframe([0, 1, 1, 3], [0, 3], 3) is None  # two frames at one time
+
+
+def test_mp4v_and_ffv1_passes_start_at_a_keyframe(tmp_path: Path) -> None:
+    frames = moving_frames(30)
+    for name, codec in (("clip.mp4", "mp4v"), ("clip.mkv", "ffv1")):
+        write_clip(tmp_path / name, frames, codec=codec)
+        passes_from(tmp_path / name, [1, 12, 17, 29])
+        # OpenCV's writer makes every 12th frame a keyframe, in both
+        assert [(_keyframe_plan(tmp_path / name, k) or (None,))[0] for k in (11, 17, 29)] == [
+            None, 12, 24]
+
+
+def test_a_keyframe_that_is_not_the_planned_one_is_not_decoded_from(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A keyframe reached by demuxing that is not the one planned (here: a plan for frame
+    16 with the packets of 8 counted) is not decoded from: the pass reads the file from its
+    first frame, and still gives a whole pass's frames."""
+    path = tmp_path / "clip.mp4"
+    write_h264(path, moving_frames(24), {"g": "8", "bf": "2", "x264-params": "scenecut=0"})
+    plan = video._keyframe_plan(path, 20)
+    assert plan is not None and plan[0] == 16
+    monkeypatch.setattr(video, "_keyframe_plan", lambda p, k: (8, plan[1], plan[2]))
+    passes_from(path, [20])
