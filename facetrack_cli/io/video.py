@@ -550,6 +550,9 @@ class VideoSource:
         frame count; where the container stores no count (``frame_count`` is then duration
         × fps), more than that many frame periods before its duration, so that a
         variable-rate file, whose frames are not 1/fps apart, is not taken for a cut one.
+
+        A pass from a later frame sees the damaged packets from the keyframe it decoded
+        from on, not those it passed over undecoded (:meth:`batches`).
         """
         if self.frame_count is not None:
             if self._duration is None:
