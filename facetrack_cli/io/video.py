@@ -459,7 +459,8 @@ class VideoSource:
         self._rejected = 0  # packets the decoder rejected in the last pass
 
     def batches(
-        self, n: int, grey: bool = False, scale: float = 1.0, start: int = 0
+        self, n: int, grey: bool = False, scale: float = 1.0, start: int = 0,
+        pass_over: bool = True,
     ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """Yield the stream from frame ``start`` (0: the whole stream) to its end, in
         batches of at most ``n`` frames.
@@ -489,6 +490,9 @@ class VideoSource:
             ends as a whole one does: ``frames_read`` counts them and :meth:`shortfall`
             holds, except that it does not see a damaged packet before the keyframe (only
             decoding finds one).
+        pass_over : bool
+            False: decode and drop every frame before ``start``, as a whole pass numbers
+            and counts them on a damaged file too.
 
         Yields
         ------
@@ -521,7 +525,7 @@ class VideoSource:
         self._rejected = 0
         b = 0
         try:
-            if start > 0 and isinstance(reader, _AvReader):
+            if start > 0 and pass_over and isinstance(reader, _AvReader):
                 for stamp in reader.pass_over(start):  # their packets are not decoded
                     self._end = clock.next(stamp) + 1.0 / self.fps  # a decoded frame follows
                     self.frames_read += 1

@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
-from facetrack_cli.io.video import TruncatedVideo, open_video
+from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.match.tracker import GROUP
 from facetrack_cli.pipeline.track import (
     Rows,
@@ -95,9 +95,14 @@ def measure_segments(
 ) -> tuple[pd.DataFrame, float, TruncatedVideo | None]:
     """:func:`~facetrack_cli.pipeline.track.measure_video` by segments, the later ones in
     worker processes. A segment that ends before its stop (a truncated file) ends the
-    table there, as a whole pass would; the last segment's pass, which decodes the whole
-    file (:meth:`~facetrack_cli.io.video.VideoSource.batches` drops the frames before its
-    start), says whether decoding stopped early or met damaged packets."""
+    table there, as a whole pass would.
+
+    A worker reaches its segment by passing over the packets before a keyframe undecoded
+    (:meth:`~facetrack_cli.io.video.VideoSource.batches`), which numbers the frames as a
+    whole pass does unless a damaged packet lies there. Its overlap's timestamps, those of
+    frames the segment before it also tracked, tell: where they differ the segment is
+    tracked again here, decoding every frame before it, so that its rows, and the last
+    pass's count of damaged packets, are those of a whole pass."""
     video = open_video(video_path)
     resolution_scale(video, model)  # refused here, before any worker starts
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
@@ -111,11 +116,10 @@ def measure_segments(
         first = segments[0]
         parts = [_kept(measure_rows(video, model, options, first.begin, first.stop,
                                     on_group=bar.update), first)]
-        shortfall = None
+        results = []
         for result in later:
-            rows, shortfall = result.get()
-            parts.append(rows)
-            bar.update(len(rows.timestamp))
+            results.append(result.get())
+            bar.update(len(results[-1][0].timestamp))
         pool.close()
     except BaseException:  # an error or Ctrl-C here: the workers' segments are not needed
         if pool is not None:
@@ -125,6 +129,14 @@ def measure_segments(
         if pool is not None:
             pool.join()
         bar.close()
+    shortfall = None
+    for before, segment, (rows, overlap, shortfall) in zip(segments, segments[1:], results,
+                                                           strict=False):
+        if not _continues(parts[-1], before, segment, overlap):
+            chunks = measure_rows(video, model, quiet, segment.begin, segment.stop,
+                                  pass_over=False)
+            rows, shortfall = _kept(chunks, segment), _shortfall(video, segment)
+        parts.append(rows)
     chunks = []
     for rows, segment in zip(parts, segments, strict=True):
         if len(rows.timestamp):
@@ -135,6 +147,16 @@ def measure_segments(
         raise FacetrackError(f"{video_path}: no frames decoded")
     table = _table(chunks, model.muscles, model.manifest["templates"], model.pose is not None)
     return table, float(video.fps), None if shortfall is None else TruncatedVideo(*shortfall)
+
+
+def _continues(rows: Rows, before: Segment, segment: Segment, overlap: np.ndarray) -> bool:
+    """Whether ``overlap``, the timestamps of the frames ``segment`` tracked before its
+    seam, are those the segment ``before`` it (kept ``rows``) has for the same frames:
+    the two passes number the frames alike. True where the segment before ended first."""
+    a, b = segment.begin - before.seam, segment.seam - before.seam
+    if len(rows.timestamp) < b:
+        return True  # the stream ended before this segment's seam: nothing of it is kept
+    return bool(np.array_equal(rows.timestamp[a:b], overlap))
 
 
 @contextlib.contextmanager
@@ -164,16 +186,26 @@ def _workers(n: int) -> multiprocessing.pool.Pool:
 
 def _measure(
     video_path: Path, model_path: Path, options: TrackOptions, segment: Segment
-) -> tuple[Rows, tuple[Path, int, int | None, int] | None]:
-    """A worker's segment: its kept rows as one block, and its pass's shortfall as the
-    arguments of :class:`~facetrack_cli.io.video.TruncatedVideo` (which does not pickle)."""
+) -> tuple[Rows, np.ndarray, tuple[Path, int, int | None, int] | None]:
+    """A worker's segment: its kept rows as one block, the timestamps of the overlap's
+    frames (before its seam), and its pass's shortfall as the arguments of
+    :class:`~facetrack_cli.io.video.TruncatedVideo` (which does not pickle)."""
     video = open_video(video_path)
     model = load_model(model_path)
-    rows = _kept(measure_rows(video, model, options, segment.begin, segment.stop), segment)
+    chunks = measure_rows(video, model, options, segment.begin, segment.stop)
+    overlap = np.concatenate([c.timestamp for c in chunks])[:segment.seam - segment.begin] \
+        if chunks else np.empty(0)
+    return _kept(chunks, segment), overlap, _shortfall(video, segment)
+
+
+def _shortfall(video: VideoSource,
+               segment: Segment) -> tuple[Path, int, int | None, int] | None:
+    """The last pass's shortfall of the last segment (``stop`` None), as arguments of
+    :class:`~facetrack_cli.io.video.TruncatedVideo`; None for the others."""
     short = video.shortfall() if segment.stop is None else None
     if short is None:
-        return rows, None
-    return rows, (video.path, short.frames_read, short.frame_count, short.rejected)
+        return None
+    return video.path, short.frames_read, short.frame_count, short.rejected
 
 
 def _kept(chunks: list[Rows], segment: Segment) -> Rows:

@@ -319,11 +319,13 @@ def measure_rows(
     start: int = 0,
     stop: int | None = None,
     on_group: Callable[[int], object] = lambda n: None,
+    pass_over: bool = True,
 ) -> list[Rows]:
     """The rows of frames ``start`` to ``stop`` (None: the end) of ``video``, tracked
     from a fresh tracker at ``start``; ``on_group(n)`` after each group of n frames.
     ``start`` and ``stop`` should be multiples of :data:`GROUP`, so that the groups are
-    those of a whole pass."""
+    those of a whole pass. ``pass_over``: as :meth:`~facetrack_cli.io.video.VideoSource.
+    batches` reaches ``start`` (False: decoding every frame before it)."""
     scale = resolution_scale(video, model)
     tracker = model.tracker()
     bounds = activation_bounds(model.muscles)
@@ -331,7 +333,8 @@ def measure_rows(
     left = None if stop is None else stop - start
     # one torch thread for matching; the second core decodes ahead (prefetch)
     with one_torch_thread():
-        grey = prefetch(video.batches(options.batch, grey=True, scale=scale, start=start),
+        grey = prefetch(video.batches(options.batch, grey=True, scale=scale, start=start,
+                                       pass_over=pass_over),
                         lambda frames: frames.astype(np.float32))
         for frames, stamps in regroup(grey, GROUP):
             if left is not None:

@@ -146,6 +146,42 @@ def test_joined_segments_from_worker_processes_are_the_whole_table_and_repeat(
     pd.testing.assert_frame_equal(again, joined, check_exact=True)  # deterministic
 
 
+class OffByOnePool:
+    """A pool whose one worker numbers the frames one lower than a whole pass, as a worker
+    that passed over a damaged packet undecoded would (the packet gave no frame to a whole
+    pass): it tracks, in this process, the segment one frame later than asked."""
+
+    def apply_async(self, function, args):  # type: ignore[no-untyped-def]
+        video, model, options, segment = args
+        later = segments.Segment(segment.begin + 1, segment.seam + 1, segment.stop)
+        result = function(video, model, options, later)
+        return type("Result", (), {"get": lambda self: result})()
+
+    def close(self) -> None: ...
+    def terminate(self) -> None: ...
+    def join(self) -> None: ...
+
+
+def test_a_worker_numbering_its_frames_unlike_a_whole_pass_is_tracked_again(
+    clip_model: Path, monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The overlap's timestamps differ from those the first segment has for the same frames;
+    the join tracks that segment again, decoding every frame before it, and the table is
+    the one of clean workers."""
+    model = load_model(clip_model)
+    options = TrackOptions(quiet=True)
+    plan = segments.plan(120, 2, overlap=32)
+    clean, _, _ = segments.measure_segments(VIDEO, model, options, plan)
+    monkeypatch.setattr(segments, "_workers", lambda n: OffByOnePool())
+    rows, overlap, _ = segments._measure(VIDEO, model.path, options, segments.Segment(
+        plan[1].begin + 1, plan[1].seam + 1, None))
+    assert not segments._continues(segments._kept(measure_rows(
+        open_video(VIDEO), model, options, 0, plan[1].seam), plan[0]), plan[0], plan[1], overlap)
+    joined, _, shortfall = segments.measure_segments(VIDEO, model, options, plan)
+    assert shortfall is None
+    pd.testing.assert_frame_equal(joined, clean, check_exact=True)
+
+
 def test_ctrl_c_ends_the_workers_and_exits_in_one_line(tmp_path: Path, clip_model: Path) -> None:
     """Provably mid-run: the process is stopped (SIGSTOP) once it has a worker, sent SIGINT
     and continued; then it and every worker it had are gone, with the one-line message."""
