@@ -63,6 +63,18 @@ DUPLICATE_NCC = 0.995
 #: Margin added around each region box (fraction of its size) so that the moving
 #: parts (a dropping jaw, a rising brow) stay inside the template.
 BOX_MARGIN = {"brows": 0.15, "eye_l": 0.15, "eye_r": 0.15, "mouth": 0.15, "face": 0.0}
+#: Lip-corner templates: of every mouth action, the left and the right end of the mouth box,
+#: this fraction of its width wide and as tall, searched at their own place. A lip corner
+#: pulled down (depressor anguli) while the jaw opens hardly changes the whole-mouth
+#: templates' scores, whose pixels are mostly lips and chin; a corner's template sees its
+#: shape. 0 builds none.
+CORNER_WIDTH = 0.35
+#: The corners' regions, and the network that reads them (:data:`NETWORK_REGION`). They are
+#: regions of their own so that the tracker does not anchor the face on them (a corner moves
+#: with every smile) nor count them in its quality.
+CORNERS = ("corner_l", "corner_r")
+#: The region network that reads a template region's scores, where it is not the region's own.
+NETWORK_REGION = {"corner_l": "mouth", "corner_r": "mouth"}
 
 
 @dataclass(frozen=True)
@@ -243,6 +255,30 @@ def _groups(labels: LabelSet, view: str) -> dict[str, list[int]]:
     return groups
 
 
+def corner_boxes(box: tuple[float, float, float, float],
+                 fraction: float) -> dict[str, tuple[float, float, float, float]]:
+    """The lip-corner boxes (x, y, w, h) at the two ends of a mouth ``box``: ``corner_l`` at
+    the right of the image (the face's left, as the ``_l`` muscles), ``corner_r`` at its
+    left; ``fraction`` of the box's width wide (whole pixels, at least 1), as tall.
+
+    >>> corner_boxes((10.0, 20.0, 40.0, 12.0), 0.25)
+    {'corner_l': (40.0, 20.0, 10.0, 12.0), 'corner_r': (10.0, 20.0, 10.0, 12.0)}
+    """
+    x, y, w, h = box
+    width = float(max(1, round(w * fraction)))
+    return {"corner_l": (x + w - width, y, width, h), "corner_r": (x, y, width, h)}
+
+
+def template_box(region: str,
+                 boxes: dict[str, tuple[float, float, float, float]]
+                 ) -> tuple[float, float, float, float]:
+    """The canonical box a template of ``region`` was cut from: the region's, or for a lip
+    corner (:data:`CORNERS`) its end of the mouth box (:func:`corner_boxes`)."""
+    if region in CORNERS:
+        return corner_boxes(boxes["mouth"], CORNER_WIDTH)[region]
+    return boxes[region]
+
+
 def _ncc_same_size(a: np.ndarray, b: np.ndarray) -> float:
     a = a - a.mean()
     b = b - b.mean()
@@ -261,6 +297,8 @@ def build_templates(
 ) -> tuple[list[str], list[str], list[np.ndarray]]:
     """Template names ('<region>.<action>'), regions and pixels from the canonical views.
 
+    The mouth's templates are followed by the lip corners of each of its actions
+    ('corner_l.<action>', 'corner_r.<action>', :data:`CORNER_WIDTH`).
     ``only``: exactly these names, none dropped as a near-duplicate (another view's
     templates, which must match the reference view's one for one).
     """
@@ -293,6 +331,16 @@ def build_templates(
             names.append(f"{region}.{action}")
             regions.append(region)
             pixels.append(crop)
+        if region == "mouth" and CORNER_WIDTH > 0:
+            actions = [n.split(".", 1)[1] for n, r in zip(names, regions, strict=True)
+                       if r == "mouth"]
+            for side, box in corner_boxes(boxes["mouth"], CORNER_WIDTH).items():
+                for action in actions:
+                    name = f"{side}.{action}"
+                    if only is None or name in only:
+                        names.append(name)
+                        regions.append(side)
+                        pixels.append(extract_template(canon_images[action], box))
     return names, regions, pixels
 
 
@@ -400,9 +448,9 @@ def train(
         pixels = [*view.pixels, *pose_pixels]
         local = TemplateBank(names[:n_local], regions[:n_local], pixels[:n_local])
         face = TemplateBank(all_names[n_local:], all_regions[n_local:], pixels[n_local:])
+        cut = [template_box(r, view.boxes) for r in regions]
         centres = np.concatenate([np.array(
-            [[view.boxes[r][0] + (view.boxes[r][2] - 1) / 2.0,
-              view.boxes[r][1] + (view.boxes[r][3] - 1) / 2.0] for r in regions]
+            [[x + (bw - 1) / 2.0, y + (bh - 1) / 2.0] for x, y, bw, bh in cut]
         ).reshape(-1, 2), pose_centres])
         layout = FaceLayout(size=(w, h), centres=centres, boxes=view.boxes,
                             face_template=face_template)
@@ -440,7 +488,7 @@ def train(
         net = LocalNetworks.fit(
             all_scores[rows][:, use],
             np.tile(labels.activations, (len(AUGMENTATIONS), 1))[rows],
-            template_regions=[all_regions[i] for i in use],
+            template_regions=[NETWORK_REGION.get(all_regions[i], all_regions[i]) for i in use],
             muscle_names=list(MUSCLE_NAMES),
             region_map=region_map,
             smoothing=SMOOTHING_CANDIDATES if smoothing is None else smoothing,

@@ -21,12 +21,14 @@ from scipy.interpolate import RBFInterpolator
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.interp.regions import DEFAULT_REGION_MAP
 from facetrack_cli.io.bundle import load_bundle
+from facetrack_cli.pipeline.train import CORNER_WIDTH
 
 Facetrack = Callable[..., Any]  # the `facetrack` fixture of conftest.py
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
 LABELS = FIXTURES / "clip" / "labels"
 BAD = FIXTURES / "bad"
 LOCAL = ("brows", "eye_l", "eye_r", "mouth")
+CORNERS = ("corner_l", "corner_r")  # the lip corners, read by the mouth network
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +54,40 @@ def test_bundle_holds_muscles_templates_size_and_loo_error(
     np.testing.assert_allclose(arrays["loo_error"], loo)
 
 
+def test_lip_corner_templates_are_the_ends_of_each_mouth_template(
+    bundle: tuple[dict[str, Any], dict[str, np.ndarray]],
+) -> None:
+    """Oracle: column slices of each whole-mouth template's own pixels (read from the bundle
+    here), and the centres of those slices; the mouth network reads the corners too."""
+    manifest, arrays = bundle
+    names, regions = manifest["templates"], manifest["template_regions"]
+    shapes = arrays["bank.local.template_shapes"]
+    ends = np.cumsum(shapes[:, 0] * shapes[:, 1])
+    flat = arrays["bank.local.template_pixels"]
+    pixels = {name: flat[e - h * w:e].reshape(h, w)
+              for name, (h, w), e in zip(names[:len(shapes)], shapes, ends, strict=True)}
+    centres = arrays["layout.centres"]
+    whole = [n for n, r in zip(names, regions, strict=True) if r == "mouth"]
+    corners = [n for n, r in zip(names, regions, strict=True) if r in CORNERS]
+    assert whole and len(corners) == 2 * len(whole)
+    for name in whole:
+        action = name.split(".", 1)[1]
+        mouth = pixels[name]
+        h, w = mouth.shape
+        width = max(1, round(w * CORNER_WIDTH))
+        left, right = pixels[f"corner_r.{action}"], pixels[f"corner_l.{action}"]
+        np.testing.assert_array_equal(left, mouth[:, :width])  # the face's right: image left
+        np.testing.assert_array_equal(right, mouth[:, w - width:])
+        centre = centres[names.index(name)]
+        shift = np.array([(w - width) / 2.0, 0.0])
+        np.testing.assert_allclose(centres[names.index(f"corner_r.{action}")], centre - shift)
+        np.testing.assert_allclose(centres[names.index(f"corner_l.{action}")], centre + shift)
+    assert set(corners) <= set(manifest["feature_templates"])
+    features = manifest["feature_templates"]  # the networks' inputs index into these
+    columns = [i for i, n in enumerate(features) if n in whole or n in corners]
+    np.testing.assert_array_equal(arrays["rbf.mouth.inputs"], columns)
+
+
 def test_loo_error_is_the_leave_one_out_rms_of_each_regions_network(
     bundle: tuple[dict[str, Any], dict[str, np.ndarray]],
 ) -> None:
@@ -67,7 +103,9 @@ def test_loo_error_is_the_leave_one_out_rms_of_each_regions_network(
     for region, muscles in DEFAULT_REGION_MAP.items():
         V, Y = arrays[f"rbf.{region}.V"], arrays[f"rbf.{region}.Y"]  # variants, frame order
         assert len(V) % n == 0 and len(V) > n
-        columns = [i for i, r in enumerate(manifest["template_regions"]) if r == region]
+        # the mouth network also reads the lip corners (regions of their own)
+        reads = (region, *CORNERS) if region == "mouth" else (region,)
+        columns = [i for i, r in enumerate(manifest["template_regions"]) if r in reads]
         np.testing.assert_array_equal(V[:n], scores[:, columns])  # the first variant: as is
         smoothing = manifest["rbf"]["smoothing"][region]
         frame = np.arange(len(V)) % n
@@ -98,7 +136,7 @@ def test_summary_lists_templates_and_loo_errors(
     listed = {}
     for line in lines:
         region, _, rest = line.strip().partition(" ")
-        if region in (*LOCAL, "face") and ":" in rest:
+        if region in (*LOCAL, *CORNERS, "face") and ":" in rest:
             listed[region] = [a.strip() for a in rest.split(":", 1)[1].split(",")]
     for name, region in zip(manifest["templates"], manifest["template_regions"], strict=True):
         assert name.split(".", 1)[1] in listed[region], name
@@ -167,7 +205,7 @@ def test_local_templates_feed_no_full_face_network(
     assert manifest["template_mode"] == "local"  # the default
     features = manifest["feature_templates"]
     assert features and not [f for f in features if f.startswith("face.")]
-    assert {f.split(".", 1)[0] for f in features} == set(LOCAL)
+    assert {f.split(".", 1)[0] for f in features} == {*LOCAL, *CORNERS}
     assert not [k for k in arrays if k.startswith("rbf.face.")]
 
 
@@ -179,7 +217,7 @@ def test_both_adds_full_face_templates_to_the_features(
     assert outcome.code == 0, outcome.stderr
     manifest, _ = load_bundle(model)
     regions = {f.split(".", 1)[0] for f in manifest["feature_templates"]}
-    assert regions == {*LOCAL, "face"}
+    assert regions == {*LOCAL, *CORNERS, "face"}
 
 
 def test_full_uses_full_face_templates_only(facetrack: Facetrack, tmp_path: Path) -> None:
