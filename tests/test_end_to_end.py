@@ -23,21 +23,23 @@ from click.testing import CliRunner
 from facetrack_cli.cli.main import cli
 
 # Measured when set (this machine, 2026-12-17), trained on the training take's labels and
-# its frames: predictive r 0.977, RMSE 0.029, lag +0.09 frames; smooth r 0.980, RMSE 0.028,
-# lag −0.02; raw observations (none) RMSE 0.030. Trained on the labels alone (before
-# `train TAKE_DIR`): predictive r 0.966, RMSE 0.041; the thresholds lie between.
-MIN_R_PREDICTIVE = 0.97
-MAX_RMSE_PREDICTIVE = 0.036
-MIN_R_SMOOTH = 0.97
+# its frames, with the lip-corner templates: predictive r 0.9835, RMSE 0.0247, lag +0.08
+# frames; smooth r 0.985, RMSE 0.025, lag +0.01; raw observations (none) RMSE 0.026. Without
+# the corners: predictive r 0.977, RMSE 0.029; smooth r 0.980; raw RMSE 0.030 (and on the
+# labels alone, before `train TAKE_DIR`: predictive r 0.966, RMSE 0.041). The thresholds lie
+# between the last two runs.
+MIN_R_PREDICTIVE = 0.98
+MAX_RMSE_PREDICTIVE = 0.027
+MIN_R_SMOOTH = 0.982
 
 # A random timeline (mixtures of actions) on a still take, measured when set (2026-12-17):
-# predictive r 0.932, RMSE 0.047 (the labels alone: r 0.945, RMSE 0.050: on this 10 s take
-# the take's frames lower the error, and r with it); the same take
-# tracked by a model trained on apex labels alone (`--label-mixtures 0`, facetrack before
-# mixture labels) r 0.924, RMSE 0.069. The thresholds lie between, so a regression to
-# apex-only training shows.
-MIN_R_MIXTURES = 0.926
-MAX_RMSE_MIXTURES = 0.055
+# predictive r 0.978, RMSE 0.033 with the lip-corner templates; without them r 0.932, RMSE
+# 0.047 (the labels alone: r 0.945, RMSE 0.050: on this 10 s take the take's frames lower
+# the error, and r with it); a model trained on apex labels alone (`--label-mixtures 0`,
+# facetrack before mixture labels) r 0.924, RMSE 0.069. The thresholds lie between the
+# first two, so losing the corners (or anything before them) shows.
+MIN_R_MIXTURES = 0.955
+MAX_RMSE_MIXTURES = 0.040
 
 # A random timeline turning yaw ±20° and pitch ±10°, measured when set (2026-12-16): the
 # model trained with the default labels (head views) tracks every frame, RMSE 0.080, r 0.72,
@@ -45,7 +47,8 @@ MAX_RMSE_MIXTURES = 0.055
 # loses 33 % of the frames (turned beyond its templates) and has RMSE 0.101 on the others.
 # Blending the views around a frame near the border of two views' cells (2026-12-17): RMSE
 # 0.0795 → 0.0689, r 0.717 → 0.728; the thresholds lie between, so reading every frame with
-# its nearest view alone again shows.
+# its nearest view alone again shows. The lip-corner templates (2026-12-17): RMSE 0.0666,
+# r 0.735, too small a gain to move them.
 MIN_R_TURNING = 0.72
 MAX_RMSE_TURNING = 0.075
 MAX_TURN_ERROR = 1.0  # degrees, median
