@@ -110,6 +110,7 @@ def gemm_is_cheaper(template_size: tuple[int, int], search: int,
     n = 2 * search + 1
     return bool(n * n * h * (w + 2 * search) < GEMM_COST_RATIO * P * Q * np.log2(max(P * Q, 2)))
 
+
 def toeplitz(weights: Tensor, width: int) -> Tensor:
     """The templates as one matrix that correlates rows of a window: (h·W, G·n), n = W − w + 1.
 
