@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import av
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
@@ -34,22 +35,38 @@ MIN_MEAN_R = 0.87
 
 
 def write_h264(path: Path, frames: list[np.ndarray], pts: list[int], time_base: Fraction,
-               rotation: int = 0) -> None:
+               rotation: int = 0, lossless: bool = False) -> None:
     """``frames`` (BGR) to H.264 at presentation times ``pts`` × ``time_base``;
-    ``rotation``: the display matrix's turn, degrees counter-clockwise (FFmpeg's sense)."""
+    ``rotation``: the display matrix's turn, degrees counter-clockwise (FFmpeg's sense).
+
+    ``lossless``: only the frames' luma, made here (limited range, grey chroma) and coded with
+    qp 0, so that what a decoder reads back is these bytes on any machine; otherwise FFmpeg's
+    swscale makes the YUV, whose rounding depends on the CPU's vector units."""
     with av.open(str(path), "w") as out:
         stream = out.add_stream("libx264", rate=30)
         stream.height, stream.width = frames[0].shape[:2]
         stream.pix_fmt = "yuv420p"
-        stream.options = {"crf": "16", "threads": "1"}
+        stream.options = {"qp": "0"} if lossless else {"crf": "16"}
+        stream.options["threads"] = "1"
         stream.codec_context.time_base = time_base
         if rotation:
             stream.set_display_rotation(rotation)
         for image, t in zip(frames, pts, strict=True):
-            frame = av.VideoFrame.from_ndarray(image, format="bgr24")
+            frame = (av.VideoFrame.from_ndarray(i420(image), format="yuv420p") if lossless
+                     else av.VideoFrame.from_ndarray(image, format="bgr24"))
             frame.pts, frame.time_base = t, time_base
             out.mux(stream.encode(frame))
         out.mux(stream.encode())
+
+
+def i420(image: np.ndarray) -> np.ndarray:
+    """A BGR frame as planar 4:2:0 YUV (the (3H/2, W) layout PyAV takes): its grey
+    (OpenCV's BT.601 weights) in limited range, chroma 128."""
+    height, width = image.shape[:2]
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float64)
+    planes = np.full((height * 3 // 2, width), 128, np.uint8)
+    planes[:height] = np.rint(16 + grey * (219 / 255)).astype(np.uint8)
+    return planes
 
 
 @pytest.fixture(scope="module")
@@ -94,26 +111,30 @@ def test_rotated_take_is_tracked_upright(
     facetrack: Facetrack, tmp_path: Path, clip_model: Path, clip_frames: list[np.ndarray]
 ) -> None:
     """A take stored a quarter turn clockwise, with rotate=270 (the display matrix turns it
-    back), tracks as the upright take does: same size, the same ROIs within a pixel
-    (measured: 0.19 px at most)."""
+    back), tracks as the upright take does, to the byte.
+
+    Both are coded losslessly from the same luma, so the rotated file holds exactly the
+    upright frames turned: any difference in the tables is the reader's. (Coded lossily, the
+    turned frames' H.264 differs from the upright's, and the two tables part by 0.2 px here and
+    1.1 px on another CPU after 32 frames.)"""
     frames = clip_frames[:32]
     upright, rotated = tmp_path / "upright.mp4", tmp_path / "rotated.mp4"
     pts = list(range(len(frames)))
-    write_h264(upright, frames, pts, Fraction(1, 30))
+    write_h264(upright, frames, pts, Fraction(1, 30), lossless=True)
     write_h264(rotated, [np.ascontiguousarray(np.rot90(f, k=-1)) for f in frames], pts,
-               Fraction(1, 30), rotation=90)
-    tables = []
+               Fraction(1, 30), rotation=90, lossless=True)
+    with av.open(str(rotated)) as container:
+        stored = container.streams.video[0].codec_context
+        assert (stored.width, stored.height) == (240, 320)  # stored on its side
+    texts = []
     for video in (upright, rotated):
         csv = tmp_path / f"{video.stem}.csv"
         outcome = facetrack("track", video, "-m", clip_model, "-o", csv, "--quiet")
         assert outcome.code == 0, outcome.stderr
-        tables.append(pd.read_csv(csv))
-    a, b = tables
-    assert a["success"].all() and b["success"].all()
-    rois = [c for c in a.columns if c.startswith("roi.")]
-    assert len(rois) == 20
-    # the stored frames differ (H.264 of turned frames), so not to the byte
-    assert np.abs(a[rois].to_numpy() - b[rois].to_numpy()).max() <= 1.0
+        texts.append(csv.read_text())
+    states = pd.read_csv(tmp_path / "upright.csv")
+    assert len(states) == 32 and states["success"].all()
+    assert texts[1] == texts[0]
 
 
 def test_a_container_without_video_is_refused(
