@@ -27,9 +27,11 @@ from facetrack_cli.cli.main import cli
 # frames; smooth r 0.985, RMSE 0.025, lag +0.01; raw observations (none) RMSE 0.026. Without
 # the corners: predictive r 0.977, RMSE 0.029; smooth r 0.980; raw RMSE 0.030 (and on the
 # labels alone, before `train TAKE_DIR`: predictive r 0.966, RMSE 0.041). The thresholds lie
-# between the last two runs.
+# between the last two runs. With the glabella templates too (2026-12-17): predictive r
+# 0.9863, RMSE 0.0213, lag +0.06; smooth r 0.988, RMSE 0.020; raw RMSE 0.023: the RMSE
+# threshold lies between that run and the one before.
 MIN_R_PREDICTIVE = 0.98
-MAX_RMSE_PREDICTIVE = 0.027
+MAX_RMSE_PREDICTIVE = 0.023
 MIN_R_SMOOTH = 0.982
 
 # A random timeline (mixtures of actions) on a still take, measured when set (2026-12-17):
@@ -37,7 +39,8 @@ MIN_R_SMOOTH = 0.982
 # 0.047 (the labels alone: r 0.945, RMSE 0.050: on this 10 s take the take's frames lower
 # the error, and r with it); a model trained on apex labels alone (`--label-mixtures 0`,
 # facetrack before mixture labels) r 0.924, RMSE 0.069. The thresholds lie between the
-# first two, so losing the corners (or anything before them) shows.
+# first two, so losing the corners (or anything before them) shows. With the glabella
+# templates too (2026-12-17): r 0.977, RMSE 0.035.
 MIN_R_MIXTURES = 0.955
 MAX_RMSE_MIXTURES = 0.040
 
@@ -48,9 +51,10 @@ MAX_RMSE_MIXTURES = 0.040
 # Blending the views around a frame near the border of two views' cells (2026-12-17): RMSE
 # 0.0795 → 0.0689, r 0.717 → 0.728; the thresholds lie between, so reading every frame with
 # its nearest view alone again shows. The lip-corner templates (2026-12-17): RMSE 0.0666,
-# r 0.735, too small a gain to move them.
+# r 0.735, too small a gain to move them. The glabella templates (2026-12-17): RMSE 0.0466,
+# r 0.735; the RMSE threshold lies between that run and the one before.
 MIN_R_TURNING = 0.72
-MAX_RMSE_TURNING = 0.075
+MAX_RMSE_TURNING = 0.056
 MAX_TURN_ERROR = 1.0  # degrees, median
 
 # its labels and every 3rd frame of its mixtures of actions train the model

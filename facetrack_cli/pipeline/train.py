@@ -73,8 +73,14 @@ CORNER_WIDTH = 0.35
 #: regions of their own so that the tracker does not anchor the face on them (a corner moves
 #: with every smile) nor count them in its quality.
 CORNERS = ("corner_l", "corner_r")
+#: Brow sub-templates: of every brows action, these parts of the brows box (region → its
+#: left and right edge as fractions of the box's width; the box's full height), searched at
+#: their own place and read by the brows network; regions of their own, as the corners. The
+#: glabella part holds both inner brows and the skin between them: a frown moves only the
+#: inner brows, a small change in the whole-brows templates, whose outer ends do not move.
+BROW_PARTS: dict[str, tuple[float, float]] = {"glabella": (0.2, 0.8)}
 #: The region network that reads a template region's scores, where it is not the region's own.
-NETWORK_REGION = {"corner_l": "mouth", "corner_r": "mouth"}
+NETWORK_REGION = {"corner_l": "mouth", "corner_r": "mouth", **{p: "brows" for p in BROW_PARTS}}
 
 
 @dataclass(frozen=True)
@@ -269,13 +275,43 @@ def corner_boxes(box: tuple[float, float, float, float],
     return {"corner_l": (x + w - width, y, width, h), "corner_r": (x, y, width, h)}
 
 
+def brow_boxes(box: tuple[float, float, float, float],
+               parts: dict[str, tuple[float, float]]
+               ) -> dict[str, tuple[float, float, float, float]]:
+    """The brow sub-template boxes (x, y, w, h) of a brows ``box``: each of ``parts`` from
+    its left to its right edge (fractions of the box's width, rounded to whole pixels; at
+    least 1 wide), as tall as the box.
+
+    >>> brow_boxes((10.0, 20.0, 40.0, 12.0), {"in": (0.25, 0.75), "r": (0.0, 0.5)})
+    {'in': (20.0, 20.0, 20.0, 12.0), 'r': (10.0, 20.0, 20.0, 12.0)}
+    """
+    x, y, w, h = box
+    out = {}
+    for name, (lo, hi) in parts.items():
+        left = round(w * lo)
+        out[name] = (x + left, y, float(max(1, round(w * hi) - left)), h)
+    return out
+
+
+def part_boxes(region: str, boxes: dict[str, tuple[float, float, float, float]]
+               ) -> dict[str, tuple[float, float, float, float]]:
+    """The sub-template boxes cut from ``region``'s box: the lip corners of the mouth
+    (:func:`corner_boxes`), the brow parts of the brows (:func:`brow_boxes`); none else."""
+    if region == "mouth" and CORNER_WIDTH > 0:
+        return corner_boxes(boxes["mouth"], CORNER_WIDTH)
+    if region == "brows":
+        return brow_boxes(boxes["brows"], BROW_PARTS)
+    return {}
+
+
 def template_box(region: str,
                  boxes: dict[str, tuple[float, float, float, float]]
                  ) -> tuple[float, float, float, float]:
-    """The canonical box a template of ``region`` was cut from: the region's, or for a lip
-    corner (:data:`CORNERS`) its end of the mouth box (:func:`corner_boxes`)."""
-    if region in CORNERS:
-        return corner_boxes(boxes["mouth"], CORNER_WIDTH)[region]
+    """The canonical box a template of ``region`` was cut from: the region's, or for a
+    sub-template (a lip corner, a brow part: :data:`NETWORK_REGION`) its part of its parent's
+    box (:func:`part_boxes`)."""
+    if region in NETWORK_REGION:
+        return part_boxes(NETWORK_REGION[region], boxes)[region]
     return boxes[region]
 
 
@@ -298,7 +334,8 @@ def build_templates(
     """Template names ('<region>.<action>'), regions and pixels from the canonical views.
 
     The mouth's templates are followed by the lip corners of each of its actions
-    ('corner_l.<action>', 'corner_r.<action>', :data:`CORNER_WIDTH`).
+    ('corner_l.<action>', 'corner_r.<action>', :data:`CORNER_WIDTH`), the brows' by the
+    brow parts of each of theirs (:data:`BROW_PARTS`).
     ``only``: exactly these names, none dropped as a near-duplicate (another view's
     templates, which must match the reference view's one for one).
     """
@@ -331,16 +368,15 @@ def build_templates(
             names.append(f"{region}.{action}")
             regions.append(region)
             pixels.append(crop)
-        if region == "mouth" and CORNER_WIDTH > 0:
-            actions = [n.split(".", 1)[1] for n, r in zip(names, regions, strict=True)
-                       if r == "mouth"]
-            for side, box in corner_boxes(boxes["mouth"], CORNER_WIDTH).items():
-                for action in actions:
-                    name = f"{side}.{action}"
-                    if only is None or name in only:
-                        names.append(name)
-                        regions.append(side)
-                        pixels.append(extract_template(canon_images[action], box))
+        actions = [n.split(".", 1)[1] for n, r in zip(names, regions, strict=True)
+                   if r == region]
+        for side, box in part_boxes(region, boxes).items():
+            for action in actions:
+                name = f"{side}.{action}"
+                if only is None or name in only:
+                    names.append(name)
+                    regions.append(side)
+                    pixels.append(extract_template(canon_images[action], box))
     return names, regions, pixels
 
 

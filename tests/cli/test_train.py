@@ -21,7 +21,8 @@ from scipy.interpolate import RBFInterpolator
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.interp.regions import DEFAULT_REGION_MAP
 from facetrack_cli.io.bundle import load_bundle
-from facetrack_cli.pipeline.train import CORNER_WIDTH
+from facetrack_cli.match.tracker import ANCHOR_WEIGHTS
+from facetrack_cli.pipeline.train import BROW_PARTS, CORNER_WIDTH
 
 Facetrack = Callable[..., Any]  # the `facetrack` fixture of conftest.py
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
@@ -29,6 +30,7 @@ LABELS = FIXTURES / "clip" / "labels"
 BAD = FIXTURES / "bad"
 LOCAL = ("brows", "eye_l", "eye_r", "mouth")
 CORNERS = ("corner_l", "corner_r")  # the lip corners, read by the mouth network
+PARTS = tuple(BROW_PARTS)  # the brow parts, read by the brows network
 
 
 @pytest.fixture(scope="module")
@@ -54,11 +56,12 @@ def test_bundle_holds_muscles_templates_size_and_loo_error(
     np.testing.assert_allclose(arrays["loo_error"], loo)
 
 
-def test_lip_corner_templates_are_the_ends_of_each_mouth_template(
-    bundle: tuple[dict[str, Any], dict[str, np.ndarray]],
-) -> None:
-    """Oracle: column slices of each whole-mouth template's own pixels (read from the bundle
-    here), and the centres of those slices; the mouth network reads the corners too."""
+def parent_and_parts(
+    bundle: tuple[dict[str, Any], dict[str, np.ndarray]], parent: str, parts: tuple[str, ...]
+) -> tuple[list[str], dict[str, np.ndarray], np.ndarray, list[str], list[str]]:
+    """Template names, each local template's pixels (unpacked from the bundle's flat array
+    here), the centres, and the names of the ``parent`` region's templates and of its
+    ``parts``' templates."""
     manifest, arrays = bundle
     names, regions = manifest["templates"], manifest["template_regions"]
     shapes = arrays["bank.local.template_shapes"]
@@ -66,9 +69,18 @@ def test_lip_corner_templates_are_the_ends_of_each_mouth_template(
     flat = arrays["bank.local.template_pixels"]
     pixels = {name: flat[e - h * w:e].reshape(h, w)
               for name, (h, w), e in zip(names[:len(shapes)], shapes, ends, strict=True)}
-    centres = arrays["layout.centres"]
-    whole = [n for n, r in zip(names, regions, strict=True) if r == "mouth"]
-    corners = [n for n, r in zip(names, regions, strict=True) if r in CORNERS]
+    whole = [n for n, r in zip(names, regions, strict=True) if r == parent]
+    cut = [n for n, r in zip(names, regions, strict=True) if r in parts]
+    return names, pixels, arrays["layout.centres"], whole, cut
+
+
+def test_lip_corner_templates_are_the_ends_of_each_mouth_template(
+    bundle: tuple[dict[str, Any], dict[str, np.ndarray]],
+) -> None:
+    """Oracle: column slices of each whole-mouth template's own pixels (read from the bundle
+    here), and the centres of those slices; the mouth network reads the corners too."""
+    manifest, arrays = bundle
+    names, pixels, centres, whole, corners = parent_and_parts(bundle, "mouth", CORNERS)
     assert whole and len(corners) == 2 * len(whole)
     for name in whole:
         action = name.split(".", 1)[1]
@@ -88,6 +100,33 @@ def test_lip_corner_templates_are_the_ends_of_each_mouth_template(
     np.testing.assert_array_equal(arrays["rbf.mouth.inputs"], columns)
 
 
+def test_brow_part_templates_are_column_slices_of_each_brows_template(
+    bundle: tuple[dict[str, Any], dict[str, np.ndarray]],
+) -> None:
+    """Oracle: column slices of each whole-brows template's own pixels (read from the bundle
+    here), from round(w * left) to round(w * right), and the centres of those slices; the
+    brows network reads the parts too, and the tracker anchors on none of them (they are
+    regions of their own)."""
+    manifest, arrays = bundle
+    names, pixels, centres, whole, parts = parent_and_parts(bundle, "brows", PARTS)
+    assert PARTS and {"brows.brow_raise", "brows.frown"} <= set(whole)
+    assert len(parts) == len(PARTS) * len(whole)
+    for name in whole:
+        action = name.split(".", 1)[1]
+        brows = pixels[name]
+        h, w = brows.shape
+        centre = centres[names.index(name)]
+        for part, (left, right) in BROW_PARTS.items():
+            a, b = round(w * left), round(w * right)
+            np.testing.assert_array_equal(pixels[f"{part}.{action}"], brows[:, a:b])
+            shift = np.array([(a + b - 1) / 2.0 - (w - 1) / 2.0, 0.0])
+            np.testing.assert_allclose(centres[names.index(f"{part}.{action}")], centre + shift)
+    features = manifest["feature_templates"]
+    columns = [i for i, n in enumerate(features) if n in whole or n in parts]
+    np.testing.assert_array_equal(arrays["rbf.brows.inputs"], columns)
+    assert not set(PARTS) & set(ANCHOR_WEIGHTS)
+
+
 def test_loo_error_is_the_leave_one_out_rms_of_each_regions_network(
     bundle: tuple[dict[str, Any], dict[str, np.ndarray]],
 ) -> None:
@@ -103,8 +142,9 @@ def test_loo_error_is_the_leave_one_out_rms_of_each_regions_network(
     for region, muscles in DEFAULT_REGION_MAP.items():
         V, Y = arrays[f"rbf.{region}.V"], arrays[f"rbf.{region}.Y"]  # variants, frame order
         assert len(V) % n == 0 and len(V) > n
-        # the mouth network also reads the lip corners (regions of their own)
-        reads = (region, *CORNERS) if region == "mouth" else (region,)
+        # the mouth network also reads the lip corners, the brows one the brow parts
+        # (regions of their own)
+        reads = {"mouth": (region, *CORNERS), "brows": (region, *PARTS)}.get(region, (region,))
         columns = [i for i, r in enumerate(manifest["template_regions"]) if r in reads]
         np.testing.assert_array_equal(V[:n], scores[:, columns])  # the first variant: as is
         smoothing = manifest["rbf"]["smoothing"][region]
@@ -136,7 +176,7 @@ def test_summary_lists_templates_and_loo_errors(
     listed = {}
     for line in lines:
         region, _, rest = line.strip().partition(" ")
-        if region in (*LOCAL, *CORNERS, "face") and ":" in rest:
+        if region in (*LOCAL, *CORNERS, *PARTS, "face") and ":" in rest:
             listed[region] = [a.strip() for a in rest.split(":", 1)[1].split(",")]
     for name, region in zip(manifest["templates"], manifest["template_regions"], strict=True):
         assert name.split(".", 1)[1] in listed[region], name
@@ -205,7 +245,7 @@ def test_local_templates_feed_no_full_face_network(
     assert manifest["template_mode"] == "local"  # the default
     features = manifest["feature_templates"]
     assert features and not [f for f in features if f.startswith("face.")]
-    assert {f.split(".", 1)[0] for f in features} == {*LOCAL, *CORNERS}
+    assert {f.split(".", 1)[0] for f in features} == {*LOCAL, *CORNERS, *PARTS}
     assert not [k for k in arrays if k.startswith("rbf.face.")]
 
 
@@ -217,7 +257,7 @@ def test_both_adds_full_face_templates_to_the_features(
     assert outcome.code == 0, outcome.stderr
     manifest, _ = load_bundle(model)
     regions = {f.split(".", 1)[0] for f in manifest["feature_templates"]}
-    assert regions == {*LOCAL, *CORNERS, "face"}
+    assert regions == {*LOCAL, *CORNERS, *PARTS, "face"}
 
 
 def test_full_uses_full_face_templates_only(facetrack: Facetrack, tmp_path: Path) -> None:
