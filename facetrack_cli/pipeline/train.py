@@ -368,14 +368,15 @@ def build_templates(
             names.append(f"{region}.{action}")
             regions.append(region)
             pixels.append(crop)
+        # the region's sub-templates (lip corners, brow parts): one of each kept action
         actions = [n.split(".", 1)[1] for n, r in zip(names, regions, strict=True)
                    if r == region]
-        for side, box in part_boxes(region, boxes).items():
+        for part, box in part_boxes(region, boxes).items():
             for action in actions:
-                name = f"{side}.{action}"
+                name = f"{part}.{action}"
                 if only is None or name in only:
                     names.append(name)
-                    regions.append(side)
+                    regions.append(part)
                     pixels.append(extract_template(canon_images[action], box))
     return names, regions, pixels
 
