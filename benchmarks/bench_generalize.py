@@ -1,13 +1,17 @@
 """Generalization: a model trained as the README says tracks takes that no training saw.
 
-For each face (procedural faces 0 and 3, and the astronaut photo of scikit-image), three
+For each face (procedural faces 0 and 3, and the astronaut photo of scikit-image), the
 models are trained from the labels of a still take, side by side in one run:
 
 - ``apex``: apex renders of every facial action only, at the front view
   (``--label-mixtures 0 --label-views none``), the training facetrack had first;
 - ``mixtures``: apexes and mixtures of actions at the front view (``--label-views none``);
 - ``default``: ``facetrack synth``'s default labels, which add the head views (a grid of
-  yaw 0/±10/±20° by pitch 0/±10°, each with its own templates and networks).
+  yaw 0/±10/±20° by pitch 0/±10°, each with its own templates and networks);
+- ``take``: the default labels, and every 3rd frame of a 60 s still ``random`` training
+  take (another seed; ``facetrack train TAKE_DIR``);
+- ``turns``: the same, the training take turning the head (``--pose-yaw 20 --pose-pitch 10``),
+  as the README trains.
 
 Each tracks held-out takes of the same face (another seed) with the causal ``predictive``
 filter: a ``random`` timeline (mixtures of actions), still and with head motion, light and
@@ -64,12 +68,20 @@ MODELS: dict[str, dict[str, object]] = {
     "apex": {"label_mixtures": 0, "label_views": ()},
     "mixtures": {"label_views": ()},
     "default": {},
-    "take": {},  # the default labels, and the frames of TRAINING_TAKE
+    "take": {},  # the default labels, and the frames of TRAINING_TAKES["take"]
+    "turns": {},  # the default labels, and the frames of TRAINING_TAKES["turns"]
 }
-#: The training take of the ``take`` model (README: ``synth --timeline random --duration
-#: 60``, then ``train`` on its folder): every 3rd frame also trains the networks.
+#: The training take of the ``take`` model (``synth --timeline random --duration 60``,
+#: then ``train`` on its folder): every 3rd frame also trains the networks.
 TRAINING_TAKE = {"seed": 11, "duration": 60.0, "timeline": "random",
                  "labels_per_expression": 1, "label_mixtures": 0, "label_views": ()}
+#: The training takes of each model that has them, by cache name. ``turns``: the README's
+#: training, the same take turning the head (``--pose-yaw 20 --pose-pitch 10``).
+TRAINING_TAKES: dict[str, dict[str, dict[str, object]]] = {
+    "take": {"random60": TRAINING_TAKE},
+    "turns": {"random60-turns": {**TRAINING_TAKE, "conditions": Conditions(
+        pose_yaw=20.0, pose_pitch=10.0)}},
+}
 
 
 def _face(face: str) -> SynthOptions:
@@ -108,11 +120,11 @@ def main() -> None:
         for kind in kinds:
             changes = MODELS[kind]
             # only the labels of the training take are used: its video can be short
-            cached = "views" if kind in ("default", "take") else kind  # a new name
+            cached = "views" if kind in ("default", *TRAINING_TAKES) else kind  # a new name
             labels = _take(f"train-f{face}-{cached}", replace(
                 base, seed=1, duration=0.2, **changes)) / "labels"  # type: ignore[arg-type]
-            takes = [_take(f"train-f{face}-random60", replace(base, **TRAINING_TAKE))] \
-                if kind == "take" else []  # type: ignore[arg-type]
+            takes = [_take(f"train-f{face}-{name}", replace(base, **options))  # type: ignore[arg-type]
+                     for name, options in TRAINING_TAKES.get(kind, {}).items()]
             start = time.perf_counter()
             path = CACHE / f"model-f{face}-{kind}.ftm"
             reuse = args.keep_models and path.exists()
@@ -163,7 +175,8 @@ def main() -> None:
         "labels' apex renders only (`--label-mixtures 0 --label-views none`); `mixtures`: "
         "apexes and mixtures at the front view (`--label-views none`); `default`: synth's "
         "default labels, with the head views; `take`: the same labels and every 3rd frame of a "
-        "60 s `random` training take (seed 11; `train TAKE_DIR`). "
+        "60 s `random` training take (seed 11; `train TAKE_DIR`); `turns`: the same, the "
+        "training take turning the head (`--pose-yaw 20 --pose-pitch 10`). "
         "Per-muscle r of every row is in the JSON (`muscle_r`)."
         + (f" Faces {', '.join(faces)} with models {', '.join(kinds)} were measured in this "
            f"run; the other rows are those of the run of {', '.join(dates)}." if dates else "")
