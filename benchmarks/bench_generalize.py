@@ -10,8 +10,9 @@ models are trained from the labels of a still take, side by side in one run:
   yaw 0/±10/±20° by pitch 0/±10°, each with its own templates and networks);
 - ``take``: the default labels, and every 3rd frame of a 60 s still ``random`` training
   take (another seed; ``facetrack train TAKE_DIR``);
-- ``turns``: the same, the training take turning the head (``--pose-yaw 20 --pose-pitch 10``),
-  as the README trains.
+- ``turns``: the same, the training take turning the head (``--pose-yaw 20 --pose-pitch 10``);
+- ``both``: the still take's frames, and a second take's (another seed) with head motion,
+  light and noise, turning yaw ±20° and pitch ±10°, as the README trains.
 
 Each tracks held-out takes of the same face (another seed) with the causal ``predictive``
 filter: a ``random`` timeline (mixtures of actions), still and with head motion, light and
@@ -70,17 +71,26 @@ MODELS: dict[str, dict[str, object]] = {
     "default": {},
     "take": {},  # the default labels, and the frames of TRAINING_TAKES["take"]
     "turns": {},  # the default labels, and the frames of TRAINING_TAKES["turns"]
+    "both": {},  # the default labels, and the frames of TRAINING_TAKES["both"]
+    "still+turns": {},  # the default labels, and the frames of TRAINING_TAKES["still+turns"]
 }
 #: The training take of the ``take`` model (``synth --timeline random --duration 60``,
 #: then ``train`` on its folder): every 3rd frame also trains the networks.
 TRAINING_TAKE = {"seed": 11, "duration": 60.0, "timeline": "random",
                  "labels_per_expression": 1, "label_mixtures": 0, "label_views": ()}
-#: The training takes of each model that has them, by cache name. ``turns``: the README's
-#: training, the same take turning the head (``--pose-yaw 20 --pose-pitch 10``).
+#: The training takes of each model that has them, by cache name. ``turns``: the same take
+#: turning the head (``--pose-yaw 20 --pose-pitch 10``); ``both`` (the README's training):
+#: the still take and a second one (another seed) turning, moving and relit as the test
+#: takes are, turning as far as the turning test.
 TRAINING_TAKES: dict[str, dict[str, dict[str, object]]] = {
     "take": {"random60": TRAINING_TAKE},
     "turns": {"random60-turns": {**TRAINING_TAKE, "conditions": Conditions(
         pose_yaw=20.0, pose_pitch=10.0)}},
+    "both": {"random60": TRAINING_TAKE, "random60-moving": {
+        **TRAINING_TAKE, "seed": 12, "conditions": replace(MOTION, pose_yaw=20.0,
+                                                           pose_pitch=10.0)}},
+    "still+turns": {"random60": TRAINING_TAKE, "random60-s12-turns": {
+        **TRAINING_TAKE, "seed": 12, "conditions": Conditions(pose_yaw=20.0, pose_pitch=10.0)}},
 }
 
 
@@ -176,7 +186,10 @@ def main() -> None:
         "apexes and mixtures at the front view (`--label-views none`); `default`: synth's "
         "default labels, with the head views; `take`: the same labels and every 3rd frame of a "
         "60 s `random` training take (seed 11; `train TAKE_DIR`); `turns`: the same, the "
-        "training take turning the head (`--pose-yaw 20 --pose-pitch 10`). "
+        "training take turning the head (`--pose-yaw 20 --pose-pitch 10`); `both`: the "
+        "still take's frames and those of a second one (seed 12) with the motion, light and "
+        "noise of the test takes, turning yaw ±20° and pitch ±10° (`train take1 --take take2`); "
+        "`still+turns`: the same, the second take only turning (no motion, light or noise). "
         "Per-muscle r of every row is in the JSON (`muscle_r`)."
         + (f" Faces {', '.join(faces)} with models {', '.join(kinds)} were measured in this "
            f"run; the other rows are those of the run of {', '.join(dates)}." if dates else "")
