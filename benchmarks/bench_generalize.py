@@ -12,7 +12,8 @@ models are trained from the labels of a still take, side by side in one run:
   take (another seed; ``facetrack train TAKE_DIR``);
 - ``turns``: the same, the training take turning the head (``--pose-yaw 20 --pose-pitch 10``);
 - ``both``: the still take's frames, and a second take's (another seed) with head motion,
-  light and noise, turning yaw ±20° and pitch ±10°, as the README trains.
+  light and noise, turning yaw ±20° and pitch ±10°;
+- ``still+turns``: the same, the second take only turning, as the README trains.
 
 Each tracks held-out takes of the same face (another seed) with the causal ``predictive``
 filter: a ``random`` timeline (mixtures of actions), still and with head motion, light and
@@ -79,9 +80,9 @@ MODELS: dict[str, dict[str, object]] = {
 TRAINING_TAKE = {"seed": 11, "duration": 60.0, "timeline": "random",
                  "labels_per_expression": 1, "label_mixtures": 0, "label_views": ()}
 #: The training takes of each model that has them, by cache name. ``turns``: the same take
-#: turning the head (``--pose-yaw 20 --pose-pitch 10``); ``both`` (the README's training):
-#: the still take and a second one (another seed) turning, moving and relit as the test
-#: takes are, turning as far as the turning test.
+#: turning the head (``--pose-yaw 20 --pose-pitch 10``); ``both``: the still take and a
+#: second one (another seed) moving and relit as the test takes are, turning as far as the
+#: turning test; ``still+turns`` (the README's training): the second take only turning.
 TRAINING_TAKES: dict[str, dict[str, dict[str, object]]] = {
     "take": {"random60": TRAINING_TAKE},
     "turns": {"random60-turns": {**TRAINING_TAKE, "conditions": Conditions(
