@@ -80,7 +80,7 @@ CORNERS = ("corner_l", "corner_r")
 #: inner brows, a small change in the whole-brows templates, whose outer ends do not move.
 BROW_PARTS: dict[str, tuple[float, float]] = {"glabella": (0.2, 0.8)}
 #: The region network that reads a template region's scores, where it is not the region's own.
-NETWORK_REGION = {"corner_l": "mouth", "corner_r": "mouth", **{p: "brows" for p in BROW_PARTS}}
+NETWORK_REGION = {**{c: "mouth" for c in CORNERS}, **{p: "brows" for p in BROW_PARTS}}
 
 
 @dataclass(frozen=True)

@@ -46,8 +46,8 @@ def write_h264(path: Path, frames: list[np.ndarray], pts: list[int], time_base: 
         stream = out.add_stream("libx264", rate=30)
         stream.height, stream.width = frames[0].shape[:2]
         stream.pix_fmt = "yuv420p"
-        stream.options = {"qp": "0"} if lossless else {"crf": "16"}
-        stream.options["threads"] = "1"
+        quality = {"qp": "0"} if lossless else {"crf": "16"}
+        stream.options = {**quality, "threads": "1"}
         stream.codec_context.time_base = time_base
         if rotation:
             stream.set_display_rotation(rotation)
