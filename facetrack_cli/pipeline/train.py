@@ -333,9 +333,13 @@ def build_templates(
 ) -> tuple[list[str], list[str], list[np.ndarray]]:
     """Template names ('<region>.<action>'), regions and pixels from the canonical views.
 
-    The mouth's templates are followed by the lip corners of each of its actions
-    ('corner_l.<action>', 'corner_r.<action>', :data:`CORNER_WIDTH`), the brows' by the
-    brow parts of each of theirs (:data:`BROW_PARTS`).
+    The mouth's templates are followed by its lip corners ('corner_l.<action>',
+    'corner_r.<action>', :data:`CORNER_WIDTH`), the brows' by its brow parts
+    (:data:`BROW_PARTS`). A region has a template of the neutral face and of each action
+    that moves one of its muscles, less those nearly the same as one it already has
+    (:data:`DUPLICATE_NCC`); a part is held to that test on its own pixels, since it can
+    change where its whole region hardly does (a frown's inner brows on a face whose brows
+    are faint).
     ``only``: exactly these names, none dropped as a near-duplicate (another view's
     templates, which must match the reference view's one for one).
     """
@@ -345,39 +349,26 @@ def build_templates(
     # picks which scores feed the networks (FEATURES).
     ordered = sorted(groups.items(), key=lambda item: neutral not in item[1])  # neutral first
     for region in (*LOCAL, "face"):
-        kept: list[np.ndarray] = []
-        for action, members in ordered:
-            is_neutral = neutral in members
-            if only is not None and f"{region}.{action}" not in only:
-                continue
-            if only is None and region != "face" and not (
-                is_neutral or _moves(labels, members[0], region_map.get(region, []))
-            ):
-                continue
-            if region == "face":  # matched at half resolution (see match.tracker)
-                x, y, w, h = boxes[region]
-                crop = extract_template(
-                    cv2.pyrDown(canon_images[action]), (x / 2, y / 2, w / 2, h / 2)
-                )
-            else:
-                crop = extract_template(canon_images[action], boxes[region])
-            if only is None and not is_neutral \
-                    and any(_ncc_same_size(crop, k) > DUPLICATE_NCC for k in kept):
-                continue
-            kept.append(crop)
-            names.append(f"{region}.{action}")
-            regions.append(region)
-            pixels.append(crop)
-        # the region's sub-templates (lip corners, brow parts): one of each kept action
-        actions = [n.split(".", 1)[1] for n, r in zip(names, regions, strict=True)
-                   if r == region]
-        for part, box in part_boxes(region, boxes).items():
-            for action in actions:
+        # the actions with a template of the region or of its parts, the neutral one first
+        moving = [action for action, members in ordered if region == "face"
+                  or neutral in members or _moves(labels, members[0], region_map.get(region, []))]
+        half = region == "face"  # matched at half resolution (see match.tracker)
+        for part, box in {region: boxes[region], **part_boxes(region, boxes)}.items():
+            kept: list[np.ndarray] = []
+            for action in moving:
                 name = f"{part}.{action}"
-                if only is None or name in only:
-                    names.append(name)
-                    regions.append(part)
-                    pixels.append(extract_template(canon_images[action], box))
+                if only is not None and name not in only:
+                    continue
+                crop = extract_template(cv2.pyrDown(canon_images[action]),
+                                        [v / 2 for v in box]) if half \
+                    else extract_template(canon_images[action], box)
+                # the neutral one comes first, and nothing is kept yet to repeat
+                if only is None and any(_ncc_same_size(crop, k) > DUPLICATE_NCC for k in kept):
+                    continue
+                kept.append(crop)
+                names.append(name)
+                regions.append(part)
+                pixels.append(crop)
     return names, regions, pixels
 
 

@@ -1,9 +1,12 @@
-"""Frames marked ``template = 0`` train the networks and give no templates (pipeline.train)."""
+"""pipeline.train: frames marked ``template = 0`` train the networks and give no templates;
+which templates a region and its parts get."""
 
 from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from types import SimpleNamespace
+from typing import cast
 
 import numpy as np
 import pandas as pd
@@ -11,7 +14,16 @@ import pytest
 
 from facetrack_cli.fem.expressions import LIBRARY, activation_vector
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
-from facetrack_cli.pipeline.train import AUGMENTATIONS, train, training_summary
+from facetrack_cli.interp.regions import DEFAULT_REGION_MAP
+from facetrack_cli.io.labels import LabelSet
+from facetrack_cli.pipeline.train import (
+    AUGMENTATIONS,
+    BROW_PARTS,
+    DUPLICATE_NCC,
+    build_templates,
+    train,
+    training_summary,
+)
 
 LABELS = Path(__file__).resolve().parents[2] / "fixtures" / "clip" / "labels"
 
@@ -68,3 +80,57 @@ def test_the_summary_reads_bundles_from_before_the_smoothing_choice(with_mixture
     older = {**result.manifest, "rbf": {"kernel": "linear", "degree": 1, "smoothing": 0.0}}
     lines = training_summary(older).splitlines()
     assert "smoothing 0" in lines and lines[0] == result.summary.splitlines()[0]
+
+
+def _ncc(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.corrcoef(a.ravel(), b.ravel())[0, 1])
+
+
+def test_a_brow_part_is_kept_by_its_own_pixels_where_its_whole_region_hardly_changes() -> None:
+    """Oracle: numpy's correlation of the crops. A frown that changes only the middle of the
+    brows box, too little for a whole-brows template of its own (correlation with the
+    neutral one above DUPLICATE_NCC), still gets its glabella template, cut from its own
+    image; an action the glabella does not tell from one it has gets none, and an action
+    that moves no brow muscle gets no brows template of either kind."""
+    rng = np.random.default_rng(0)
+    neutral = rng.uniform(40, 200, (240, 320)).astype(np.float32)
+    box = (100.0, 60.0, 100.0, 20.0)  # the brows box; its glabella is columns 120–179
+    x, y, w, h = (int(v) for v in box)
+    frown = neutral.copy()
+    frown[y:y + h, x + 45:x + 55] += rng.normal(0.0, 13.0, (h, 10)).astype(np.float32)
+    raised = neutral.copy()
+    raised[y:y + h, x:x + w] = np.roll(raised[y:y + h, x:x + w], -3, axis=0)
+    smile = neutral.copy()  # a change of its own in the brows box, which it does not move
+    smile[y:y + h, x:x + w] = np.roll(smile[y:y + h, x:x + w], 3, axis=0)
+    images = {"neutral": neutral, "frown": frown, "brow_raise": raised,
+              "surprise": raised.copy(), "smile": smile}
+    actions = list(images)
+    activations = np.zeros((len(actions), len(MUSCLE_NAMES)))
+    for row, action in enumerate(actions):
+        if action != "neutral":
+            activations[row] = activation_vector(LIBRARY[action])
+    labels = cast(LabelSet, SimpleNamespace(activations=activations))
+    boxes = {"brows": box, "eye_l": (200.0, 90.0, 30.0, 20.0), "eye_r": (90.0, 90.0, 30.0, 20.0),
+             "mouth": (120.0, 150.0, 80.0, 30.0), "face": (80.0, 40.0, 160.0, 180.0)}
+    names, regions, pixels = build_templates(
+        images, labels, {a: [i] for i, a in enumerate(actions)}, 0, boxes,
+        {"brows": DEFAULT_REGION_MAP["brows"]}, only=None)
+    brows = [n for n in names if n.startswith(("brows.", "glabella."))]
+    gx0, gw = x + round(0.2 * w), round(0.8 * w) - round(0.2 * w)
+    whole = {a: images[a][y:y + h, x:x + w] for a in actions}
+    part = {a: images[a][y:y + h, gx0:gx0 + gw] for a in actions}
+    assert BROW_PARTS == {"glabella": (0.2, 0.8)}
+    assert _ncc(whole["frown"], whole["neutral"]) > DUPLICATE_NCC  # no whole-brows frown
+    assert _ncc(part["frown"], part["neutral"]) < DUPLICATE_NCC  # but its glabella differs
+    assert _ncc(part["surprise"], part["brow_raise"]) > DUPLICATE_NCC  # the same as the raise
+    # smile moves no brow muscle: neither kind of brows template, though its pixels differ
+    assert not set(LIBRARY["smile"]) & set(DEFAULT_REGION_MAP["brows"])
+    for crops in (whole, part):
+        assert all(_ncc(crops["smile"], crops[a]) < DUPLICATE_NCC for a in actions[:-1])
+    assert brows == ["brows.neutral", "brows.brow_raise",
+                     "glabella.neutral", "glabella.frown", "glabella.brow_raise"]
+    for name in brows:
+        kind, action = name.split(".")
+        expected = (whole if kind == "brows" else part)[action]
+        np.testing.assert_array_equal(pixels[names.index(name)], expected)
+        assert regions[names.index(name)] == kind
