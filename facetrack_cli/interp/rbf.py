@@ -149,7 +149,9 @@ class RBFNetwork:
 
     def _centres(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The distinct training points as the kernel sees them (P, d), their mean targets
-        (P, k) and multiplicities (P,); sets ``_Z``, ``_merged`` and the empty LOO cache."""
+        (P, k) and multiplicities (P,); sets ``_Z``, ``_merged`` (with duplicates: those
+        three and each point's centre, for the leave-one-out residuals; else None) and the
+        empty LOO cache."""
         Z = (self.V - self.mean) / self.scale
         centres, inverse, counts = np.unique(
             Z, axis=0, return_inverse=True, return_counts=True
@@ -159,7 +161,8 @@ class RBFNetwork:
         np.add.at(targets, inverse, self.Y)
         targets /= counts[:, None]
         self._Z = Z  # the training points as the kernel sees them, in training order
-        self._merged = bool(self.V.shape[0] - centres.shape[0])
+        self._merged = (centres, targets, counts, inverse) \
+            if self.V.shape[0] > centres.shape[0] else None
         # leave-one-out residuals by grouping (None: each point alone), computed once each:
         # train asks for a network's grouped residuals to choose its smoothing and again for
         # the error it reports
@@ -222,8 +225,11 @@ class RBFNetwork:
         [[Φ + S, P], [Pᵀ, 0]] and α = M⁻¹[Y; 0] its solution, the residuals of the points
         G left out together are ((M⁻¹)_GG)⁻¹ α_G — one factorization instead of N refits.
         The standardization (:attr:`mean`, :attr:`scale`) and the tail degree are those of
-        the whole training set. Points merged as duplicates are refitted one by one
-        instead. With a single training point there is nothing to predict from: all NaN.
+        the whole training set. With duplicates merged, the system is the merged one (a
+        centre's smoothing divided by its copies), and a group that holds every copy of its
+        centres leaves those centres out in closed form; a group that leaves copies of one
+        behind changes that centre's target and smoothing, and is refitted. With a single
+        training point there is nothing to predict from: all NaN.
         """
         label = None if groups is None else np.asarray(groups).reshape(-1)
         if label is not None and label.shape != (self.V.shape[0],):
@@ -236,14 +242,16 @@ class RBFNetwork:
         if label is None:
             label = np.arange(N)
         if np.unique(label).size > 1:
-            residuals = self._refit_residuals(label) if self._merged \
+            residuals = self._merged_residuals(label) if self._merged is not None \
                 else self._rippa_residuals(label)
         self._loo_residuals[key] = residuals
         return residuals
 
-    def _system(self) -> np.ndarray:
-        """The interpolation matrix M that scipy solves, on the (distinct) training points."""
-        Z = self._Z
+    def _system(self, Z: np.ndarray | None = None, smoothing: object = None) -> np.ndarray:
+        """The interpolation matrix M that scipy solves: on the training points (distinct),
+        or on the points ``Z`` with ``smoothing`` per point (merged centres)."""
+        if Z is None:
+            Z, smoothing = self._Z, self.smoothing
         n = Z.shape[0]
         lo, hi = Z.min(axis=0), Z.max(axis=0)
         half = np.where(hi > lo, (hi - lo) / 2.0, 1.0)
@@ -252,7 +260,7 @@ class RBFNetwork:
         r = P.shape[1]
         M = np.zeros((n + r, n + r))
         M[:n, :n] = -cdist(Z, Z)  # scipy's linear kernel, φ(r) = −r
-        M[np.arange(n), np.arange(n)] += self.smoothing
+        M[np.arange(n), np.arange(n)] += smoothing
         M[:n, n:] = P
         M[n:, :n] = P.T
         return M
@@ -267,9 +275,38 @@ class RBFNetwork:
             residuals[idx] = np.linalg.solve(inverse[np.ix_(idx, idx)], alpha[idx])
         return residuals
 
-    def _refit_residuals(self, label: np.ndarray) -> np.ndarray:
+    def _merged_residuals(self, label: np.ndarray) -> np.ndarray:
+        """:meth:`loo_residuals` with duplicates merged: Rippa's formula on the merged
+        system for a group holding every copy of its centres, a refit for the others."""
+        assert self._merged is not None
+        centres, targets, counts, inverse = self._merged
+        P = len(centres)
+        system = np.linalg.inv(self._system(centres, self.smoothing / counts))
+        alpha = system[:, :P] @ targets
         residuals = np.empty_like(self.Y)
+        partial = []
         for g in np.unique(label):
+            idx = np.flatnonzero(label == g)
+            own = np.unique(inverse[idx])
+            if counts[own].sum() != idx.size:  # copies of a centre stay behind
+                partial.append(g)
+                continue
+            # the centres' residuals (mean target − f₋G), then each copy's own target
+            e = np.linalg.solve(system[np.ix_(own, own)], alpha[own])
+            residuals[idx] = self.Y[idx] - targets[inverse[idx]] \
+                + e[np.searchsorted(own, inverse[idx])]
+        if partial:
+            refit = self._refit_residuals(label, partial)
+            out = np.isin(label, partial)
+            residuals[out] = refit[out]
+        return residuals
+
+    def _refit_residuals(self, label: np.ndarray,
+                         groups: Sequence[object] | None = None) -> np.ndarray:
+        """Leave-group-out residuals by refitting without each of ``groups`` (all by
+        default); the rows of other groups are left unset."""
+        residuals = np.empty_like(self.Y)
+        for g in np.unique(label) if groups is None else groups:
             keep = label != g
             refit = RBFNetwork(self.V[keep], self.Y[keep], smoothing=self.smoothing,
                                degree=self.requested_degree, standardize=self.standardize)

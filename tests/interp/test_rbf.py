@@ -112,6 +112,36 @@ def test_duplicates_merged_as_the_penalized_fit_on_all_points() -> None:
     np.testing.assert_allclose(exact.predict(V[:3]), Y[:3] + 0.5, atol=1e-9)
 
 
+def _merged_oracle(V: np.ndarray, Y: np.ndarray, smoothing: float) -> RBFInterpolator:
+    """scipy's fit on the points with duplicates: with smoothing, as they are; without, at
+    each distinct point the mean of its targets."""
+    if smoothing > 0:
+        return RBFInterpolator(V, Y, kernel="linear", degree=1, smoothing=smoothing)
+    centres, inverse = np.unique(V, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    means = np.array([Y[inverse == c].mean(axis=0) for c in range(len(centres))])
+    return RBFInterpolator(centres, means, kernel="linear", degree=1)
+
+
+@pytest.mark.parametrize("smoothing", [0.0, 0.2])
+def test_leave_group_out_with_duplicates_equals_brute_force_refits(smoothing: float) -> None:
+    """Groups that hold every copy of a duplicated point, groups that leave a copy behind,
+    and groups of distinct points: each left out and scipy refitted on the rest."""
+    rng = np.random.default_rng(16)
+    V, Y = scores(rng, 30, 2), rng.normal(size=(30, 2))
+    # point 0 twice more, in its own group; point 4 (group 1) once more, in group 7
+    V_dup, Y_dup = np.vstack([V, V[[0, 0, 4]]]), np.vstack([Y, Y[[0, 0, 4]] + 0.5])
+    groups = np.concatenate([np.arange(30) // 3, [0, 0, 7]])
+    net = RBFNetwork(V_dup, Y_dup, smoothing=smoothing)
+    assert net.notes and "merged 3 duplicate" in net.notes[0]
+    residuals = np.empty_like(Y_dup)
+    for g in np.unique(groups):
+        out = groups == g
+        refit = _merged_oracle(V_dup[~out], Y_dup[~out], smoothing)
+        residuals[out] = Y_dup[out] - refit(V_dup[out])
+    np.testing.assert_allclose(net.loo_residuals(groups), residuals, atol=1e-8)
+
+
 def test_too_few_points_for_an_affine_tail_fall_back_to_a_constant() -> None:
     rng = np.random.default_rng(7)
     V, Y, V_new = scores(rng, 3, 4), rng.normal(size=(3, 2)), scores(rng, 5, 4)
