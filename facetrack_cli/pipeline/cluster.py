@@ -13,18 +13,19 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import threading
 import uuid
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any, TypeVar
-
-import dask
-import distributed
-from distributed.diagnostics.plugin import WorkerPlugin
-from tqdm import tqdm
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.progress import progress
+
+if TYPE_CHECKING:
+    import distributed
+
+# Dask is imported where a cluster is used: a run of many videos in this process (one job,
+# no scheduler; ``track --out-dir``, ``eval --truth-dir``) starts without it, 0.9 s sooner
+# (importing batch and track, median of 8: 6.48 s → 5.59 s on a loaded machine).
 
 R = TypeVar("R")
 #: Seconds to wait for a scheduler to answer, and for its first worker to join.
@@ -60,6 +61,9 @@ def connect(jobs: int = 1, scheduler: str | None = None) -> Iterator[distributed
     if scheduler is None and jobs == 1:
         yield None
         return
+    import dask
+    import distributed
+
     with contextlib.ExitStack() as stack:
         if scheduler is None:
             stack.enter_context(
@@ -126,8 +130,9 @@ def run_tasks(
         when Dask gave up on it, e.g. ``KilledWorker``). It must not raise.
     shared : dict, optional
         Keyword arguments every call gets, sent to each worker once rather than with
-        every task: held by a worker plugin (:class:`Shared`), which the scheduler also
-        gives to the workers that join later — one restarted after it was killed.
+        every task: held by a worker plugin (:class:`~facetrack_cli.pipeline.workers.Shared`),
+        which the scheduler also gives to the workers that join later — one restarted
+        after it was killed.
 
     Raises
     ------
@@ -167,12 +172,16 @@ def _on_cluster(
     results: dict[int, R],
 ) -> None:
     """Submit every call, then fill ``results`` as the tasks finish (see :func:`run_tasks`)."""
+    import distributed
+
+    from facetrack_cli.pipeline.workers import Shared, with_shared
+
     # unique names per run, so that two runs on one cluster never share a task or a plugin
     plugin = f"facetrack-shared-{uuid.uuid4().hex}"
     client.register_plugin(Shared(shared), name=plugin)
     futures = {
         client.submit(
-            _with_shared, function, plugin, *args, key=f"{key}-{uuid.uuid4().hex}"
+            with_shared, function, plugin, *args, key=f"{key}-{uuid.uuid4().hex}"
         ): i
         for i, (key, args) in enumerate(calls)
     }
@@ -190,20 +199,3 @@ def _on_cluster(
     finally:
         with contextlib.suppress(Exception):  # a cluster going away forgets it anyway
             client.unregister_worker_plugin(plugin)
-
-
-class Shared(WorkerPlugin):
-    """Values every task of a run needs (e.g. a model bundle's bytes), held by each worker."""
-
-    def __init__(self, values: dict[str, Any]) -> None:
-        self.values = values
-
-
-def _with_shared(function: Callable[..., R], plugin: str, *args: Any) -> R:
-    """``function(*args, **shared)`` on a worker, ``shared`` from its :class:`Shared` plugin."""
-    shared: Shared = distributed.get_worker().plugins[plugin]  # type: ignore[assignment]
-    # tqdm's default lock is a multiprocessing RLock, a named semaphore: a worker that is
-    # terminated (Ctrl-C, a lost node) leaves it to multiprocessing's resource tracker,
-    # which then warns on the client's stderr. A worker's bars are off; a thread lock does.
-    tqdm.set_lock(threading.RLock())
-    return function(*args, **shared.values)

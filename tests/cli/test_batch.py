@@ -314,3 +314,13 @@ def test_a_worker_killed_mid_task_is_replaced_and_outputs_are_complete(
         np.testing.assert_equal(attributes, expected)
     assert partials(out) == []
     assert killed in stems
+
+
+def test_a_run_in_one_process_does_not_import_dask() -> None:
+    """The batch and corpus runners import Dask only when a cluster is used (one job and no
+    scheduler run in this process): checked in a fresh interpreter's ``sys.modules``."""
+    code = ("import sys, facetrack_cli.pipeline.batch, facetrack_cli.pipeline.corpus; "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'dask', 'distributed'}))")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True).stdout
+    assert out.strip() == "[]"
