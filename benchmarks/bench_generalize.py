@@ -1,7 +1,8 @@
 """Generalization: a model trained as the README says tracks takes that no training saw.
 
-For each face (procedural faces 0 and 3, and the astronaut photo of scikit-image), the
-models are trained from the labels of a still take, side by side in one run:
+For each face (procedural faces 0 and 3; the astronaut photo of scikit-image, whose fringe
+hides the brows; and the portrait of Grace Hopper that matplotlib ships, brows and glasses in
+view), the models are trained from the labels of a still take, side by side in one run:
 
 - ``apex``: apex renders of every facial action only, at the front view
   (``--label-mixtures 0 --label-views none``), the training facetrack had first;
@@ -19,7 +20,7 @@ Each tracks held-out takes of the same face (another seed) with the causal ``pre
 filter: a ``random`` timeline (mixtures of actions), still and with head motion, light and
 noise; a ``random`` timeline turning yaw ±20° and pitch ±10°; the default timeline, still.
 
-    .venv/bin/python benchmarks/bench_generalize.py [--faces 0,3,photo] [--duration 20]
+    .venv/bin/python benchmarks/bench_generalize.py [--faces 0,3,photo,hopper] [--duration 20]
 
 Takes are rendered by facetrack into ``benchmarks/.cache/generalize`` (kept between runs).
 A run of some faces keeps the other faces' rows of the results it replaces, each with the
@@ -36,6 +37,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import cv2
+import matplotlib.cbook
 import numpy as np
 import pandas as pd
 from bench_sweep import ASTRONAUT_LANDMARKS
@@ -55,7 +57,10 @@ from facetrack_cli.pipeline.train import save, train
 from facetrack_cli.render.conditions import Conditions
 
 CACHE = Path(__file__).resolve().parent / ".cache" / "generalize"
-FACES = ("0", "3", "photo")
+FACES = ("0", "3", "photo", "hopper")
+#: Eye centres (the image's left, then right) and mouth centre in matplotlib's
+#: ``grace_hopper.jpg`` (512×600), read off the photo.
+HOPPER_LANDMARKS = (220.0, 188.0, 305.0, 185.0, 265.0, 274.0)
 #: The conditions of the accuracy goal's second row.
 MOTION = Conditions(pose_scale=0.10, pose_roll=10.0, pose_yaw=8.0, pose_shift=0.05,
                     light_gain=0.3, light_bias=15.0, noise=3.0)  # fmt: skip
@@ -96,6 +101,9 @@ TRAINING_TAKES: dict[str, dict[str, dict[str, object]]] = {
 
 
 def _face(face: str) -> SynthOptions:
+    if face == "hopper":
+        path = matplotlib.cbook.get_sample_data("grace_hopper.jpg", asfileobj=False)
+        return SynthOptions(texture=str(path), texture_landmarks=HOPPER_LANDMARKS)
     if face != "photo":
         return SynthOptions(face=int(face))
     path = CACHE / "astronaut.png"
