@@ -23,6 +23,12 @@ from scipy.spatial.distance import cdist
 from facetrack_cli.interp.regions import FULL_FACE
 
 KERNEL = "linear"
+#: A group left out in closed form must leave the tail determined: Rippa's formula needs the
+#: system without it to be non-singular, which for distinct points holds exactly when the
+#: points left determine the tail. Groups whose removal leaves the tail this much worse
+#: conditioned than on all points (1 − σ_max² of their rows of the tail's orthonormal
+#: basis, :func:`_weak_tail`) are refitted instead, as a refit defines them.
+WEAK_TAIL = 1e-8
 
 
 def _matrix(a: object, name: str) -> np.ndarray:
@@ -55,6 +61,22 @@ def _tail_degree(Z: np.ndarray, degree: int) -> tuple[int, str | None]:
         f"a degree-1 tail over {d} scores needs {d + 1} affinely independent training "
         f"points, these span only {rank}; using a constant (degree-0) tail"
     )
+
+
+def _weak_tail(tail: np.ndarray, groups: Sequence[np.ndarray]) -> list[bool]:
+    """For each group of rows, whether the tail matrix ``tail`` (n, r) without them may no
+    longer have full column rank (:data:`WEAK_TAIL`).
+
+    With tail = Q R (Q orthonormal), the rows kept span what they span in Q, and
+    Q_keptᵀ Q_kept = I − Q_Gᵀ Q_G: its smallest eigenvalue, 1 − σ_max(Q_G)², is how much
+    worse conditioned the tail becomes without G (0: it loses rank).
+
+    >>> tail = np.column_stack([np.ones(4), [0.0, 0.0, 0.0, 1.0]])  # x = 1 at one point
+    >>> _weak_tail(tail, [np.array([3]), np.array([0])])
+    [True, False]
+    """
+    Q = np.linalg.qr(tail)[0]
+    return [bool(1.0 - np.linalg.norm(Q[idx], 2) ** 2 < WEAK_TAIL) for idx in groups]
 
 
 class RBFNetwork:
@@ -228,8 +250,11 @@ class RBFNetwork:
         the whole training set. With duplicates merged, the system is the merged one (a
         centre's smoothing divided by its copies), and a group that holds every copy of its
         centres leaves those centres out in closed form; a group that leaves copies of one
-        behind changes that centre's target and smoothing, and is refitted. With a single
-        training point there is nothing to predict from: all NaN.
+        behind changes that centre's target and smoothing, and is refitted. So is a group
+        whose points are the only ones to vary some direction of the scores
+        (:data:`WEAK_TAIL`): without them the system is singular, and the refit has a
+        constant tail. With a single training point there is nothing to predict from: all
+        NaN.
         """
         label = None if groups is None else np.asarray(groups).reshape(-1)
         if label is not None and label.shape != (self.V.shape[0],):
@@ -267,12 +292,18 @@ class RBFNetwork:
 
     def _rippa_residuals(self, label: np.ndarray) -> np.ndarray:
         n = self.V.shape[0]
-        inverse = np.linalg.inv(self._system())
+        system = self._system()
+        inverse = np.linalg.inv(system)
         alpha = inverse[:, :n] @ self.Y
         residuals = np.empty_like(self.Y)
-        for g in np.unique(label):
-            idx = np.flatnonzero(label == g)
-            residuals[idx] = np.linalg.solve(inverse[np.ix_(idx, idx)], alpha[idx])
+        names = np.unique(label)
+        members = [np.flatnonzero(label == g) for g in names]
+        weak = _weak_tail(system[:n, n:], members)
+        for idx, refit in zip(members, weak, strict=True):
+            if not refit:
+                residuals[idx] = np.linalg.solve(inverse[np.ix_(idx, idx)], alpha[idx])
+        if any(weak):
+            self._refit_into(residuals, label, list(names[weak]))
         return residuals
 
     def _merged_residuals(self, label: np.ndarray) -> np.ndarray:
@@ -281,14 +312,18 @@ class RBFNetwork:
         assert self._merged is not None
         centres, targets, counts, inverse = self._merged
         P = len(centres)
-        system = np.linalg.inv(self._system(centres, self.smoothing / counts))
+        system_matrix = self._system(centres, self.smoothing / counts)
+        system = np.linalg.inv(system_matrix)
         alpha = system[:, :P] @ targets
         residuals = np.empty_like(self.Y)
+        names = np.unique(label)
+        owners = [np.unique(inverse[label == g]) for g in names]
+        weak = _weak_tail(system_matrix[:P, P:], owners)
         partial = []
-        for g in np.unique(label):
+        for g, own, refit in zip(names, owners, weak, strict=True):
             idx = np.flatnonzero(label == g)
-            own = np.unique(inverse[idx])
-            if counts[own].sum() != idx.size:  # copies of a centre stay behind
+            # copies of a centre stay behind, or the centres left do not determine the tail
+            if refit or counts[own].sum() != idx.size:
                 partial.append(g)
                 continue
             # the centres' residuals (mean target − f₋G), then each copy's own target
@@ -296,22 +331,18 @@ class RBFNetwork:
             residuals[idx] = self.Y[idx] - targets[inverse[idx]] \
                 + e[np.searchsorted(own, inverse[idx])]
         if partial:
-            refit = self._refit_residuals(label, partial)
-            out = np.isin(label, partial)
-            residuals[out] = refit[out]
+            self._refit_into(residuals, label, partial)
         return residuals
 
-    def _refit_residuals(self, label: np.ndarray,
-                         groups: Sequence[object] | None = None) -> np.ndarray:
-        """Leave-group-out residuals by refitting without each of ``groups`` (all by
-        default); the rows of other groups are left unset."""
-        residuals = np.empty_like(self.Y)
-        for g in np.unique(label) if groups is None else groups:
+    def _refit_into(self, residuals: np.ndarray, label: np.ndarray,
+                    groups: Sequence[object]) -> None:
+        """Leave-group-out residuals of ``groups`` into ``residuals`` by refitting without
+        each (its own tail degree: a constant where the points left cannot determine more)."""
+        for g in groups:
             keep = label != g
             refit = RBFNetwork(self.V[keep], self.Y[keep], smoothing=self.smoothing,
                                degree=self.requested_degree, standardize=self.standardize)
             residuals[~keep] = self.Y[~keep] - refit.predict(self.V[~keep])
-        return residuals
 
     def loo_error(self) -> np.ndarray:
         """Leave-one-out RMS error per output, sqrt(mean_i (Y_i − f₋ᵢ(V_i))²), shape (k,).

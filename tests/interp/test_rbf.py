@@ -142,6 +142,32 @@ def test_leave_group_out_with_duplicates_equals_brute_force_refits(smoothing: fl
     np.testing.assert_allclose(net.loo_residuals(groups), residuals, atol=1e-8)
 
 
+@pytest.mark.parametrize("duplicate", [False, True])
+def test_a_group_whose_removal_leaves_the_tail_undetermined_is_refitted(duplicate: bool) -> None:
+    """Oracle: scipy refitted without each group, with a constant tail where numpy's rank
+    says the points left cannot determine an affine one. Only group 0 varies the second
+    score: without it the affine tail is undetermined and Rippa's formula has a singular
+    block (numpy raised LinAlgError on it, or not, by the CPU's rounding)."""
+    rng = np.random.default_rng(21)
+    V, Y = scores(rng, 12, 2), rng.normal(size=(12, 2))
+    V[3:, 1] = 0.0
+    groups = np.arange(12) // 3
+    if duplicate:  # the merged system's closed form, with a copy inside group 2
+        V, Y, groups = np.vstack([V, V[6]]), np.vstack([Y, Y[6] + 0.3]), np.append(groups, 2)
+    net = RBFNetwork(V, Y, smoothing=0.1)
+    assert net.degree == 1
+    expected = np.empty_like(Y)
+    for g in np.unique(groups):
+        out = groups == g
+        kept = V[~out]
+        affine = np.linalg.matrix_rank(np.column_stack([np.ones(len(kept)), kept])) == 3
+        refit = RBFInterpolator(kept, Y[~out], kernel="linear", degree=1 if affine else 0,
+                                smoothing=0.1)
+        expected[out] = Y[out] - refit(V[out])
+        assert affine == (g != 0)
+    np.testing.assert_allclose(net.loo_residuals(groups), expected, atol=1e-8)
+
+
 def test_too_few_points_for_an_affine_tail_fall_back_to_a_constant() -> None:
     rng = np.random.default_rng(7)
     V, Y, V_new = scores(rng, 3, 4), rng.normal(size=(3, 2)), scores(rng, 5, 4)
