@@ -24,11 +24,13 @@ three searches of a 15-view model 0.63×, with every frame's rows in one GEMM a 
 (≤ 4.3e-6 on two trained models' maps of a 600-frame take); where a map's two highest
 samples are that close, the peak may be the other. ``"direct"`` stays ``conv2d``.
 
-On one thread (the tracker's), a frame's maps do not depend on the frames searched with it,
-bit for bit, whatever the engine: MKL rounds a product alike whatever its number of rows,
-but for a product of one row (a GEMV) and a transform of a batch of one, so the GEMMs never
-have fewer than 3 rows a frame and the FFT engine transforms frame by frame. (On two threads
-MKL splits a product's sums by its shape, and so would the scores.)
+On one thread (the tracker's), a frame's maps do not depend on the frames searched with it
+but for float32 rounding, whatever the engine: on an Intel Xeon MKL rounds a product alike
+whatever its number of rows, but for a product of one row (a GEMV) and a transform of a
+batch of one, so the GEMMs never have fewer than 3 rows a frame and the FFT engine
+transforms frame by frame; there a frame's maps are the same bit for bit. On an AMD EPYC
+MKL's sums follow the number of rows, and the maps of a frame alone and in its group are up
+to 9e-8 apart. (On two threads MKL splits a product's sums by its shape.)
 
 One more engine, ``"kornia"``, computes every numerator with ``kornia.filters.filter2d``
 (correlation, ``padding="valid"``), the same numbers as ``conv2d`` (difference 0.0 on the
@@ -192,8 +194,9 @@ class SharedWindow:
         Toeplitz matrix is read once. MKL sums each product's terms in an order that does
         not depend on how many rows there are, except for a 1-row product (a GEMV, which
         rounded a frame's scores up to 1.6e-6 apart alone and in its group): there are at
-        least 3 rows a frame when searched ± 1 px or more, so a frame's scores do not depend
-        on the frames measured with it (tests/match/test_regions.py checks it).
+        least 3 rows a frame when searched ± 1 px or more, so on an Intel Xeon a frame's
+        scores do not depend on the frames measured with it; on an AMD EPYC they do, within
+        float32 rounding (tests/match/test_regions.py checks it).
         """
         B, H, W = cut.shape
         band = self.template_size[0] * W

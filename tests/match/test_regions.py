@@ -181,10 +181,11 @@ def test_engines_follow_the_cost_model() -> None:
 
 @pytest.mark.parametrize("method", ["auto", "gemm", "fft", "direct", "kornia"])
 def test_a_frames_maps_do_not_depend_on_the_frames_searched_with_it(method: str) -> None:
-    """Bit for bit, on one thread (the tracker's): each frame's maps searched alone, in pairs
-    and in the reversed batch are those of the whole batch (the tracker measures a frame
-    alone, or a few frames of a group with another view, and must read it as it does in
-    its group)."""
+    """On one thread (the tracker's), each frame's maps searched alone, in pairs and in the
+    reversed batch are those of the whole batch within float32 rounding (the tracker
+    measures a frame alone, or a few frames of a group with another view, and must read it
+    as it does in its group): bit for bit on an Intel Xeon, up to 9e-8 apart on an AMD EPYC,
+    where MKL sums a product's terms by its number of rows."""
     rng = np.random.default_rng(3)
     f = rng.normal(100.0, 20.0, (8, 90, 120)).astype(np.float32)
     sizes = {"a": ((12, 18), 5), "b": ((20, 30), 1), "c": ((9, 14), 11)}
@@ -195,7 +196,8 @@ def test_a_frames_maps_do_not_depend_on_the_frames_searched_with_it(method: str)
             search = RegionSearch(bank, c, s, (120, 90), method)
             whole = search.maps(f).numpy()
             for frames in ([0], [7], [3, 5], [6, 2], list(range(7, -1, -1))):
-                np.testing.assert_array_equal(search.maps(f[frames]).numpy(), whole[frames])
+                np.testing.assert_allclose(search.maps(f[frames]).numpy(), whole[frames],
+                                           rtol=0, atol=1e-6)
 
 
 def test_refuses_windows_off_the_canvas_and_bad_images() -> None:
