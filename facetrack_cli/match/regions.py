@@ -95,6 +95,11 @@ ENGINES = (*METHODS, "gemm", "kornia")
 #: of FFTs frame by frame.
 GEMM_COST_RATIO = 32.0
 
+#: The Toeplitz matrices' columns are padded with zeros to a multiple of this many: MKL's
+#: products with few columns run at a fraction of its speed (a window of 1–2 templates
+#: searched ±1 px has 3–6 columns).
+GEMM_COLUMNS = 16
+
 
 def gemm_is_cheaper(template_size: tuple[int, int], search: int,
                     fft_size: tuple[int, int]) -> bool:
@@ -184,7 +189,10 @@ class SharedWindow:
         """The templates as a :func:`toeplitz` matrix (h·width, G·(width − w + 1)) float32 for
         windows ``width`` pixels wide, built on first use."""
         if not self._rows:
-            self._rows.append(toeplitz(self.weights, width))
+            matrix = toeplitz(self.weights, width)
+            # zero columns up to a multiple of GEMM_COLUMNS: MKL's narrow products are slow
+            columns = -(-matrix.shape[1] // GEMM_COLUMNS) * GEMM_COLUMNS
+            self._rows.append(functional.pad(matrix, (0, columns - matrix.shape[1])))
         return self._rows[0]
 
     def _gemm(self, cut: Tensor, n: int) -> Tensor:
@@ -201,7 +209,7 @@ class SharedWindow:
         B, H, W = cut.shape
         band = self.template_size[0] * W
         bands = cut.as_strided((B, n, band), (H * W, W, 1)).reshape(B * n, band)
-        return torch.mm(bands, self.rows(W)).view(B, n, -1)
+        return torch.mm(bands, self.rows(W)).view(B, n, -1)[..., :len(self.weights) * n]
 
     def _filter2d(self, cut: Tensor) -> Tensor:
         """kornia's filter2d correlation (B·G, 1, 2s + 1, 2s + 1), row b·G + g the pair of
