@@ -267,16 +267,13 @@ class RBFNetwork:
         if label is None:
             label = np.arange(N)
         if np.unique(label).size > 1:
-            residuals = self._merged_residuals(label) if self._merged is not None \
-                else self._rippa_residuals(label)
+            residuals = self._closed_form_residuals(label)
         self._loo_residuals[key] = residuals
         return residuals
 
-    def _system(self, Z: np.ndarray | None = None, smoothing: object = None) -> np.ndarray:
-        """The interpolation matrix M that scipy solves: on the training points (distinct),
-        or on the points ``Z`` with ``smoothing`` per point (merged centres)."""
-        if Z is None:
-            Z, smoothing = self._Z, self.smoothing
+    def _system(self, Z: np.ndarray, smoothing: np.ndarray) -> np.ndarray:
+        """The interpolation matrix M that scipy solves on the distinct points ``Z``, with
+        ``smoothing`` per point."""
         n = Z.shape[0]
         lo, hi = Z.min(axis=0), Z.max(axis=0)
         half = np.where(hi > lo, (hi - lo) / 2.0, 1.0)
@@ -290,48 +287,36 @@ class RBFNetwork:
         M[n:, :n] = P.T
         return M
 
-    def _rippa_residuals(self, label: np.ndarray) -> np.ndarray:
+    def _closed_form_residuals(self, label: np.ndarray) -> np.ndarray:
+        """:meth:`loo_residuals` by Rippa's formula on the system of the distinct points
+        (the merged centres where there are duplicates, else the training points in their
+        order); a group that leaves copies of a centre behind, or whose removal leaves the
+        tail undetermined, is refitted."""
         n = self.V.shape[0]
-        system = self._system()
-        inverse = np.linalg.inv(system)
-        alpha = inverse[:, :n] @ self.Y
-        residuals = np.empty_like(self.Y)
-        names = np.unique(label)
-        members = [np.flatnonzero(label == g) for g in names]
-        weak = _weak_tail(system[:n, n:], members)
-        for idx, refit in zip(members, weak, strict=True):
-            if not refit:
-                residuals[idx] = np.linalg.solve(inverse[np.ix_(idx, idx)], alpha[idx])
-        if any(weak):
-            self._refit_into(residuals, label, list(names[weak]))
-        return residuals
-
-    def _merged_residuals(self, label: np.ndarray) -> np.ndarray:
-        """:meth:`loo_residuals` with duplicates merged: Rippa's formula on the merged
-        system for a group holding every copy of its centres, a refit for the others."""
-        assert self._merged is not None
-        centres, targets, counts, inverse = self._merged
+        distinct: tuple[np.ndarray, ...] = self._merged if self._merged is not None \
+            else (self._Z, self.Y, np.ones(n), np.arange(n))
+        centres, targets, counts, inverse = distinct
         P = len(centres)
-        system_matrix = self._system(centres, self.smoothing / counts)
-        system = np.linalg.inv(system_matrix)
+        matrix = self._system(centres, self.smoothing / counts)
+        system = np.linalg.inv(matrix)
         alpha = system[:, :P] @ targets
         residuals = np.empty_like(self.Y)
         names = np.unique(label)
         owners = [np.unique(inverse[label == g]) for g in names]
-        weak = _weak_tail(system_matrix[:P, P:], owners)
-        partial = []
-        for g, own, refit in zip(names, owners, weak, strict=True):
+        weak = _weak_tail(matrix[:P, P:], owners)
+        refit = []
+        for g, own, undetermined in zip(names, owners, weak, strict=True):
             idx = np.flatnonzero(label == g)
             # copies of a centre stay behind, or the centres left do not determine the tail
-            if refit or counts[own].sum() != idx.size:
-                partial.append(g)
+            if undetermined or counts[own].sum() != idx.size:
+                refit.append(g)
                 continue
             # the centres' residuals (mean target − f₋G), then each copy's own target
             e = np.linalg.solve(system[np.ix_(own, own)], alpha[own])
             residuals[idx] = self.Y[idx] - targets[inverse[idx]] \
                 + e[np.searchsorted(own, inverse[idx])]
-        if partial:
-            self._refit_into(residuals, label, partial)
+        if refit:
+            self._refit_into(residuals, label, refit)
         return residuals
 
     def _refit_into(self, residuals: np.ndarray, label: np.ndarray,

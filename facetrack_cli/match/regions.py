@@ -187,10 +187,10 @@ class SharedWindow:
 
     def rows(self, width: int) -> Tensor:
         """The templates as a :func:`toeplitz` matrix (h·width, G·(width − w + 1)) float32 for
-        windows ``width`` pixels wide, built on first use."""
+        windows ``width`` pixels wide, then zero columns up to a multiple of
+        :data:`GEMM_COLUMNS`; built on first use."""
         if not self._rows:
             matrix = toeplitz(self.weights, width)
-            # zero columns up to a multiple of GEMM_COLUMNS: MKL's narrow products are slow
             columns = -(-matrix.shape[1] // GEMM_COLUMNS) * GEMM_COLUMNS
             self._rows.append(functional.pad(matrix, (0, columns - matrix.shape[1])))
         return self._rows[0]
