@@ -101,6 +101,9 @@ def remove_partials(target: str | os.PathLike[str]) -> list[Path]:
     """Delete the temporary files :func:`atomic_path` left beside ``target`` when the
     process writing them was killed (its clean-up never ran); returns those removed.
 
+    A temporary file may itself be the target of another :func:`atomic_path` (the state
+    files of ``track``, written inside the pair's own temporaries so that both land or
+    neither): the temporaries of each one removed are removed with it, and listed after it.
     Call it only once no writer of ``target`` is still running.
     """
     target = Path(target)
@@ -112,6 +115,7 @@ def remove_partials(target: str | os.PathLike[str]) -> list[Path]:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
             removed.append(tmp)
+        removed.extend(remove_partials(tmp))
     return removed
 
 

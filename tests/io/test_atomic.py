@@ -86,3 +86,23 @@ def test_the_leftovers_of_a_killed_writer_are_removed_and_nothing_else(tmp_path:
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         [target.name, *(p.name for p in keep)])
     assert target.read_text() == "whole"
+
+
+def test_a_writer_killed_inside_nested_temporaries_leaves_nothing_behind(
+        tmp_path: Path) -> None:
+    """pipeline.track writes each state file inside an outer atomic_path (both land or
+    neither): a worker killed there leaves the outer temporary and the inner one, which is
+    named after the outer; both go, and another target's stay."""
+    target = tmp_path / "b.csv"
+    script = ("import os, sys; from facetrack_cli.io.atomic import atomic_path\n"
+              "with atomic_path(sys.argv[1]) as outer, atomic_path(outer) as inner:\n"
+              "    inner.write_text('half'); os._exit(9)\n")  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", script, str(target)], cwd=ROOT, check=False)
+    assert done.returncode == 9
+    outer, inner = sorted(tmp_path.iterdir(), key=lambda p: len(p.name))
+    assert inner.name.startswith(f".{outer.stem}.") and inner.read_text() == "half"
+    other = tmp_path / ".a.x.part.csv"
+    other.write_text("another file's")
+    assert remove_partials(target) == [outer, inner]
+    assert list(tmp_path.iterdir()) == [other]
+
