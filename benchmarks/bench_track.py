@@ -343,12 +343,16 @@ def reference_similarities(grey: np.ndarray, model: TrackModel) -> np.ndarray:
 
 
 def with_threads(n: int, fn: Callable[[], object]) -> None:
-    """``fn()`` with torch on ``n`` threads (then back to THREADS)."""
+    """``fn()`` with torch and OpenCV on ``n`` threads each (then back to THREADS and
+    OpenCV's count), as :func:`~facetrack_cli.match.tracker.one_thread` runs matching."""
+    cv2_threads = cv2.getNumThreads()
     torch.set_num_threads(n)
+    cv2.setNumThreads(n)
     try:
         fn()
     finally:
         torch.set_num_threads(THREADS)
+        cv2.setNumThreads(cv2_threads)
 
 
 def measure_all(tracker: FaceTracker, grey: np.ndarray, S: np.ndarray) -> None:
@@ -478,7 +482,7 @@ def main() -> None:
         grey = grey_frames(takes[SIZES[0]] / "video.mp4", model, match_frames)
         S = reference_similarities(grey, model)
         n_trained = sum(len(b) for b in banks_of(model).values())
-        track_threads = 1  # measure_video matches under one_torch_thread()
+        track_threads = 1  # measure_video matches under one_thread()
         variants = {f"{k} templates": (sub_model(model, BANKS[k]), "torch") for k in BANKS}
         variants[f"trained ({n_trained})"] = (model, "torch")
         for engine in ("kornia", "opencv"):

@@ -76,19 +76,25 @@ TRUSTED_CONFIDENCE = 0.5
 
 
 @contextlib.contextmanager
-def one_torch_thread() -> Iterator[None]:
-    """Run the block on one torch thread, restoring the count afterwards.
+def one_thread() -> Iterator[None]:
+    """Run the block on one torch thread and one OpenCV thread, restoring both afterwards.
 
     Matching works on many small tensors, where a second intra-op thread costs more in
     synchronization than it gains (measured 15–40× slower on a loaded 2-core machine);
-    the other core is better spent decoding video.
+    the other core is better spent decoding video. OpenCV's pool is the same trade for
+    the warps and pyramids of small crops: its idle worker spins (``sched_yield``) between
+    calls, which took 0.8 ms of CPU per frame on top of matching's 1.25 (one 2-thread
+    pool against one thread, ``benchmarks/bench_track.py``'s 320×240 take, AMD EPYC), for
+    the same pixels.
     """
-    previous = torch.get_num_threads()
+    torch_threads, cv2_threads = torch.get_num_threads(), cv2.getNumThreads()
     torch.set_num_threads(1)
+    cv2.setNumThreads(1)
     try:
         yield
     finally:
-        torch.set_num_threads(previous)
+        torch.set_num_threads(torch_threads)
+        cv2.setNumThreads(cv2_threads)
 
 
 @dataclass(frozen=True)

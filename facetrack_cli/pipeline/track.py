@@ -40,7 +40,7 @@ from facetrack_cli.match.tracker import (
     TRUSTED_CONFIDENCE,
     FaceLayout,
     FaceTracker,
-    one_torch_thread,
+    one_thread,
 )
 from facetrack_cli.match.views import POSE_REGION, Readings, ViewTracker
 from facetrack_cli.progress import progress
@@ -331,8 +331,8 @@ def measure_rows(
     bounds = activation_bounds(model.muscles)
     chunks: list[Rows] = []
     left = None if stop is None else stop - start
-    # one torch thread for matching; the second core decodes ahead (prefetch)
-    with one_torch_thread():
+    # one torch and OpenCV thread for matching; the second core decodes ahead (prefetch)
+    with one_thread():
         grey = prefetch(video.batches(options.batch, grey=True, scale=scale, start=start,
                                        pass_over=pass_over),
                         lambda frames: frames.astype(np.float32))

@@ -37,7 +37,7 @@ from facetrack_cli.io.labels import REGIONS, LabelSet, read_labels
 from facetrack_cli.io.takes import TakeFrames, read_take_frames
 from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank, extract_template
-from facetrack_cli.match.tracker import ROI_REGIONS, FaceLayout, FaceTracker, one_torch_thread
+from facetrack_cli.match.tracker import ROI_REGIONS, FaceLayout, FaceTracker, one_thread
 from facetrack_cli.match.views import POSE_REGION
 from facetrack_cli.progress import progress
 
@@ -489,7 +489,7 @@ def train(
     n = len(images)
     bar = progress(total=n * len(AUGMENTATIONS), desc="scores", unit="image", quiet=quiet)
     per_variant = []
-    with one_torch_thread():
+    with one_thread():
         for noise, blur in AUGMENTATIONS:
             variant = degrade_grey(stack, noise, blur, rng)
             scores = np.empty((n, len(all_names)))

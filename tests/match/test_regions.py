@@ -15,7 +15,7 @@ from support.video import first_frames
 from facetrack_cli.match.bank import TemplateBank
 from facetrack_cli.match.peaks import subpixel_peak
 from facetrack_cli.match.regions import RegionSearch
-from facetrack_cli.match.tracker import GROUP, FaceTracker, one_torch_thread
+from facetrack_cli.match.tracker import GROUP, FaceTracker, one_thread
 from facetrack_cli.match.windows import windowed_ncc
 from facetrack_cli.pipeline.track import TrackModel, load_model
 from facetrack_cli.pipeline.train import save, train
@@ -191,7 +191,7 @@ def test_a_frames_maps_do_not_depend_on_the_frames_searched_with_it(method: str)
     sizes = {"a": ((12, 18), 5), "b": ((20, 30), 1), "c": ((9, 14), 11)}
     centres = {"a": (30.0, 20.5), "b": (60.5, 60.0), "c": (95.5, 20.0)}
     bank, c = random_bank(rng, sizes, centres)
-    with one_torch_thread():
+    with one_thread():
         for s in (1, 3, 6):
             search = RegionSearch(bank, c, s, (120, 90), method)
             whole = search.maps(f).numpy()

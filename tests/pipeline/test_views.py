@@ -20,7 +20,7 @@ from facetrack_cli.fem.muscles import activation_bounds
 from facetrack_cli.io.bundle import load_bundle
 from facetrack_cli.io.video import open_video
 from facetrack_cli.match import views as views_module
-from facetrack_cli.match.tracker import GROUP, one_torch_thread
+from facetrack_cli.match.tracker import GROUP, one_thread
 from facetrack_cli.match.views import BLEND_BAND, blend_weights, grid_of
 from facetrack_cli.pipeline import track as track_module
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize, view_name
@@ -273,7 +273,7 @@ def test_every_view_measures_a_frame_alone_as_in_its_group(takes: Path) -> None:
     model = load_model(takes / "views.ftm")
     video = open_video(next((takes / "test").glob("video.*")))
     tracker = model.tracker()
-    with one_torch_thread():
+    with one_thread():
         for frames, _ in itertools.islice(video.batches(GROUP, grey=True), 4):
             frames = frames.astype(np.float32)
             S = tracker.track(frames)[0].S
