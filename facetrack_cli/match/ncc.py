@@ -23,7 +23,7 @@ spectra for repeated calls.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import cv2
@@ -265,19 +265,23 @@ class WindowNorms:
                                          top]))
             self._corners.append(((slice(y0, y1), slice(x0, x1)), columns,
                                   np.concatenate(corners, axis=1), (y1 - y0) * stride))
+        #: Windows whose cuts :meth:`__call__` reads (those of band products); the others'
+        #: sums come from the images.
+        self.cut_windows = frozenset(k for k, *_ in self._bands)
         #: Pixels n = h·w of the placements of every window, concatenated: (P,) float64.
         self.pixels = np.concatenate([np.full(ny * nx, h * w, dtype=np.float64)
                                       for (ny, nx), (h, w) in zip(shapes, templates,
                                                                   strict=True)])
         self._flat = self.pixels * FLAT_RTOL**2
 
-    def __call__(self, cuts: list[np.ndarray], images: np.ndarray, centre: np.ndarray,
-                 reference_var: np.ndarray) -> np.ndarray:
+    def __call__(self, cuts: Sequence[np.ndarray | None], images: np.ndarray,
+                 centre: np.ndarray, reference_var: np.ndarray) -> np.ndarray:
         """Reciprocal norms (B, P) float32 of every placement of every window, 0 where flat.
 
         ``images`` (B, H, W) float32 hold the windows, ``cuts[k]`` (B, H_k, W_k) float32 is
         window k of them minus ``centre`` (B,) float32 (their frame's mean keeps the float64
-        sums well conditioned); ``reference_var`` (B,) float64 defines "flat" per image (its
+        sums well conditioned), needed for the windows of :attr:`cut_windows` only (None
+        will do for the others); ``reference_var`` (B,) float64 defines "flat" per image (its
         frame's variance).
         """
         B = images.shape[0]
@@ -285,7 +289,10 @@ class WindowNorms:
         energy = np.empty((B, len(self.pixels)))
         offset = centre.astype(np.float32)[:, None, None]
         for k, columns, rows, cols in self._bands:
-            f = cuts[k].astype(np.float64)
+            cut = cuts[k]
+            if cut is None:
+                raise ValueError(f"cuts: window {k} has band products and needs its cut")
+            f = cut.astype(np.float64)
             s1[:, columns] = (rows @ (f @ cols)).reshape(B, -1)
             np.multiply(f, f, out=f)
             energy[:, columns] = (rows @ (f @ cols)).reshape(B, -1)

@@ -10,6 +10,9 @@ of the region's templates in every frame of a batch, by GEMMs where they cost le
 searches of the fine pass and the single anchors of the coarse pass, searched ±6 px (169
 placements), where GEMMs took 0.15–0.33× the time of real FFTs. One call per region instead
 of one per (template, size) removes most of the per-call cost (``benchmarks/bench_track.py``).
+Windows of several template sizes at one place (a views model's full-face templates) go
+further and share one product (:func:`merged_windows`): their templates zero-padded to the
+box around them all, which adds nothing to a numerator, while each window keeps its own norms.
 
 The direct correlation of ``"auto"`` (and ``"gemm"``) is GEMMs (BLAS), not ``conv2d``: the
 templates of a window are laid out once as a Toeplitz matrix (:func:`toeplitz`, each template
@@ -99,6 +102,46 @@ GEMM_COST_RATIO = 32.0
 #: products with few columns run at a fraction of its speed (a window of 1–2 templates
 #: searched ±1 px has 3–6 columns).
 GEMM_COLUMNS = 16
+
+
+#: GEMM windows share one product where their templates, zero-padded to the box around
+#: all of their placements (0, 0), have at most this many times the pixels of each of them:
+#: the full-face templates of a views model (several sizes at one place, ±1 px), whose
+#: padded box holds 1.06–1.14× their pixels. Measured on ``bench_track``'s 320×240 take
+#: (8 windows of 1–16 templates, 8 frames, one thread): 57–105 µs per frame in one product
+#: against 195–281 µs in eight.
+MERGED_AREA = 1.3
+
+
+def merged_windows(boxes: list[tuple[int, int, int, int] | None]) -> list[list[int]]:
+    """The windows that share a product, in order: each (x0, y0, x1, y1) box of a GEMM
+    window's placement (0, 0) joins the first earlier group whose box around them all stays
+    within :data:`MERGED_AREA` of every member's own; a None (not GEMMs) stays alone.
+
+    >>> merged_windows([(0, 0, 10, 10), (1, 0, 11, 10), (50, 0, 60, 10), None, (0, 1, 10, 11)])
+    [[0, 1, 4], [2], [3]]
+    """
+    groups: list[list[int]] = []
+    for k, box in enumerate(boxes):
+        into = None if box is None else next(
+            (group for group in groups if _fit(box, [boxes[j] for j in group])), None)
+        if into is None:
+            groups.append([k])
+        else:
+            into.append(k)
+    return groups
+
+
+def _fit(box: tuple[int, int, int, int], group: list[tuple[int, int, int, int] | None]) -> bool:
+    """Whether ``box`` may join the windows of ``group`` in one product (:func:`merged_windows`)."""
+    members = [b for b in group if b is not None]
+    if len(members) < len(group):
+        return False
+    members.append(box)
+    x0, y0 = min(b[0] for b in members), min(b[1] for b in members)
+    x1, y1 = max(b[2] for b in members), max(b[3] for b in members)
+    return all((x1 - x0) * (y1 - y0) <= MERGED_AREA * (b[2] - b[0]) * (b[3] - b[1])
+               for b in members)
 
 
 def gemm_is_cheaper(template_size: tuple[int, int], search: int,
@@ -281,16 +324,23 @@ class RegionSearch:
                 raise ValueError(f"template {bank.names[t]!r}: its ±{s} px window at "
                                  f"({x0}, {y0}) does not lie inside the {W}×{H} canvas")
             groups.setdefault((h, w, x0, y0), []).append(t)
-        windows: list[SharedWindow] = []
-        order: list[int] = []
+        # each window's engine; GEMM windows near one another then share one product
+        plans = []
         for (h, w, x0, y0), members in groups.items():
-            stack = torch.from_numpy(np.stack([bank.templates[t] for t in members]))[:, None]
-            weights = normalize_templates(stack)
             size = (next_fast_len(h + 2 * s), next_fast_len(w + 2 * s))
             direct = gemm_is_cheaper((h, w), s, size) if method == "auto" \
                 else method != "fft"
+            plans.append(((h, w, x0, y0), members, size, direct,
+                          direct and method in ("auto", "gemm")))
+        shared = merged_windows([(x0, y0, x0 + w, y0 + h) if gemm else None
+                                 for (h, w, x0, y0), *_, gemm in plans])
+        windows: list[SharedWindow] = []
+        order: list[int] = []
+        for i in (i for product in shared for i in product):  # a product's windows in a row
+            (h, w, x0, y0), members, size, direct, gemm = plans[i]
+            stack = torch.from_numpy(np.stack([bank.templates[t] for t in members]))[:, None]
+            weights = normalize_templates(stack)
             spectra = None if direct else torch.fft.rfft2(weights[:, 0], s=size).conj()
-            gemm = direct and method in ("auto", "gemm")
             windows.append(SharedWindow((x0, y0), (h, w), len(order), weights,
                                         None if direct else size, spectra,
                                         kornia=method == "kornia", gemm=gemm))
@@ -313,6 +363,34 @@ class RegionSearch:
         self._cuts = [(slice(win.origin[1], win.origin[1] + win.template_size[0] + n - 1),
                        slice(win.origin[0], win.origin[0] + win.template_size[1] + n - 1),
                        slice(win.start, win.start + len(win.weights))) for win in windows]
+        #: The correlations of a search, one per window or per windows sharing one product
+        #: (:func:`merged_windows`): their templates zero-padded to the box around them.
+        self.products: list[SharedWindow] = []
+        # per product: its window (None: merged), canvas slices, rows of the maps, and the
+        # windows' norms of each of its rows (a slice of the one window, or an index)
+        self._products: list[tuple[int | None, tuple[slice, slice], slice, slice | Tensor]] = []
+        first = 0
+        for product in shared:
+            ks = range(first, first + len(product))
+            first += len(product)
+            rows = slice(windows[ks[0]].start, windows[ks[-1]].start + len(windows[ks[-1]].weights))
+            if len(ks) == 1:
+                self.products.append(windows[ks[0]])
+                self._products.append((ks[0], self._cuts[ks[0]][:2], rows, slice(ks[0], ks[0] + 1)))
+                continue
+            x0 = min(windows[k].origin[0] for k in ks)
+            y0 = min(windows[k].origin[1] for k in ks)
+            x1 = max(windows[k].origin[0] + windows[k].template_size[1] for k in ks)
+            y1 = max(windows[k].origin[1] + windows[k].template_size[0] for k in ks)
+            padded = torch.zeros(rows.stop - rows.start, 1, y1 - y0, x1 - x0)
+            for k in ks:
+                (x, y), (h, w), win = windows[k].origin, windows[k].template_size, windows[k]
+                padded[win.start - rows.start:win.start - rows.start + len(win.weights), :,
+                       y - y0:y - y0 + h, x - x0:x - x0 + w] = win.weights
+            self.products.append(SharedWindow((x0, y0), (y1 - y0, x1 - x0), rows.start, padded,
+                                              None, None, gemm=True))
+            self._products.append((None, (slice(y0, y1 + n - 1), slice(x0, x1 + n - 1)), rows,
+                                   torch.tensor([k for k in ks for _ in windows[k].weights])))
 
     def __len__(self) -> int:
         return len(self.order)
@@ -329,13 +407,18 @@ class RegionSearch:
         # centred on the frame mean: exact for the NCC (Σ t' = 0), and keeps the float64
         # sums and the float32 convolution well conditioned
         centre = mean[:, None, None]
-        cuts = [f[:, rows, cols] - centre for rows, cols, _ in self._cuts]
+        own = self._norms.cut_windows | {k for k, *_ in self._products if k is not None}
+        cuts = [f[:, rows, cols] - centre if k in own else None
+                for k, (rows, cols, _) in enumerate(self._cuts)]
         inv_norm = torch.from_numpy(self._norms(cuts, f, mean, variance))
-        inv_norm = inv_norm.view(B, len(cuts), 1, n, n)
+        inv_norm = inv_norm.view(B, len(cuts), n, n)
         out = torch.empty(B, len(self.order), n, n)
-        for k, (win, cut, (_, _, maps)) in enumerate(zip(self.windows, cuts, self._cuts,
-                                                          strict=True)):
-            torch.mul(win.numerator(torch.from_numpy(cut), s), inv_norm[:, k], out=out[:, maps])
+        for product, (k, (rows, cols), maps, norms) in zip(self.products, self._products,
+                                                           strict=True):
+            cut = f[:, rows, cols] - centre if k is None else cuts[k]
+            assert cut is not None  # every window that is its own product has its cut
+            torch.mul(product.numerator(torch.from_numpy(cut), s), inv_norm[:, norms],
+                      out=out[:, maps])
         return out.clamp_(-1.0, 1.0)
 
     def __call__(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
