@@ -152,7 +152,7 @@ def main() -> None:
     t = timed(lambda: with_threads(1, lambda: measure_all(tracker, grey, S)), repeats=5)
     n_templates = len(model.local) + len(model.face)
     ratios["matching alone, ms per frame"] = 1e3 * t["median"] / len(grey)
-    rows.append({"case": f"matching alone, {n_templates} templates, 1 torch thread",
+    rows.append({"case": f"matching alone, {n_templates} templates, 1 torch and 1 OpenCV thread",
                  "frames": len(grey), "wall_s": t["median"], "fps": len(grey) / t["median"]})
 
     summary = [{"target": name, "value": value, "goal": met(name, value)[0],
