@@ -165,12 +165,14 @@ def test_every_engine_equals_the_float64_definition_on_random_windows(method: st
     assert_maps_equal_the_definition(search, bank, c, f)
 
 
+@pytest.mark.parametrize("search", [1, 3])
 @pytest.mark.parametrize("method", ["auto", "gemm"])
 def test_windows_of_several_sizes_at_one_place_share_a_product_and_equal_the_definition(
-        method: str) -> None:
+        method: str, search: int) -> None:
     """Templates of three sizes at one place (a views model's full-face templates) and one
     elsewhere: the three windows share one GEMM of zero-padded templates, the far one keeps
-    its own; every map equals the float64 definition, its norms its own template's."""
+    its own; every map equals the float64 definition, its norms its own template's (from
+    one integral image ±1 px, from each window's band products ±3 px)."""
     rng = np.random.default_rng(15)
     f = rng.normal(100.0, 20.0, (3, 90, 120)).astype(np.float32)
     f[:, 55:90, 80:120] = 42.0
@@ -179,7 +181,7 @@ def test_windows_of_several_sizes_at_one_place_share_a_product_and_equal_the_def
     centres = {"v1": (50.0, 40.0), "v2": (50.5, 40.0), "v3": (49.5, 40.5), "far": (100.0, 20.5),
                "flat": (100.0, 72.5)}
     bank, c = random_bank(rng, sizes, centres)
-    search = RegionSearch(bank, c, 1, (120, 90), method)
+    search = RegionSearch(bank, c, search, (120, 90), method)
     assert len(search.windows) == 5 and len(search.products) == 3
     assert [len(p.weights) for p in search.products] == [6, 2, 1]
     assert_maps_equal_the_definition(search, bank, c, f)
