@@ -391,6 +391,8 @@ class RegionSearch:
                                               None, None, gemm=True))
             self._products.append((None, (slice(y0, y1 + n - 1), slice(x0, x1 + n - 1)), rows,
                                    torch.tensor([k for k in ks for _ in windows[k].weights])))
+        # the windows cut out of the images: for their norms' band products, or their product
+        self._cut = self._norms.cut_windows | {k for k, *_ in self._products if k is not None}
 
     def __len__(self) -> int:
         return len(self.order)
@@ -407,8 +409,7 @@ class RegionSearch:
         # centred on the frame mean: exact for the NCC (Σ t' = 0), and keeps the float64
         # sums and the float32 convolution well conditioned
         centre = mean[:, None, None]
-        own = self._norms.cut_windows | {k for k, *_ in self._products if k is not None}
-        cuts = [f[:, rows, cols] - centre if k in own else None
+        cuts = [f[:, rows, cols] - centre if k in self._cut else None
                 for k, (rows, cols, _) in enumerate(self._cuts)]
         inv_norm = torch.from_numpy(self._norms(cuts, f, mean, variance))
         inv_norm = inv_norm.view(B, len(cuts), n, n)
