@@ -107,7 +107,7 @@ GEMM_COLUMNS = 16
 #: GEMM windows share one product where their templates, zero-padded to the box around
 #: all of their placements (0, 0), have at most this many times the pixels of each of them:
 #: the full-face templates of a views model (several sizes at one place, ±1 px), whose
-#: padded box holds 1.06–1.14× their pixels. Measured on ``bench_track``'s 320×240 take
+#: padded box holds 1.05–1.08× their pixels. Measured on ``bench_track``'s 320×240 take
 #: (8 windows of 1–16 templates, 8 frames, one thread): 57–105 µs per frame in one product
 #: against 195–281 µs in eight.
 MERGED_AREA = 1.3
@@ -366,9 +366,10 @@ class RegionSearch:
         #: The correlations of a search, one per window or per windows sharing one product
         #: (:func:`merged_windows`): their templates zero-padded to the box around them.
         self.products: list[SharedWindow] = []
-        # per product: its window (None: merged), canvas slices, rows of the maps, and the
-        # windows' norms of each of its rows (a slice of the one window, or an index)
-        self._products: list[tuple[int | None, tuple[slice, slice], slice, slice | Tensor]] = []
+        # per product: where its cut comes from (its one window's index, or the canvas slices
+        # of the box around its windows), its rows of the maps, and the windows' norms of
+        # each of its rows (a slice of the one window, or an index)
+        self._products: list[tuple[int | tuple[slice, slice], slice, slice | Tensor]] = []
         first = 0
         for product in shared:
             ks = range(first, first + len(product))
@@ -376,7 +377,7 @@ class RegionSearch:
             rows = slice(windows[ks[0]].start, windows[ks[-1]].start + len(windows[ks[-1]].weights))
             if len(ks) == 1:
                 self.products.append(windows[ks[0]])
-                self._products.append((ks[0], self._cuts[ks[0]][:2], rows, slice(ks[0], ks[0] + 1)))
+                self._products.append((ks[0], rows, slice(ks[0], ks[0] + 1)))
                 continue
             x0 = min(windows[k].origin[0] for k in ks)
             y0 = min(windows[k].origin[1] for k in ks)
@@ -389,10 +390,11 @@ class RegionSearch:
                        y - y0:y - y0 + h, x - x0:x - x0 + w] = win.weights
             self.products.append(SharedWindow((x0, y0), (y1 - y0, x1 - x0), rows.start, padded,
                                               None, None, gemm=True))
-            self._products.append((None, (slice(y0, y1 + n - 1), slice(x0, x1 + n - 1)), rows,
+            self._products.append(((slice(y0, y1 + n - 1), slice(x0, x1 + n - 1)), rows,
                                    torch.tensor([k for k in ks for _ in windows[k].weights])))
         # the windows cut out of the images: for their norms' band products, or their product
-        self._cut = self._norms.cut_windows | {k for k, *_ in self._products if k is not None}
+        self._cut = self._norms.cut_windows | {k for k, *_ in self._products
+                                               if isinstance(k, int)}
 
     def __len__(self) -> int:
         return len(self.order)
@@ -414,9 +416,9 @@ class RegionSearch:
         inv_norm = torch.from_numpy(self._norms(cuts, f, mean, variance))
         inv_norm = inv_norm.view(B, len(cuts), n, n)
         out = torch.empty(B, len(self.order), n, n)
-        for product, (k, (rows, cols), maps, norms) in zip(self.products, self._products,
-                                                           strict=True):
-            cut = f[:, rows, cols] - centre if k is None else cuts[k]
+        for product, (source, maps, norms) in zip(self.products, self._products, strict=True):
+            cut = cuts[source] if isinstance(source, int) \
+                else f[:, source[0], source[1]] - centre
             assert cut is not None  # every window that is its own product has its cut
             torch.mul(product.numerator(torch.from_numpy(cut), s), inv_norm[:, norms],
                       out=out[:, maps])

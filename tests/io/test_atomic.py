@@ -105,4 +105,3 @@ def test_a_writer_killed_inside_nested_temporaries_leaves_nothing_behind(
     other.write_text("another file's")
     assert remove_partials(target) == [outer, inner]
     assert list(tmp_path.iterdir()) == [other]
-
