@@ -1,0 +1,78 @@
+"""The direct model-based flow against renders whose activations are known, and against
+OpenCV's warps of the neutral frame."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.match.detect import FaceFinder
+from facetrack_cli.pipeline.analyze import _Analysis
+
+LABELS = Path(__file__).resolve().parents[2] / "fixtures" / "clip" / "labels"
+
+
+def _grey(name: str) -> np.ndarray:
+    image = cv2.imread(str(LABELS / name), cv2.IMREAD_GRAYSCALE)
+    assert image is not None, name
+    return image
+
+
+@pytest.fixture(scope="module")
+def analysis() -> _Analysis:
+    neutral = _grey("neutral_00.png")
+    found = FaceFinder().find(neutral)[1]
+    assert found is not None
+    return _Analysis(neutral, found[1], "neutral_00.png")
+
+
+def test_stills_of_known_activations_are_measured(analysis: _Analysis) -> None:
+    """synth's still renders of every facial action (exact activations in labels.csv)."""
+    table = pd.read_csv(LABELS / "labels.csv")
+    table = table[table.image.str.endswith("_00.png")]
+    flow = analysis.flow
+    truth = table[[f"a.{m}" for m in MUSCLE_NAMES]].to_numpy()
+    measured = np.array([flow.fit(_grey(name)).params.a for name in table.image])
+    r = [np.corrcoef(truth[:, i], measured[:, i])[0, 1] for i in range(len(MUSCLE_NAMES))]
+    assert np.mean(r) >= 0.97, dict(zip(MUSCLE_NAMES, np.round(r, 3), strict=True))
+    assert min(r) >= 0.85, dict(zip(MUSCLE_NAMES, np.round(r, 3), strict=True))
+    assert np.sqrt(np.mean((truth - measured) ** 2)) <= 0.08
+    neutral = measured[list(table.image).index("neutral_00.png")]
+    assert np.abs(neutral).max() < 1e-3  # the neutral frame against itself
+
+
+def test_a_warped_neutral_frame_is_its_similarity(analysis: _Analysis) -> None:
+    """cv2.warpAffine moves the neutral frame by a known similarity and light: the fit
+    recovers both and no activation."""
+    flow = analysis.flow
+    neutral = _grey("neutral_00.png").astype(np.float32)
+    scale, roll, shift = 1.06, math.radians(4.0), np.array([3.5, -2.0])
+    c = flow.centre
+    R = scale * np.array([[math.cos(roll), -math.sin(roll)], [math.sin(roll), math.cos(roll)]])
+    S = np.column_stack([R, c + shift - R @ c])
+    frame = cv2.warpAffine(neutral, S, (neutral.shape[1], neutral.shape[0]),
+                           flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    frame = 0.9 * frame + 12.0
+    fit = flow.fit(frame)
+    points = np.vstack([analysis.eyes.left, analysis.eyes.right, analysis.mouth])
+    ones = np.ones((3, 1))
+    moved = np.hstack([points, ones]) @ fit.matrix(c).T
+    np.testing.assert_allclose(moved, np.hstack([points, ones]) @ S.T, atol=0.25)
+    c0, c1 = fit.params.light[:2]
+    grey = float(flow.levels[0].values.mean())
+    assert (1 + c0) * grey + c1 == pytest.approx(0.9 * grey + 12.0, abs=1.0)
+    assert c0 == pytest.approx(-0.1, abs=0.05)
+    assert np.abs(fit.params.a).max() < 0.05
+    assert fit.score > 0.99
+
+
+def test_the_fit_is_deterministic(analysis: _Analysis) -> None:
+    frame = _grey("smile_00.png")
+    one, two = analysis.flow.fit(frame), analysis.flow.fit(frame)
+    assert np.array_equal(one.params.vector(), two.params.vector())
