@@ -33,6 +33,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "synth",
         "Render video with exact ground truth from the face model.",
     ),
+    "analyze": (
+        "facetrack_cli.cli.analyze",
+        "analyze",
+        "Measure a video's muscle states by model-based optical flow.",
+    ),
     "label": ("facetrack_cli.cli.label", "label", "Label frames of your own video for train."),
     "train": (
         "facetrack_cli.cli.train",

@@ -49,8 +49,8 @@ def _finite(value: float) -> float:
     "takes",
     multiple=True,
     type=click.Path(exists=True, file_okay=False, path_type=Path),
-    help="A take synth wrote (video and truth.csv) whose frames also train the networks "
-    "(repeatable).",
+    help="A take synth wrote (video and truth.csv) or analyze wrote (analysis.csv) whose "
+    "frames also train the networks (repeatable).",
 )
 @click.option(
     "--take-every",

@@ -18,11 +18,14 @@ import numpy as np
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.fem.muscles import activation_bounds
-from facetrack_cli.io.truth import read_truth
+from facetrack_cli.io.truth import read_analysis, read_truth
 from facetrack_cli.io.video import open_video
 
 #: The video names ``facetrack synth`` writes, in the order they are looked for.
 VIDEO_NAMES = ("video.mkv", "video.mp4")
+#: The per-frame states of a take: the truth ``synth`` renders, or the states
+#: ``facetrack analyze`` measured (whose rows with ``success`` 0 are left out).
+STATE_FILES = ("truth.csv", "analysis.csv")
 
 
 @dataclass(frozen=True)
@@ -54,11 +57,25 @@ class TakeFrames:
 
 
 def take_video(folder: Path) -> Path:
-    """The take's video file (``video.mkv`` or ``video.mp4``)."""
+    """The take's video: ``video.mkv`` or ``video.mp4``, else any ``video.*`` file or a
+    ``video`` image folder (what ``analyze`` links)."""
     for name in VIDEO_NAMES:
         if (folder / name).is_file():
             return folder / name
-    raise UsageProblem(f"{folder}: no take video ({' or '.join(VIDEO_NAMES)}) beside truth.csv")
+    others = sorted(p for p in folder.glob("video*")
+                    if p.stem == "video" and (p.is_file() or p.is_dir()))
+    if others:
+        return others[0]
+    states = next((n for n in STATE_FILES if (folder / n).is_file()), "its states")
+    raise UsageProblem(f"{folder}: no take video ({' or '.join(VIDEO_NAMES)}) beside {states}")
+
+
+def take_states(folder: Path) -> Path:
+    """The take's state file: ``truth.csv``, else ``analysis.csv``."""
+    for name in STATE_FILES:
+        if (folder / name).is_file():
+            return folder / name
+    raise UsageProblem(f"{folder}: not a take (no {' or '.join(STATE_FILES)})")
 
 
 def read_take_frames(folder: str | Path, muscles: Sequence[str], regions: Sequence[str],
@@ -68,20 +85,22 @@ def read_take_frames(folder: str | Path, muscles: Sequence[str], regions: Sequen
     Parameters
     ----------
     folder : path
-        A ``facetrack synth`` output: ``truth.csv`` and its video.
+        A ``facetrack synth`` output (``truth.csv`` and its video) or a ``facetrack
+        analyze`` output (``analysis.csv`` and a link to its video): frames whose
+        ``analysis.csv`` row has ``success`` 0 are not taken.
     muscles : sequence of str
         The k muscles, in the order of the activation columns wanted.
     regions : sequence of str
         The regions whose ``roi.<region>.x|y|w|h`` columns are needed.
     every : int
-        Take frames 0, every, 2·every, …
+        Take frames 0, every, 2·every, … (of those the state file has rows for).
     size : (int, int)
         (width, height) the frames must have (the labeled images').
 
     Raises
     ------
     UsageProblem
-        No truth.csv or no video.
+        No state file or no video.
     FacetrackError
         A column missing or not finite, another frame size, or fewer frames in the video
         than rows in its truth.
@@ -89,8 +108,9 @@ def read_take_frames(folder: str | Path, muscles: Sequence[str], regions: Sequen
     take = Path(folder)
     if every < 1:
         raise UsageProblem(f"--take-every: expected a whole number >= 1, got {every}")
-    truth_path = take / "truth.csv"
-    truth = read_truth(truth_path)
+    truth_path = take_states(take)
+    truth = read_truth(truth_path) if truth_path.name == "truth.csv" else \
+        read_analysis(truth_path)
     video = take_video(take)
     need = [f"q.{m}" for m in muscles] + [
         f"roi.{r}.{c}" for r in regions for c in ("x", "y", "w", "h")]
@@ -105,7 +125,15 @@ def read_take_frames(folder: str | Path, muscles: Sequence[str], regions: Sequen
         row, col = np.argwhere(bad)[0]
         raise FacetrackError(f"{truth_path}: column '{(need + turns)[col]}' needs finite "
                              f"numbers; data row {row + 1} has '{values[row, col]}'")
-    wanted = np.arange(0, len(truth), every)
+    numbers = truth["frame"].to_numpy(dtype=np.int64)
+    if len(numbers) and (np.any(np.diff(numbers) <= 0) or numbers[0] < 0):
+        raise FacetrackError(f"{truth_path}: column 'frame' must increase from 0 or more")
+    keep = numbers % every == 0
+    if "success" in truth.columns:
+        keep &= truth["success"].to_numpy() == 1
+    picked = np.flatnonzero(keep)
+    wanted = numbers[picked]
+    last = int(numbers[-1]) + 1 if len(numbers) else 0
     source = open_video(video)
     if source.size != tuple(size):
         raise FacetrackError(f"{video}: frames are {source.size[0]}x{source.size[1]}, the "
@@ -117,13 +145,13 @@ def read_take_frames(folder: str | Path, muscles: Sequence[str], regions: Sequen
         images[got:got + len(pick)] = batch[pick - first]
         got += len(pick)
         first += len(batch)
-        if first >= len(truth):
+        if first >= last:
             break
-    if first < len(truth):
+    if first < last:
         raise FacetrackError(f"{video}: {first} frames, but {truth_path.name} has "
-                             f"{len(truth)} rows")
+                             f"{len(truth)} rows (to frame {last - 1})")
     low, high = activation_bounds(list(muscles))
-    rows = values[wanted]
+    rows = values[picked]
     k = len(muscles)
     rois = {r: rows[:, k + 4 * i:k + 4 * i + 4] for i, r in enumerate(regions)}
     poses = rows[:, len(need):len(need) + 2] if len(turns) == 2 \

@@ -64,3 +64,47 @@ def read_truth(path: str | os.PathLike[str]) -> pd.DataFrame:
             )
         df[column] = values
     return df
+
+
+def read_analysis(path: str | os.PathLike[str]) -> pd.DataFrame:
+    """Read the states ``facetrack analyze`` measured (``analysis.csv``) and check them.
+
+    Columns ``frame, timestamp, success, score, residual, q.*, roi.*, pose.*``: one row per
+    analysed frame (``--every`` may leave frames out). Checked: ``frame`` and ``success``
+    (0 or 1) integers, and ``timestamp`` and every ``q.`` column finite where ``success``
+    is 1.
+
+    Raises
+    ------
+    UsageProblem
+        The file does not exist.
+    FacetrackError
+        Unreadable, a column missing, no ``q.`` column, or a bad value.
+    """
+    source = Path(path)
+    if not source.exists():
+        raise UsageProblem(f"{source}: no such analysis file")
+    df = read_states(source)
+    missing = [c for c in ("frame", "timestamp", "success") if c not in df.columns]
+    if missing:
+        raise FacetrackError(f"{source}: an analysis needs column(s) {', '.join(missing)}")
+    states = [f"q.{m}" for m in muscle_columns(df, "q")]
+    if not states:
+        raise FacetrackError(f"{source}: an analysis has no state (q.*) columns")
+    success = pd.to_numeric(df["success"], errors="coerce").to_numpy(dtype=np.float64)
+    if not np.isin(success, (0.0, 1.0)).all():
+        row = int(np.flatnonzero(~np.isin(success, (0.0, 1.0)))[0])
+        raise FacetrackError(f"{source}: column 'success' needs 0 or 1; data row {row + 1} has "
+                             f"'{df['success'].iloc[row]}'")
+    df["success"] = success.astype(np.int64)
+    measured = success == 1.0
+    for column in ["timestamp", *states]:
+        values = pd.to_numeric(df[column], errors="coerce").to_numpy(dtype=np.float64)
+        bad = ~np.isfinite(values) & measured
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise FacetrackError(
+                f"{source}: column '{column}' needs finite numbers; data row {row + 1} has "
+                f"'{df[column].iloc[row]}'")
+        df[column] = values
+    return df

@@ -234,6 +234,42 @@ def band_score(grey: np.ndarray, eyes: Eyes, reference: np.ndarray, reference_ey
     return float(cv2.matchTemplate(ours, theirs, cv2.TM_CCOEFF_NORMED)[0, 0])
 
 
+#: Where :func:`find_mouth` looks for the lip line below the eye line, in eye distances
+#: (a face's eye-to-mouth distance is about 1.0–1.3 of its eye distance).
+MOUTH_SEARCH = (0.7, 1.6)
+
+
+def find_mouth(grey: np.ndarray, eyes: Eyes) -> np.ndarray:
+    """The centre of the closed mouth's lip line, pixels: the darkest row of a band below the
+    eyes, on the perpendicular through their midpoint.
+
+    The band is half an eye distance wide and spans :data:`MOUTH_SEARCH` below the eye line,
+    sampled in the eye line's frame (so a rolled head is searched along its own axis). Between
+    closed lips the shadow of the slit is the darkest line of the lower face on photos and
+    renders alike; a moustache above it would mislead the search.
+
+    Returns
+    -------
+    (2,) array
+        x, y of the lip line's midpoint (inside the frame, or the band's nearest row to it).
+    """
+    _check_grey(grey)
+    d = eyes.distance
+    c, s = np.cos(eyes.roll), np.sin(eyes.roll)
+    origin = (eyes.left + eyes.right) / 2
+    u = np.linspace(-0.25 * d, 0.25 * d, 15)
+    v = np.arange(MOUTH_SEARCH[0] * d, MOUTH_SEARCH[1] * d, 0.5)
+    U, V = np.meshgrid(u, v)
+    x = (origin[0] + c * U - s * V).astype(np.float32)
+    y = (origin[1] + s * U + c * V).astype(np.float32)
+    band = cv2.remap(grey.astype(np.float32), x, y, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+    profile = cv2.GaussianBlur(band.mean(axis=1).reshape(-1, 1), (1, 0), sigmaX=0,
+                               sigmaY=max(0.02 * d / 0.5, 0.5)).ravel()
+    row = float(v[int(np.argmin(profile))])
+    return np.array([origin[0] - s * row, origin[1] + c * row])
+
+
 def region_boxes(eyes: Eyes) -> dict[str, Box]:
     """The five region boxes placed from the eyes by :data:`PROPORTIONS` (pixels).
 

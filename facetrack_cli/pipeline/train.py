@@ -34,7 +34,7 @@ from facetrack_cli.interp.rbf import LocalNetworks, RBFNetwork, select_smoothing
 from facetrack_cli.interp.regions import DEFAULT_REGION_MAP, load_region_map
 from facetrack_cli.io.bundle import save_bundle
 from facetrack_cli.io.labels import REGIONS, LabelSet, read_labels
-from facetrack_cli.io.takes import TakeFrames, read_take_frames
+from facetrack_cli.io.takes import STATE_FILES, TakeFrames, read_take_frames
 from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank, extract_template
 from facetrack_cli.match.tracker import ROI_REGIONS, FaceLayout, FaceTracker, one_thread
@@ -109,9 +109,10 @@ def _canonical_row(labels: LabelSet, view: str | None = None) -> int:
 
 def training_sources(folder: Path, takes: Sequence[Path]) -> tuple[Path, list[Path]]:
     """The labels folder and the takes to train from: ``folder`` is a labels folder, or a
-    take ``synth`` wrote (``labels/`` beside ``truth.csv``), which then also lends its frames."""
+    take ``synth`` or ``analyze`` wrote (``labels/`` beside ``truth.csv`` or
+    ``analysis.csv``), which then also lends its frames."""
     if not (folder / "labels.csv").is_file() and (folder / "labels" / "labels.csv").is_file() \
-            and (folder / "truth.csv").is_file():
+            and any((folder / name).is_file() for name in STATE_FILES):
         return folder / "labels", [folder, *takes]
     return folder, list(takes)
 
@@ -137,7 +138,7 @@ def with_takes(labels: LabelSet, images: list[np.ndarray],
     parts: list[tuple[TakeFrames, np.ndarray, list[str]]] = []
     for take in takes:
         if len(names) > 1 and np.isnan(take.poses).any():
-            raise FacetrackError(f"{take.folder / 'truth.csv'}: the labels have "
+            raise FacetrackError(f"{take.folder}: the labels have "
                                  f"{len(names)} views, which need the take's head turn "
                                  "(pose.yaw, pose.pitch columns)")
         keep = []

@@ -1,0 +1,332 @@
+"""``facetrack analyze``: measure a video's muscle states by model-based optical flow (§3).
+
+The paper trains its fast tracker on frames whose muscle actuations were *measured*, by the
+physics-based optical-flow analysis of its reference [7], not named. ``analyze`` does that for
+any video of one face:
+
+1. **The neutral frame** (``--neutral N``, or ``auto``: of a few frames spread over the video,
+   the one against which the others are best explained by positive activations: a frame
+   showing an expression would need negative ones to explain a neutral face).
+2. **Registration**: the generic face mesh placed on the neutral frame from its eyes (the
+   detector of :mod:`facetrack_cli.match.detect`) and its lip line
+   (:func:`~facetrack_cli.flow.registration.register`).
+3. **Measurement**: each frame against the neutral one by the direct model-based flow of
+   :mod:`facetrack_cli.flow.direct`, warm-started from the frame before; a frame the fit
+   does not explain (normalized correlation under :data:`MIN_SCORE`) is tried again from
+   the eyes the detector finds in it, and marked ``success = 0`` if it still fails.
+4. **Output**, a take folder that ``facetrack train`` reads as it reads a synthetic take:
+
+   - ``analysis.csv`` — per analysed frame: ``frame``, ``timestamp``, ``success``,
+     ``score`` (the fit's normalized correlation), ``residual`` (grey levels), ``q.<muscle>``
+     (the measured deformation state, the quantity ``truth.csv``'s ``q.*`` holds),
+     ``roi.<region>.x|y|w|h`` (the neutral frame's boxes carried by the head's motion),
+     ``pose.scale|roll|tx|ty`` (the image similarity from the neutral frame: scale factor,
+     degrees counter-clockwise, pixels) and ``pose.yaw|pitch`` (degrees, against the
+     neutral frame);
+   - ``labels/`` — ``labels.csv`` and PNG frames: the neutral frame, and for each facial
+     action of the library the frame that shows it most strongly (with its measured
+     activations), which give ``train`` its templates;
+   - ``video<suffix>`` — a link to the analysed video;
+   - ``meta.json`` — the command, the registration and the options.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from facetrack_cli.errors import FacetrackError, UsageProblem
+from facetrack_cli.fem.expressions import LIBRARY, activation_vector
+from facetrack_cli.fem.model import build_face_model
+from facetrack_cli.fem.muscles import GAZE_NAME, MUSCLE_NAMES
+from facetrack_cli.flow.direct import DirectFlow, Fit, Params, pyramid
+from facetrack_cli.flow.motion import mesh_motion
+from facetrack_cli.flow.registration import Registration, register
+from facetrack_cli.io.atomic import atomic_dir, check_target
+from facetrack_cli.io.labels import REGIONS, ROI_FIELDS
+from facetrack_cli.io.video import VideoSource, open_video
+from facetrack_cli.match.detect import Eyes, FaceFinder, find_mouth, region_boxes
+from facetrack_cli.progress import progress
+
+ANALYSIS_FILE = "analysis.csv"
+#: Least normalized correlation of the warped frame with the neutral face for a frame's
+#: measurement to count (``success``); below it the fit is retried from the detected eyes.
+MIN_SCORE = 0.5
+#: Frames spread over the video among which ``--neutral auto`` chooses.
+NEUTRAL_CANDIDATES = 8
+#: Least strength (projection on the action's unit vector, in units of the library's
+#: activation) of the frame chosen to label a facial action.
+MIN_LABEL_STRENGTH = 0.3
+POSE_COLUMNS = ("pose.scale", "pose.roll", "pose.tx", "pose.ty", "pose.yaw", "pose.pitch")
+
+
+@dataclass(frozen=True)
+class AnalysisResult:
+    """What :func:`analyze` wrote."""
+
+    folder: Path
+    frames: int
+    succeeded: int
+    neutral: int
+    labeled: list[str]
+
+
+def _grey_frames(source: VideoSource, every: int = 1) -> Iterator[tuple[int, float, np.ndarray]]:
+    """(frame number, timestamp, grey frame copy) of every ``every``-th frame."""
+    index = 0
+    for batch, stamps in source.batches(32, grey=True):
+        for j in range(len(batch)):
+            if index % every == 0:
+                yield index, float(stamps[j]), np.array(batch[j])
+            index += 1
+
+
+def _find_eyes(finder: FaceFinder, grey: np.ndarray) -> Eyes | None:
+    found = finder.find(grey)[1]
+    return None if found is None else found[1]
+
+
+class _Analysis:
+    """The registered neutral frame and the flow model measured against it."""
+
+    def __init__(self, neutral: np.ndarray, eyes: Eyes, place: str) -> None:
+        size = (neutral.shape[1], neutral.shape[0])
+        mouth = find_mouth(neutral, eyes)
+        model = build_face_model()
+        try:
+            self.registration: Registration = register(model.mesh, size, eyes.left,
+                                                       eyes.right, mouth)
+        except ValueError as exc:
+            raise FacetrackError(f"{place}: the face cannot be registered "
+                                 f"({str(exc).removeprefix('register: ')})") from None
+        self.eyes, self.mouth = eyes, mouth
+        self.flow = DirectFlow(mesh_motion(model, self.registration), neutral, eyes.distance)
+        self.boxes = region_boxes(eyes)
+
+    def from_eyes(self, eyes: Eyes) -> Params:
+        """Start parameters whose similarity maps the neutral eyes onto ``eyes``."""
+        ref = self.eyes
+        scale = eyes.distance / ref.distance
+        beta = eyes.roll - ref.roll
+        M = scale * np.array([[math.cos(beta), -math.sin(beta)],
+                              [math.sin(beta), math.cos(beta)]])
+        c = self.flow.centre
+        mid_ref, mid = (ref.left + ref.right) / 2, (eyes.left + eyes.right) / 2
+        tau = mid - c - M @ (mid_ref - c)
+        start = self.flow.start()
+        start.similarity = np.array([scale - 1.0, beta, tau[0], tau[1]])
+        return start
+
+
+def _strength(a: np.ndarray, action: np.ndarray) -> float:
+    """How strongly ``a`` shows ``action``: its projection on the action's direction, less
+    what lies off that direction (both in units of the action's own activations)."""
+    norm = float(np.linalg.norm(action))
+    along = float(a @ action) / norm
+    off = float(np.linalg.norm(a - along * action / norm))
+    return (along - off) / norm
+
+
+def _choose_neutral(source: VideoSource, finder: FaceFinder, quiet: bool) -> int:
+    """The frame, of :data:`NEUTRAL_CANDIDATES` spread over the video, against which the
+    others' measurements leave the least residual."""
+    count = source.frame_count or 0
+    if count <= 0:
+        count = sum(len(b) for b, _ in source.batches(64, grey=True))
+    step = max(1, count // NEUTRAL_CANDIDATES)
+    wanted = set(range(0, count, step)[:NEUTRAL_CANDIDATES])
+    candidates: list[tuple[int, np.ndarray, Eyes]] = []
+    for index, _, grey in _grey_frames(source):
+        if index in wanted:
+            eyes = _find_eyes(finder, grey)
+            if eyes is not None:
+                candidates.append((index, grey, eyes))
+    if not candidates:
+        raise FacetrackError(f"{source.path}: no frame of {len(wanted)} tried shows a face "
+                             "with both eyes; pass --neutral with a frame that does")
+    if len(candidates) == 1:
+        return candidates[0][0]
+    costs = []
+    for index, grey, eyes in progress(candidates, desc="neutral", quiet=quiet, unit="frame"):
+        try:
+            analysis = _Analysis(grey, eyes, f"{source.path}: frame {index}")
+        except FacetrackError:
+            costs.append(math.inf)
+            continue
+        residuals = [analysis.flow.fit(other, analysis.from_eyes(other_eyes)).residual
+                     for j, other, other_eyes in candidates if j != index]
+        costs.append(float(np.mean(residuals)))
+    return candidates[int(np.argmin(costs))][0]
+
+
+def _box_at(box: tuple[float, float, float, float], fit: Fit,
+            centre: np.ndarray) -> tuple[float, float, float, float]:
+    """A neutral-frame box carried by the fit's similarity (centre moved, size scaled)."""
+    x, y, w, h = box
+    S = fit.matrix(centre)
+    cx, cy = S @ np.array([x + w / 2, y + h / 2, 1.0])
+    s = 1.0 + float(fit.params.similarity[0])
+    return (float(cx - s * w / 2), float(cy - s * h / 2), float(s * w), float(s * h))
+
+
+def _row(index: int, stamp: float, fit: Fit, ok: bool, analysis: _Analysis) -> list[str]:
+    p = fit.params
+    boxes = [_box_at(analysis.boxes[r], fit, analysis.flow.centre) for r in REGIONS]
+    alpha, beta, tx, ty = p.similarity
+    pose = [1.0 + alpha, -math.degrees(beta), tx, ty, p.turn[0], p.turn[1]]
+    return [str(index), f"{stamp:.6f}", str(int(ok)), f"{fit.score:.6f}",
+            f"{fit.residual:.4f}", *(f"{v:.6f}" for v in p.a),
+            *(f"{v:.3f}" for b in boxes for v in b), *(f"{v:.6f}" for v in pose)]
+
+
+def _labels_csv(chosen: list[tuple[str, int, np.ndarray, np.ndarray, list]]) -> str:
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(["image", "expression", "template", *(f"a.{m}" for m in MUSCLE_NAMES),
+                     *(f"roi.{r}.{c}" for r in REGIONS for c in ROI_FIELDS)])
+    for name, index, a, _, boxes in chosen:
+        writer.writerow([f"{name}_{index:06d}.png", name, "1", *(f"{v:.6f}" for v in a),
+                         *(f"{v:.2f}" for b in boxes for v in b)])
+    return out.getvalue()
+
+
+def _inside(boxes: list, size: tuple[int, int]) -> bool:
+    return all(x >= 0 and y >= 0 and x + w <= size[0] and y + h <= size[1]
+               for x, y, w, h in boxes)
+
+
+def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
+            neutral: int | str = "auto", every: int = 1, force: bool = False,
+            quiet: bool = False) -> AnalysisResult:
+    """Measure the muscle states of ``video``'s face, frame by frame; write a take folder.
+
+    Parameters
+    ----------
+    video : path
+        A video file or image folder showing one face, frontal in the neutral frame.
+    out : path
+        The take folder to write (must not exist or be empty, unless ``force``).
+    neutral : int or "auto"
+        The frame number of a neutral, frontal face, or ``auto`` (chosen among frames spread
+        over the video, see the module docstring).
+    every : int
+        Analyse frames 0, every, 2·every, …
+    force : bool
+        Replace a non-empty ``out``.
+    quiet : bool
+        No progress bar.
+
+    Raises
+    ------
+    UsageProblem
+        ``every`` < 1, a neutral frame outside the video, ``out`` not replaceable.
+    FacetrackError
+        The video is unreadable, or no face with both eyes is found in the neutral frame.
+    """
+    if every < 1:
+        raise UsageProblem(f"--every: expected a whole number >= 1, got {every}")
+    target = Path(out)
+    check_target(target)
+    if target.exists() and any(target.iterdir()) and not force:
+        raise UsageProblem(f"{target}: exists and is not empty (use --force to replace it)")
+    source = open_video(video)
+    finder = FaceFinder()
+    if neutral == "auto":
+        neutral_index = _choose_neutral(source, finder, quiet)
+    else:
+        neutral_index = int(neutral)
+        if neutral_index < 0:
+            raise UsageProblem(f"--neutral: expected a frame number >= 0 or 'auto', got {neutral}")
+    neutral_frame = next((g for i, _, g in _grey_frames(source) if i == neutral_index), None)
+    if neutral_frame is None:
+        raise UsageProblem(f"{source.path}: --neutral {neutral_index} is past the video's "
+                           f"last frame ({source.frames_read - 1})")
+    place = f"{source.path}: frame {neutral_index}"
+    eyes = _find_eyes(finder, neutral_frame)
+    if eyes is None:
+        raise FacetrackError(f"{place}: no face with both eyes found in the neutral frame; "
+                             "pass --neutral with a frame showing a frontal, neutral face")
+    analysis = _Analysis(neutral_frame, eyes, place)
+    flow = analysis.flow
+
+    library = {name: activation_vector(values) for name, values in LIBRARY.items()
+               if name != "neutral"}
+    neutral_boxes = [analysis.boxes[r] for r in REGIONS]
+    best: dict[str, tuple[float, int, np.ndarray, np.ndarray, list]] = {}
+    rows: list[list[str]] = []
+    succeeded = 0
+    params = flow.start()
+    previous: Params | None = None
+    total = source.frame_count and -(-source.frame_count // every)
+    with progress(total=total or None, desc="analyze", quiet=quiet) as bar:
+        for index, stamp, grey in _grey_frames(source, every):
+            start = params.copy()
+            if previous is not None:  # constant velocity of the head in the image
+                start.similarity = 2 * params.similarity - previous.similarity
+                start.turn = 2 * params.turn - previous.turn
+            levels = pyramid(grey, flow.n_levels)
+            fit = flow.fit(grey, start, levels, local=previous is not None)
+            if fit.score < MIN_SCORE:
+                found = _find_eyes(finder, grey)
+                if found is not None:
+                    retry = flow.fit(grey, analysis.from_eyes(found), levels)
+                    if retry.score > fit.score:
+                        fit = retry
+            ok = fit.score >= MIN_SCORE
+            previous, params = (params, fit.params) if ok else (None, params)
+            succeeded += ok
+            rows.append(_row(index, stamp, fit, ok, analysis))
+            if ok:
+                a = fit.params.a
+                boxes = [_box_at(analysis.boxes[r], fit, flow.centre) for r in REGIONS]
+                if _inside(boxes, flow.size) and abs(fit.params.turn).max() < 5.0:
+                    for name, vector in library.items():
+                        s = _strength(a, vector)
+                        if s >= MIN_LABEL_STRENGTH and s > best.get(name, (-1.0,))[0]:
+                            best[name] = (s, index, a.copy(), grey, boxes)
+            bar.update(1)
+    if not rows:
+        raise FacetrackError(f"{source.path}: no frames")
+    shortfall = source.shortfall()
+    if shortfall is not None:
+        raise shortfall
+
+    chosen = [("neutral", neutral_index, flow.start().a, neutral_frame, neutral_boxes)]
+    chosen += [(name, b[1], b[2], b[3], b[4]) for name, b in sorted(best.items())]
+    header = ["frame", "timestamp", "success", "score", "residual",
+              *(f"q.{m}" for m in flow.names),
+              *(f"roi.{r}.{c}" for r in REGIONS for c in ROI_FIELDS), *POSE_COLUMNS]
+    with atomic_dir(target, replace=force) as tmp:
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(header)
+        writer.writerows(rows)
+        (tmp / ANALYSIS_FILE).write_text(buffer.getvalue(), encoding="utf-8")
+        labels = tmp / "labels"
+        labels.mkdir()
+        for name, index, _, image, _ in chosen:
+            if not cv2.imwrite(str(labels / f"{name}_{index:06d}.png"), image):
+                raise FacetrackError(f"{target}: cannot write a label image")
+        (labels / "labels.csv").write_text(_labels_csv(chosen), encoding="utf-8")
+        link = tmp / ("video" + (source.path.suffix if source.path.is_file() else ""))
+        os.symlink(source.path.resolve(), link)
+        meta = {"command": "analyze", "states": "measured", "video": str(source.path.resolve()),
+                "neutral": neutral_index, "every": every, "frames": len(rows),
+                "succeeded": succeeded, "min_score": MIN_SCORE,
+                "eyes": {"left": analysis.eyes.left.tolist(),
+                         "right": analysis.eyes.right.tolist()},
+                "mouth": analysis.mouth.tolist(),
+                "registration": analysis.registration.to_dict(),
+                "muscles": list(flow.names), "gaze": GAZE_NAME}
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    return AnalysisResult(folder=target, frames=len(rows), succeeded=succeeded,
+                          neutral=neutral_index, labeled=[c[0] for c in chosen])

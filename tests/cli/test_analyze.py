@@ -1,0 +1,151 @@
+"""``facetrack analyze``: measured states of the fixture clip against its truth, a take folder
+that train reads, determinism, and one-line refusals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from facetrack_cli.fem.expressions import LIBRARY
+from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.io.labels import REGIONS, read_labels
+from facetrack_cli.io.takes import read_take_frames
+from tests.cli.conftest import BAD, CLIP, Facetrack, run_facetrack
+
+VIDEO = CLIP / "video.mp4"
+#: The clip's frame 20 shows a face at rest (all truth q.* under 0.05).
+NEUTRAL = 20
+EVERY = 3
+
+
+@pytest.fixture(scope="module")
+def take(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("analyze") / "take"
+    outcome = run_facetrack("analyze", VIDEO, "-o", out, "--neutral", NEUTRAL, "--every", EVERY,
+                            "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    return out
+
+
+def test_the_neutral_frame_is_at_rest() -> None:
+    truth = pd.read_csv(CLIP / "truth.csv")
+    assert truth.loc[NEUTRAL, [f"q.{m}" for m in MUSCLE_NAMES]].abs().max() < 0.05
+
+
+def test_measured_states_follow_the_truth(take: Path) -> None:
+    """The clip's renderer knows what each frame shows (truth q.*); the analysis, which sees
+    only the video, measures it."""
+    analysis = pd.read_csv(take / "analysis.csv")
+    assert list(analysis.frame) == list(range(0, 120, EVERY))
+    assert analysis.success.all()
+    truth = pd.read_csv(CLIP / "truth.csv").set_index("frame").loc[analysis.frame]
+    columns = [f"q.{m}" for m in MUSCLE_NAMES]
+    moving = [c for c in columns if truth[c].std() > 0.05]
+    assert len(moving) >= 12
+    r = {c: np.corrcoef(analysis[c], truth[c])[0, 1] for c in moving}
+    shown = {c[2:]: round(float(v), 3) for c, v in r.items()}
+    assert np.mean(list(r.values())) >= 0.93, shown
+    assert min(r.values()) >= 0.7, shown
+    error = analysis[columns].to_numpy() - truth[columns].to_numpy()
+    assert np.sqrt(np.mean(error ** 2)) <= 0.07
+    # the boxes stay on the truth's (the face hardly moves in the clip)
+    for region in ("face", "mouth"):
+        centre = analysis[f"roi.{region}.x"] + analysis[f"roi.{region}.w"] / 2
+        true_centre = truth[f"roi.{region}.x"].to_numpy() + truth[f"roi.{region}.w"] / 2
+        assert np.abs(centre.to_numpy() - true_centre.to_numpy()).max() < 6.0
+
+
+def test_the_take_folder_is_what_train_reads(take: Path) -> None:
+    labels = read_labels(take / "labels", MUSCLE_NAMES, LIBRARY)
+    assert labels.expressions[0] == "neutral"
+    assert np.all(labels.activations[0] == 0.0)
+    assert len(labels.expressions) >= 8  # the clip shows most of the library
+    meta = json.loads((take / "meta.json").read_text())
+    assert meta["command"] == "analyze" and meta["states"] == "measured"
+    assert meta["neutral"] == NEUTRAL
+    frames = read_take_frames(take, MUSCLE_NAMES, REGIONS, 2, (320, 240))
+    assert list(frames.frames) == [f for f in range(0, 120, EVERY) if f % 2 == 0]
+    analysis = pd.read_csv(take / "analysis.csv").set_index("frame")
+    np.testing.assert_allclose(frames.activations[:, MUSCLE_NAMES.index("jaw_open")],
+                               analysis.loc[frames.frames, "q.jaw_open"].clip(0, 1))
+
+
+def test_train_learns_from_the_analysed_take(take: Path, tmp_path: Path,
+                                             facetrack: Facetrack) -> None:
+    model = tmp_path / "measured.ftm"
+    outcome = facetrack("train", take, "-o", model, "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    assert "take frames" in outcome.stdout
+    tracked = tmp_path / "states.csv"
+    outcome = facetrack("track", VIDEO, "-m", model, "-o", tracked, "--quiet")
+    assert outcome.code == 0, outcome.stderr
+
+
+def test_same_video_same_bytes(take: Path, tmp_path: Path, facetrack: Facetrack) -> None:
+    again = tmp_path / "again"
+    outcome = facetrack("analyze", VIDEO, "-o", again, "--neutral", NEUTRAL, "--every", EVERY,
+                        "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    assert (again / "analysis.csv").read_bytes() == (take / "analysis.csv").read_bytes()
+    assert (again / "labels" / "labels.csv").read_bytes() == \
+        (take / "labels" / "labels.csv").read_bytes()
+
+
+@pytest.mark.parametrize("args", [["--every", "0"], ["--neutral", "-3"], ["--neutral", "soon"]])
+def test_bad_options_are_usage_errors(args: list[str], tmp_path: Path,
+                                      facetrack: Facetrack) -> None:
+    out = tmp_path / "take"
+    outcome = facetrack("analyze", VIDEO, "-o", out, "--quiet", *args)
+    assert outcome.code == 2 and "Traceback" not in outcome.stderr, outcome.stderr
+    assert f"Invalid value for '{args[0]}'" in outcome.stderr
+    assert not out.exists()
+
+
+def test_a_neutral_frame_past_the_end_is_refused(tmp_path: Path, facetrack: Facetrack) -> None:
+    out = tmp_path / "take"
+    outcome = facetrack("analyze", VIDEO, "-o", out, "--neutral", "500", "--quiet")
+    outcome.assert_refused("video.mp4", "--neutral 500", "past the video's last frame (119)")
+    assert outcome.code == 2
+    assert not out.exists()
+
+
+def test_a_neutral_frame_without_a_face_is_refused(tmp_path: Path, facetrack: Facetrack) -> None:
+    out = tmp_path / "take"
+    for neutral in ("0", "auto"):
+        outcome = facetrack("analyze", BAD / "no_face.mkv", "-o", out, "--neutral", neutral,
+                            "--quiet")
+        outcome.assert_refused("no_face.mkv", "both eyes")
+        assert outcome.code == 1
+        assert not out.exists()
+
+
+@pytest.mark.parametrize("name", ["not_a_video.mkv", "zero_bytes.mkv"])
+def test_what_is_no_video_is_refused(name: str, tmp_path: Path, facetrack: Facetrack) -> None:
+    outcome = facetrack("analyze", BAD / name, "-o", tmp_path / "take", "--quiet")
+    outcome.assert_refused(name)
+
+
+def test_an_existing_take_is_kept_without_force(take: Path, tmp_path: Path,
+                                                facetrack: Facetrack) -> None:
+    out = tmp_path / "take"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    outcome = facetrack("analyze", VIDEO, "-o", out, "--neutral", NEUTRAL, "--quiet")
+    outcome.assert_refused("--force")
+    assert (out / "keep.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize(("folder", "words"), [
+    ("take_analysis_bad_success", ["analysis.csv", "'success'", "data row 2"]),
+    ("take_analysis_no_q", ["analysis.csv", "q.*"]),
+])
+def test_bad_analyses_are_refused_by_train(folder: str, words: list[str], tmp_path: Path,
+                                           facetrack: Facetrack) -> None:
+    outcome = facetrack("train", CLIP / "labels", "-o", tmp_path / "m.ftm", "--take",
+                        BAD / folder, "--quiet")
+    outcome.assert_refused(*words)
+    assert not (tmp_path / "m.ftm").exists()
