@@ -147,6 +147,11 @@ class FaceTracker:
         the face is then re-acquired.
     method : the correlation engine of every pass's region search
         (:class:`~facetrack_cli.match.regions.RegionSearch`).
+    face_scale : the face's expected size in the frames, frame pixels per canonical pixel
+        (1: the size it had in the training frames). A search everywhere tries scales
+        around it, and a measured face more than 3.3× smaller or 3× larger is a failure.
+        Where frames cannot be resized to bring the face to its trained size
+        (:mod:`facetrack_cli.pipeline.scaling`), it is the size they leave it at.
     """
 
     def __init__(
@@ -158,6 +163,7 @@ class FaceTracker:
         refine: int = 3,
         lost_score: float = 0.35,
         method: str = "auto",
+        face_scale: float = 1.0,
     ) -> None:
         self.local = local
         self.face = face
@@ -166,6 +172,7 @@ class FaceTracker:
         self.refine = refine
         self.lost_score = lost_score
         self.method = method
+        self.face_scale = face_scale
         self.n_local = len(local)
         regions = np.asarray([*local.regions, *face.regions])
         self._region_index = {
@@ -246,7 +253,7 @@ class FaceTracker:
         refines it.
         """
         if scales is None:
-            scales = np.geomspace(0.6, 1.6, 11)
+            scales = self.face_scale * np.geomspace(0.6, 1.6, 11)
         small = cv2.pyrDown(frame)
         h, w = small.shape
         centre = np.array([w / 2.0, h / 2.0])
@@ -326,7 +333,8 @@ class FaceTracker:
         frame_peaks = align.apply(S1, peaks)
         quality = self._quality(scores)
         scale = align.decompose(S2)[0]
-        success = (quality >= self.lost_score) & (scale > 0.3) & (scale < 3.0)
+        success = ((quality >= self.lost_score) & (scale > 0.3 * self.face_scale)
+                   & (scale < 3.0 * self.face_scale))
         confidence = np.clip((quality - self.lost_score) / (0.9 - self.lost_score), 0.0, 1.0)
         if "face" in self._region_index:  # is it the trained face, and not another one?
             face = scores[:, self._region_index["face"]].max(axis=1)
