@@ -398,10 +398,14 @@ def track(
     pandas.DataFrame
         One row per frame, the columns of the state CSV: ``frame``, ``timestamp`` (s),
         ``success`` (0/1), ``confidence`` (0–1), ``x.*`` (estimates), ``y.*`` (observations),
-        ``score.*``, ``peak.*.x|y`` and ``roi.*.x|y|w|h`` (pixels), ``pose.scale|roll|tx|ty``, and
-        ``pose.yaw|pitch`` (degrees) from a model with head views.
+        ``score.*``, ``peak.*.x|y`` and ``roi.*.x|y|w|h`` (the video's pixels, whatever the
+        resize), ``pose.scale|roll|tx|ty`` (``scale``: the face's size against the model's
+        trained face in the frames as resized, ÷ ``frame_scale`` for the video's pixels;
+        ``tx|ty`` in the video's pixels), and ``pose.yaw|pitch`` (degrees) from a model with
+        head views.
         ``attrs``: ``fps``, ``source``, ``model_hash``, ``facetrack_version``, ``muscles``,
-        ``filter`` (what the EXR header holds).
+        ``filter``, ``frame_scale`` (the factor the frames were resized by, chosen from the
+        face's size; what the EXR header holds).
     """
     from facetrack_cli.pipeline.track import TrackOptions, track_video
     from facetrack_cli.pipeline.track import load_model as load

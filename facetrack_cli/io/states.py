@@ -9,7 +9,8 @@ float64 timestamps. CSV carries no attributes.
 EXR holds one FLOAT (float32) channel per column, named exactly as the column, in a 1 × n_frames
 scanline image (width n_frames, height 1 — REFERENCE §5: smaller and faster than n × 1) with ZIP
 compression. Header attributes: ``fps`` as a double, ``source``, ``model_hash``,
-``facetrack_version`` strings, ``muscles`` and other names as string vectors, plus
+``facetrack_version`` strings, ``muscles`` and other names as string vectors, ``track``'s
+``frame_scale`` (the factor it resized the frames by, video to tracker pixels) as a double, plus
 ``columns`` (the column order, since readers list channels alphabetically) and
 ``integer_columns`` (columns to read back as int64, e.g. ``frame`` and ``success``). float32
 holds integers exactly up to 2**24 frames and times to about 2.4e-4 s at one hour.

@@ -23,7 +23,7 @@ import itertools
 import math
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from pathlib import Path
 from types import TracebackType
 
@@ -461,7 +461,7 @@ class VideoSource:
     def batches(
         self, n: int, grey: bool = False, scale: float = 1.0, start: int = 0,
         pass_over: bool = True,
-    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    ) -> Generator[tuple[np.ndarray, np.ndarray], None, None]:
         """Yield the stream from frame ``start`` (0: the whole stream) to its end, in
         batches of at most ``n`` frames.
 

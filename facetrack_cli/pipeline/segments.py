@@ -30,6 +30,7 @@ import pandas as pd
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.match.tracker import GROUP
+from facetrack_cli.pipeline.scaling import FrameScale
 from facetrack_cli.pipeline.track import (
     Rows,
     TrackModel,
@@ -37,7 +38,6 @@ from facetrack_cli.pipeline.track import (
     _table,
     load_model,
     measure_rows,
-    resolution_scale,
 )
 from facetrack_cli.progress import progress
 
@@ -91,11 +91,13 @@ def plan(frame_count: int, segments: int, overlap: int = OVERLAP) -> list[Segmen
 
 
 def measure_segments(
-    video_path: Path, model: TrackModel, options: TrackOptions, segments: list[Segment]
+    video_path: Path, model: TrackModel, options: TrackOptions, segments: list[Segment],
+    scale: FrameScale,
 ) -> tuple[pd.DataFrame, float, TruncatedVideo | None]:
     """:func:`~facetrack_cli.pipeline.track.measure_video` by segments, the later ones in
-    worker processes. A segment that ends before its stop (a truncated file) ends the
-    table there, as a whole pass would.
+    worker processes, every one resized by ``scale`` (chosen once, for the whole video). A
+    segment that ends before its stop (a truncated file) ends the table there, as a whole
+    pass would.
 
     A worker reaches its segment by passing over the packets before a keyframe undecoded
     (:meth:`~facetrack_cli.io.video.VideoSource.batches`), which numbers the frames as a
@@ -104,17 +106,16 @@ def measure_segments(
     tracked again here, decoding every frame before it, so that its rows, and the last
     pass's count of damaged packets, are those of a whole pass."""
     video = open_video(video_path)
-    resolution_scale(video, model)  # refused here, before any worker starts
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
     quiet = TrackOptions(filter=options.filter, batch=options.batch, quiet=True)
     pool = None
     try:
         with _interrupt_deferred():  # a Ctrl-C while the pool starts, once it has started
             pool = _workers(len(segments) - 1)
-        later = [pool.apply_async(_measure, (video_path, model.path, quiet, s))
+        later = [pool.apply_async(_measure, (video_path, model.path, quiet, scale, s))
                  for s in segments[1:]]
         first = segments[0]
-        parts = [_kept(measure_rows(video, model, options, first.begin, first.stop,
+        parts = [_kept(measure_rows(video, model, options, scale, first.begin, first.stop,
                                     on_group=bar.update), first)]
         results = []
         for result in later:
@@ -133,7 +134,7 @@ def measure_segments(
     for before, segment, (rows, overlap, shortfall) in zip(segments, segments[1:], results,
                                                            strict=False):
         if not _continues(parts[-1], before, segment, overlap):
-            chunks = measure_rows(video, model, quiet, segment.begin, segment.stop,
+            chunks = measure_rows(video, model, quiet, scale, segment.begin, segment.stop,
                                   pass_over=False)
             rows, shortfall = _kept(chunks, segment), _shortfall(video, segment)
         parts.append(rows)
@@ -185,14 +186,15 @@ def _workers(n: int) -> multiprocessing.pool.Pool:
 
 
 def _measure(
-    video_path: Path, model_path: Path, options: TrackOptions, segment: Segment
+    video_path: Path, model_path: Path, options: TrackOptions, scale: FrameScale,
+    segment: Segment,
 ) -> tuple[Rows, np.ndarray, tuple[Path, int, int | None, int] | None]:
     """A worker's segment: its kept rows as one block, the timestamps of the overlap's
     frames (before its seam), and its pass's shortfall as the arguments of
     :class:`~facetrack_cli.io.video.TruncatedVideo` (which does not pickle)."""
     video = open_video(video_path)
     model = load_model(model_path)
-    chunks = measure_rows(video, model, options, segment.begin, segment.stop)
+    chunks = measure_rows(video, model, options, scale, segment.begin, segment.stop)
     overlap = np.concatenate([c.timestamp for c in chunks])[:segment.seam - segment.begin] \
         if chunks else np.empty(0)
     return _kept(chunks, segment), overlap, _shortfall(video, segment)

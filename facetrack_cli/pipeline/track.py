@@ -43,6 +43,7 @@ from facetrack_cli.match.tracker import (
     one_thread,
 )
 from facetrack_cli.match.views import POSE_REGION, Readings, ViewTracker
+from facetrack_cli.pipeline.scaling import FrameScale, frame_scale
 from facetrack_cli.progress import progress
 
 FILTERS = ("none", "ctkf", "predictive", "smooth")
@@ -98,9 +99,11 @@ class TrackModel:
     pose: RBFNetwork | None
     pose_index: np.ndarray
 
-    def tracker(self) -> ViewTracker:
-        """A fresh tracker for one video, with a face tracker per view."""
-        trackers = [FaceTracker(v.local, v.face, v.layout) for v in self.views]
+    def tracker(self, face_scale: float = 1.0) -> ViewTracker:
+        """A fresh tracker for one video, with a face tracker per view; ``face_scale``: the
+        face's expected size in the frames (:class:`~facetrack_cli.match.tracker.FaceTracker`)."""
+        trackers = [FaceTracker(v.local, v.face, v.layout, face_scale=face_scale)
+                    for v in self.views]
         pose = self.pose
         index = self.pose_index
         estimate = None if pose is None else (lambda scores: pose.predict(scores[:, index]))
@@ -283,27 +286,26 @@ def regroup(
         yield np.concatenate(frames_buf), np.concatenate(stamps_buf)
 
 
-def resolution_scale(video: VideoSource, model: TrackModel) -> float:
-    """Factor that brings the video to the model's training resolution (same aspect ratio)."""
-    vw, vh = video.size
-    tw, th = model.size
-    if abs(vw / vh - tw / th) > 0.02:
-        raise FacetrackError(
-            f"{video.path}: frame size {vw}x{vh} has another aspect ratio than "
-            f"the model's training size {tw}x{th}"
-        )
-    return th / vh
+def video_scale(video: VideoSource, model: TrackModel) -> FrameScale:
+    """How ``video``'s frames are resized for ``model``: the face's size against the face
+    of the model's training frames, found in its first frames with the reference view
+    (:func:`~facetrack_cli.pipeline.scaling.frame_scale`)."""
+    return frame_scale(video, model.local, model.face, model.layout)
 
 
 def measure_video(
-    video_path: Path, model: TrackModel, options: TrackOptions
+    video_path: Path, model: TrackModel, options: TrackOptions,
+    scale: FrameScale | None = None,
 ) -> tuple[pd.DataFrame, float, TruncatedVideo | None]:
     """Scores V, peaks, ROIs, pose and observations Y for every frame decoded; the fps; and
-    whether decoding stopped before the container's frame count (a truncated file)."""
+    whether decoding stopped before the container's frame count (a truncated file).
+    ``scale``: how the frames are resized (None: :func:`video_scale`)."""
     video = open_video(video_path)
+    if scale is None:
+        scale = video_scale(video, model)
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
     try:
-        chunks = measure_rows(video, model, options, on_group=bar.update)
+        chunks = measure_rows(video, model, options, scale, on_group=bar.update)
     finally:
         bar.close()
     if not chunks:
@@ -316,32 +318,34 @@ def measure_rows(
     video: VideoSource,
     model: TrackModel,
     options: TrackOptions,
+    scale: FrameScale,
     start: int = 0,
     stop: int | None = None,
     on_group: Callable[[int], object] = lambda n: None,
     pass_over: bool = True,
 ) -> list[Rows]:
-    """The rows of frames ``start`` to ``stop`` (None: the end) of ``video``, tracked
-    from a fresh tracker at ``start``; ``on_group(n)`` after each group of n frames.
+    """The rows of frames ``start`` to ``stop`` (None: the end) of ``video``, resized as
+    ``scale`` says and tracked from a fresh tracker at ``start``; ``on_group(n)`` after
+    each group of n frames.
     ``start`` and ``stop`` should be multiples of :data:`GROUP`, so that the groups are
     those of a whole pass. ``pass_over``: as :meth:`~facetrack_cli.io.video.VideoSource.
     batches` reaches ``start`` (False: decoding every frame before it)."""
-    scale = resolution_scale(video, model)
-    tracker = model.tracker()
+    tracker = model.tracker(scale.face_scale)
     bounds = activation_bounds(model.muscles)
     chunks: list[Rows] = []
     left = None if stop is None else stop - start
     # one torch and OpenCV thread for matching; the second core decodes ahead (prefetch)
     with one_thread():
-        grey = prefetch(video.batches(options.batch, grey=True, scale=scale, start=start,
-                                       pass_over=pass_over),
+        grey = prefetch(video.batches(options.batch, grey=True, scale=scale.factor,
+                                      start=start, pass_over=pass_over),
                         lambda frames: frames.astype(np.float32))
         for frames, stamps in regroup(grey, GROUP):
             if left is not None:
                 frames, stamps = frames[:left], stamps[:left]
                 left -= len(frames)
             if len(frames):
-                chunks.append(_measure_group(tracker, model, frames, stamps, scale, bounds))
+                chunks.append(_measure_group(tracker, model, frames, stamps, scale.factor,
+                                             bounds))
                 on_group(len(frames))
             if left == 0:
                 break
@@ -418,10 +422,12 @@ def track_video(
     video_path: Path, model: TrackModel, options: TrackOptions
 ) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Track one video; the per-frame table and the attributes for the state file (with
+    ``frame_scale``, the factor its frames were resized by (:func:`video_scale`), and
     ``truncated``, the one-line message, when decoding stopped early)."""
     if options.filter not in FILTERS:
         raise FacetrackError(f"--filter: unknown filter '{options.filter}'", 2)
-    table, fps, shortfall = _measure_all(video_path, model, options)
+    scale = video_scale(open_video(video_path), model)
+    table, fps, shortfall = _measure_all(video_path, model, options, scale)
     X = estimate(table, model, options.filter, fps)
     attrs = {
         "fps": fps,
@@ -430,6 +436,7 @@ def track_video(
         "facetrack_version": __version__,
         "muscles": model.muscles,
         "filter": options.filter,
+        "frame_scale": scale.factor,
     }
     if shortfall is not None:
         attrs["truncated"] = str(shortfall)
@@ -437,19 +444,19 @@ def track_video(
 
 
 def _measure_all(
-    video_path: Path, model: TrackModel, options: TrackOptions
+    video_path: Path, model: TrackModel, options: TrackOptions, scale: FrameScale
 ) -> tuple[pd.DataFrame, float, TruncatedVideo | None]:
     """:func:`measure_video`, in parallel segments when ``options.jobs`` asks for them."""
     if options.jobs == 1:
-        return measure_video(video_path, model, options)
+        return measure_video(video_path, model, options, scale)
     from facetrack_cli.pipeline import segments
 
     frame_count = open_video(video_path).frame_count
     count = segments.segment_count(frame_count, options.jobs)
     if count == 1 or frame_count is None:
-        return measure_video(video_path, model, options)
+        return measure_video(video_path, model, options, scale)
     return segments.measure_segments(
-        video_path, model, options, segments.plan(frame_count, count))
+        video_path, model, options, segments.plan(frame_count, count), scale)
 
 
 class Rows(NamedTuple):

@@ -21,6 +21,7 @@ import OpenImageIO as oiio  # noqa: N813 (its documented alias)
 import pandas as pd
 import psutil
 import pytest
+from support.accuracy import mean_r
 from support.video import first_frames
 
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
@@ -51,13 +52,6 @@ def decode_count(video: Path) -> int:
         n += 1
     capture.release()
     return n
-
-
-def mean_r(states: pd.DataFrame, truth: pd.DataFrame) -> float:
-    """Mean Pearson r of x.<m> against a.<m> over the muscles whose truth moves."""
-    moving = [m for m in MUSCLE_NAMES if truth[f"a.{m}"].std() > 0.01]
-    assert len(moving) >= 10
-    return float(np.mean([np.corrcoef(states[f"x.{m}"], truth[f"a.{m}"])[0, 1] for m in moving]))
 
 
 @pytest.fixture(scope="module")
@@ -150,6 +144,10 @@ def test_exr_round_trip(tracked: tuple[Path, Path], clip_model: Path) -> None:
     assert spec.getattribute("compression") == "zip"
     assert [a.type for a in spec.extra_attribs if a.name == "fps"] == [oiio.TypeDesc("double")]
     assert spec.getattribute("fps") == pytest.approx(30.0)
+    # the factor the frames were resized by: none for the clip at its model's size
+    assert [a.type for a in spec.extra_attribs if a.name == "frame_scale"] == [
+        oiio.TypeDesc("double")]
+    assert spec.getattribute("frame_scale") == 1.0 == attributes["frame_scale"][0]
     assert list(spec.getattribute("muscles")) == list(MUSCLE_NAMES)
     assert spec.getattribute("model_hash") == attributes["model_hash"]
     assert spec.getattribute("model_hash") == hashlib.sha256(clip_model.read_bytes()).hexdigest()
@@ -201,6 +199,9 @@ def test_out_dir_refuses_videos_whose_outputs_collide(
         (BAD / "images_empty", ["no images"]),
         (BAD / "images_unreadable", ["frame0.png", "not an image"]),
         (BAD / "images_mixed_sizes", ["frame10.png", "same size"]),
+        (BAD / "frame_too_small.mkv", ["frame size 24x12", "under 16 px"]),
+        (BAD / "face_too_small.mkv", ["the face is 30x43 px after the factor 1",
+                                      "smaller than the model's smallest template, 40x28 px"]),
     ],
 )
 def test_bad_videos_are_refused(

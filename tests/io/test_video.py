@@ -252,7 +252,7 @@ def test_missing_path_is_a_usage_problem(tmp_path: Path) -> None:
 
 def test_mixed_image_sizes_are_refused_naming_the_image(fixtures_dir: Path) -> None:
     source = open_video(fixtures_dir / "bad" / "images_mixed_sizes")
-    with pytest.raises(FacetrackError, match=r"frame10\.png: image is 20x12") as info:
+    with pytest.raises(FacetrackError, match=r"frame10\.png: image is 40x24") as info:
         read_all(source, 8)
     assert "same size" in str(info.value)
 

@@ -20,6 +20,7 @@ import pytest
 from facetrack_cli.io.video import VideoSink, open_video
 from facetrack_cli.match.tracker import GROUP
 from facetrack_cli.pipeline import segments
+from facetrack_cli.pipeline.scaling import FrameScale
 from facetrack_cli.pipeline.track import (
     MIN_NOISE,
     TrackOptions,
@@ -30,6 +31,9 @@ from facetrack_cli.pipeline.track import (
 
 VIDEO = Path(__file__).resolve().parents[2] / "fixtures" / "clip" / "video.mp4"
 N = 300
+#: The fixture clip's frames at the model's size (trained on its own labels), as
+#: :func:`~facetrack_cli.pipeline.track.video_scale` finds them.
+ITS_SIZE = FrameScale(1.0)
 
 
 def numbered(i: int) -> np.ndarray:
@@ -115,7 +119,7 @@ def test_a_segment_started_before_its_seam_measures_what_a_whole_pass_does(
     sequential, _, _ = measure_video(VIDEO, model, TrackOptions(quiet=True))
     (segment,) = [s for s in segments.plan(120, 2, overlap) if s.seam == SEAM]
     rows = segments._kept(measure_rows(open_video(VIDEO), model, TrackOptions(quiet=True),
-                                       segment.begin, segment.stop), segment)
+                                       ITS_SIZE, segment.begin, segment.stop), segment)
     tail = sequential.iloc[SEAM:]
     pose, y = pose_and_y(tail)
     columns = list(sequential.columns[3:])
@@ -133,7 +137,7 @@ def test_joined_segments_from_worker_processes_are_the_whole_table_and_repeat(
     options = TrackOptions(quiet=True)
     sequential, fps, _ = measure_video(VIDEO, model, options)
     plan = segments.plan(120, 2, overlap=32)
-    joined, joined_fps, shortfall = segments.measure_segments(VIDEO, model, options, plan)
+    joined, joined_fps, shortfall = segments.measure_segments(VIDEO, model, options, plan, ITS_SIZE)
     assert joined_fps == fps and shortfall is None
     assert list(joined.columns) == list(sequential.columns)
     np.testing.assert_array_equal(joined["frame"], np.arange(120))
@@ -142,7 +146,7 @@ def test_joined_segments_from_worker_processes_are_the_whole_table_and_repeat(
     (pose, y), (joined_pose, joined_y) = (pose_and_y(t.iloc[SEAM:]) for t in (sequential, joined))
     assert np.abs(joined_pose - pose)[:GROUP].max() < 0.25  # the tolerances of the test above
     assert np.sqrt(np.nanmean((joined_y - y) ** 2)) < MIN_NOISE
-    again, _, _ = segments.measure_segments(VIDEO, model, options, plan)
+    again, _, _ = segments.measure_segments(VIDEO, model, options, plan, ITS_SIZE)
     pd.testing.assert_frame_equal(again, joined, check_exact=True)  # deterministic
 
 
@@ -152,9 +156,9 @@ class OffByOnePool:
     pass): it tracks, in this process, the segment one frame later than asked."""
 
     def apply_async(self, function, args):  # type: ignore[no-untyped-def]
-        video, model, options, segment = args
+        video, model, options, scale, segment = args
         later = segments.Segment(segment.begin + 1, segment.seam + 1, segment.stop)
-        result = function(video, model, options, later)
+        result = function(video, model, options, scale, later)
         return type("Result", (), {"get": lambda self: result})()
 
     def close(self) -> None: ...
@@ -171,13 +175,14 @@ def test_a_worker_numbering_its_frames_unlike_a_whole_pass_is_tracked_again(
     model = load_model(clip_model)
     options = TrackOptions(quiet=True)
     plan = segments.plan(120, 2, overlap=32)
-    clean, _, _ = segments.measure_segments(VIDEO, model, options, plan)
+    clean, _, _ = segments.measure_segments(VIDEO, model, options, plan, ITS_SIZE)
     monkeypatch.setattr(segments, "_workers", lambda n: OffByOnePool())
-    rows, overlap, _ = segments._measure(VIDEO, model.path, options, segments.Segment(
+    rows, overlap, _ = segments._measure(VIDEO, model.path, options, ITS_SIZE, segments.Segment(
         plan[1].begin + 1, plan[1].seam + 1, None))
     assert not segments._continues(segments._kept(measure_rows(
-        open_video(VIDEO), model, options, 0, plan[1].seam), plan[0]), plan[0], plan[1], overlap)
-    joined, _, shortfall = segments.measure_segments(VIDEO, model, options, plan)
+        open_video(VIDEO), model, options, ITS_SIZE, 0, plan[1].seam), plan[0]), plan[0], plan[1],
+        overlap)
+    joined, _, shortfall = segments.measure_segments(VIDEO, model, options, plan, ITS_SIZE)
     assert shortfall is None
     pd.testing.assert_frame_equal(joined, clean, check_exact=True)
 

@@ -1,4 +1,5 @@
-"""``pipeline.track``: chunking changes no row; other resolutions; videos without a face."""
+"""``pipeline.track``: chunking changes no row; other resolutions and frame shapes; videos
+without a face."""
 
 from __future__ import annotations
 
@@ -10,14 +11,15 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
-from support.video import first_frames
+from support.accuracy import mean_r
+from support.video import first_frames, placed, write_video
 
-from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import MUSCLE_NAMES, activation_bounds
-from facetrack_cli.io.video import VideoSink
+from facetrack_cli.io.video import VideoSink, open_video
 from facetrack_cli.match import align
 from facetrack_cli.match.tracker import SEARCH_EVERY, FaceTracker, Measurement
 from facetrack_cli.pipeline import track as track_module
+from facetrack_cli.pipeline.scaling import FrameScale
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize
 from facetrack_cli.pipeline.track import (
     TrackOptions,
@@ -27,6 +29,8 @@ from facetrack_cli.pipeline.track import (
     prefetch,
     regroup,
     track_video,
+    video_scale,
+    with_estimates,
 )
 from facetrack_cli.pipeline.train import save, train
 
@@ -34,14 +38,6 @@ FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
 CLIP = FIXTURES / "clip"
 VIDEO = CLIP / "video.mp4"
 REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
-
-
-def write_video(path: Path, frames: list[np.ndarray]) -> Path:
-    h, w = frames[0].shape[:2]
-    with VideoSink(path, 30.0, (w, h), codec="ffv1") as sink:
-        for frame in frames:
-            sink.write(frame)
-    return path
 
 
 def centre_errors(states: pd.DataFrame, truth: pd.DataFrame, region: str) -> np.ndarray:
@@ -176,11 +172,88 @@ def test_a_model_trained_at_half_the_size_tracks_the_full_size_video(
     assert jaw > 0.8
 
 
-def test_another_aspect_ratio_is_refused(tmp_path: Path, clip_model: Path) -> None:
-    video = write_video(tmp_path / "wide.mkv", [np.full((180, 320, 3), 128, np.uint8)] * 3)
-    with pytest.raises(FacetrackError, match="aspect ratio") as caught:
-        track_video(video, load_model(clip_model), TrackOptions(quiet=True))
-    assert str(video) in str(caught.value) and "320x180" in str(caught.value)
+def test_a_4_3_video_is_resized_as_before(
+    vga_take: Path, half_size_model: Path, clip_model: Path
+) -> None:
+    """A video of the training frames' shape whose face has its trained size is resized by
+    the training height over its own, as it always was, by the same tracker: the same rows
+    to the bit (the fixture clip at its model's 320x240, and a 640x480 take halved)."""
+    for video, bundle in ((VIDEO, clip_model), (vga_take / "video.mkv", half_size_model)):
+        model = load_model(bundle)
+        states, attrs = track_video(video, model, TrackOptions(quiet=True))
+        before = FrameScale(model.size[1] / open_video(video).size[1])
+        table, fps, _ = measure_video(video, model, TrackOptions(quiet=True), before)
+        X = estimate(table, model, "predictive", fps)
+        pd.testing.assert_frame_equal(states, with_estimates(table, X, model.muscles),
+                                      check_exact=True)
+        assert attrs["frame_scale"] == before.factor
+
+
+# --- other frame shapes: the same take padded, scaled, shrunk -------------------------------
+
+
+@pytest.fixture(scope="module")
+def clip_frames() -> list[np.ndarray]:
+    return first_frames(VIDEO, 120)
+
+
+@pytest.fixture(scope="module")
+def clip_states(tmp_path_factory: pytest.TempPathFactory, clip_model: Path,
+                clip_frames: list[np.ndarray]) -> pd.DataFrame:
+    """The fixture clip's frames (as FFV1, like the padded copies) tracked."""
+    video = write_video(tmp_path_factory.mktemp("original") / "clip.mkv", clip_frames)
+    return track_video(video, load_model(clip_model), TrackOptions(quiet=True))[0]
+
+
+@pytest.mark.parametrize("size", [(428, 240), (320, 568), (640, 240)], ids=["16:9", "9:16", "8:3"])
+def test_a_padded_take_tracks_as_the_original(
+    tmp_path: Path, clip_model: Path, clip_frames: list[np.ndarray], clip_states: pd.DataFrame,
+    size: tuple[int, int],
+) -> None:
+    """Pillar- and letter-boxed: the face, and so the factor, are the original's; its boxes
+    are the original's moved by the padding, its accuracy the original's."""
+    frames, (x, y) = placed(clip_frames, 1.0, size)
+    states, attrs = track_video(write_video(tmp_path / "padded.mkv", frames),
+                                load_model(clip_model), TrackOptions(quiet=True))
+    assert attrs["frame_scale"] == 1.0 and states["success"].all()
+    truth = pd.read_csv(CLIP / "truth.csv")
+    assert abs(mean_r(states, truth) - mean_r(clip_states, truth)) < 0.005
+    for c, offset in (("x", x), ("y", y), ("w", 0), ("h", 0)):
+        moved = states[f"roi.face.{c}"] - clip_states[f"roi.face.{c}"] - offset
+        assert np.abs(moved).max() < 1.0, (c, np.abs(moved).max())
+
+
+@pytest.mark.parametrize(("k", "size"), [(2.0, (854, 480)), (0.75, (320, 180))])
+def test_a_scaled_take_padded_to_16_9_tracks_as_the_original(
+    tmp_path: Path, clip_model: Path, clip_frames: list[np.ndarray], clip_states: pd.DataFrame,
+    k: float, size: tuple[int, int],
+) -> None:
+    frames, _ = placed(clip_frames, k, size)
+    states, attrs = track_video(write_video(tmp_path / "scaled.mkv", frames),
+                                load_model(clip_model), TrackOptions(quiet=True))
+    assert attrs["frame_scale"] == pytest.approx(1 / k)
+    truth = pd.read_csv(CLIP / "truth.csv")
+    assert abs(mean_r(states, truth) - mean_r(clip_states, truth)) < 0.01
+
+
+def test_a_face_smaller_than_the_model_is_tracked_at_its_own_pixels(
+    tmp_path: Path, clip_model: Path, clip_frames: list[np.ndarray], clip_states: pd.DataFrame,
+) -> None:
+    """The clip at half size inside a frame of its own size: not enlarged (the factor 1),
+    its face box the original's halved and moved (the centre within a pixel, the size
+    within 2.5 %), tracked nearly as well."""
+    frames, (x, y) = placed(clip_frames, 0.5, (320, 240))
+    states, attrs = track_video(write_video(tmp_path / "small.mkv", frames),
+                                load_model(clip_model), TrackOptions(quiet=True))
+    assert attrs["frame_scale"] == 1.0 and states["success"].all()
+    for c, size, offset in (("x", "w", x), ("y", "h", y)):
+        centre, original = (t[f"roi.face.{c}"] + t[f"roi.face.{size}"] / 2
+                            for t in (states, clip_states))
+        assert np.abs(centre - original / 2 - offset).max() < 1.0, c
+        ratio = 2 * states[f"roi.face.{size}"] / clip_states[f"roi.face.{size}"]
+        assert np.abs(ratio - 1).max() < 0.025, size
+    truth = pd.read_csv(CLIP / "truth.csv")
+    assert mean_r(states, truth) > mean_r(clip_states, truth) - 0.02
 
 
 # --- no face -------------------------------------------------------------------------------
@@ -225,7 +298,10 @@ def test_a_brief_loss_is_recovered_near_the_last_pose(
     face = first_frames(VIDEO, 40)
     grey = [np.full((240, 320, 3), 128, np.uint8)] * 2
     video = write_video(tmp_path / "blink.mkv", face[:20] + grey + face[20:])
-    searched: list[int] = []  # scales tried by each acquisition
+    model = load_model(clip_model)
+    scale = video_scale(open_video(video), model)  # its own search for the face not counted
+    monkeypatch.setattr(track_module, "video_scale", lambda video, model: scale)
+    searched: list[int] = []  # scales tried by each of the tracker's acquisitions
     acquire = FaceTracker.acquire
 
     def counting(self: FaceTracker, frame: np.ndarray, scales: np.ndarray | None = None,
@@ -234,7 +310,7 @@ def test_a_brief_loss_is_recovered_near_the_last_pose(
         return acquire(self, frame, scales, **kw)
 
     monkeypatch.setattr(FaceTracker, "acquire", counting)
-    states, _ = track_video(video, load_model(clip_model), TrackOptions(quiet=True))
+    states, _ = track_video(video, model, TrackOptions(quiet=True))
     success = states["success"].to_numpy()
     assert success[:20].all() and not success[20:22].any() and success[22:].all()
     # the first acquisition searches everywhere; the first lost frame tries near the last
