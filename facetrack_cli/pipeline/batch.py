@@ -25,6 +25,7 @@ import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.io.atomic import remove_partials, write_text
+from facetrack_cli.io.states import read_exr_attributes
 from facetrack_cli.pipeline.cluster import Interrupted, connect, run_tasks
 
 if TYPE_CHECKING:  # the tracker (torch, OpenCV) is imported where a video is tracked:
@@ -32,8 +33,8 @@ if TYPE_CHECKING:  # the tracker (torch, OpenCV) is imported where a video is tr
     from facetrack_cli.pipeline.track import TrackOptions
 
 BATCH_CSV = "batch.csv"
-BATCH_COLUMNS = ("video", "frames", "success_rate", "mean_confidence", "seconds", "status",
-                 "error")  # fmt: skip
+BATCH_COLUMNS = ("video", "frames", "success_rate", "mean_confidence", "frame_scale", "seconds",
+                 "status", "error")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,9 @@ class VideoResult:
         Rows of the state table (None when failed).
     success_rate, mean_confidence : float
         Mean of ``success`` and of ``confidence`` over all frames (NaN when failed).
+    frame_scale : float
+        The factor the frames were resized by for tracking (the state EXR's
+        ``frame_scale``; NaN when failed, or skipped without it).
     seconds : float
         Wall time of the task on its worker (NaN unless tracked in this run).
     error : str
@@ -61,6 +65,7 @@ class VideoResult:
     frames: int | None = None
     success_rate: float = math.nan
     mean_confidence: float = math.nan
+    frame_scale: float = math.nan
     seconds: float = math.nan
     error: str = ""
 
@@ -79,7 +84,8 @@ def outputs_for(video: Path, out_dir: Path) -> tuple[Path, Path]:
     return out_dir / f"{stem}.csv", out_dir / f"{stem}.exr"
 
 
-def _summary(video: str, status: str, table: pd.DataFrame, seconds: float) -> VideoResult:
+def _summary(video: str, status: str, table: pd.DataFrame, frame_scale: float,
+             seconds: float) -> VideoResult:
     n = len(table)
     return VideoResult(
         video,
@@ -87,6 +93,7 @@ def _summary(video: str, status: str, table: pd.DataFrame, seconds: float) -> Vi
         frames=n,
         success_rate=float(table["success"].mean()) if n else 0.0,
         mean_confidence=float(table["confidence"].mean()) if n else 0.0,
+        frame_scale=frame_scale,
         seconds=seconds,
     )
 
@@ -115,15 +122,20 @@ def track_task(
         write_tracked(table, attrs, options, Path(csv_path), Path(exr_path))
     except FacetrackError as exc:
         return VideoResult(video, "failed", error=str(exc))
-    return _summary(video, "ok", table, time.perf_counter() - start)
+    return _summary(video, "ok", table, attrs["frame_scale"], time.perf_counter() - start)
 
 
-def _skipped(video: str, csv_path: Path) -> VideoResult:
+def _skipped(video: str, csv_path: Path, exr_path: Path) -> VideoResult:
     try:
         table = pd.read_csv(csv_path, usecols=["success", "confidence"])
     except (OSError, ValueError, pd.errors.ParserError):
         return VideoResult(video, "skipped")
-    return _summary(video, "skipped", table, math.nan)
+    try:
+        stored = read_exr_attributes(exr_path).get("frame_scale")
+    except FacetrackError:
+        stored = None
+    frame_scale = float(stored[0]) if stored is not None else math.nan
+    return _summary(video, "skipped", table, frame_scale, math.nan)
 
 
 def track_many(
@@ -184,7 +196,7 @@ def track_many(
     for i, v in enumerate(videos):
         csv_path, exr_path = outputs_for(v, out_dir)
         if csv_path.exists() and exr_path.exists() and not force:
-            results[i] = _skipped(str(v), csv_path)
+            results[i] = _skipped(str(v), csv_path, exr_path)
         else:
             todo.append(i)
     quiet = replace(options, quiet=True)
@@ -242,6 +254,7 @@ def batch_table(rows: list[VideoResult]) -> str:
             "" if r.frames is None else r.frames,
             number(r.success_rate, ".4f"),
             number(r.mean_confidence, ".4f"),
+            number(r.frame_scale, ".6g"),
             number(r.seconds, ".2f"),
             r.status,
             r.error,

@@ -50,7 +50,7 @@ def batch_rows(path: Path) -> dict[str, dict[str, str]]:
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
         assert reader.fieldnames == ["video", "frames", "success_rate", "mean_confidence",
-                                     "seconds", "status", "error"]  # fmt: skip
+                                     "frame_scale", "seconds", "status", "error"]  # fmt: skip
         return {row["video"]: row for row in reader}
 
 
@@ -116,9 +116,10 @@ def test_local_cluster_gives_sequential_bytes_and_a_broken_video_fails_alone(
         assert float(row["mean_confidence"]) == pytest.approx(states["confidence"].mean(),
                                                               abs=5e-5)  # fmt: skip
         assert float(row["seconds"]) > 0
+        assert row["frame_scale"] == "1"  # the clip at its model's size: not resized
     bad = rows[str(videos[2])]
     assert bad["status"] == "failed" and "not a video" in bad["error"]
-    assert bad["frames"] == bad["success_rate"] == bad["seconds"] == ""
+    assert bad["frames"] == bad["success_rate"] == bad["frame_scale"] == bad["seconds"] == ""
 
     stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("[ab].*")}
     again = facetrack("track", *videos, "-m", clip_model, "--out-dir", out, "--jobs", "2",
@@ -130,6 +131,7 @@ def test_local_cluster_gives_sequential_bytes_and_a_broken_video_fails_alone(
     rows = batch_rows(out / "batch.csv")
     assert [r["status"] for r in rows.values()] == ["skipped", "skipped", "failed"]
     assert rows[str(videos[0])]["frames"] == str(FRAMES) and rows[str(videos[0])]["seconds"] == ""
+    assert rows[str(videos[0])]["frame_scale"] == "1"  # from the EXR kept
     assert partials(out) == []
 
 
