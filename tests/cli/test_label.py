@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
+from support.video import first_frames
 
 from facetrack_cli.fem.expressions import LIBRARY
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
@@ -161,6 +162,19 @@ def test_labels_train_and_track(facetrack: Facetrack, tmp_path: Path) -> None:
     table = pd.read_csv(states)
     assert len(table) == 120
     assert table["success"].mean() >= 0.9
+
+    # labeled at 4:3, tracked at 16:9: the clip pillar-boxed to 428x240 (54 px each side)
+    wide, wide_states = tmp_path / "wide.mkv", tmp_path / "wide.csv"
+    with VideoSink(wide, 30.0, (428, 240), codec="ffv1") as sink:
+        for frame in first_frames(VIDEO, 120):
+            sink.write(cv2.copyMakeBorder(frame, 0, 0, 54, 54, cv2.BORDER_CONSTANT))
+    tracked = facetrack("track", wide, "-m", model, "-o", wide_states, "--quiet")
+    assert tracked.code == 0, tracked.stderr
+    padded = pd.read_csv(wide_states)
+    assert padded["success"].mean() >= 0.9
+    both = (table["success"] == 1) & (padded["success"] == 1)
+    moved = padded.loc[both, "roi.face.x"] - table.loc[both, "roi.face.x"]
+    assert np.abs(np.median(moved) - 54) < 1.0
 
 
 @pytest.mark.parametrize(
