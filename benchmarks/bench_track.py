@@ -84,7 +84,7 @@ THREADS = 2
 CACHE = Path(__file__).resolve().parent / ".cache"
 SIZES = ((320, 240), (640, 480))
 #: The H.264 input (issue 14): what phones and webcams record, and the training size of its
-#: model (16:9 like it: track refuses another aspect ratio), the height of the others.
+#: model (16:9 like it), the height of the others.
 H264_SIZE = (1280, 720)
 H264_MODEL_SIZE = (426, 240)
 SEED = 0
