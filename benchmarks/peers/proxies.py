@@ -6,11 +6,13 @@ unmirrored frame, as facetrack's ``_l`` muscles):
 
 - inner lips: 13 (upper), 14 (lower); mouth corners 61 (subject's right), 291 (left);
 - right eye: corners 33 (outer), 133 (inner), lids 159 (upper), 145 (lower);
-- left eye: corners 263 (outer), 362 (inner), lids 386 (upper), 374 (lower).
+- left eye: corners 263 (outer), 362 (inner), lids 386 (upper), 374 (lower);
+- inner brows: 107 (subject's right), 336 (left).
 
 Every proxy is a ratio of in-image distances, so it does not change with the face's scale,
 place or roll: the lips' gap and the mouth's width over the outer eye corners' distance, and
-each eye's lid gap over its own corners' distance (an eye aspect ratio).
+each eye's lid gap over its own corners' distance (an eye aspect ratio), and each inner
+brow's height above its eye's inner corner over the outer eye corners' distance.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 UPPER_LIP, LOWER_LIP, MOUTH_R, MOUTH_L = 13, 14, 61, 291
 EYE_R = (33, 133, 159, 145)  # outer, inner, upper lid, lower lid
 EYE_L = (263, 362, 386, 374)
+BROW_R, BROW_L = 107, 336
 
 #: (proxy, facetrack muscle, expected sign of the correlation): an eye closes as
 #: orbicularis_oculi contracts, so its opening falls.
@@ -29,6 +32,13 @@ PAIRS: tuple[tuple[str, str, int], ...] = (
     ("eye_opening_r", "orbicularis_oculi_r", -1),
     ("mouth_width", "zygomatic_major_l", 1),
     ("mouth_width", "zygomatic_major_r", 1),
+)
+
+#: (proxy, muscle, sign) of the inner brows: the inner frontalis raises them. Apart from
+#: ``PAIRS`` because FaceMesh places brows from the face's shape more than from the brows.
+BROW_PAIRS: tuple[tuple[str, str, int], ...] = (
+    ("brow_height_l", "frontalis_inner_l", 1),
+    ("brow_height_r", "frontalis_inner_r", 1),
 )
 
 
@@ -43,7 +53,8 @@ def landmark_proxies(landmarks: np.ndarray) -> dict[str, np.ndarray]:
     -------
     dict of (frames,) float64 arrays: ``mouth_opening`` and ``mouth_width`` (over the outer
     eye corners' distance), ``eye_opening_l`` and ``eye_opening_r`` (lid gap over the eye's
-    corners' distance).
+    corners' distance), ``brow_height_l`` and ``brow_height_r`` (inner brow to the eye's
+    inner corner, over the outer eye corners' distance).
     """
     points = np.asarray(landmarks, np.float64)
     ocular = _distance(points, EYE_R[0], EYE_L[0])
@@ -54,6 +65,8 @@ def landmark_proxies(landmarks: np.ndarray) -> dict[str, np.ndarray]:
     for side, (outer, inner, upper, lower) in (("r", EYE_R), ("l", EYE_L)):
         out[f"eye_opening_{side}"] = (_distance(points, upper, lower)
                                       / _distance(points, outer, inner))
+    for side, brow, inner in (("r", BROW_R, EYE_R[1]), ("l", BROW_L, EYE_L[1])):
+        out[f"brow_height_{side}"] = _distance(points, brow, inner) / ocular
     return out
 
 

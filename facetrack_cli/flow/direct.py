@@ -71,7 +71,7 @@ MAX_TURN = 25.0
 #: correlation: a coarse grid of EYE_GRID steps (a closing lid's correlation has plateaus a
 #: descent from the gradient's estimate stalls on), refined down to steps of EYE_STEP.
 EYE_GRID = 4
-EYE_STEP = 0.02
+EYE_STEP = 0.04
 #: Window around each lid opening, as a share of the eye distance on each side.
 EYE_PAD = 0.12
 #: Depth added to the eyeball's points so that the skin of a closing lid is drawn over them.

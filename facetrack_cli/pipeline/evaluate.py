@@ -21,7 +21,9 @@ from facetrack_cli.io.truth import muscle_columns, read_truth
 from facetrack_cli.metrics import compare, is_flat, success_rate, summarize
 from facetrack_cli.report import MEANING, Comparison, Report
 
-ESTIMATES = ("x", "y")
+#: States prefixes scored: the filtered estimate, the RBF observations, and the deformation
+#: state an analysis measured (``facetrack analyze``'s ``analysis.csv``).
+ESTIMATES = ("x", "y", "q")
 REFERENCES = ("a", "q")
 ALIGNMENTS = ("frame", "timestamp")
 MAX_LAG_FRAMES = 30
@@ -250,8 +252,8 @@ def evaluate(
         synth's truth: ``frame``, ``timestamp``, ``a.<muscle>``, ``q.<muscle>``, ...
     reference : {"a", "q"}
         Truth prefix of the primary comparison (activation, or deformation state).
-    estimate : {"x", "y"}
-        States prefix of the primary comparison.
+    estimate : {"x", "y", "q"}
+        States prefix of the primary comparison (``q``: an analysis's measured states).
     max_lag_frames : int
         Lag search range ±frames (capped at half the take).
     fps : float, optional
@@ -411,8 +413,12 @@ def evaluate_files(states_path: Path, truth_path: Path, **options: Any) -> Repor
     if states_path.suffix.lower() == ".exr" and options.get("fps") is None:
         stored = read_exr_attributes(states_path).get("fps")
         options["fps"] = float(stored[0]) if stored is not None else None
+    states = read_states(states_path)
+    if "estimate" not in options and not muscle_columns(states, "x") \
+            and not muscle_columns(states, "y") and muscle_columns(states, "q"):
+        options["estimate"] = "q"  # an analysis: its measured states are the estimate
     return evaluate(
-        read_states(states_path),
+        states,
         read_truth(truth_path),
         states_name=str(states_path),
         truth_name=str(truth_path),

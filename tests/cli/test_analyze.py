@@ -149,3 +149,17 @@ def test_bad_analyses_are_refused_by_train(folder: str, words: list[str], tmp_pa
                         BAD / folder, "--quiet")
     outcome.assert_refused(*words)
     assert not (tmp_path / "m.ftm").exists()
+
+
+def test_eval_scores_an_analysis_and_refuses_it_as_truth(take: Path, tmp_path: Path,
+                                                         facetrack: Facetrack) -> None:
+    report = tmp_path / "report.json"
+    outcome = facetrack("eval", take / "analysis.csv", "--truth", CLIP / "truth.csv",
+                        "--allow-partial", "--json", report, "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    scored = json.loads(report.read_text())
+    assert scored["config"]["estimate"] == "q"
+    assert scored["comparisons"]["q_vs_q"]["summary"]["mean_r"] >= 0.93
+    assert scored["coverage"]["frames_evaluated"] == len(range(0, 120, EVERY))
+    outcome = facetrack("eval", CLIP / "truth.csv", "--truth", take / "analysis.csv")
+    outcome.assert_refused("analysis.csv", "no ground truth")
