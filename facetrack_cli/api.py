@@ -49,6 +49,7 @@ if TYPE_CHECKING:
 __all__ = [
     "Model",
     "Take",
+    "analyze",
     "evaluate",
     "load_model",
     "open_take",
@@ -253,6 +254,28 @@ def open_take(folder: PathLike) -> Take:
         if not path.exists():
             raise FacetrackError(f"{path}: missing from the take")
     return take
+
+
+def analyze(video: PathLike, out: PathLike, *, neutral: int | str = "auto", every: int = 1,
+            force: bool = False, quiet: bool = True) -> pd.DataFrame:
+    """Measure the muscle states of ``video``'s face (``facetrack analyze``) into the take
+    folder ``out``, and return its ``analysis.csv`` as a DataFrame.
+
+    ``train(out, ...)`` then learns from the measured frames as from a synthetic take. The
+    options are the command's (see :func:`facetrack_cli.pipeline.analyze.analyze`).
+
+    Raises
+    ------
+    UsageProblem
+        ``every`` < 1, ``neutral`` past the video's end, ``out`` not empty without ``force``.
+    FacetrackError
+        An unreadable video, or no face with both eyes in the neutral frame.
+    """
+    from facetrack_cli.pipeline.analyze import ANALYSIS_FILE
+    from facetrack_cli.pipeline.analyze import analyze as run
+
+    result = run(video, out, neutral=neutral, every=every, force=force, quiet=quiet)
+    return read_states(result.folder / ANALYSIS_FILE)
 
 
 class Model:

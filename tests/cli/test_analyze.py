@@ -163,3 +163,12 @@ def test_eval_scores_an_analysis_and_refuses_it_as_truth(take: Path, tmp_path: P
     assert scored["coverage"]["frames_evaluated"] == len(range(0, 120, EVERY))
     outcome = facetrack("eval", CLIP / "truth.csv", "--truth", take / "analysis.csv")
     outcome.assert_refused("analysis.csv", "no ground truth")
+
+
+def test_the_python_api_returns_the_analysis(tmp_path: Path) -> None:
+    from facetrack_cli import api
+
+    table = api.analyze(VIDEO, tmp_path / "take", neutral=NEUTRAL, every=40)
+    assert list(table.frame) == [0, 40, 80]
+    assert table.equals(api.read_states(tmp_path / "take" / "analysis.csv"))
+    assert {f"q.{m}" for m in MUSCLE_NAMES} <= set(table.columns)
