@@ -23,10 +23,12 @@ def inspect(model: Path, sheet: Path | None) -> None:
       facetrack inspect face.ftm --sheet templates.png
     """
     from facetrack_cli.io.atomic import check_target
-    from facetrack_cli.pipeline.inspect import describe, write_sheet
+    from facetrack_cli.io.bundle import check_bundle
 
     if sheet is not None:
         check_target(sheet, (".png",))
+    check_bundle(model)  # before the pipeline's imports: a hostile bundle costs milliseconds
+    from facetrack_cli.pipeline.inspect import describe, write_sheet
 
     click.echo(describe(model))
     if sheet is not None:

@@ -8,8 +8,11 @@ Layout::
 
 Loading trusts nothing in the file: every member must be listed in the manifest, every array
 must match its recorded SHA-256, dtype and shape, and pickled (object) arrays are refused —
-a bundle never carries code. Saving is deterministic (fixed zip timestamps, insertion order),
-so the same model gives the same bytes and the same :func:`bundle_hash`.
+a bundle never carries code. Sizes are checked before anything is inflated (the zip's
+directory, ``manifest.json``, each entry against its manifest row and all of them against
+:data:`MAX_BUNDLE_BYTES`), so a small file that would inflate to gigabytes is refused at once.
+Saving is deterministic (fixed zip timestamps, insertion order), so the same model gives the
+same bytes and the same :func:`bundle_hash`.
 """
 
 from __future__ import annotations
@@ -17,20 +20,46 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 import platform
 import re
 import zipfile
 import zlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, BinaryIO, TypeVar
 
 import numpy as np
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.atomic import atomic_path
+from facetrack_cli.limits import check_json_depth
+
+#: Most bytes the files of a bundle may hold in all, uncompressed (1 GiB). A bundle's
+#: size grows with its templates' pixels (its training size squared) and its views: a views
+#: model trained at 320x240 holds about 20 MB, so this leaves room for views models trained
+#: on HD frames, while a file of a few MB that inflates to gigabytes is refused unread.
+MAX_BUNDLE_BYTES = 1 << 30
+#: Most bytes ``manifest.json`` may hold (16 MiB): it lists names and one row per array,
+#: growing with templates and views but not with pixels (about 150 KB for a views model).
+MAX_MANIFEST_BYTES = 16 << 20
+#: Most bytes the zip's central directory may take (4 MiB, tens of thousands of files):
+#: ``zipfile`` keeps an object of about 0.6 KB per file it lists, so an unchecked
+#: directory of a large file would cost gigabytes before a single name could be checked.
+MAX_DIRECTORY_BYTES = 4 << 20
+#: Most bytes of an array's ``.npy`` header: numpy's own bound for headers it parses
+#: (``np.load(max_header_size=...)``); the headers ``np.save`` writes take 128.
+MAX_NPY_HEADER = 10_000
+_NPY_PREAMBLE = 12  # magic string, format version and header length (format 2.0)
+_NPY_HEADERS = {
+    (1, 0): np.lib.format.read_array_header_1_0,
+    (2, 0): np.lib.format.read_array_header_2_0,
+}
+_MAX_DIMS = 64  # numpy's limit on an array's dimensions
+_CHUNK = 1 << 20  # bytes inflated at a time
 
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
@@ -140,6 +169,11 @@ def save_bundle(
 def load_bundle(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Read and verify a model bundle written by :func:`save_bundle`.
 
+    Nothing is inflated before the zip's directory, ``manifest.json`` and every array's
+    size have been checked against the limits (:data:`MAX_BUNDLE_BYTES` and the others) and
+    against each other; an array's ``.npy`` header is checked against the manifest before
+    its data is read, and its SHA-256 is computed as it streams in.
+
     Returns
     -------
     manifest : dict
@@ -154,12 +188,24 @@ def load_bundle(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str,
         The file does not exist.
     FacetrackError
         Unreadable, not a zip, no or invalid manifest, another schema version, a missing,
-        tampered, mis-typed or object array, or a file in the zip the manifest does not list.
+        tampered, mis-typed or object array, a file in the zip the manifest does not list,
+        or a bundle over one of the limits.
     """
-    source = Path(path)
-    if not source.exists():
-        raise UsageProblem(f"{source}: no such model bundle")
-    return _open(source, source)
+    return _from_path(Path(path), _load)
+
+
+def check_bundle(path: str | os.PathLike[str]) -> None:
+    """The checks of :func:`load_bundle` that read no array: the zip's directory, the
+    manifest, every entry's stated size against its manifest row and all of them against
+    the limits. They take milliseconds whatever the bundle holds, so a command can refuse
+    a bundle before it imports what tracking needs.
+
+    Raises
+    ------
+    UsageProblem, FacetrackError
+        As :func:`load_bundle`, for every problem found without reading an array.
+    """
+    _from_path(Path(path), _checked)
 
 
 def load_bundle_bytes(
@@ -168,13 +214,26 @@ def load_bundle_bytes(
     """:func:`load_bundle` on a bundle's bytes held in memory (e.g. sent to a cluster
     worker once rather than read from a path each worker may not see); ``source`` names
     the bundle in error messages. The same checks, the same result."""
-    return _open(Path(source), io.BytesIO(data))
+    return _open(Path(source), io.BytesIO(data), _load)
 
 
-def _open(
-    source: Path, file: Path | io.BytesIO
-) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+R = TypeVar("R")
+
+
+def _from_path(source: Path, read: Callable[[Path, zipfile.ZipFile], R]) -> R:
+    if not source.exists():
+        raise UsageProblem(f"{source}: no such model bundle")
     try:
+        file = source.open("rb")
+    except OSError as e:
+        raise FacetrackError(f"{source}: cannot read ({e.strerror or e})") from e
+    with file:
+        return _open(source, file, read)
+
+
+def _open(source: Path, file: BinaryIO, read: Callable[[Path, zipfile.ZipFile], R]) -> R:
+    try:
+        _check_directory(source, file)
         archive = zipfile.ZipFile(file)
     except zipfile.BadZipFile as e:
         raise FacetrackError(f"{source}: not a facetrack model bundle (not a zip file)") from e
@@ -182,16 +241,39 @@ def _open(
         raise FacetrackError(f"{source}: cannot read ({e.strerror or e})") from e
     try:
         with archive:
-            return _load(source, archive)
+            return read(source, archive)
     except (zipfile.BadZipFile, zlib.error, OSError, EOFError, NotImplementedError) as e:
         raise FacetrackError(f"{source}: corrupt model bundle ({e})") from e
     except RuntimeError as e:  # zipfile: an encrypted member
         raise FacetrackError(f"{source}: unreadable model bundle ({e})") from e
 
 
+def _check_directory(source: Path, file: BinaryIO) -> None:
+    """Refuse a zip whose central directory is larger than :data:`MAX_DIRECTORY_BYTES`
+    before ``zipfile`` lists it (it holds every entry it lists in memory)."""
+    # zipfile's own reader of the end records, so that the size checked is the one it uses
+    record = zipfile._EndRecData(file)  # type: ignore[attr-defined]
+    file.seek(0)
+    if record is None:
+        return  # not a zip: zipfile says so
+    size = record[zipfile._ECD_SIZE]  # type: ignore[attr-defined]
+    if size > MAX_DIRECTORY_BYTES:
+        raise FacetrackError(
+            f"{source}: the zip's directory takes {size:,} bytes, more than the "
+            f"{MAX_DIRECTORY_BYTES:,} a model bundle's may"
+        )
+
+
 def _load(
     source: Path, archive: zipfile.ZipFile
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    manifest, plans = _checked(source, archive)
+    return manifest, {plan.name: _read_array(source, archive, plan) for plan in plans}
+
+
+def _checked(source: Path, archive: zipfile.ZipFile) -> tuple[dict[str, Any], list[_Plan]]:
+    """The manifest and the plan of every array, all checked; nothing inflated but the
+    manifest."""
     def refuse(problem: str) -> FacetrackError:
         return FacetrackError(f"{source}: {problem}")
 
@@ -200,12 +282,11 @@ def _load(
         raise refuse("the zip lists a file twice")
     if MANIFEST not in members:
         raise refuse(f"no {MANIFEST} (not a facetrack model bundle)")
-    try:
-        manifest = json.loads(archive.read(MANIFEST).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise refuse(f"{MANIFEST} is not valid JSON ({e})") from e
-    if not isinstance(manifest, dict):
-        raise refuse(f"{MANIFEST} is not a JSON object")
+    for info in archive.infolist():
+        if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+            raise refuse(f"{info.filename!r} is compressed by zip method "
+                         f"{info.compress_type}; a bundle's files are deflated or stored")
+    manifest = _read_manifest(source, archive)
     version = manifest.get("schema_version")
     if version != SCHEMA_VERSION:
         raise refuse(
@@ -222,11 +303,55 @@ def _load(
     for member in members:
         if member not in expected:
             raise refuse(f"unexpected file {member!r} in the bundle (not listed in {MANIFEST})")
-    arrays = {name: _load_array(source, archive, name, entry) for name, entry in table.items()}
-    return manifest, arrays
+    total = archive.getinfo(MANIFEST).file_size
+    plans = []
+    for name, entry in table.items():
+        plan = _plan(source, archive, name, entry)
+        total += plan.info.file_size
+        if total > MAX_BUNDLE_BYTES:
+            member, size = plan.info.filename, plan.info.file_size
+            if size > MAX_BUNDLE_BYTES:
+                raise refuse(f"{member} inflates to {size:,} bytes, more than the "
+                             f"{MAX_BUNDLE_BYTES:,} a bundle may hold uncompressed")
+            raise refuse(f"{member} ({size:,} bytes) brings the bundle to {total:,} bytes "
+                         f"uncompressed, more than the {MAX_BUNDLE_BYTES:,} it may hold")
+        plans.append(plan)
+    return manifest, plans
 
 
-def _load_array(source: Path, archive: zipfile.ZipFile, name: str, entry: Any) -> np.ndarray:
+def _read_manifest(source: Path, archive: zipfile.ZipFile) -> dict[str, Any]:
+    """The manifest's JSON object, its size and nesting checked before it is parsed."""
+    size = archive.getinfo(MANIFEST).file_size
+    if size > MAX_MANIFEST_BYTES:
+        raise FacetrackError(f"{source}: {MANIFEST} inflates to {size:,} bytes, more than the "
+                             f"{MAX_MANIFEST_BYTES:,} it may hold")
+    with archive.open(MANIFEST) as f:
+        data = f.read(MAX_MANIFEST_BYTES + 1)  # zipfile stops at the size checked above
+    try:
+        text = data.decode("utf-8")
+        check_json_depth(text, f"{source}: {MANIFEST}")
+        manifest = json.loads(text)
+    except (UnicodeDecodeError, ValueError) as e:  # ValueError: JSON, or a 5,000-digit int
+        raise FacetrackError(f"{source}: {MANIFEST} is not valid JSON ({e})") from e
+    if not isinstance(manifest, dict):
+        raise FacetrackError(f"{source}: {MANIFEST} is not a JSON object")
+    return manifest
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """An array as the manifest records it, and its zip entry, checked before reading."""
+
+    name: str
+    sha256: str
+    dtype: str
+    shape: list[int]
+    nbytes: int
+    info: zipfile.ZipInfo
+
+
+def _plan(source: Path, archive: zipfile.ZipFile, name: str, entry: Any) -> _Plan:
+    """Check a manifest entry and its zip entry's stated sizes; inflate nothing."""
     def refuse(problem: str) -> FacetrackError:
         return FacetrackError(f"{source}: array {name!r} {problem}")
 
@@ -237,24 +362,82 @@ def _load_array(source: Path, archive: zipfile.ZipFile, name: str, entry: Any) -
         and isinstance(entry.get("shape"), list)
     ):
         raise refuse(f"has a malformed entry in {MANIFEST} (needs sha256, dtype, shape)")
-    member = _member(name)
-    if member not in archive.namelist():
-        raise refuse(f"is missing (no {member} in the bundle)")
-    data = archive.read(member)
-    if hashlib.sha256(data).hexdigest() != entry["sha256"]:
-        raise refuse("does not match its recorded SHA-256 (the bundle was altered or damaged)")
+    shape = entry["shape"]
+    if len(shape) > _MAX_DIMS or not all(
+        isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape
+    ):
+        raise refuse(f"has a malformed shape {shape!r} in {MANIFEST}")
     try:
-        array = np.load(io.BytesIO(data), allow_pickle=False)
-    except ValueError as e:
-        if "allow_pickle" in str(e):
-            raise refuse("is an object array; bundles never load pickled data") from e
-        raise refuse(f"is not a valid .npy array ({e})") from e
-    if array.dtype.str != entry["dtype"] or list(array.shape) != entry["shape"]:
+        dtype = np.dtype(entry["dtype"])
+    except (TypeError, ValueError):
+        raise refuse(f"has an unknown dtype {entry['dtype']!r} in {MANIFEST}") from None
+    if dtype.hasobject:
+        raise refuse("is an object array; bundles never load pickled data")
+    member = _member(name)
+    try:
+        info = archive.getinfo(member)
+    except KeyError:
+        raise refuse(f"is missing (no {member} in the bundle)") from None
+    nbytes = max(dtype.itemsize, 1) * math.prod(shape)
+    if info.file_size > nbytes + _NPY_PREAMBLE + MAX_NPY_HEADER:
         raise refuse(
-            f"is {array.dtype.str} {list(array.shape)} but {MANIFEST} records "
-            f"{entry['dtype']} {entry['shape']}"
+            f"is {entry['dtype']} {shape} in {MANIFEST} ({nbytes:,} bytes), but {member} "
+            f"inflates to {info.file_size:,}"
         )
-    return array
+    return _Plan(name, entry["sha256"], entry["dtype"], shape, nbytes, info)
+
+
+class _Hashing:
+    """A file's ``read`` that hashes what it returns and counts it."""
+
+    def __init__(self, file: IO[bytes]) -> None:
+        self.file = file
+        self.digest = hashlib.sha256()
+        self.count = 0
+
+    def read(self, n: int = -1, /) -> bytes:
+        data = self.file.read(n)
+        self.digest.update(data)
+        self.count += len(data)
+        return data
+
+
+def _read_array(source: Path, archive: zipfile.ZipFile, plan: _Plan) -> np.ndarray:
+    """The array of a checked plan: its ``.npy`` header read and compared with the manifest,
+    then its data streamed into place and hashed."""
+    def refuse(problem: str) -> FacetrackError:
+        return FacetrackError(f"{source}: array {plan.name!r} {problem}")
+
+    with archive.open(plan.info) as f:
+        reader = _Hashing(f)
+        try:
+            version = np.lib.format.read_magic(reader)
+            if version not in _NPY_HEADERS:
+                raise ValueError(f".npy format version {version[0]}.{version[1]}")
+            shape, fortran, dtype = _NPY_HEADERS[version](reader, max_header_size=MAX_NPY_HEADER)
+        except ValueError as e:
+            raise refuse(f"is not a valid .npy array ({e})") from e
+        if dtype.hasobject:
+            raise refuse("is an object array; bundles never load pickled data")
+        if dtype.str != plan.dtype or list(shape) != plan.shape:
+            raise refuse(
+                f"is {dtype.str} {list(shape)} but {MANIFEST} records {plan.dtype} {plan.shape}"
+            )
+        size = reader.count + dtype.itemsize * math.prod(shape)
+        if size != plan.info.file_size:
+            raise refuse(f"is not a valid .npy array ({plan.info.file_size:,} bytes where its "
+                         f"header calls for {size:,})")
+        flat = np.empty(math.prod(shape), dtype)
+        done = 0
+        while done < flat.nbytes:
+            chunk = reader.read(min(_CHUNK, flat.nbytes - done))
+            if not chunk:
+                raise refuse("is cut short")
+            flat.view(np.uint8)[done:done + len(chunk)] = np.frombuffer(chunk, np.uint8)
+            done += len(chunk)
+    if reader.digest.hexdigest() != plan.sha256:
+        raise refuse("does not match its recorded SHA-256 (the bundle was altered or damaged)")
+    return flat.reshape(shape[::-1]).transpose() if fortran else flat.reshape(shape)
 
 
 def bundle_hash(path: str | os.PathLike[str]) -> str:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from support.bombs import write_bomb
 
 from facetrack_cli.cli.main import main
 
@@ -93,3 +94,11 @@ def trained_model(basetemp: Path) -> Path:
 def clip_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Model bundle trained with the defaults on the fixture clip's labels."""
     return trained_model(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="session")
+def bomb(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 3 MB bundle whose one listed array inflates to 3 GB (``support.bombs``)."""
+    path = tmp_path_factory.mktemp("bomb") / "bomb.ftm"
+    write_bomb(path, 3_000_000_000)
+    return path

@@ -282,6 +282,9 @@ def test_out_dir_marks_a_truncated_video_failed(
     [
         (BAD / "corrupt_bundle.ftm", ["not a zip"]),
         (BAD / "tampered_bundle.ftm", ["SHA-256"]),
+        (BAD / "bundle_forged_size.ftm", ["arrays/weights.npy", "24 bytes", "3,000,000,128"]),
+        (BAD / "bundle_deep_manifest.ftm", ["manifest.json", "nested 2000 levels"]),
+        (BAD / "bundle_big_directory.ftm", ["directory", "67,108,864"]),
     ],
 )
 def test_corrupt_bundles_are_refused(
@@ -452,3 +455,11 @@ def test_sigint_exits_1_in_one_line_and_writes_nothing(tmp_path: Path, clip_mode
     assert "Traceback" not in stderr
     assert stderr.strip().splitlines() == ["facetrack: interrupted; nothing was written"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["long.mp4"]
+
+
+def test_a_bomb_is_refused_naming_the_entry_and_both_sizes(
+    facetrack: Facetrack, tmp_path: Path, bomb: Path
+) -> None:
+    outcome = facetrack("track", VIDEO, "-m", bomb, "-o", tmp_path / "s.csv", "--quiet")
+    outcome.assert_refused(str(bomb), "arrays/bomb.npy", "3,000,000,128", "1,073,741,824")
+    assert outcome.code == 1 and list(tmp_path.iterdir()) == []

@@ -219,6 +219,9 @@ def test_inspect_prints_the_manifest_and_draws_a_sheet(
     [
         (BAD / "corrupt_bundle.ftm", ["not a zip"]),
         (BAD / "tampered_bundle.ftm", ["SHA-256"]),
+        (BAD / "bundle_forged_size.ftm", ["arrays/weights.npy", "24 bytes", "3,000,000,128"]),
+        (BAD / "bundle_deep_manifest.ftm", ["manifest.json", "nested 2000 levels"]),
+        (BAD / "bundle_big_directory.ftm", ["directory", "67,108,864"]),
     ],
 )
 def test_inspect_refuses_corrupt_bundles(
@@ -227,6 +230,14 @@ def test_inspect_refuses_corrupt_bundles(
     outcome = facetrack("inspect", bundle, "--sheet", tmp_path / "x.png")
     outcome.assert_refused(str(bundle), *words)
     assert outcome.stdout == "" and list(tmp_path.iterdir()) == []
+
+
+def test_inspect_refuses_a_bomb_naming_the_entry_and_both_sizes(
+    facetrack: Facetrack, tmp_path: Path, bomb: Path
+) -> None:
+    outcome = facetrack("inspect", bomb, "--sheet", tmp_path / "x.png")
+    outcome.assert_refused(str(bomb), "arrays/bomb.npy", "3,000,000,128", "1,073,741,824")
+    assert outcome.code == 1 and outcome.stdout == "" and list(tmp_path.iterdir()) == []
 
 
 def test_inspect_refuses_a_sheet_in_a_missing_folder(

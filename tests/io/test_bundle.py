@@ -10,13 +10,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.bombs import npy_header, write_bomb
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
+from facetrack_cli.io import bundle as bundle_module
 from facetrack_cli.io.bundle import (
     MANIFEST,
+    MAX_BUNDLE_BYTES,
     SCHEMA_VERSION,
     bundle_hash,
+    check_bundle,
     load_bundle,
     load_bundle_bytes,
     save_bundle,
@@ -145,6 +149,13 @@ def test_save_refuses_a_missing_directory(tmp_path: Path) -> None:
     [
         ("corrupt_bundle.ftm", "not a zip file"),
         ("tampered_bundle.ftm", "'weights' does not match its recorded SHA-256"),
+        ("bundle_big_directory.ftm", "directory takes 67,108,864 bytes, more than the 4,194,304"),
+        ("bundle_bzip2.ftm", "'arrays/weights.npy' is compressed by zip method 12"),
+        ("bundle_deep_manifest.ftm", "manifest.json: JSON nested 2000 levels deep"),
+        ("bundle_forged_size.ftm",
+         r"'weights' is <f8 \[3\] in manifest.json \(24 bytes\), but arrays/weights.npy "
+         "inflates to 3,000,000,128"),
+        ("bundle_huge_number.ftm", "manifest.json is not valid JSON"),
     ],
 )
 def test_bad_bundle_fixtures_are_refused(fixtures_dir: Path, name: str, problem: str) -> None:
@@ -253,3 +264,113 @@ def test_save_refuses_an_unwritable_directory(unwritable_dir: Path) -> None:
     target = unwritable_dir / "m.ftm"
     with pytest.raises(FacetrackError, match=str(target)):
         save_bundle(target, {}, {"a": np.zeros(2)})
+
+
+def test_a_bomb_is_refused_before_anything_is_inflated(tmp_path: Path) -> None:
+    """A 3 MB bundle whose one array inflates to 3 GB (a valid ``.npy`` of zeros, its true
+    dtype and shape in the manifest): refused on its stated size, naming the entry and both
+    sizes; what Python allocated meanwhile (tracemalloc sees numpy's buffers and zipfile's)
+    stays far below one inflated megabyte per stated one."""
+    import tracemalloc
+
+    bomb = tmp_path / "bomb.ftm"
+    write_bomb(bomb, 3_000_000_000)
+    assert bomb.stat().st_size < 4_000_000
+    for read in (load_bundle, check_bundle, lambda p: load_bundle_bytes(p.read_bytes(), p)):
+        tracemalloc.start()
+        try:
+            with pytest.raises(FacetrackError) as info:
+                read(bomb)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        message = str(info.value)
+        assert message == (f"{bomb}: arrays/bomb.npy inflates to 3,000,000,128 bytes, more "
+                           f"than the {MAX_BUNDLE_BYTES:,} a bundle may hold uncompressed")
+        assert peak < 3 * bomb.stat().st_size + (16 << 20), peak  # the bytes read, and parsing
+
+
+def test_an_array_larger_than_its_manifest_row_is_refused_unread(tmp_path: Path) -> None:
+    """100 MB of zeros where the manifest records three float64 values."""
+    bomb = tmp_path / "bomb.ftm"
+    write_bomb(bomb, 100_000_000, recorded=[3])
+    with pytest.raises(FacetrackError, match=r"'bomb' is <f8 \[3\] in manifest.json \(24 "
+                       r"bytes\), but arrays/bomb.npy inflates to 100,000,128"):
+        check_bundle(bomb)
+
+
+def test_the_total_is_bounded_as_well_as_each_entry(
+    bundle: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With the limit one byte under the manifest and the first two arrays, the second
+    array (smaller than the limit itself) is the one named, with the running total."""
+    with zipfile.ZipFile(bundle) as archive:
+        sizes = {i.filename: i.file_size for i in archive.infolist()}
+    first, second = (f"arrays/{name}.npy" for name in ("K_r", "templates/mouth"))
+    total = sizes[MANIFEST] + sizes[first] + sizes[second]
+    limit = total - 1
+    assert sizes[second] < limit
+    monkeypatch.setattr(bundle_module, "MAX_BUNDLE_BYTES", limit)
+    with pytest.raises(FacetrackError) as info:
+        load_bundle(bundle)
+    assert str(info.value) == (
+        f"{bundle}: {second} ({sizes[second]:,} bytes) brings the bundle to {total:,} bytes "
+        f"uncompressed, more than the {limit:,} it may hold")
+
+
+def test_a_manifest_over_its_limit_is_refused_unparsed(
+    bundle: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    with zipfile.ZipFile(bundle) as archive:
+        size = archive.getinfo(MANIFEST).file_size
+    monkeypatch.setattr(bundle_module, "MAX_MANIFEST_BYTES", size - 1)
+    with pytest.raises(FacetrackError, match=f"manifest.json inflates to {size:,} bytes"):
+        load_bundle(bundle)
+
+
+def test_an_npy_header_that_disagrees_with_its_entry_is_refused(
+    tmp_path: Path, bundle: Path
+) -> None:
+    """Header and manifest agree on [3] float64 but the entry holds 8 bytes more: the
+    stated sizes must add up before the data is read."""
+    data = npy(np.zeros(3)) + bytes(8)
+    entry = {"z": table_entry(data, "<f8", [3])}
+    broken = tmp_path / "broken.ftm"
+    rewrite(bundle, broken, {MANIFEST: with_arrays(bundle, entry), "arrays/z.npy": data})
+    with pytest.raises(FacetrackError, match=r"'z' is not a valid .npy array \(160 bytes "
+                       r"where its header calls for 152\)"):
+        load_bundle(broken)
+
+
+def test_a_header_over_numpys_bound_is_refused_unread(tmp_path: Path, bundle: Path) -> None:
+    """A 20,000-byte ``.npy`` header: its entry is larger than the data the manifest
+    records and the largest header numpy parses, together."""
+    header = npy_header("<f8", (3,))
+    padded = header[:8] + (20_000).to_bytes(2, "little") + header[10:-1] + b" " * (
+        20_000 - len(header) + 10) + b"\n"
+    data = padded + bytes(24)
+    entry = {"z": table_entry(data, "<f8", [3])}
+    broken = tmp_path / "broken.ftm"
+    rewrite(bundle, broken, {MANIFEST: with_arrays(bundle, entry), "arrays/z.npy": data})
+    with pytest.raises(FacetrackError, match=r"'z' is <f8 \[3\] in manifest.json \(24 bytes\), "
+                       "but arrays/z.npy inflates to 20,034"):
+        load_bundle(broken)
+
+
+def test_arrays_stream_in_fortran_order_and_zero_sized(tmp_path: Path) -> None:
+    """The streaming reader against ``np.load`` on the same bytes: Fortran order, empty
+    arrays, scalars and bytes-per-item of 1."""
+    arrays = {
+        "fortran": np.asfortranarray(np.arange(24.0).reshape(2, 3, 4)),
+        "empty": np.zeros((0, 5), np.float32),
+        "scalar": np.array(7, np.int16),
+        "flags": np.array([True, False]),
+    }
+    path = tmp_path / "m.ftm"
+    save_bundle(path, {}, arrays)
+    _, got = load_bundle(path)
+    with zipfile.ZipFile(path) as archive:
+        for name, array in arrays.items():
+            expected = np.load(io.BytesIO(archive.read(f"arrays/{name}.npy")))
+            np.testing.assert_array_equal(got[name], expected)
+            assert got[name].dtype == expected.dtype and got[name].shape == array.shape
