@@ -23,7 +23,8 @@ Columns of ``labels.csv`` (paper §3.1: example views for known muscle settings)
 
 Every refusal is a :class:`FacetrackError` naming ``labels.csv`` and the CSV line (the header
 is line 1, the first data row line 2), with exit status 1; a folder that does not exist is a
-:class:`UsageProblem` (exit status 2).
+:class:`UsageProblem` (exit status 2). The file's size, its rows and columns and each image's
+size (read from its header before it is decoded) are bounded by the ``MAX_*`` limits below.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import io
 import math
 import os
 import posixpath
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath, PureWindowsPath
@@ -41,6 +43,7 @@ import cv2
 import numpy as np
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
+from facetrack_cli.limits import read_text
 
 REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 ROI_FIELDS = ("x", "y", "w", "h")
@@ -50,6 +53,19 @@ POSE_COLUMNS = ("pose.yaw", "pose.pitch")
 DEFAULT_VIEW = "front"
 #: Largest head turn a label may state, degrees (beyond it a face shows only one side).
 MAX_POSE_DEGREES = 90.0
+#: Most bytes ``labels.csv`` may hold (8 MiB, some 20,000 rows of the columns synth writes:
+#: 14 times a views take's). Its cells are held as Python strings while it is checked, at
+#: up to 25 times their bytes.
+MAX_LABELS_BYTES = 8 << 20
+#: Most label rows (each an image decoded when the folder is read): 35 times the 1,428
+#: labels ``synth`` renders by default.
+MAX_LABEL_ROWS = 50_000
+#: Most columns of ``labels.csv``: synth writes 43, and other columns are ignored.
+MAX_LABEL_COLUMNS = 1_000
+#: Longest side of a labeled image, in pixels (an 8K frame is 7,680 wide): read from the
+#: file's header before the image is decoded, so that no image decodes to more than
+#: 8192² pixels (200 MB in colour).
+MAX_IMAGE_SIDE = 8192
 
 
 @dataclass
@@ -106,12 +122,56 @@ class LabelSet:
         applies to video frames, so templates and frames match.
         """
         path = self.images[i]
+        problem = image_problem(path)
+        if problem:
+            raise FacetrackError(f"{path}: {problem}")
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise FacetrackError(f"{path}: not an image OpenCV can read")
         if gray:
             image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         return image.astype(np.float32)
+
+
+def image_size(path: Path) -> tuple[int, int] | None:
+    """An image file's (width, height) in pixels from its header, without decoding it
+    (Pillow reads the headers of PNG, JPEG, BMP, TIFF, WebP and others); None where the
+    file is not an image Pillow knows.
+
+    Raises
+    ------
+    PIL.Image.DecompressionBombError
+        The header states more than twice Pillow's own bound on pixels.
+    """
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():  # its warning of large images: refused by callers
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(path) as image:
+                return image.size
+    except (OSError, ValueError, SyntaxError, EOFError):  # Pillow: not an image it reads
+        return None
+
+
+def image_problem(path: Path) -> str | None:
+    """Why the image at ``path`` must not be decoded (more than :data:`MAX_IMAGE_SIDE`
+    pixels a side, or a size no header states), or None."""
+    from PIL import Image
+
+    try:
+        size = image_size(path)
+    except Image.DecompressionBombError:
+        return (f"over {2 * (Image.MAX_IMAGE_PIXELS or 0):,} pixels (a labeled image has "
+                f"at most {MAX_IMAGE_SIDE} a side)")
+    if size is None:
+        if cv2.haveImageReader(str(path)):
+            return "an image whose size cannot be read before decoding it (use PNG or JPEG)"
+        return "not an image OpenCV can read"
+    if max(size) > MAX_IMAGE_SIDE:
+        return (f"{size[0]}x{size[1]} pixels (a labeled image has at most {MAX_IMAGE_SIDE} "
+                "a side)")
+    return None
 
 
 class _Table:
@@ -179,7 +239,7 @@ def _csv_rows(table: _Table) -> list[tuple[int, list[str]]]:
     if not path.is_file():
         raise FacetrackError(f"{path}: not found (a labels folder holds {LABELS_FILE})")
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        text = read_text(path, MAX_LABELS_BYTES, f"a {LABELS_FILE}")
     except UnicodeDecodeError as e:
         raise FacetrackError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from e
     except OSError as e:
@@ -188,9 +248,14 @@ def _csv_rows(table: _Table) -> list[tuple[int, list[str]]]:
     rows = []
     try:
         for record in reader:
+            if len(record) > MAX_LABEL_COLUMNS:
+                raise table.error(reader.line_num, f"{len(record):,} fields, more than the "
+                                                   f"{MAX_LABEL_COLUMNS:,} columns allowed")
             cells = [cell.strip() for cell in record]
             if any(cells):
                 rows.append((reader.line_num, cells))
+            if len(rows) > MAX_LABEL_ROWS + 1:
+                raise table.error(reader.line_num, f"more than {MAX_LABEL_ROWS:,} label rows")
     except csv.Error as e:
         raise table.error(reader.line_num, f"malformed CSV ({e})") from e
     if not rows:
@@ -374,6 +439,9 @@ def _parse_rows(
         path = root / relative
         if not path.is_file():
             raise table.error(line, f"image file '{relative}' not found in {root}")
+        problem = image_problem(path)
+        if problem:
+            raise table.error(line, f"image '{relative}' is {problem}")
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise table.error(line, f"image '{relative}' is not an image OpenCV can read")

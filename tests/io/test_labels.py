@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
-from facetrack_cli.io.labels import REGIONS, read_labels
+from facetrack_cli.io import labels as labels_module
+from facetrack_cli.io.labels import MAX_IMAGE_SIDE, REGIONS, image_problem, read_labels
 
 MUSCLES = ["jaw_open", "gaze_x", "orbicularis_oris"]
 LIBRARY = {"neutral": {}, "smile": {"jaw_open": 0.1, "orbicularis_oris": 0.4}}
@@ -166,6 +167,8 @@ FIXTURES = {
     "labels_bad_template": (2, "template = 'yes' is not 0 or 1 \\(or empty\\)"),
     "labels_pose_half": (1, "pose.yaw and pose.pitch come together; only pose.yaw is given"),
     "labels_pose_range": (2, "pose.yaw = 120 degrees lies outside ±90"),
+    "labels_huge_image": (2, "image 'face.png' is over 178,956,970 pixels"),
+    "labels_wide": (1, "1,024 fields, more than the 1,000 columns allowed"),
 }
 
 
@@ -234,3 +237,29 @@ def test_missing_folder_is_a_usage_problem(tmp_path: Path) -> None:
     (tmp_path / "file").write_text("x")
     with pytest.raises(UsageProblem, match="is not a folder"):
         read_labels(tmp_path / "file", MUSCLES)
+
+
+def test_an_image_over_the_side_limit_is_refused_before_decoding(folder: Path) -> None:
+    """A real 8193 x 1 PNG (its header true): refused on the size its header states."""
+    cv2.imwrite(str(folder / "wide.png"), np.zeros((1, MAX_IMAGE_SIDE + 1), np.uint8))
+    assert image_problem(folder / "wide.png") == (
+        f"{MAX_IMAGE_SIDE + 1}x1 pixels (a labeled image has at most {MAX_IMAGE_SIDE} a side)")
+    cv2.imwrite(str(folder / "edge.png"), np.zeros((1, MAX_IMAGE_SIDE), np.uint8))
+    assert image_problem(folder / "edge.png") is None
+    write_csv(folder, ["image"], [["wide.png"]])
+    with pytest.raises(FacetrackError, match=f"line 2: image 'wide.png' is {MAX_IMAGE_SIDE + 1}x1"):
+        read_labels(folder, MUSCLES, require_rois=False)
+
+
+def test_rows_and_bytes_over_their_limits_are_refused(
+    folder: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    write_csv(folder, ["image"], [["a.png"], ["b.png"], ["sub/c.png"]])
+    assert len(read_labels(folder, MUSCLES, require_rois=False).images) == 3
+    monkeypatch.setattr(labels_module, "MAX_LABEL_ROWS", 2)
+    with pytest.raises(FacetrackError, match="line 4: more than 2 label rows"):
+        read_labels(folder, MUSCLES, require_rois=False)
+    size = (folder / "labels.csv").stat().st_size
+    monkeypatch.setattr(labels_module, "MAX_LABELS_BYTES", size - 1)
+    with pytest.raises(FacetrackError, match=f"{size:,} bytes, more than the {size - 1:,}"):
+        read_labels(folder, MUSCLES, require_rois=False)
