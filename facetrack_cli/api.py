@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
+from facetrack_cli.limits import check_json_depth, read_text
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -60,6 +61,8 @@ __all__ = [
 ]
 
 PathLike = str | os.PathLike[str]
+#: Most bytes of a take's ``meta.json``: synth writes about 2 KB of options and versions.
+MAX_META_BYTES = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -241,8 +244,12 @@ def open_take(folder: PathLike) -> Take:
         raise UsageProblem(f"{root}: no such take folder")
     meta = root / "meta.json"
     try:
-        record = json.loads(meta.read_text(encoding="utf-8"))
-        frames, codec = int(record["frames"]), record["options"]["codec"]
+        text = read_text(meta, MAX_META_BYTES, "a take's meta.json", encoding="utf-8")
+        check_json_depth(text, meta)
+        record = json.loads(text)
+        frames, codec = record["frames"], record["options"]["codec"]
+        if isinstance(frames, bool) or not isinstance(frames, int) or frames < 0:
+            raise ValueError(f"frames = {frames!r} is not a whole number of frames")
         video = root / VIDEO_NAMES[codec]
     except FileNotFoundError:
         raise FacetrackError(f"{meta}: not found (a take folder from facetrack synth)") from None

@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from cli.conftest import Outcome, run_facetrack, trained_model
+from support.bombs import write_bomb
 
 from facetrack_cli import api
 from facetrack_cli.errors import FacetrackError, UsageProblem
@@ -228,6 +229,16 @@ def test_train_errors_are_the_commands(tmp_path: Path) -> None:
     assert "labels.csv" in str(caught.value)
 
 
+def test_load_model_refuses_a_bomb_as_the_commands_do(tmp_path: Path) -> None:
+    bomb = tmp_path / "bomb.ftm"
+    write_bomb(bomb, 3_000_000_000)
+    with pytest.raises(FacetrackError) as caught:
+        api.load_model(bomb)
+    outcome = run_facetrack("inspect", bomb)
+    assert cli_error(outcome) == str(caught.value) and outcome.code == 1
+    assert "arrays/bomb.npy inflates to 3,000,000,128 bytes" in str(caught.value)
+
+
 def test_track_errors_are_the_commands(tmp_path: Path) -> None:
     corrupt = BAD / "corrupt_bundle.ftm"
     with pytest.raises(FacetrackError) as caught:
@@ -330,3 +341,18 @@ def test_open_take_refuses_a_folder_that_is_not_a_take(tmp_path: Path) -> None:
         api.open_take(tmp_path / "missing")
     with pytest.raises(FacetrackError, match="meta.json: not found"):
         api.open_take(tmp_path)
+
+
+@pytest.mark.parametrize(
+    ("name", "problem"),
+    [
+        ("take_meta_deep", "JSON nested 2000 levels deep, more than 32"),
+        ("take_meta_infinite", "frames = inf is not a whole number of frames"),
+    ],
+)
+def test_open_take_refuses_a_meta_json_past_the_limits(name: str, problem: str) -> None:
+    meta = BAD / name / "meta.json"
+    with pytest.raises(FacetrackError) as info:
+        api.open_take(BAD / name)
+    assert str(info.value).startswith(f"{meta}: ") and problem in str(info.value)
+    assert "\n" not in str(info.value) and info.value.exit_code == 1

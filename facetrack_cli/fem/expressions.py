@@ -13,7 +13,7 @@ import csv
 import json
 import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +23,7 @@ import numpy as np
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import GAZE_NAME as GAZE
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.limits import check_json_depth, read_text, shown
 
 _INDEX = {name: i for i, name in enumerate(MUSCLE_NAMES)}
 _LOW = np.where(np.array(MUSCLE_NAMES) == GAZE, -1.0, 0.0)
@@ -380,6 +381,16 @@ def builtin_timeline(name: str, duration: float, rng: np.random.Generator) -> Ti
 
 # ---------------------------------------------------------------- timeline files
 
+#: Most bytes of a keyframe file (8 MiB: 100,000 keyframes of an action, or 50,000 of all
+#: the muscles' activations). JSON is held parsed while it is checked, at up to 25 times
+#: its bytes.
+MAX_TIMELINE_BYTES = 8 << 20
+#: Most keyframes of a timeline file: one every 36 ms through the longest take.
+MAX_KEYFRAMES = 100_000
+#: Latest time a keyframe may have, in seconds: the longest take ``synth`` renders (its
+#: ``MAX_DURATION``), after which a keyframe would never be shown.
+MAX_KEYFRAME_TIME = 3600.0
+
 
 def _csv_number(text: str) -> float | None:
     """A finite float from a CSV cell, or None."""
@@ -394,15 +405,19 @@ def _json_number(value: Any) -> float | None:
     """A finite JSON number (not a string or a boolean), or None."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         return None
-    return float(value) if math.isfinite(value) else None
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond float's range
+        return None
+    return number if math.isfinite(number) else None
 
 
 def _action_keyframe(action: Any, intensity: float | None, raw: Any) -> np.ndarray | str:
     """The vector of ``intensity`` × ``action``, or the problem with them."""
     if not isinstance(action, str) or action not in LIBRARY:
-        return f"unknown action {action!r}"
+        return f"unknown action {shown(action)}"
     if intensity is None or not 0.0 <= intensity <= 1.0:
-        return f"intensity {raw!r} is not a number in [0, 1]"
+        return f"intensity {shown(raw)} is not a number in [0, 1]"
     return _vector(action, intensity)
 
 
@@ -422,7 +437,10 @@ def _timeline(path: Path, keyframes: Sequence[Keyframe]) -> Timeline:
     times: list[float] = []
     for where, t, raw, vector in keyframes:
         if t is None or t < 0:
-            raise FacetrackError(f"{path}: {where}: time {raw!r} is not a number >= 0")
+            raise FacetrackError(f"{path}: {where}: time {shown(raw)} is not a number >= 0")
+        if t > MAX_KEYFRAME_TIME:
+            raise FacetrackError(f"{path}: {where}: time {t:g} s is after "
+                                 f"{MAX_KEYFRAME_TIME:g} s, the end of the longest take")
         if times and t <= times[-1]:
             raise FacetrackError(f"{path}: {where}: time {t:g} is not after {times[-1]:g}")
         if isinstance(vector, str):
@@ -433,10 +451,18 @@ def _timeline(path: Path, keyframes: Sequence[Keyframe]) -> Timeline:
 
 
 def _read_csv(path: Path, text: str) -> Timeline:
-    rows = list(csv.reader(text.splitlines()))
-    if not rows or not any(cell.strip() for cell in rows[0]):
+    rows = csv.reader(text.splitlines())
+    try:
+        return _csv_timeline(path, rows)
+    except csv.Error as exc:
+        raise FacetrackError(f"{path}: line {rows.line_num}: malformed CSV ({exc})") from None
+
+
+def _csv_timeline(path: Path, rows: Iterator[list[str]]) -> Timeline:
+    first = next(rows, None)
+    if first is None or not any(cell.strip() for cell in first):
         raise FacetrackError(f"{path}: empty file")
-    header = [cell.strip() for cell in rows[0]]
+    header = [cell.strip() for cell in first]
     if len(set(header)) != len(header):
         raise FacetrackError(f"{path}: repeated column names in the header")
     muscles = [c for c in header if c.startswith("a.")]
@@ -454,10 +480,12 @@ def _read_csv(path: Path, text: str) -> Timeline:
     if "intensity" in header and "action" not in header:
         raise FacetrackError(f"{path}: 'intensity' needs an 'action' column")
     keyframes: list[Keyframe] = []
-    for number, row in enumerate(rows[1:], start=1):
+    for number, row in enumerate(rows, start=1):
         if not any(cell.strip() for cell in row):
             continue
         where = f"row {number}"
+        if len(keyframes) == MAX_KEYFRAMES:
+            raise FacetrackError(f"{path}: {where}: more than {MAX_KEYFRAMES:,} keyframes")
         if len(row) != len(header):
             raise FacetrackError(f"{path}: {where}: {len(row)} fields, expected {len(header)}")
         cells = dict(zip(header, (cell.strip() for cell in row), strict=True))
@@ -480,12 +508,18 @@ def _read_csv(path: Path, text: str) -> Timeline:
 def _read_json(path: Path, text: str) -> Timeline:
     if not text.strip():
         raise FacetrackError(f"{path}: empty file")
+    check_json_depth(text, path)
     try:
         document = json.loads(text)
     except json.JSONDecodeError as exc:
         raise FacetrackError(f"{path}: bad JSON: {exc.msg} (line {exc.lineno})") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise FacetrackError(f"{path}: bad JSON: {exc}") from None
     if not isinstance(document, dict) or not isinstance(document.get("keyframes"), list):
         raise FacetrackError(f"{path}: expected an object with a 'keyframes' list")
+    if len(document["keyframes"]) > MAX_KEYFRAMES:
+        raise FacetrackError(f"{path}: {len(document['keyframes']):,} keyframes, more than "
+                             f"{MAX_KEYFRAMES:,}")
     keyframes: list[Keyframe] = []
     for number, entry in enumerate(document["keyframes"], start=1):
         where = f"keyframe {number}"
@@ -530,14 +564,16 @@ def load_timeline(path: str | os.PathLike[str]) -> Timeline:
     FacetrackError
         ``"<path>: <problem>"`` (with the row or keyframe number) for an unreadable or
         malformed file: unknown action or muscle, a non-numeric, NaN or out-of-range value,
-        times not increasing, no keyframes, bad JSON.
+        times not increasing or after :data:`MAX_KEYFRAME_TIME`, no keyframes, bad JSON; or
+        a file over :data:`MAX_TIMELINE_BYTES`, :data:`MAX_KEYFRAMES` or the JSON nesting
+        limit (:data:`facetrack_cli.limits.MAX_JSON_DEPTH`).
     """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".csv", ".json"):
         raise FacetrackError(f"{path}: unknown timeline format {suffix!r} (use .csv or .json)")
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        text = read_text(path, MAX_TIMELINE_BYTES, "a keyframe file")
     except UnicodeDecodeError:
         raise FacetrackError(f"{path}: not UTF-8 text") from None
     except OSError as exc:

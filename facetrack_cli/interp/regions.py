@@ -13,9 +13,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from facetrack_cli.errors import FacetrackError
+from facetrack_cli.limits import check_json_depth, read_text
 
 LOCAL_REGIONS: tuple[str, ...] = ("brows", "eye_l", "eye_r", "mouth")
 FULL_FACE = "face"
+#: Most bytes of a ``--region-map`` file: a map names each of a few dozen muscles once.
+MAX_REGION_MAP_BYTES = 1 << 20
 
 DEFAULT_REGION_MAP: dict[str, list[str]] = {
     "brows": [
@@ -125,15 +128,18 @@ def load_region_map(
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_text(path, MAX_REGION_MAP_BYTES, "a region map", encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         raise FacetrackError(f"{path}: cannot read region map: {reason}") from None
+    check_json_depth(text, path)
     try:
         mapping = json.loads(text)
     except json.JSONDecodeError as exc:
         raise FacetrackError(
             f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
         ) from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise FacetrackError(f"{path}: not valid JSON ({exc})") from None
     return check_region_map(mapping, muscle_names, source=str(path))
 

@@ -28,8 +28,9 @@ from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.fem.expressions import LIBRARY
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.atomic import atomic_dir, atomic_path
-from facetrack_cli.io.labels import LABELS_FILE, REGIONS, ROI_FIELDS
+from facetrack_cli.io.labels import LABELS_FILE, MAX_LABEL_ROWS, REGIONS, ROI_FIELDS
 from facetrack_cli.io.video import IMAGE_SUFFIXES, open_video
+from facetrack_cli.limits import read_text, shown
 from facetrack_cli.match.detect import (
     Box,
     Eyes,
@@ -40,6 +41,12 @@ from facetrack_cli.match.detect import (
 )
 from facetrack_cli.progress import progress
 
+#: Most bytes of a ``--keyframes`` file: 1 MiB holds far more rows than a labels folder may
+#: (each row labels one frame, at most ``MAX_LABEL_ROWS``).
+MAX_KEYFRAMES_BYTES = 1 << 20
+#: Largest frame number a label may name: no video has a billionth frame (115 days at
+#: 100 frames/s), and a number of thousands of digits is refused before it is converted.
+MAX_FRAME = 10**9
 #: Colours (BGR) of the region boxes on the contact sheet.
 SHEET_COLOURS = {
     "brows": (0, 200, 255),
@@ -132,26 +139,29 @@ def _spec(kind: str, where_text: str, expression: str, intensity_text: str | Non
     where: int | float | str = where_text
     if kind == "frame":
         if not re.fullmatch(r"\d+", where_text):
-            raise error(f"{origin}: frame '{where_text}' is not a frame number (0, 1, ...)")
+            raise error(f"{origin}: frame {shown(where_text)} is not a frame number (0, 1, ...)")
+        if len(where_text.lstrip("0")) > len(str(MAX_FRAME)) or int(where_text) > MAX_FRAME:
+            raise error(f"{origin}: frame {shown(where_text)} is past {MAX_FRAME:,}, the last "
+                        "frame a label may name")
         where = int(where_text)
     elif kind == "time":
         try:
             where = float(where_text)
         except ValueError:
-            raise error(f"{origin}: time '{where_text}' is not a number of seconds") from None
+            raise error(f"{origin}: time {shown(where_text)} is not a number of seconds") from None
         if not (math.isfinite(where) and where >= 0):
-            raise error(f"{origin}: time '{where_text}' is not a time ≥ 0 s")
+            raise error(f"{origin}: time {shown(where_text)} is not a time ≥ 0 s")
     if expression not in LIBRARY:
-        raise error(f"{origin}: unknown expression '{expression}' "
+        raise error(f"{origin}: unknown expression {shown(expression)} "
                     f"(known: {', '.join(sorted(LIBRARY))})")
     intensity = 1.0
     if intensity_text:
         try:
             intensity = float(intensity_text)
         except ValueError:
-            raise error(f"{origin}: intensity '{intensity_text}' is not a number") from None
+            raise error(f"{origin}: intensity {shown(intensity_text)} is not a number") from None
         if not 0.0 < intensity <= 1.0:
-            raise error(f"{origin}: intensity {intensity_text} is outside (0, 1]")
+            raise error(f"{origin}: intensity {shown(intensity_text)} is outside (0, 1]")
     return LabelSpec(kind, where, expression, intensity, origin)
 
 
@@ -159,13 +169,16 @@ def read_keyframes(path: Path) -> list[LabelSpec]:
     """Labels from a CSV with a ``frame`` or ``time`` column, ``expression`` and optionally
     ``intensity`` (empty = 1); refusals name the file and line (the header is line 1)."""
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        text = read_text(path, MAX_KEYFRAMES_BYTES, "a keyframe file")
     except (OSError, UnicodeDecodeError) as e:
         raise FacetrackError(f"{path}: cannot read as UTF-8 text ({e})") from None
     reader = csv.reader(io.StringIO(text, newline=""))
     try:
         records = ((reader.line_num, [c.strip() for c in r]) for r in reader)
         rows = [(line, cells) for line, cells in records if any(cells)]
+        if len(rows) > MAX_LABEL_ROWS + 1:
+            raise FacetrackError(f"{path}: {len(rows) - 1:,} keyframe rows, more than the "
+                                 f"{MAX_LABEL_ROWS:,} labels a folder may hold")
     except csv.Error as e:
         raise FacetrackError(f"{path} line {reader.line_num}: malformed CSV ({e})") from None
     if not rows:

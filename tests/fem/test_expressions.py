@@ -290,3 +290,43 @@ def test_random_mixtures_combine_actions_within_the_controls_range() -> None:
     actions = [activation_vector(v) for k, v in LIBRARY.items() if k != "neutral"]
     strongest = np.clip(np.sort(np.abs(actions), axis=0)[-3:].sum(axis=0), 0, 1)
     assert (np.abs(draws) <= strongest + 1e-12).all()
+
+
+BAD_FIXTURES = {
+    "timeline_late.csv": "row 2: time 3600.5 s is after 3600 s, the end of the longest take",
+    "timeline_deep.json": "JSON nested 2000 levels deep, more than 32",
+    "timeline_huge_number.json": "bad JSON: Exceeds the limit (4300 digits)",
+    "timeline_overflow.json": "keyframe 1: time 100000000000000000000000000000000000000…",
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_FIXTURES))
+def test_timelines_over_the_limits_are_refused_in_one_line(fixtures_dir, name):
+    path = fixtures_dir / "bad" / name
+    with pytest.raises(FacetrackError) as info:
+        load_timeline(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: ") and BAD_FIXTURES[name] in message, message
+    assert "\n" not in message and len(message) < 200 + len(str(path))
+
+
+def test_keyframe_count_and_file_size_are_bounded(tmp_path, monkeypatch):
+    from facetrack_cli.fem import expressions
+
+    rows = "".join(f"{t},neutral\n" for t in range(4))
+    csv_path, json_path = tmp_path / "t.csv", tmp_path / "t.json"
+    csv_path.write_text("time,action\n" + rows)
+    json_path.write_text(json.dumps(
+        {"keyframes": [{"time": t, "action": "neutral"} for t in range(4)]}))
+    monkeypatch.setattr(expressions, "MAX_KEYFRAMES", 4)
+    for path in (csv_path, json_path):
+        assert list(load_timeline(path).tracks[0].times) == [0, 1, 2, 3]
+    monkeypatch.setattr(expressions, "MAX_KEYFRAMES", 3)
+    with pytest.raises(FacetrackError, match="row 4: more than 3 keyframes"):
+        load_timeline(csv_path)
+    with pytest.raises(FacetrackError, match="4 keyframes, more than 3"):
+        load_timeline(json_path)
+    size = csv_path.stat().st_size
+    monkeypatch.setattr(expressions, "MAX_TIMELINE_BYTES", size - 1)
+    with pytest.raises(FacetrackError, match=f"{size:,} bytes, more than the {size - 1:,}"):
+        load_timeline(csv_path)

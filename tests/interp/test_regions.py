@@ -75,3 +75,10 @@ def test_binary_file(tmp_path: Path) -> None:
     path.write_bytes(b"\xff\xfe\x00garbage")
     with pytest.raises(FacetrackError, match="map.json"):
         load_region_map(path, MUSCLES)
+
+
+def test_a_map_nested_past_the_json_limit_is_refused(fixtures_dir: Path) -> None:
+    path = fixtures_dir / "bad" / "regions_deep.json"
+    with pytest.raises(FacetrackError) as info:
+        load_region_map(path, MUSCLES)
+    assert str(info.value) == f"{path}: JSON nested 2000 levels deep, more than 32"
