@@ -49,6 +49,14 @@ _STRUCTURAL = frozenset(
     }
 )
 _FLOAT32_EXACT_INT = 2**24
+#: Most values (frames × columns) a state file may hold, checked before any is read: 2**28,
+#: 2 GiB as the float64 of a DataFrame. Eight hours of video at 30 frames/s tracked with a
+#: views model (307 columns) hold 265 million.
+MAX_STATE_VALUES = 1 << 28
+#: Most columns (EXR channels) of a state file: a views model's table has 307.
+MAX_STATE_COLUMNS = 10_000
+#: Longest header line of a state CSV, in bytes: far beyond ``MAX_STATE_COLUMNS`` names.
+_MAX_HEADER_BYTES = 1 << 20
 
 
 def _format(path: Path) -> str:
@@ -182,18 +190,16 @@ def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
     source = Path(path)
     kind = _check_readable(source)
     if kind == "csv":
+        _check_csv_size(source)
         try:
             df = pd.read_csv(source)
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
             raise FacetrackError(f"{source}: not a readable CSV ({_one_line(e)})") from e
         integer = [c for c in INTEGER_COLUMNS if c in df.columns]
     else:
-        df, integer = _read_exr(source)
-        df.attrs = {
-            name: _plain(value)
-            for name, value in read_exr_attributes(source).items()
-            if name not in _STRUCTURAL
-        }
+        df, integer, header = _read_exr(source)
+        df.attrs = {name: _plain(value) for name, value in header.items()
+                    if name not in _STRUCTURAL}
     if "frame" not in df.columns:
         raise FacetrackError(f"{source}: no 'frame' column (columns: {', '.join(df.columns)})")
     for name in integer:
@@ -217,24 +223,79 @@ def _as_int(source: Path, df: pd.DataFrame, name: str) -> pd.Series:
     return pd.Series(values.astype(np.int64), index=df.index, name=name)
 
 
-def _read_exr(source: Path) -> tuple[pd.DataFrame, list[str]]:
+def _check_size(source: Path, frames: int, columns: int) -> None:
+    """Refuse a table of more than :data:`MAX_STATE_COLUMNS` columns or
+    :data:`MAX_STATE_VALUES` values, before any is read."""
+    if columns > MAX_STATE_COLUMNS:
+        raise FacetrackError(f"{source}: {columns:,} columns, more than the "
+                             f"{MAX_STATE_COLUMNS:,} a state file may have")
+    if frames * columns > MAX_STATE_VALUES:
+        raise FacetrackError(f"{source}: {frames:,} frames of {columns:,} columns, more than "
+                             f"the {MAX_STATE_VALUES:,} values a state file may hold")
+
+
+def _check_csv_size(source: Path) -> None:
+    """:func:`_check_size` on upper bounds of the CSV's columns (the header's fields) and
+    rows (its line endings, ``\\n``, ``\\r\\n`` or ``\\r``, after the header's and before
+    a last row without one), streamed through without holding the file."""
+    try:
+        with source.open("rb") as f:
+            head = f.read(_MAX_HEADER_BYTES + 1)
+            ends = [i for i in (head.find(b"\n"), head.find(b"\r")) if i >= 0]
+            header = head[:min(ends)] if ends else head
+            if len(header) > _MAX_HEADER_BYTES:
+                raise FacetrackError(f"{source}: a header line of more than "
+                                     f"{_MAX_HEADER_BYTES:,} bytes")
+            newlines, returns, last = head.count(b"\n"), head.count(b"\r"), head[-1:]
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                newlines += chunk.count(b"\n")
+                returns += chunk.count(b"\r")
+                last = chunk[-1:]
+    except OSError as e:
+        raise FacetrackError(f"{source}: cannot read ({e.strerror or e})") from e
+    rows = max(newlines, returns) - (last in (b"\n", b"\r"))
+    _check_size(source, rows, header.count(b",") + 1)
+
+
+def _exr_header(source: Path) -> dict[str, Any]:
+    """Every header attribute of an EXR file, copied out of it; ``channels`` as their
+    number."""
     import OpenEXR
 
     try:
+        with OpenEXR.File(str(source), header_only=True) as exr:
+            # OpenEXR empties header() when the with block exits (REFERENCE §5): copy now.
+            return {name: len(value) if name == "channels" else _copy(value)
+                    for name, value in exr.header().items()}
+    except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
+        raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(e)})") from e
+
+
+def _read_exr(source: Path) -> tuple[pd.DataFrame, list[str], dict[str, Any]]:
+    """The table, its integer columns and the file's header (see :func:`_exr_header`);
+    its size is checked on the header before the pixels are read."""
+    import OpenEXR
+
+    header = _exr_header(source)
+    try:
+        (x0, y0), (x1, y1) = (tuple(int(v) for v in corner) for corner in header["dataWindow"])
+    except (KeyError, TypeError, ValueError):
+        raise FacetrackError(f"{source}: not a readable EXR file (no data window)") from None
+    _check_size(source, max(x1 - x0 + 1, 0) * max(y1 - y0 + 1, 0), header.get("channels", 0))
+    try:
         with OpenEXR.File(str(source), separate_channels=True) as exr:
-            header = exr.header()
             pixels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
-            order = list(header.get("columns", []))
-            integer = list(header.get("integer_columns", []))
     except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
         raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(e)})") from e
     shapes = {p.shape for p in pixels.values()}
     if len(shapes) != 1 or next(iter(shapes))[0] != 1:
         raise FacetrackError(f"{source}: not a 1 x n_frames state image (shapes {sorted(shapes)})")
+    order = list(header.get("columns", []))
+    integer = list(header.get("integer_columns", []))
     names = [c for c in order if c in pixels] + sorted(set(pixels) - set(order))
     df = pd.DataFrame({name: pixels[name][0] for name in names})
     integer += [c for c in INTEGER_COLUMNS if c not in integer]
-    return df, [c for c in integer if c in pixels]
+    return df, [c for c in integer if c in pixels], header
 
 
 def read_exr_attributes(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -251,19 +312,10 @@ def read_exr_attributes(path: str | os.PathLike[str]) -> dict[str, Any]:
     UsageProblem, FacetrackError
         As :func:`read_states`.
     """
-    import OpenEXR
-
     source = Path(path)
     if _check_readable(source) != "exr":
         raise FacetrackError(f"{source}: attributes are only stored in .exr state files")
-    try:
-        with OpenEXR.File(str(source), header_only=True) as exr:
-            # OpenEXR empties header() when the with block exits (REFERENCE §5): copy now.
-            return {
-                name: _copy(value) for name, value in exr.header().items() if name != "channels"
-            }
-    except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
-        raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(e)})") from e
+    return {name: value for name, value in _exr_header(source).items() if name != "channels"}
 
 
 def _plain(value: Any) -> Any:

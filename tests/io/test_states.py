@@ -12,7 +12,13 @@ import pytest
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
-from facetrack_cli.io.states import read_exr_attributes, read_states, write_states
+from facetrack_cli.io import states as states_module
+from facetrack_cli.io.states import (
+    MAX_STATE_COLUMNS,
+    read_exr_attributes,
+    read_states,
+    write_states,
+)
 
 MUSCLES = ["jaw_open", "gaze_x", "orbicularis_oris"]
 
@@ -228,6 +234,8 @@ def test_an_existing_file_is_replaced_atomically(tmp_path: Path) -> None:
         ("states_no_frame.csv", "no 'frame' column"),
         ("states_bad_frame.csv", "must hold integers; data row 2 has 1.5"),
         ("states_corrupt.exr", "not a readable EXR"),
+        ("states_exr_wide.exr",
+         "268,435,456 frames of 2 columns, more than the 268,435,456 values"),
     ],
 )
 def test_bad_state_files_are_refused(fixtures_dir: Path, name: str, problem: str) -> None:
@@ -265,3 +273,29 @@ def test_write_refuses_an_unwritable_directory(unwritable_dir: Path, name: str) 
     target = unwritable_dir / name
     with pytest.raises(FacetrackError, match=str(target)):
         write_states(target, pd.DataFrame({"frame": [0]}))
+
+
+def test_a_csv_wider_than_the_column_limit_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "wide.csv"
+    names = ["frame", *(f"x.m{i}" for i in range(MAX_STATE_COLUMNS))]
+    path.write_text(",".join(names) + "\n" + ",".join("0" * len(names)) + "\n")
+    with pytest.raises(FacetrackError, match=f"{MAX_STATE_COLUMNS + 1:,} columns, more than"):
+        read_states(path)
+
+
+@pytest.mark.parametrize("newline", ["\n", "\r\n", "\r"])
+def test_frames_times_columns_are_bounded_before_reading(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, newline: str
+) -> None:
+    """Ten frames of three columns, in a CSV under every line ending and in an EXR,
+    against a limit of 30 values and of 29."""
+    table = pd.DataFrame({"frame": np.arange(10), "x.a": 0.5, "x.b": 1.5})
+    csv, exr = tmp_path / "s.csv", tmp_path / "s.exr"
+    csv.write_text(table.to_csv(index=False, lineterminator=newline), newline="")
+    write_states(exr, table)
+    monkeypatch.setattr(states_module, "MAX_STATE_VALUES", 30)
+    assert len(read_states(csv)) == 10 and len(read_states(exr)) == 10
+    monkeypatch.setattr(states_module, "MAX_STATE_VALUES", 29)
+    for path in (csv, exr):
+        with pytest.raises(FacetrackError, match="10 frames of 3 columns, more than the 29"):
+            read_states(path)
