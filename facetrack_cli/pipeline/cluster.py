@@ -28,8 +28,13 @@ if TYPE_CHECKING:
 # (importing batch and track, median of 8: 6.48 s → 5.59 s on a loaded machine).
 
 R = TypeVar("R")
-#: Seconds to wait for a scheduler to answer, and for its first worker to join.
-CONNECT_TIMEOUT = 60
+#: Seconds to keep trying to reach a scheduler. One that runs answers in milliseconds;
+#: Dask retries a refused connection until then, so a scheduler started a moment after the
+#: command is still found, and an address where nothing listens fails within seconds.
+CONNECT_TIMEOUT = 5
+#: Seconds to wait, once connected, for the scheduler's first worker to join (workers
+#: may still be starting on their hosts).
+WORKER_TIMEOUT = 60
 #: Workers that may die running one task before it counts as failed (``KilledWorker``):
 #: a video that crashes every worker it meets must not take the whole run with it.
 ALLOWED_FAILURES = 3
@@ -55,8 +60,8 @@ def connect(jobs: int = 1, scheduler: str | None = None) -> Iterator[distributed
     Raises
     ------
     FacetrackError
-        The scheduler cannot be reached, or no worker joins it within
-        :data:`CONNECT_TIMEOUT` seconds.
+        The scheduler cannot be reached within :data:`CONNECT_TIMEOUT` seconds, or no
+        worker joins it within :data:`WORKER_TIMEOUT` seconds.
     """
     if scheduler is None and jobs == 1:
         yield None
@@ -93,13 +98,14 @@ def connect(jobs: int = 1, scheduler: str | None = None) -> Iterator[distributed
             except (OSError, TimeoutError, ValueError) as exc:
                 reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
                 raise FacetrackError(
-                    f"--scheduler {scheduler}: cannot connect ({reason})"
+                    f"--scheduler {scheduler}: cannot connect within {CONNECT_TIMEOUT} s "
+                    f"({reason})"
                 ) from None
             try:
-                client.wait_for_workers(1, timeout=CONNECT_TIMEOUT)
+                client.wait_for_workers(1, timeout=WORKER_TIMEOUT)
             except TimeoutError:
                 raise FacetrackError(
-                    f"--scheduler {scheduler}: no worker joined within {CONNECT_TIMEOUT} s"
+                    f"--scheduler {scheduler}: no worker joined within {WORKER_TIMEOUT} s"
                 ) from None
         yield client
 

@@ -10,6 +10,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -324,3 +325,18 @@ def test_a_run_in_one_process_does_not_import_dask() -> None:
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                          text=True).stdout
     assert out.strip() == "[]"
+
+
+def test_a_scheduler_where_nothing_listens_fails_in_one_line_naming_it(
+    facetrack: Facetrack, tmp_path: Path, clip_model: Path
+) -> None:
+    """A real Dask client against a local port the system just gave out and nothing holds
+    (``tests/pipeline/test_cluster.py`` checks the timeout it is given)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+    out = tmp_path / "states"
+    outcome = facetrack("track", VIDEO, "-m", clip_model, "--out-dir", out,
+                        "--scheduler", address, "--quiet")
+    outcome.assert_refused(f"--scheduler {address}: cannot connect within")
+    assert outcome.code == 1 and (not out.exists() or list(out.iterdir()) == [])
