@@ -309,9 +309,12 @@ class Model:
 
 def load_model(path: PathLike) -> Model:
     """The :class:`Model` in a bundle written by ``facetrack train`` or :meth:`Model.save`."""
-    from facetrack_cli.pipeline.track import load_model as load
+    from facetrack_cli.io.bundle import check_bundle
 
     source = Path(path)
+    check_bundle(source)  # before tracking's imports: a hostile bundle costs milliseconds
+    from facetrack_cli.pipeline.track import load_model as load
+
     loaded = load(source)  # checks the bundle (and names it) before it is read again
     return Model(source.read_bytes(), loaded)
 
