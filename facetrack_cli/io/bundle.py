@@ -24,6 +24,7 @@ import math
 import os
 import platform
 import re
+import tokenize
 import zipfile
 import zlib
 from collections.abc import Callable, Mapping
@@ -235,14 +236,16 @@ def _open(source: Path, file: BinaryIO, read: Callable[[Path, zipfile.ZipFile], 
     try:
         _check_directory(source, file)
         archive = zipfile.ZipFile(file)
-    except zipfile.BadZipFile as e:
+    except (zipfile.BadZipFile, ValueError) as e:
         raise FacetrackError(f"{source}: not a facetrack model bundle (not a zip file)") from e
     except OSError as e:
         raise FacetrackError(f"{source}: cannot read ({e.strerror or e})") from e
     try:
         with archive:
             return read(source, archive)
-    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, NotImplementedError) as e:
+    # ValueError: zipfile on offsets that point outside the file (a negative seek)
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, NotImplementedError,
+            ValueError) as e:
         raise FacetrackError(f"{source}: corrupt model bundle ({e})") from e
     except RuntimeError as e:  # zipfile: an encrypted member
         raise FacetrackError(f"{source}: unreadable model bundle ({e})") from e
@@ -415,7 +418,8 @@ def _read_array(source: Path, archive: zipfile.ZipFile, plan: _Plan) -> np.ndarr
             if version not in _NPY_HEADERS:
                 raise ValueError(f".npy format version {version[0]}.{version[1]}")
             shape, fortran, dtype = _NPY_HEADERS[version](reader, max_header_size=MAX_NPY_HEADER)
-        except ValueError as e:
+        # numpy parses the header's dict with ast: a mangled one raises what the parser does
+        except (ValueError, SyntaxError, tokenize.TokenError) as e:
             raise refuse(f"is not a valid .npy array ({e})") from e
         if dtype.hasobject:
             raise refuse("is an object array; bundles never load pickled data")

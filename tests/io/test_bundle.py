@@ -374,3 +374,25 @@ def test_arrays_stream_in_fortran_order_and_zero_sized(tmp_path: Path) -> None:
             expected = np.load(io.BytesIO(archive.read(f"arrays/{name}.npy")))
             np.testing.assert_array_equal(got[name], expected)
             assert got[name].dtype == expected.dtype and got[name].shape == array.shape
+
+
+def test_a_zip_without_its_first_byte_is_refused(tmp_path: Path, bundle: Path) -> None:
+    """Every offset in the directory then points one byte past its record, the first one
+    before the file's start."""
+    cut = tmp_path / "cut.ftm"
+    cut.write_bytes(bundle.read_bytes()[1:])
+    with pytest.raises(FacetrackError, match="corrupt model bundle"):
+        load_bundle(cut)
+
+
+def test_a_mangled_npy_header_dict_is_refused(tmp_path: Path, bundle: Path) -> None:
+    """numpy reads the header's dict with ``ast``: what it raises on a broken one is
+    the parser's own (SyntaxError, tokenize.TokenError), not ValueError."""
+    for mangled in (b"(3,{3)", b"(3,"):
+        header = npy_header("<f8", (3,)).replace(b"(3,)", mangled.ljust(4))
+        data = header + bytes(24)
+        entry = {"z": table_entry(data, "<f8", [3])}
+        broken = tmp_path / "broken.ftm"
+        rewrite(bundle, broken, {MANIFEST: with_arrays(bundle, entry), "arrays/z.npy": data})
+        with pytest.raises(FacetrackError, match="'z' is not a valid .npy array"):
+            load_bundle(broken)
