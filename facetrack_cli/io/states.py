@@ -17,11 +17,16 @@ holds integers exactly up to 2**24 frames and times to about 2.4e-4 s at one hou
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import io
 import os
-from collections.abc import Mapping
+import sys
+import tempfile
+from collections.abc import Callable, Iterator, Mapping
 from numbers import Real
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pandas as pd
@@ -49,6 +54,7 @@ _STRUCTURAL = frozenset(
     }
 )
 _FLOAT32_EXACT_INT = 2**24
+T = TypeVar("T")
 #: Most values (frames × columns) a state file may hold, checked before any is read: 2**28,
 #: 2 GiB as the float64 of a DataFrame. Eight hours of video at 30 frames/s tracked with a
 #: views model (307 columns) hold 265 million.
@@ -213,7 +219,8 @@ def _one_line(error: BaseException) -> str:
 
 def _as_int(source: Path, df: pd.DataFrame, name: str) -> pd.Series:
     values = pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
-    bad = ~np.isfinite(values) | (values != np.round(values))
+    # beyond ±2**63 a whole float is no int64 (the cast would wrap)
+    bad = ~np.isfinite(values) | (values != np.round(values)) | (np.abs(values) >= 2.0**63)
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
         raise FacetrackError(
@@ -257,45 +264,95 @@ def _check_csv_size(source: Path) -> None:
     _check_size(source, rows, header.count(b",") + 1)
 
 
+@contextlib.contextmanager
+def _output_kept(messages: list[str]) -> Iterator[None]:
+    """Lines written meanwhile to stdout and stderr go to ``messages``, not to the
+    terminal, so that a refusal stays one line: OpenEXR's C library reports a damaged file
+    on file descriptor 2 itself, its binding on ``sys.stdout``. The descriptors and streams
+    are the process's: EXR files read in several threads at once would mix their lines."""
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    saved = [os.dup(1), os.dup(2)]
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = out, err = io.StringIO(), io.StringIO()
+    try:
+        with tempfile.TemporaryFile() as sink:
+            for fd in (1, 2):
+                os.dup2(sink.fileno(), fd)
+            try:
+                yield
+            finally:
+                ctypes.CDLL(None).fflush(None)  # C stdio's buffers
+                for fd, copy in zip((1, 2), saved, strict=True):
+                    os.dup2(copy, fd)
+                sink.seek(0)
+                messages.extend(sink.read().decode(errors="replace").splitlines())
+                messages.extend((out.getvalue() + err.getvalue()).splitlines())
+    finally:
+        sys.stdout, sys.stderr = streams
+        for copy in saved:
+            os.close(copy)
+
+
+def _from_exr(source: Path, read: Callable[[Any], T], **options: Any) -> T:
+    """``read(file)`` on the EXR file opened with ``options``; a file OpenEXR raises on or
+    complains of is refused, quoting its first complaint."""
+    import OpenEXR
+
+    messages: list[str] = []
+    error: Exception | None = None
+    with _output_kept(messages):
+        try:
+            with OpenEXR.File(str(source), **options) as exr:
+                result = read(exr)
+        except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
+            error = e
+    if messages:
+        reason = messages[0].removeprefix(f"{source}: ")
+        raise FacetrackError(f"{source}: not a readable EXR file ({reason})") from error
+    if error is not None:
+        raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(error)})") from error
+    return result
+
+
 def _exr_header(source: Path) -> dict[str, Any]:
     """Every header attribute of an EXR file, copied out of it; ``channels`` as their
     number."""
-    import OpenEXR
-
-    try:
-        with OpenEXR.File(str(source), header_only=True) as exr:
-            # OpenEXR empties header() when the with block exits (REFERENCE §5): copy now.
-            return {name: len(value) if name == "channels" else _copy(value)
-                    for name, value in exr.header().items()}
-    except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
-        raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(e)})") from e
+    # OpenEXR empties header() when the with block exits (REFERENCE §5): copy inside it
+    return _from_exr(source, lambda exr: {
+        name: len(value) if name == "channels" else _copy(value)
+        for name, value in exr.header().items()
+    }, header_only=True)
 
 
 def _read_exr(source: Path) -> tuple[pd.DataFrame, list[str], dict[str, Any]]:
     """The table, its integer columns and the file's header (see :func:`_exr_header`);
     its size is checked on the header before the pixels are read."""
-    import OpenEXR
-
     header = _exr_header(source)
     try:
         (x0, y0), (x1, y1) = (tuple(int(v) for v in corner) for corner in header["dataWindow"])
     except (KeyError, TypeError, ValueError):
         raise FacetrackError(f"{source}: not a readable EXR file (no data window)") from None
     _check_size(source, max(x1 - x0 + 1, 0) * max(y1 - y0 + 1, 0), header.get("channels", 0))
-    try:
-        with OpenEXR.File(str(source), separate_channels=True) as exr:
-            pixels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
-    except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
-        raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(e)})") from e
+    pixels = _from_exr(source, lambda exr: {
+        name: np.array(ch.pixels) for name, ch in exr.channels().items()
+    }, separate_channels=True)
     shapes = {p.shape for p in pixels.values()}
     if len(shapes) != 1 or next(iter(shapes))[0] != 1:
         raise FacetrackError(f"{source}: not a 1 x n_frames state image (shapes {sorted(shapes)})")
-    order = list(header.get("columns", []))
-    integer = list(header.get("integer_columns", []))
+    order, integer = (_names(source, header, key) for key in ("columns", "integer_columns"))
     names = [c for c in order if c in pixels] + sorted(set(pixels) - set(order))
     df = pd.DataFrame({name: pixels[name][0] for name in names})
     integer += [c for c in INTEGER_COLUMNS if c not in integer]
     return df, [c for c in integer if c in pixels], header
+
+
+def _names(source: Path, header: dict[str, Any], key: str) -> list[str]:
+    """The header's string vector ``key`` (empty where absent)."""
+    names = header.get(key, [])
+    if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+        raise FacetrackError(f"{source}: header attribute {key!r} is not a list of names")
+    return names
 
 
 def read_exr_attributes(path: str | os.PathLike[str]) -> dict[str, Any]:

@@ -299,3 +299,42 @@ def test_frames_times_columns_are_bounded_before_reading(
     for path in (csv, exr):
         with pytest.raises(FacetrackError, match="10 frames of 3 columns, more than the 29"):
             read_states(path)
+
+
+def test_openexrs_own_complaints_stay_off_the_terminal(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """A state EXR with the last byte of its deflated pixels changed (120 frames: fewer
+    are stored uncompressed): OpenEXR's C library and its binding print about it on file
+    descriptors 2 and 1; the refusal quotes the first line and nothing reaches either."""
+    path = tmp_path / "damaged.exr"
+    write_states(path, pd.DataFrame({"frame": np.arange(120), "x.a": np.linspace(0, 1, 120)}))
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0x55
+    path.write_bytes(bytes(data))
+    capfd.readouterr()
+    with pytest.raises(FacetrackError, match=r"not a readable EXR file \(\(EXR_ERR_"):
+        read_states(path)
+    assert capfd.readouterr() == ("", "")
+
+
+@pytest.mark.parametrize("frame", ["1e308", "9.3e18", "-9.3e18"])
+def test_frame_numbers_beyond_int64_are_refused(tmp_path: Path, frame: str) -> None:
+    path = tmp_path / "s.csv"
+    path.write_text(f"frame,x.a\n0,0.5\n{frame},0.5\n")
+    with pytest.raises(FacetrackError, match=f"must hold integers; data row 2 has {frame[:2]}"):
+        read_states(path)
+
+
+def test_a_column_list_of_another_type_is_refused(tmp_path: Path) -> None:
+    """A header attribute ``integer_columns`` whose type name was damaged: OpenEXR hands
+    it over as an opaque attribute, not as names."""
+    path = tmp_path / "s.exr"
+    write_states(path, pd.DataFrame({"frame": np.arange(3), "x.a": 0.5}))
+    data = path.read_bytes()
+    name = b"integer_columns\0stringvector"
+    assert data.count(name) == 1
+    path.write_bytes(data.replace(name, name.replace(b"string", b"rtring")))
+    with pytest.raises(FacetrackError,
+                       match="header attribute 'integer_columns' is not a list of names"):
+        read_states(path)
