@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import io
+import math
 import os
 import sys
 import tempfile
@@ -201,6 +202,7 @@ def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
             df = pd.read_csv(source)
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
             raise FacetrackError(f"{source}: not a readable CSV ({_one_line(e)})") from e
+        _overflow_to_inf(df)
         integer = [c for c in INTEGER_COLUMNS if c in df.columns]
     else:
         df, integer, header = _read_exr(source)
@@ -211,6 +213,22 @@ def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
     for name in integer:
         df[name] = _as_int(source, df, name)
     return df
+
+
+def _overflow_to_inf(df: pd.DataFrame) -> None:
+    """Integers beyond a float's range, which pandas keeps as Python ints in an object
+    column (and ``pd.to_numeric`` then refuses with ``OverflowError``), as ±inf: every
+    reader of the table sees a non-finite number and says so."""
+    def finite_or_inf(value: Any) -> Any:
+        if not isinstance(value, int):
+            return value
+        try:
+            return float(value)
+        except OverflowError:
+            return math.inf if value > 0 else -math.inf
+
+    for name in df.select_dtypes(include="object").columns:
+        df[name] = df[name].map(finite_or_inf)
 
 
 def _one_line(error: BaseException) -> str:

@@ -338,3 +338,17 @@ def test_a_column_list_of_another_type_is_refused(tmp_path: Path) -> None:
     with pytest.raises(FacetrackError,
                        match="header attribute 'integer_columns' is not a list of names"):
         read_states(path)
+
+
+def test_integers_beyond_a_float_read_as_inf(tmp_path: Path) -> None:
+    """pandas keeps a column of whole numbers one of which has 400 digits as Python ints,
+    which ``pd.to_numeric`` (every reader of a table uses it) refuses to convert; it is
+    read as ±inf instead."""
+    path = tmp_path / "s.csv"
+    path.write_text(f"frame,x.a,x.b\n0,{'9' * 400},-{'9' * 400}\n1,2,3\n")
+    table = read_states(path)
+    assert pd.to_numeric(table["x.a"]).tolist() == [np.inf, 2.0]
+    assert pd.to_numeric(table["x.b"]).tolist() == [-np.inf, 3.0]
+    path.write_text(f"frame,x.a\n{'9' * 400},0.5\n")
+    with pytest.raises(FacetrackError, match="must hold integers; data row 1 has inf"):
+        read_states(path)
