@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
-from facetrack_cli.limits import read_text
+from facetrack_cli.limits import read_text, shown
 
 REGIONS = ("brows", "eye_l", "eye_r", "mouth", "face")
 ROI_FIELDS = ("x", "y", "w", "h")
@@ -437,7 +437,12 @@ def _parse_rows(
             )
         first_line[relative] = line
         path = root / relative
-        if not path.is_file():
+        try:
+            found = path.is_file()
+        except OSError as e:  # e.g. a name longer than the file system allows
+            raise table.error(line, f"image file {shown(relative)} cannot be looked up "
+                                    f"({e.strerror or e})") from None
+        if not found:
             raise table.error(line, f"image file '{relative}' not found in {root}")
         problem = image_problem(path)
         if problem:

@@ -263,3 +263,10 @@ def test_rows_and_bytes_over_their_limits_are_refused(
     monkeypatch.setattr(labels_module, "MAX_LABELS_BYTES", size - 1)
     with pytest.raises(FacetrackError, match=f"{size:,} bytes, more than the {size - 1:,}"):
         read_labels(folder, MUSCLES, require_rois=False)
+
+
+def test_an_image_name_too_long_for_the_file_system_is_refused(folder: Path) -> None:
+    write_csv(folder, ["image"], [["9" * 400]])
+    with pytest.raises(FacetrackError, match="line 2: image file '9999\\d*… cannot be looked up "
+                       r"\(File name too long\)"):
+        read_labels(folder, MUSCLES, require_rois=False)
