@@ -26,7 +26,8 @@ def outcome(parser: Parser, folder: Path, data: bytes) -> str:
         parser.run(path)
     except FacetrackError as e:
         message = str(e)
-        assert message and "\n" not in message and e.exit_code in (1, 2), repr(message)
+        assert len(message.splitlines()) == 1 and len(message) < 1000, repr(message)
+        assert e.exit_code in (1, 2)
         return "refused"
     return "ok"
 

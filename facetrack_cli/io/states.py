@@ -36,6 +36,7 @@ from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.atomic import atomic_path
 from facetrack_cli.io.csvtext import write_csv
+from facetrack_cli.limits import shown
 
 INTEGER_COLUMNS = ("frame", "success")
 # Attributes every EXR header has, or that this module writes itself.
@@ -209,7 +210,9 @@ def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
         df.attrs = {name: _plain(value) for name, value in header.items()
                     if name not in _STRUCTURAL}
     if "frame" not in df.columns:
-        raise FacetrackError(f"{source}: no 'frame' column (columns: {', '.join(df.columns)})")
+        names = ", ".join(shown(str(c)) for c in df.columns[:10])
+        more = f" and {len(df.columns) - 10:,} more" if len(df.columns) > 10 else ""
+        raise FacetrackError(f"{source}: no 'frame' column (columns: {names}{more})")
     for name in integer:
         df[name] = _as_int(source, df, name)
     return df
@@ -227,7 +230,7 @@ def _overflow_to_inf(df: pd.DataFrame) -> None:
         except OverflowError:
             return math.inf if value > 0 else -math.inf
 
-    for name in df.select_dtypes(include="object").columns:
+    for name in [c for c in df.columns if pd.api.types.is_object_dtype(df[c])]:
         df[name] = df[name].map(finite_or_inf)
 
 
