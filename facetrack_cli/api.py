@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
-from facetrack_cli.limits import check_json_depth, read_text
+from facetrack_cli.limits import check_json_depth, read_text, reason, shown
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -249,12 +249,12 @@ def open_take(folder: PathLike) -> Take:
         record = json.loads(text)
         frames, codec = record["frames"], record["options"]["codec"]
         if isinstance(frames, bool) or not isinstance(frames, int) or frames < 0:
-            raise ValueError(f"frames = {frames!r} is not a whole number of frames")
+            raise ValueError(f"frames = {shown(frames)} is not a whole number of frames")
         video = root / VIDEO_NAMES[codec]
     except FileNotFoundError:
         raise FacetrackError(f"{meta}: not found (a take folder from facetrack synth)") from None
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise FacetrackError(f"{meta}: not a take's meta.json ({exc})") from None
+        raise FacetrackError(f"{meta}: not a take's meta.json ({reason(exc)})") from None
     take = Take(root, video, root / "truth.csv", root / "labels", meta, frames)
     for path in (take.video, take.truth, take.labels):
         if not path.exists():

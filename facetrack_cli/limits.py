@@ -98,6 +98,17 @@ def shown(value: object, width: int = 40) -> str:
     return text if len(text) <= width else text[:width - 1] + "…"
 
 
+def reason(error: BaseException, width: int = 200) -> str:
+    """A library's exception as a short reason: its message on one line, cut to ``width``
+    characters (zipfile, numpy and OpenEXR may quote kilobytes of the file they read).
+
+    >>> reason(ValueError("bad header\\n" + "x" * 300))[-12:]
+    'xxxxxxxxxxx…'
+    """
+    text = " ".join(str(error).split()) or type(error).__name__
+    return text if len(text) <= width else text[:width - 1] + "…"
+
+
 def check_json_depth(text: str, source: str | os.PathLike[str]) -> None:
     """Refuse a JSON text nested deeper than :data:`MAX_JSON_DEPTH` before it is parsed.
 

@@ -37,7 +37,7 @@ import numpy as np
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.atomic import atomic_path
-from facetrack_cli.limits import check_json_depth
+from facetrack_cli.limits import check_json_depth, reason
 
 #: Most bytes the files of a bundle may hold in all, uncompressed (1 GiB). A bundle's
 #: size grows with its templates' pixels (its training size squared) and its views: a views
@@ -246,9 +246,9 @@ def _open(source: Path, file: BinaryIO, read: Callable[[Path, zipfile.ZipFile], 
     # ValueError: zipfile on offsets that point outside the file (a negative seek)
     except (zipfile.BadZipFile, zlib.error, OSError, EOFError, NotImplementedError,
             ValueError) as e:
-        raise FacetrackError(f"{source}: corrupt model bundle ({e})") from e
+        raise FacetrackError(f"{source}: corrupt model bundle ({reason(e)})") from e
     except RuntimeError as e:  # zipfile: an encrypted member
-        raise FacetrackError(f"{source}: unreadable model bundle ({e})") from e
+        raise FacetrackError(f"{source}: unreadable model bundle ({reason(e)})") from e
 
 
 def _check_directory(source: Path, file: BinaryIO) -> None:
@@ -335,7 +335,7 @@ def _read_manifest(source: Path, archive: zipfile.ZipFile) -> dict[str, Any]:
         check_json_depth(text, f"{source}: {MANIFEST}")
         manifest = json.loads(text)
     except (UnicodeDecodeError, ValueError) as e:  # ValueError: JSON, or a 5,000-digit int
-        raise FacetrackError(f"{source}: {MANIFEST} is not valid JSON ({e})") from e
+        raise FacetrackError(f"{source}: {MANIFEST} is not valid JSON ({reason(e)})") from e
     if not isinstance(manifest, dict):
         raise FacetrackError(f"{source}: {MANIFEST} is not a JSON object")
     return manifest
@@ -420,7 +420,7 @@ def _read_array(source: Path, archive: zipfile.ZipFile, plan: _Plan) -> np.ndarr
             shape, fortran, dtype = _NPY_HEADERS[version](reader, max_header_size=MAX_NPY_HEADER)
         # numpy parses the header's dict with ast: a mangled one raises what the parser does
         except (ValueError, SyntaxError, tokenize.TokenError) as e:
-            raise refuse(f"is not a valid .npy array ({e})") from e
+            raise refuse(f"is not a valid .npy array ({reason(e)})") from e
         if dtype.hasobject:
             raise refuse("is an object array; bundles never load pickled data")
         if dtype.str != plan.dtype or list(shape) != plan.shape:

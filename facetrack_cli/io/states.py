@@ -36,7 +36,7 @@ from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.atomic import atomic_path
 from facetrack_cli.io.csvtext import write_csv
-from facetrack_cli.limits import shown
+from facetrack_cli.limits import reason, shown
 
 INTEGER_COLUMNS = ("frame", "success")
 # Attributes every EXR header has, or that this module writes itself.
@@ -116,7 +116,7 @@ def write_states(
     except OSError as e:
         raise FacetrackError(f"{target}: cannot write ({e.strerror or e})") from e
     except RuntimeError as e:  # OpenEXR reports I/O failures as RuntimeError
-        raise FacetrackError(f"{target}: cannot write EXR ({_one_line(e)})") from e
+        raise FacetrackError(f"{target}: cannot write EXR ({reason(e)})") from e
 
 
 def _header_value(name: str, value: Any) -> Any:
@@ -202,7 +202,7 @@ def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
         try:
             df = pd.read_csv(source)
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
-            raise FacetrackError(f"{source}: not a readable CSV ({_one_line(e)})") from e
+            raise FacetrackError(f"{source}: not a readable CSV ({reason(e)})") from e
         _overflow_to_inf(df)
         integer = [c for c in INTEGER_COLUMNS if c in df.columns]
     else:
@@ -232,10 +232,6 @@ def _overflow_to_inf(df: pd.DataFrame) -> None:
 
     for name in [c for c in df.columns if pd.api.types.is_object_dtype(df[c])]:
         df[name] = df[name].map(finite_or_inf)
-
-
-def _one_line(error: BaseException) -> str:
-    return " ".join(str(error).split())
 
 
 def _as_int(source: Path, df: pd.DataFrame, name: str) -> pd.Series:
@@ -329,10 +325,10 @@ def _from_exr(source: Path, read: Callable[[Any], T], **options: Any) -> T:
         except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
             error = e
     if messages:
-        reason = messages[0].removeprefix(f"{source}: ")
-        raise FacetrackError(f"{source}: not a readable EXR file ({reason})") from error
+        complaint = messages[0].removeprefix(f"{source}: ")[:200]
+        raise FacetrackError(f"{source}: not a readable EXR file ({complaint})") from error
     if error is not None:
-        raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(error)})") from error
+        raise FacetrackError(f"{source}: not a readable EXR file ({reason(error)})") from error
     return result
 
 
