@@ -57,6 +57,8 @@ _STRUCTURAL = frozenset(
 )
 _FLOAT32_EXACT_INT = 2**24
 T = TypeVar("T")
+#: Python types of the header attributes ``read_states`` keeps in a frame's ``attrs``.
+_ATTRIBUTE_TYPES = (str, int, float, list, tuple, np.ndarray)
 #: Most values (frames × columns) a state file may hold, checked before any is read: 2**28,
 #: 2 GiB as the float64 of a DataFrame. Eight hours of video at 30 frames/s tracked with a
 #: views model (307 columns) hold 265 million.
@@ -207,8 +209,10 @@ def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
         integer = [c for c in INTEGER_COLUMNS if c in df.columns]
     else:
         df, integer, header = _read_exr(source)
+        # an attribute of a type OpenEXR does not know comes as an opaque object, which
+        # pandas could not copy with the frame: none of facetrack's own, so left out
         df.attrs = {name: _plain(value) for name, value in header.items()
-                    if name not in _STRUCTURAL}
+                    if name not in _STRUCTURAL and isinstance(value, _ATTRIBUTE_TYPES)}
     if "frame" not in df.columns:
         names = ", ".join(shown(str(c)) for c in df.columns[:10])
         more = f" and {len(df.columns) - 10:,} more" if len(df.columns) > 10 else ""

@@ -352,3 +352,17 @@ def test_integers_beyond_a_float_read_as_inf(tmp_path: Path) -> None:
     path.write_text(f"frame,x.a\n{'9' * 400},0.5\n")
     with pytest.raises(FacetrackError, match="must hold integers; data row 1 has inf"):
         read_states(path)
+
+
+def test_an_attribute_of_an_unknown_type_is_left_out(tmp_path: Path) -> None:
+    """``source`` with its type name damaged: OpenEXR gives an opaque object, which the
+    frame would carry into every copy pandas makes (and fail to deep-copy)."""
+    path = tmp_path / "s.exr"
+    write_states(path, pd.DataFrame({"frame": np.arange(3), "x.a": 0.5}),
+                 {"source": "take/video.mkv", "fps": 30.0})
+    data = path.read_bytes()
+    assert data.count(b"source\0string") == 1
+    path.write_bytes(data.replace(b"source\0string", b"source\0strinx"))
+    table = read_states(path)
+    assert "source" not in table.attrs and table.attrs["fps"] == 30.0
+    assert table.copy()["x.a"].tolist() == [0.5] * 3
