@@ -12,13 +12,12 @@ its example, as in the test.
 
 The bomb: a 3 MB bundle whose one listed array inflates to 3 GB (``support.bombs``),
 given to ``facetrack inspect`` and ``facetrack track`` as a user would, five times each;
-wall time and peak RSS of the child process (``os.wait4``), exit status and stderr lines.
+wall time and peak RSS of the process (GNU ``/usr/bin/time``), exit status and stderr lines.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import resource
 import statistics
 import subprocess
@@ -83,16 +82,16 @@ def fuzz(name: str, examples: int, at: int) -> dict[str, Any]:
 
 
 def child(*args: object) -> dict[str, Any]:
-    """Wall time, peak RSS, exit status and stderr lines of one ``facetrack`` run."""
-    start = time.perf_counter()
-    process = subprocess.Popen([str(FACETRACK), *map(str, args)], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, text=True)
-    stderr = process.stderr.read() if process.stderr else ""
-    _, status, usage = os.wait4(process.pid, 0)
-    process.returncode = os.waitstatus_to_exitcode(status)
-    return {"wall_s": time.perf_counter() - start, "rss_mb": usage.ru_maxrss / 1024,
-            "exit": process.returncode, "stderr_lines": len(stderr.strip().splitlines()),
-            "message": stderr.strip().splitlines()[-1] if stderr.strip() else ""}
+    """Wall time, peak RSS, exit status and stderr lines of one ``facetrack`` run, measured
+    by GNU time (``/usr/bin/time``): a child forked from this process would count the
+    pages it shared with it before ``exec`` in its own peak."""
+    process = subprocess.run(["/usr/bin/time", "-f", "%e %M", str(FACETRACK), *map(str, args)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    *lines, timing = process.stderr.strip().splitlines()
+    wall, rss_kb = timing.split()
+    lines = [line for line in lines if not line.startswith("Command exited with")]
+    return {"wall_s": float(wall), "rss_mb": int(rss_kb) / 1024, "exit": process.returncode,
+            "stderr_lines": len(lines), "message": lines[-1] if lines else ""}
 
 
 def bomb_rows(repeats: int) -> list[dict[str, Any]]:
