@@ -236,8 +236,11 @@ def _open(source: Path, file: BinaryIO, read: Callable[[Path, zipfile.ZipFile], 
     try:
         _check_directory(source, file)
         archive = zipfile.ZipFile(file)
-    except (zipfile.BadZipFile, ValueError) as e:
+    except zipfile.BadZipFile as e:
         raise FacetrackError(f"{source}: not a facetrack model bundle (not a zip file)") from e
+    # zipfile: a directory whose offsets point outside the file, or a zip version it lacks
+    except (ValueError, NotImplementedError, EOFError) as e:
+        raise FacetrackError(f"{source}: corrupt model bundle ({reason(e)})") from e
     except OSError as e:
         raise FacetrackError(f"{source}: cannot read ({e.strerror or e})") from e
     try:

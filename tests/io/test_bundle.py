@@ -396,3 +396,14 @@ def test_a_mangled_npy_header_dict_is_refused(tmp_path: Path, bundle: Path) -> N
         rewrite(bundle, broken, {MANIFEST: with_arrays(bundle, entry), "arrays/z.npy": data})
         with pytest.raises(FacetrackError, match="'z' is not a valid .npy array"):
             load_bundle(broken)
+
+
+def test_a_zip_version_zipfile_lacks_is_refused(tmp_path: Path, bundle: Path) -> None:
+    """The directory's record of the first file says it needs zip version 8.4."""
+    data = bytearray(bundle.read_bytes())
+    at = data.index(b"PK\x01\x02")
+    data[at + 6] = 84  # "version needed to extract", in tenths
+    damaged = tmp_path / "v84.ftm"
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(FacetrackError, match=r"corrupt model bundle \(zip file version 8.4\)"):
+        load_bundle(damaged)
