@@ -35,6 +35,7 @@ from facetrack_cli.io.bundle import load_bundle_bytes, save_bundle
 from facetrack_cli.io.labels import read_labels
 from facetrack_cli.io.states import read_states, write_states
 from facetrack_cli.io.truth import read_truth
+from facetrack_cli.pipeline.label import MAX_FRAME, read_keyframes
 
 #: Cells that once broke parsers somewhere: non-finite, overflowing, huge, empty, quoted,
 #: control and non-ASCII characters.
@@ -271,6 +272,23 @@ def _timeline_json_setup(folder: Path) -> st.SearchStrategy[bytes]:
     return json_mutations(TIMELINE_JSON)
 
 
+LABEL_KEYFRAMES = "frame,expression,intensity\n0,neutral,\n55,smile,0.7\n120,mouth_open,1\n"
+
+
+def _label_keyframes_setup(folder: Path) -> st.SearchStrategy[bytes]:
+    return csv_mutations(LABEL_KEYFRAMES)
+
+
+def _label_keyframes_run(path: Path) -> None:
+    for spec in read_keyframes(path):
+        assert spec.kind in ("frame", "time") and spec.expression in LIBRARY
+        assert 0 < spec.intensity <= 1
+        if spec.kind == "frame":
+            assert isinstance(spec.where, int) and 0 <= spec.where <= MAX_FRAME
+        else:
+            assert isinstance(spec.where, float) and math.isfinite(spec.where) and spec.where >= 0
+
+
 def _table(n: int = 6) -> pd.DataFrame:
     rng = np.random.default_rng(3)
     return pd.DataFrame({"frame": np.arange(n), "timestamp": np.arange(n) / 30.0,
@@ -325,6 +343,7 @@ PARSERS = {
         Parser("labels", _labels_setup, "labels.csv", _labels_run),
         Parser("keyframes_csv", _timeline_csv_setup, "timeline.csv", _timeline_run),
         Parser("keyframes_json", _timeline_json_setup, "timeline.json", _timeline_run),
+        Parser("label_keyframes", _label_keyframes_setup, "keys.csv", _label_keyframes_run),
         Parser("states_csv", _states_csv_setup, "states.csv", _states_run),
         Parser("states_exr", _states_exr_setup, "states.exr", _states_run),
         Parser("truth", _states_csv_setup, "truth.csv", _truth_run),
