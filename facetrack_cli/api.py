@@ -312,7 +312,7 @@ def load_model(path: PathLike) -> Model:
     from facetrack_cli.io.bundle import check_bundle
 
     source = Path(path)
-    check_bundle(source)  # before tracking's imports: a hostile bundle costs milliseconds
+    check_bundle(source)  # before tracking's imports, which a hostile bundle never needs
     from facetrack_cli.pipeline.track import load_model as load
 
     loaded = load(source)  # checks the bundle (and names it) before it is read again

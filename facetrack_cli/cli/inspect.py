@@ -27,7 +27,7 @@ def inspect(model: Path, sheet: Path | None) -> None:
 
     if sheet is not None:
         check_target(sheet, (".png",))
-    check_bundle(model)  # before the pipeline's imports: a hostile bundle costs milliseconds
+    check_bundle(model)  # before the pipeline's imports, which a hostile bundle never needs
     from facetrack_cli.pipeline.inspect import describe, write_sheet
 
     click.echo(describe(model))

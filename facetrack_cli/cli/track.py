@@ -100,7 +100,7 @@ def track(
     from facetrack_cli.io.atomic import check_target
     from facetrack_cli.io.bundle import check_bundle
 
-    check_bundle(model_path)  # before the pipeline's imports: a hostile bundle costs milliseconds
+    check_bundle(model_path)  # before the pipeline's imports, which a hostile bundle never needs
     from facetrack_cli.pipeline.track import TrackOptions, track_one
 
     options = TrackOptions(filter=filter_, quiet=quiet, allow_truncated=allow_truncated)

@@ -198,8 +198,8 @@ def load_bundle(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str,
 def check_bundle(path: str | os.PathLike[str]) -> None:
     """The checks of :func:`load_bundle` that read no array: the zip's directory, the
     manifest, every entry's stated size against its manifest row and all of them against
-    the limits. They take milliseconds whatever the bundle holds, so a command can refuse
-    a bundle before it imports what tracking needs.
+    the limits. They inflate nothing but the manifest, whatever the arrays hold, so a
+    command can refuse a bundle before it imports what tracking needs.
 
     Raises
     ------
