@@ -74,10 +74,14 @@ def _problem(mapping: Mapping[str, Any]) -> str | None:
         if name not in _INDEX:
             return f"unknown muscle {name!r}"
         if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-            return f"{name}: value {value!r} is not a number"
+            return f"{name}: value {shown(value)} is not a number"
         low = _LOW[_INDEX[name]]
-        if not low <= value <= 1.0:  # also refuses NaN
-            return f"{name}: value {value} outside [{low:g}, 1]"
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond a float's range: outside either way
+            number = math.inf
+        if not low <= number <= 1.0:  # also refuses NaN
+            return f"{name}: value {shown(value)} outside [{low:g}, 1]"
     return None
 
 

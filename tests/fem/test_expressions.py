@@ -330,3 +330,11 @@ def test_keyframe_count_and_file_size_are_bounded(tmp_path, monkeypatch):
     monkeypatch.setattr(expressions, "MAX_TIMELINE_BYTES", size - 1)
     with pytest.raises(FacetrackError, match=f"{size:,} bytes, more than the {size - 1:,}"):
         load_timeline(csv_path)
+
+
+def test_an_activation_beyond_a_float_is_out_of_range(tmp_path):
+    path = tmp_path / "t.json"
+    path.write_text('{"keyframes": [{"time": 0, "activations": {"jaw_open": 1' + "0" * 400
+                    + "}}]}")
+    with pytest.raises(FacetrackError, match=r"keyframe 1: jaw_open: value 1000\d*… outside"):
+        load_timeline(path)
