@@ -28,10 +28,11 @@ if TYPE_CHECKING:
 # (importing batch and track, median of 8: 6.48 s → 5.59 s on a loaded machine).
 
 R = TypeVar("R")
-#: Seconds to keep trying to reach a scheduler (at most 10, issue 26). Dask retries a
-#: refused connection until then, so a scheduler started a moment after the command is
-#: still found, and an address where nothing listens is named in the refusal.
-CONNECT_TIMEOUT = 5
+#: Seconds to keep trying to reach a scheduler. Dask retries a refused connection until
+#: then, so a scheduler started a moment after the command is still found; the command's
+#: imports and model check come first, and with them an address where nothing listens is
+#: refused, named, within 10 s of the command's start (issue 26).
+CONNECT_TIMEOUT = 3
 #: Seconds to wait, once connected, for the scheduler's first worker to join (workers
 #: may still be starting on their hosts).
 WORKER_TIMEOUT = 60
