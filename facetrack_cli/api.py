@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
+from facetrack_cli.limits import check_json_depth, read_text, reason, shown
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -61,6 +62,8 @@ __all__ = [
 ]
 
 PathLike = str | os.PathLike[str]
+#: Most bytes of a take's ``meta.json``: synth writes about 2 KB of options and versions.
+MAX_META_BYTES = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -242,13 +245,17 @@ def open_take(folder: PathLike) -> Take:
         raise UsageProblem(f"{root}: no such take folder")
     meta = root / "meta.json"
     try:
-        record = json.loads(meta.read_text(encoding="utf-8"))
-        frames, codec = int(record["frames"]), record["options"]["codec"]
+        text = read_text(meta, MAX_META_BYTES, "a take's meta.json", encoding="utf-8")
+        check_json_depth(text, meta)
+        record = json.loads(text)
+        frames, codec = record["frames"], record["options"]["codec"]
+        if isinstance(frames, bool) or not isinstance(frames, int) or frames < 0:
+            raise ValueError(f"frames = {shown(frames)} is not a whole number of frames")
         video = root / VIDEO_NAMES[codec]
     except FileNotFoundError:
         raise FacetrackError(f"{meta}: not found (a take folder from facetrack synth)") from None
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise FacetrackError(f"{meta}: not a take's meta.json ({exc})") from None
+        raise FacetrackError(f"{meta}: not a take's meta.json ({reason(exc)})") from None
     take = Take(root, video, root / "truth.csv", root / "labels", meta, frames)
     for path in (take.video, take.truth, take.labels):
         if not path.exists():
@@ -325,9 +332,12 @@ class Model:
 
 def load_model(path: PathLike) -> Model:
     """The :class:`Model` in a bundle written by ``facetrack train`` or :meth:`Model.save`."""
-    from facetrack_cli.pipeline.track import load_model as load
+    from facetrack_cli.io.bundle import check_bundle
 
     source = Path(path)
+    check_bundle(source)  # before tracking's imports, which a hostile bundle never needs
+    from facetrack_cli.pipeline.track import load_model as load
+
     loaded = load(source)  # checks the bundle (and names it) before it is read again
     return Model(source.read_bytes(), loaded)
 

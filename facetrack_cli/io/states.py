@@ -18,11 +18,17 @@ holds integers exactly up to 2**24 frames and times to about 2.4e-4 s at one hou
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import io
+import math
 import os
-from collections.abc import Mapping
+import sys
+import tempfile
+from collections.abc import Callable, Iterator, Mapping
 from numbers import Real
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pandas as pd
@@ -31,6 +37,7 @@ from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.atomic import atomic_path
 from facetrack_cli.io.csvtext import write_csv
+from facetrack_cli.limits import reason, shown
 
 INTEGER_COLUMNS = ("frame", "success")
 # Attributes every EXR header has, or that this module writes itself.
@@ -50,6 +57,17 @@ _STRUCTURAL = frozenset(
     }
 )
 _FLOAT32_EXACT_INT = 2**24
+T = TypeVar("T")
+#: Python types of the header attributes ``read_states`` keeps in a frame's ``attrs``.
+_ATTRIBUTE_TYPES = (str, int, float, list, tuple, np.ndarray)
+#: Most values (frames × columns) a state file may hold, checked before any is read: 2**28,
+#: 2 GiB as the float64 of a DataFrame. Eight hours of video at 30 frames/s tracked with a
+#: views model (307 columns) hold 265 million.
+MAX_STATE_VALUES = 1 << 28
+#: Most columns (EXR channels) of a state file: a views model's table has 307.
+MAX_STATE_COLUMNS = 10_000
+#: Longest header line of a state CSV, in bytes: far beyond ``MAX_STATE_COLUMNS`` names.
+_MAX_HEADER_BYTES = 1 << 20
 
 
 def _format(path: Path) -> str:
@@ -101,7 +119,7 @@ def write_states(
     except OSError as e:
         raise FacetrackError(f"{target}: cannot write ({e.strerror or e})") from e
     except RuntimeError as e:  # OpenEXR reports I/O failures as RuntimeError
-        raise FacetrackError(f"{target}: cannot write EXR ({_one_line(e)})") from e
+        raise FacetrackError(f"{target}: cannot write EXR ({reason(e)})") from e
 
 
 def _header_value(name: str, value: Any) -> Any:
@@ -183,32 +201,48 @@ def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
     source = Path(path)
     kind = _check_readable(source)
     if kind == "csv":
+        _check_csv_size(source)
         try:
             df = pd.read_csv(source)
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
-            raise FacetrackError(f"{source}: not a readable CSV ({_one_line(e)})") from e
+            raise FacetrackError(f"{source}: not a readable CSV ({reason(e)})") from e
+        _overflow_to_inf(df)
         integer = [c for c in INTEGER_COLUMNS if c in df.columns]
     else:
-        df, integer = _read_exr(source)
-        df.attrs = {
-            name: _plain(value)
-            for name, value in read_exr_attributes(source).items()
-            if name not in _STRUCTURAL
-        }
+        df, integer, header = _read_exr(source)
+        # an attribute of a type OpenEXR does not know comes as an opaque object, which
+        # pandas could not copy with the frame: none of facetrack's own, so left out
+        df.attrs = {name: _plain(value) for name, value in header.items()
+                    if name not in _STRUCTURAL and isinstance(value, _ATTRIBUTE_TYPES)}
     if "frame" not in df.columns:
-        raise FacetrackError(f"{source}: no 'frame' column (columns: {', '.join(df.columns)})")
+        names = ", ".join(shown(str(c)) for c in df.columns[:10])
+        more = f" and {len(df.columns) - 10:,} more" if len(df.columns) > 10 else ""
+        raise FacetrackError(f"{source}: no 'frame' column (columns: {names}{more})")
     for name in integer:
         df[name] = _as_int(source, df, name)
     return df
 
 
-def _one_line(error: BaseException) -> str:
-    return " ".join(str(error).split())
+def _overflow_to_inf(df: pd.DataFrame) -> None:
+    """Integers beyond a float's range, which pandas keeps as Python ints in an object
+    column (and ``pd.to_numeric`` then refuses with ``OverflowError``), as ±inf: every
+    reader of the table sees a non-finite number and says so."""
+    def finite_or_inf(value: Any) -> Any:
+        if not isinstance(value, int):
+            return value
+        try:
+            return float(value)
+        except OverflowError:
+            return math.inf if value > 0 else -math.inf
+
+    for name in [c for c in df.columns if pd.api.types.is_object_dtype(df[c])]:
+        df[name] = df[name].map(finite_or_inf)
 
 
 def _as_int(source: Path, df: pd.DataFrame, name: str) -> pd.Series:
     values = pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
-    bad = ~np.isfinite(values) | (values != np.round(values))
+    # beyond ±2**63 a whole float is no int64 (the cast would wrap)
+    bad = ~np.isfinite(values) | (values != np.round(values)) | (np.abs(values) >= 2.0**63)
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
         raise FacetrackError(
@@ -218,24 +252,129 @@ def _as_int(source: Path, df: pd.DataFrame, name: str) -> pd.Series:
     return pd.Series(values.astype(np.int64), index=df.index, name=name)
 
 
-def _read_exr(source: Path) -> tuple[pd.DataFrame, list[str]]:
+def _check_size(source: Path, frames: int, columns: int) -> None:
+    """Refuse a table of more than :data:`MAX_STATE_COLUMNS` columns or
+    :data:`MAX_STATE_VALUES` values, before any is read."""
+    if columns > MAX_STATE_COLUMNS:
+        raise FacetrackError(f"{source}: {columns:,} columns, more than the "
+                             f"{MAX_STATE_COLUMNS:,} a state file may have")
+    if frames * columns > MAX_STATE_VALUES:
+        raise FacetrackError(f"{source}: {frames:,} frames of {columns:,} columns, more than "
+                             f"the {MAX_STATE_VALUES:,} values a state file may hold")
+
+
+def _check_csv_size(source: Path) -> None:
+    """:func:`_check_size` on upper bounds of the CSV's columns (the header's fields) and
+    rows (its line endings, ``\\n``, ``\\r\\n`` or ``\\r``, after the header's and before
+    a last row without one), streamed through without holding the file."""
+    try:
+        with source.open("rb") as f:
+            head = f.read(_MAX_HEADER_BYTES + 1)
+            ends = [i for i in (head.find(b"\n"), head.find(b"\r")) if i >= 0]
+            header = head[:min(ends)] if ends else head
+            if len(header) > _MAX_HEADER_BYTES:
+                raise FacetrackError(f"{source}: a header line of more than "
+                                     f"{_MAX_HEADER_BYTES:,} bytes")
+            newlines, returns, last = head.count(b"\n"), head.count(b"\r"), head[-1:]
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                newlines += chunk.count(b"\n")
+                returns += chunk.count(b"\r")
+                last = chunk[-1:]
+    except OSError as e:
+        raise FacetrackError(f"{source}: cannot read ({e.strerror or e})") from e
+    rows = max(newlines, returns) - (last in (b"\n", b"\r"))
+    _check_size(source, rows, header.count(b",") + 1)
+
+
+@contextlib.contextmanager
+def _output_kept(messages: list[str]) -> Iterator[None]:
+    """Lines written meanwhile to stdout and stderr go to ``messages``, not to the
+    terminal, so that a refusal stays one line: OpenEXR's C library reports a damaged file
+    on file descriptor 2 itself, its binding on ``sys.stdout``. The descriptors and streams
+    are the process's: EXR files read in several threads at once would mix their lines."""
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    saved = [os.dup(1), os.dup(2)]
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = out, err = io.StringIO(), io.StringIO()
+    try:
+        with tempfile.TemporaryFile() as sink:
+            for fd in (1, 2):
+                os.dup2(sink.fileno(), fd)
+            try:
+                yield
+            finally:
+                ctypes.CDLL(None).fflush(None)  # C stdio's buffers
+                for fd, copy in zip((1, 2), saved, strict=True):
+                    os.dup2(copy, fd)
+                sink.seek(0)
+                messages.extend(sink.read().decode(errors="replace").splitlines())
+                messages.extend((out.getvalue() + err.getvalue()).splitlines())
+    finally:
+        sys.stdout, sys.stderr = streams
+        for copy in saved:
+            os.close(copy)
+
+
+def _from_exr(source: Path, read: Callable[[Any], T], **options: Any) -> T:
+    """``read(file)`` on the EXR file opened with ``options``; a file OpenEXR raises on or
+    complains of is refused, quoting its first complaint."""
     import OpenEXR
 
+    messages: list[str] = []
+    error: Exception | None = None
+    with _output_kept(messages):
+        try:
+            with OpenEXR.File(str(source), **options) as exr:
+                result = read(exr)
+        except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
+            error = e
+    if messages:
+        complaint = messages[0].removeprefix(f"{source}: ")[:200]
+        raise FacetrackError(f"{source}: not a readable EXR file ({complaint})") from error
+    if error is not None:
+        raise FacetrackError(f"{source}: not a readable EXR file ({reason(error)})") from error
+    return result
+
+
+def _exr_header(source: Path) -> dict[str, Any]:
+    """Every header attribute of an EXR file, copied out of it; ``channels`` as their
+    number."""
+    # OpenEXR empties header() when the with block exits (REFERENCE §5): copy inside it
+    return _from_exr(source, lambda exr: {
+        name: len(value) if name == "channels" else _copy(value)
+        for name, value in exr.header().items()
+    }, header_only=True)
+
+
+def _read_exr(source: Path) -> tuple[pd.DataFrame, list[str], dict[str, Any]]:
+    """The table, its integer columns and the file's header (see :func:`_exr_header`);
+    its size is checked on the header before the pixels are read."""
+    header = _exr_header(source)
     try:
-        with OpenEXR.File(str(source), separate_channels=True) as exr:
-            header = exr.header()
-            pixels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
-            order = list(header.get("columns", []))
-            integer = list(header.get("integer_columns", []))
-    except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
-        raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(e)})") from e
+        (x0, y0), (x1, y1) = (tuple(int(v) for v in corner) for corner in header["dataWindow"])
+    except (KeyError, TypeError, ValueError):
+        raise FacetrackError(f"{source}: not a readable EXR file (no data window)") from None
+    _check_size(source, max(x1 - x0 + 1, 0) * max(y1 - y0 + 1, 0), header.get("channels", 0))
+    pixels = _from_exr(source, lambda exr: {
+        name: np.array(ch.pixels) for name, ch in exr.channels().items()
+    }, separate_channels=True)
     shapes = {p.shape for p in pixels.values()}
     if len(shapes) != 1 or next(iter(shapes))[0] != 1:
         raise FacetrackError(f"{source}: not a 1 x n_frames state image (shapes {sorted(shapes)})")
+    order, integer = (_names(source, header, key) for key in ("columns", "integer_columns"))
     names = [c for c in order if c in pixels] + sorted(set(pixels) - set(order))
     df = pd.DataFrame({name: pixels[name][0] for name in names})
     integer += [c for c in INTEGER_COLUMNS if c not in integer]
-    return df, [c for c in integer if c in pixels]
+    return df, [c for c in integer if c in pixels], header
+
+
+def _names(source: Path, header: dict[str, Any], key: str) -> list[str]:
+    """The header's string vector ``key`` (empty where absent)."""
+    names = header.get(key, [])
+    if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+        raise FacetrackError(f"{source}: header attribute {key!r} is not a list of names")
+    return names
 
 
 def read_exr_attributes(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -252,19 +391,10 @@ def read_exr_attributes(path: str | os.PathLike[str]) -> dict[str, Any]:
     UsageProblem, FacetrackError
         As :func:`read_states`.
     """
-    import OpenEXR
-
     source = Path(path)
     if _check_readable(source) != "exr":
         raise FacetrackError(f"{source}: attributes are only stored in .exr state files")
-    try:
-        with OpenEXR.File(str(source), header_only=True) as exr:
-            # OpenEXR empties header() when the with block exits (REFERENCE §5): copy now.
-            return {
-                name: _copy(value) for name, value in exr.header().items() if name != "channels"
-            }
-    except (RuntimeError, ValueError) as e:  # OpenEXR: I/O errors, corrupt parts
-        raise FacetrackError(f"{source}: not a readable EXR file ({_one_line(e)})") from e
+    return {name: value for name, value in _exr_header(source).items() if name != "channels"}
 
 
 def _plain(value: Any) -> Any:

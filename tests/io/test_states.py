@@ -12,7 +12,13 @@ import pytest
 
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
-from facetrack_cli.io.states import read_exr_attributes, read_states, write_states
+from facetrack_cli.io import states as states_module
+from facetrack_cli.io.states import (
+    MAX_STATE_COLUMNS,
+    read_exr_attributes,
+    read_states,
+    write_states,
+)
 
 MUSCLES = ["jaw_open", "gaze_x", "orbicularis_oris"]
 
@@ -228,6 +234,8 @@ def test_an_existing_file_is_replaced_atomically(tmp_path: Path) -> None:
         ("states_no_frame.csv", "no 'frame' column"),
         ("states_bad_frame.csv", "must hold integers; data row 2 has 1.5"),
         ("states_corrupt.exr", "not a readable EXR"),
+        ("states_exr_wide.exr",
+         "268,435,456 frames of 2 columns, more than the 268,435,456 values"),
     ],
 )
 def test_bad_state_files_are_refused(fixtures_dir: Path, name: str, problem: str) -> None:
@@ -265,3 +273,96 @@ def test_write_refuses_an_unwritable_directory(unwritable_dir: Path, name: str) 
     target = unwritable_dir / name
     with pytest.raises(FacetrackError, match=str(target)):
         write_states(target, pd.DataFrame({"frame": [0]}))
+
+
+def test_a_csv_wider_than_the_column_limit_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "wide.csv"
+    names = ["frame", *(f"x.m{i}" for i in range(MAX_STATE_COLUMNS))]
+    path.write_text(",".join(names) + "\n" + ",".join("0" * len(names)) + "\n")
+    with pytest.raises(FacetrackError, match=f"{MAX_STATE_COLUMNS + 1:,} columns, more than"):
+        read_states(path)
+
+
+@pytest.mark.parametrize("newline", ["\n", "\r\n", "\r"])
+def test_frames_times_columns_are_bounded_before_reading(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, newline: str
+) -> None:
+    """Ten frames of three columns, in a CSV under every line ending and in an EXR,
+    against a limit of 30 values and of 29."""
+    table = pd.DataFrame({"frame": np.arange(10), "x.a": 0.5, "x.b": 1.5})
+    csv, exr = tmp_path / "s.csv", tmp_path / "s.exr"
+    csv.write_text(table.to_csv(index=False, lineterminator=newline), newline="")
+    write_states(exr, table)
+    monkeypatch.setattr(states_module, "MAX_STATE_VALUES", 30)
+    assert len(read_states(csv)) == 10 and len(read_states(exr)) == 10
+    monkeypatch.setattr(states_module, "MAX_STATE_VALUES", 29)
+    for path in (csv, exr):
+        with pytest.raises(FacetrackError, match="10 frames of 3 columns, more than the 29"):
+            read_states(path)
+
+
+def test_openexrs_own_complaints_stay_off_the_terminal(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """A state EXR with the last byte of its deflated pixels changed (120 frames: fewer
+    are stored uncompressed): OpenEXR's C library and its binding print about it on file
+    descriptors 2 and 1; the refusal quotes the first line and nothing reaches either."""
+    path = tmp_path / "damaged.exr"
+    write_states(path, pd.DataFrame({"frame": np.arange(120), "x.a": np.linspace(0, 1, 120)}))
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0x55
+    path.write_bytes(bytes(data))
+    capfd.readouterr()
+    with pytest.raises(FacetrackError, match=r"not a readable EXR file \(\(EXR_ERR_"):
+        read_states(path)
+    assert capfd.readouterr() == ("", "")
+
+
+@pytest.mark.parametrize("frame", ["1e308", "9.3e18", "-9.3e18"])
+def test_frame_numbers_beyond_int64_are_refused(tmp_path: Path, frame: str) -> None:
+    path = tmp_path / "s.csv"
+    path.write_text(f"frame,x.a\n0,0.5\n{frame},0.5\n")
+    with pytest.raises(FacetrackError, match=f"must hold integers; data row 2 has {frame[:2]}"):
+        read_states(path)
+
+
+def test_a_column_list_of_another_type_is_refused(tmp_path: Path) -> None:
+    """A header attribute ``integer_columns`` whose type name was damaged: OpenEXR hands
+    it over as an opaque attribute, not as names."""
+    path = tmp_path / "s.exr"
+    write_states(path, pd.DataFrame({"frame": np.arange(3), "x.a": 0.5}))
+    data = path.read_bytes()
+    name = b"integer_columns\0stringvector"
+    assert data.count(name) == 1
+    path.write_bytes(data.replace(name, name.replace(b"string", b"rtring")))
+    with pytest.raises(FacetrackError,
+                       match="header attribute 'integer_columns' is not a list of names"):
+        read_states(path)
+
+
+def test_integers_beyond_a_float_read_as_inf(tmp_path: Path) -> None:
+    """pandas keeps a column of whole numbers one of which has 400 digits as Python ints,
+    which ``pd.to_numeric`` (every reader of a table uses it) refuses to convert; it is
+    read as ±inf instead."""
+    path = tmp_path / "s.csv"
+    path.write_text(f"frame,x.a,x.b\n0,{'9' * 400},-{'9' * 400}\n1,2,3\n")
+    table = read_states(path)
+    assert pd.to_numeric(table["x.a"]).tolist() == [np.inf, 2.0]
+    assert pd.to_numeric(table["x.b"]).tolist() == [-np.inf, 3.0]
+    path.write_text(f"frame,x.a\n{'9' * 400},0.5\n")
+    with pytest.raises(FacetrackError, match="must hold integers; data row 1 has inf"):
+        read_states(path)
+
+
+def test_an_attribute_of_an_unknown_type_is_left_out(tmp_path: Path) -> None:
+    """``source`` with its type name damaged: OpenEXR gives an opaque object, which the
+    frame would carry into every copy pandas makes (and fail to deep-copy)."""
+    path = tmp_path / "s.exr"
+    write_states(path, pd.DataFrame({"frame": np.arange(3), "x.a": 0.5}),
+                 {"source": "take/video.mkv", "fps": 30.0})
+    data = path.read_bytes()
+    assert data.count(b"source\0string") == 1
+    path.write_bytes(data.replace(b"source\0string", b"source\0strinx"))
+    table = read_states(path)
+    assert "source" not in table.attrs and table.attrs["fps"] == 30.0
+    assert table.copy()["x.a"].tolist() == [0.5] * 3
