@@ -89,7 +89,8 @@ def _amplitude(name: str, help_text: str) -> Callable[[FC], FC]:
     "--texture-landmarks",
     callback=_parse_landmarks,
     default=None,
-    help="Photo pixels of the image-left eye, image-right eye and mouth: X1,Y1,X2,Y2,XM,YM.",
+    help="Photo pixels of the image-left eye, image-right eye and mouth: X1,Y1,X2,Y2,XM,YM "
+    "(default: found in the photo, as label finds them).",
 )
 @_amplitude("--pose-scale", "Face size change, ± relative (0.1 = ±10 %).")
 @_amplitude("--pose-roll", "Head roll, ± degrees.")

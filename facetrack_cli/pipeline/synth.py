@@ -235,8 +235,31 @@ def resolve_timeline(name_or_path: str, duration: float, rng: np.random.Generato
     )
 
 
+def photo_landmarks(image: np.ndarray, path: Path) -> np.ndarray:
+    """The (3, 2) landmarks of a portrait: the image-left eye, the image-right eye and the
+    mouth's centre, found as ``label`` finds them (the face and eye cascades of
+    :class:`~facetrack_cli.match.detect.FaceFinder`, the lip line by
+    :func:`~facetrack_cli.match.detect.find_mouth`).
+
+    Raises
+    ------
+    FacetrackError
+        No face with both eyes in the photo (``--texture-landmarks`` gives them by hand).
+    """
+    from facetrack_cli.match.detect import FaceFinder, find_mouth
+
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    found = FaceFinder().find(grey)[1]
+    if found is None:
+        raise FacetrackError(f"--texture: {path}: no face with both eyes found; give them "
+                             "with --texture-landmarks X1,Y1,X2,Y2,XM,YM")
+    eyes = found[1]
+    return np.array([eyes.right, eyes.left, find_mouth(grey, eyes)], dtype=np.float64)
+
+
 def read_photo(options: SynthOptions) -> tuple[np.ndarray, np.ndarray] | None:
-    """The photo texture and its (3, 2) landmarks, checked; None for the procedural face."""
+    """The photo texture and its (3, 2) landmarks (given, checked, or else found in the
+    photo by :func:`photo_landmarks`); None for the procedural face."""
     if options.texture == "procedural":
         return None
     path = Path(options.texture)
@@ -246,9 +269,7 @@ def read_photo(options: SynthOptions) -> tuple[np.ndarray, np.ndarray] | None:
     if image is None:
         raise FacetrackError(f"--texture: {path}: not a readable image")
     if options.texture_landmarks is None:
-        raise UsageProblem(
-            "--texture-landmarks X1,Y1,X2,Y2,XM,YM is required with a photo --texture"
-        )
+        return image, photo_landmarks(image, path)
     landmarks = np.asarray(options.texture_landmarks, dtype=np.float64).reshape(3, 2)
     h, w = image.shape[:2]
     inside = np.isfinite(landmarks).all() and (landmarks >= 0).all()
@@ -682,6 +703,7 @@ def synthesize(
             "facetrack_version": __version__,
             "command": "synth",
             "options": options.to_dict(),
+            **({} if photo is None else {"texture_landmarks": photo[1].round(2).tolist()}),
             "frames": n_frames,
             "muscles": list(MUSCLE_NAMES),
             "mesh": {

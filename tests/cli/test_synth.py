@@ -261,6 +261,18 @@ def test_force_replaces_a_non_empty_out(other_seed: Path) -> None:
     assert json.loads((other_seed / "meta.json").read_text())["options"]["seed"] == 4
 
 
+def test_a_photos_landmarks_are_found_when_not_given(
+    facetrack: Facetrack, tmp_path: Path, astronaut: Path, fast_model: None
+) -> None:
+    """Without --texture-landmarks the eyes and mouth are found as label finds them: within
+    a few pixels of the ones given by hand (bench_sweep's), on a 512x512 photo."""
+    out = tmp_path / "take"
+    outcome = facetrack("synth", "--out", out, "--texture", astronaut, *TINY)
+    assert outcome.code == 0, outcome.stderr
+    found = np.array(json.loads((out / "meta.json").read_text())["texture_landmarks"])
+    np.testing.assert_allclose(found, np.reshape(ASTRONAUT_LANDMARKS, (3, 2)), atol=5.0)
+
+
 def test_mp4v_writes_video_mp4(photo_take: Path) -> None:
     assert not (photo_take / "video.mkv").exists()
     capture = cv2.VideoCapture(str(photo_take / "video.mp4"))
@@ -468,7 +480,8 @@ def test_malformed_timeline_files_are_refused(
          ["texture_not_an_image.png", "not a readable image"]),
         (SYNTH_FIXTURES / "texture_empty.png", ASTRONAUT_LANDMARKS,
          ["texture_empty.png", "not a readable image"]),
-        ("astronaut", None, ["--texture-landmarks"]),
+        (SYNTH_FIXTURES / "texture_no_face.png", None,
+         ["texture_no_face.png", "no face with both eyes", "--texture-landmarks"]),
         ("astronaut", ((204.0, 101.0), (246.0, 103.0), (223.0, 600.0)),
          ["--texture-landmarks", "outside", "512x512"]),
         ("astronaut", ((-3.0, 101.0), (246.0, 103.0), (223.0, 143.0)),
