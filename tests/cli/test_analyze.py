@@ -4,6 +4,7 @@ that train reads, determinism, and one-line refusals."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -74,15 +75,37 @@ def test_the_take_folder_is_what_train_reads(take: Path) -> None:
                                analysis.loc[frames.frames, "q.jaw_open"].clip(0, 1))
 
 
-def test_train_learns_from_the_analysed_take(take: Path, tmp_path: Path,
-                                             facetrack: Facetrack) -> None:
-    model = tmp_path / "measured.ftm"
-    outcome = facetrack("train", take, "-o", model, "--quiet")
+def _mean_r(states: Path, tmp_path: Path, facetrack: Facetrack) -> float:
+    report = tmp_path / f"{states.stem}.json"
+    outcome = facetrack("eval", states, "--truth", CLIP / "truth.csv", "--json", report,
+                        "--quiet")
     assert outcome.code == 0, outcome.stderr
-    assert "take frames" in outcome.stdout
-    tracked = tmp_path / "states.csv"
-    outcome = facetrack("track", VIDEO, "-m", model, "-o", tracked, "--quiet")
-    assert outcome.code == 0, outcome.stderr
+    return float(json.loads(report.read_text())["summary"]["mean_r"])
+
+
+def test_measured_states_train_a_better_tracker_than_named_ones(
+        take: Path, tmp_path: Path, facetrack: Facetrack) -> None:
+    """The same frames (the analysis's labels), once with the library's values by name (what
+    label gives) and once with their measured states and the analysed frames: each model
+    tracks the clip, scored against its truth."""
+    named = tmp_path / "named"
+    named.mkdir()
+    table = pd.read_csv(take / "labels" / "labels.csv")
+    for image in table.image:
+        shutil.copy(take / "labels" / image, named / image)
+    table.drop(columns=[c for c in table.columns if c.startswith("a.")]).to_csv(
+        named / "labels.csv", index=False)
+    scores = {}
+    for name, source in (("named", named), ("measured", take)):
+        model = tmp_path / f"{name}.ftm"
+        outcome = facetrack("train", source, "-o", model, "--quiet")
+        assert outcome.code == 0, outcome.stderr
+        states = tmp_path / f"{name}.csv"
+        outcome = facetrack("track", VIDEO, "-m", model, "-o", states, "--quiet")
+        assert outcome.code == 0, outcome.stderr
+        scores[name] = _mean_r(states, tmp_path, facetrack)
+    assert scores["measured"] >= scores["named"] + 0.05, scores
+    assert scores["measured"] >= 0.9, scores
 
 
 def test_same_video_same_bytes(take: Path, tmp_path: Path, facetrack: Facetrack) -> None:
