@@ -55,6 +55,8 @@ COARSEST_EYES = 14.0
 MAX_PIXELS = 24000
 #: Gauss–Newton steps per level, coarsest first at most.
 STEPS = 10
+#: Pyramid levels (finest first) of a fit that starts from the frame before.
+LOCAL_LEVELS = 2
 #: Steps of the finest level's last pass, with the searched controls held.
 FINAL_STEPS = 3
 #: Stop a level when no activation moves by more than this in a step, and the image by less
@@ -374,7 +376,10 @@ class DirectFlow:
         theta = (start or self.start()).vector()
         prior = theta.copy()
         last: tuple[float, float, float] = (float("nan"),) * 3
-        for L in range(self.n_levels - 1, -1, -1):
+        # from the frame before, the face has moved little: the coarsest levels, which
+        # catch motion of several pixels, are left out
+        top = min(LOCAL_LEVELS, self.n_levels) - 1 if local else self.n_levels - 1
+        for L in range(top, -1, -1):
             theta, last = self._level(L, images[L], theta, self.lo, self.hi)
         lo, hi = self.lo.copy(), self.hi.copy()
         # the gaze first: a wrong gaze moves the iris where a closing lid would cover it

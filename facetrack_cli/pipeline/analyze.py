@@ -19,6 +19,8 @@ any video of one face:
    - ``analysis.csv`` — per analysed frame: ``frame``, ``timestamp``, ``success``,
      ``score`` (the fit's normalized correlation), ``residual`` (grey levels), ``q.<muscle>``
      (the measured deformation state, the quantity ``truth.csv``'s ``q.*`` holds),
+     ``a.<muscle>`` (the activations, by the FEM dynamics' Kalman smoother over ``q.*``:
+     :func:`smoothed`),
      ``roi.<region>.x|y|w|h`` (the neutral frame's boxes carried by the head's motion),
      ``pose.scale|roll|tx|ty`` (the image similarity from the neutral frame: scale factor,
      degrees counter-clockwise, pixels) and ``pose.yaw|pitch`` (degrees, against the
@@ -43,11 +45,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.fem.expressions import LIBRARY, activation_vector
 from facetrack_cli.fem.model import build_face_model
-from facetrack_cli.fem.muscles import GAZE_NAME, MUSCLE_NAMES
+from facetrack_cli.fem.muscles import GAZE_NAME, MUSCLE_NAMES, activation_bounds
 from facetrack_cli.flow.direct import DirectFlow, Fit, Params, pyramid
 from facetrack_cli.flow.motion import mesh_motion
 from facetrack_cli.flow.registration import Registration, register
@@ -109,6 +112,7 @@ class _Analysis:
             raise FacetrackError(f"{place}: the face cannot be registered "
                                  f"({str(exc).removeprefix('register: ')})") from None
         self.eyes, self.mouth = eyes, mouth
+        self.dynamics = model.reduced.to_arrays()
         self.flow = DirectFlow(mesh_motion(model, self.registration), neutral, eyes.distance)
         self.boxes = region_boxes(eyes)
 
@@ -188,6 +192,33 @@ def _row(index: int, stamp: float, fit: Fit, ok: bool, analysis: _Analysis) -> l
             *(f"{v:.3f}" for b in boxes for v in b), *(f"{v:.6f}" for v in pose)]
 
 
+def smoothed(measured: np.ndarray, ok: np.ndarray, dynamics: dict[str, np.ndarray],
+             dt: float) -> np.ndarray:
+    """The FEM dynamics' Kalman smoother over the measured states (the paper's optimal
+    estimation, §4): the activations ``a.*`` that drive the face to what each frame shows.
+
+    Each channel's measurement noise is its measured states' own, estimated from their
+    second differences (robustly: 1.4826 · MAD / √6, at least ``track``'s ``MIN_NOISE``),
+    the rate's white noise ``track``'s. Frames with ``success`` 0 are predicted through.
+    """
+    from facetrack_cli.kalman.filters import make_filter
+    from facetrack_cli.kalman.model import DEFAULT_RATE_TAU
+    from facetrack_cli.pipeline.track import ACTIVATION_RATE, MIN_NOISE
+
+    good = measured[ok]
+    if len(good) >= 3:
+        second = np.diff(good, n=2, axis=0)
+        noise = 1.4826 * np.median(np.abs(second - np.median(second, axis=0)), axis=0) / 6 ** 0.5
+    else:
+        noise = np.zeros(measured.shape[1])
+    noise = np.maximum(noise, MIN_NOISE)
+    q = 2.0 * ACTIVATION_RATE ** 2 / DEFAULT_RATE_TAU
+    estimator = make_filter("smooth", dynamics, noise, dt, q_intensity=q)
+    estimator.update(np.where(ok[:, None], measured, 0.0), ok)
+    low, high = activation_bounds(MUSCLE_NAMES)
+    return np.clip(np.asarray(estimator.finish()), low, high)
+
+
 def _labels_csv(chosen: list[tuple[str, int, np.ndarray, np.ndarray, list]]) -> str:
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
@@ -204,6 +235,10 @@ def _inside(boxes: list, size: tuple[int, int]) -> bool:
                for x, y, w, h in boxes)
 
 
+# One BLAS thread: a fit's products are small (thousands × 27), and threads that wait for
+# each other cost more than they share (bench_analyze.py measures the frames/s), and one
+# thread's sums do not depend on the machine's cores.
+@ThreadpoolController().wrap(limits=1, user_api="blas")
 def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
             neutral: int | str = "auto", every: int = 1, force: bool = False,
             quiet: bool = False) -> AnalysisResult:
@@ -263,6 +298,8 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
     neutral_boxes = [analysis.boxes[r] for r in REGIONS]
     best: dict[str, tuple[float, int, np.ndarray, np.ndarray, list]] = {}
     rows: list[list[str]] = []
+    measured: list[np.ndarray] = []
+    oks: list[bool] = []
     succeeded = 0
     params = flow.start()
     previous: Params | None = None
@@ -285,6 +322,8 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
             previous, params = (params, fit.params) if ok else (None, params)
             succeeded += ok
             rows.append(_row(index, stamp, fit, ok, analysis))
+            measured.append(fit.params.a)
+            oks.append(ok)
             if ok:
                 a = fit.params.a
                 boxes = [_box_at(analysis.boxes[r], fit, flow.centre) for r in REGIONS]
@@ -300,10 +339,15 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
     if shortfall is not None:
         raise shortfall
 
+    k = len(flow.names)
+    controls = smoothed(np.array(measured), np.array(oks), analysis.dynamics,
+                        every / source.fps)
+    rows = [row[:5 + k] + [f"{v:.6f}" for v in a] + row[5 + k:]
+            for row, a in zip(rows, controls, strict=True)]
     chosen = [("neutral", neutral_index, flow.start().a, neutral_frame, neutral_boxes)]
     chosen += [(name, b[1], b[2], b[3], b[4]) for name, b in sorted(best.items())]
     header = ["frame", "timestamp", "success", "score", "residual",
-              *(f"q.{m}" for m in flow.names),
+              *(f"q.{m}" for m in flow.names), *(f"a.{m}" for m in flow.names),
               *(f"roi.{r}.{c}" for r in REGIONS for c in ROI_FIELDS), *POSE_COLUMNS]
     with atomic_dir(target, replace=force) as tmp:
         buffer = io.StringIO()
