@@ -17,12 +17,14 @@ import click
     required=True,
     help="Labels folder to write (PNGs and labels.csv, as train reads it).",
 )
-@click.option("--frame", "frames", multiple=True, metavar="N=EXPR[:I]",
-              help="Frame N shows EXPR at intensity I (default 1). Repeatable.")
-@click.option("--time", "times", multiple=True, metavar="T=EXPR[:I]",
-              help="The frame nearest T seconds shows EXPR. Repeatable.")
-@click.option("--image", "images", multiple=True, metavar="NAME=EXPR[:I]",
-              help="Photo NAME of the SOURCE folder shows EXPR. Repeatable.")
+@click.option("--frame", "frames", multiple=True, metavar="N[=EXPR[:I]]",
+              help="Frame N shows EXPR at intensity I (default 1); without EXPR its "
+              "activations are measured against the neutral frame (as analyze does). "
+              "Repeatable.")
+@click.option("--time", "times", multiple=True, metavar="T[=EXPR[:I]]",
+              help="The frame nearest T seconds shows EXPR (or is measured). Repeatable.")
+@click.option("--image", "images", multiple=True, metavar="NAME[=EXPR[:I]]",
+              help="Photo NAME of the SOURCE folder shows EXPR (or is measured). Repeatable.")
 @click.option("--keyframes", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="CSV with columns frame|time, expression[, intensity].")
 @click.option("--roi", "rois", multiple=True, metavar="REGION=x,y,w,h@FRAME",
@@ -49,6 +51,7 @@ def label(
     Examples:
       facetrack label take.mp4 -o me/labels --frame 43=neutral --frame 7=surprise \\
           --time 0.8=smile --frame 55=mouth_open:0.7 --sheet me/labels.png
+      facetrack label take.mp4 -o me/labels --frame 43=neutral --frame 80 --frame 95
       facetrack label take.mp4 -o me/labels --keyframes keys.csv
       facetrack label photos/ -o me/labels --image neutral.jpg=neutral --image grin.jpg=smile
     """

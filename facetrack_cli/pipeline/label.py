@@ -69,7 +69,8 @@ class LabelSpec:
     where : int, float or str
         Frame number, time in seconds or image file name (in the source folder).
     expression : str
-        A :data:`~facetrack_cli.fem.expressions.LIBRARY` name.
+        A :data:`~facetrack_cli.fem.expressions.LIBRARY` name, or :data:`MEASURED` (none
+        given: the frame's activations are measured against the neutral frame).
     intensity : float
         Scale of the expression's activations, in (0, 1].
     origin : str
@@ -102,6 +103,8 @@ class LabeledFrame:
     image: np.ndarray  # (H, W, 3) uint8 BGR
     boxes: dict[str, Box] = field(default_factory=dict)
     found: str = ""
+    #: (k,) activations measured by the analysis (a label that names no expression)
+    measured: np.ndarray | None = None
 
     @property
     def place(self) -> str:
@@ -115,23 +118,29 @@ class LabelResult:
     summary: str
 
 
-_SPEC = re.compile(r"^(?P<where>[^=]+)=(?P<expression>[A-Za-z0-9_]+)(?::(?P<intensity>[^:]+))?$")
+_SPEC = re.compile(r"^(?P<where>[^=]+?)(?:=(?P<expression>[A-Za-z0-9_]+)"
+                   r"(?::(?P<intensity>[^:]+))?)?$")
+#: The expression of a label that names none: ``--frame N`` alone.
+MEASURED = "measured"
 
 
 def parse_spec(kind: str, text: str) -> LabelSpec:
-    """A ``--frame N=EXPR[:I]``, ``--time T=EXPR[:I]`` or ``--image NAME=EXPR[:I]`` value.
+    """A ``--frame N[=EXPR[:I]]``, ``--time T[=EXPR[:I]]`` or ``--image NAME[=EXPR[:I]]``
+    value; without an expression the frame's activations are measured (:data:`MEASURED`).
 
     >>> spec = parse_spec("frame", "55=mouth_open:0.7")
     >>> spec.where, spec.expression, spec.intensity
     (55, 'mouth_open', 0.7)
+    >>> parse_spec("frame", "80").expression
+    'measured'
     """
     origin = f"--{kind} {text}"
     match = _SPEC.match(text.strip())
     if match is None:
-        raise UsageProblem(f"{origin}: expected {kind.upper()}=EXPRESSION[:INTENSITY]")
+        raise UsageProblem(f"{origin}: expected {kind.upper()}[=EXPRESSION[:INTENSITY]]")
     intensity = match["intensity"]
-    return _spec(kind, match["where"].strip(), match["expression"], intensity, origin,
-                 UsageProblem)
+    return _spec(kind, match["where"].strip(), match["expression"] or MEASURED, intensity,
+                 origin, UsageProblem)
 
 
 def _spec(kind: str, where_text: str, expression: str, intensity_text: str | None, origin: str,
@@ -151,7 +160,7 @@ def _spec(kind: str, where_text: str, expression: str, intensity_text: str | Non
             raise error(f"{origin}: time {shown(where_text)} is not a number of seconds") from None
         if not (math.isfinite(where) and where >= 0):
             raise error(f"{origin}: time {shown(where_text)} is not a time ≥ 0 s")
-    if expression not in LIBRARY:
+    if expression not in LIBRARY and expression != MEASURED:
         raise error(f"{origin}: unknown expression {shown(expression)} "
                     f"(known: {', '.join(sorted(LIBRARY))})")
     intensity = 1.0
@@ -399,13 +408,53 @@ def labels_csv(frames: Sequence[LabeledFrame]) -> str:
     writer.writerow(["image", "expression", *(f"a.{m}" for m in MUSCLE_NAMES),
                      *(f"roi.{r}.{c}" for r in REGIONS for c in ROI_FIELDS)])
     for i, f in enumerate(frames):
-        action = LIBRARY[f.spec.expression]
+        if f.measured is not None:
+            values = [f"{v:.6f}" for v in f.measured]
+        else:
+            action = LIBRARY[f.spec.expression]
+            values = [f"{f.spec.intensity * action.get(m, 0.0):.6f}" for m in MUSCLE_NAMES]
         writer.writerow([
-            image_name(i, f), f.spec.expression,
-            *(f"{f.spec.intensity * action.get(m, 0.0):.6f}" for m in MUSCLE_NAMES),
+            image_name(i, f), "" if f.measured is not None else f.spec.expression, *values,
             *(f"{v:.2f}" for r in REGIONS for v in f.boxes[r]),
         ])
     return out.getvalue()
+
+
+def _measure(source: Path, frames: Sequence[LabeledFrame]) -> None:
+    """Each label that names no expression gets the activations the analysis of ``facetrack
+    analyze`` measures against the neutral frame (:class:`~facetrack_cli.flow.direct.DirectFlow`,
+    from the neutral frame and from the eyes found in the frame, the better fit kept)."""
+    from facetrack_cli.pipeline.analyze import MIN_SCORE, _Analysis
+
+    neutral = next(f for f in frames if f.spec.expression == "neutral")
+    grey = cv2.cvtColor(neutral.image, cv2.COLOR_BGR2GRAY)
+    finder = FaceFinder()
+    found = finder.find(grey)[1]
+    if found is None:
+        raise FacetrackError(f"{source}: {neutral.place} (neutral): no face with both eyes "
+                             "found, which the frames labeled without an expression are "
+                             "measured against")
+    analysis = _Analysis(grey, found[1], f"{source}: {neutral.place}")
+    for f in frames:
+        if f.spec.expression != MEASURED:
+            continue
+        image = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
+        if image.shape != grey.shape:
+            raise FacetrackError(f"{source}: {f.place} ({f.spec.origin}): "
+                                 f"{image.shape[1]}x{image.shape[0]}, not the neutral "
+                                 f"frame's {grey.shape[1]}x{grey.shape[0]}: only a frame of "
+                                 "its size can be measured against it")
+        fit = analysis.flow.fit(image)
+        eyes = finder.find(image)[1]
+        if eyes is not None:
+            retry = analysis.flow.fit(image, analysis.from_eyes(eyes[1]))
+            fit = retry if retry.score > fit.score else fit
+        if fit.score < MIN_SCORE:
+            raise FacetrackError(f"{source}: {f.place} ({f.spec.origin}): the analysis does "
+                                 f"not explain it from the neutral frame (correlation "
+                                 f"{fit.score:.2f}, under {MIN_SCORE}); name its expression")
+        f.measured = fit.params.a.copy()
+        f.found += f"; measured (correlation {fit.score:.3f})"
 
 
 def contact_sheet(frames: Sequence[LabeledFrame]) -> np.ndarray:
@@ -464,6 +513,8 @@ def label(
         source, specs, quiet)
     _check_labels(source, frames, rois)
     _find_boxes(source, frames, rois, quiet)
+    if any(f.spec.expression == MEASURED for f in frames):
+        _measure(source, frames)
     # folders above the outputs (``-o me/labels --sheet me/labels.png``) are made only now
     # that every frame is boxed, so a refusal leaves nothing behind
     for target in (output, sheet):

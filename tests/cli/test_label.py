@@ -227,3 +227,21 @@ def test_output_not_empty_needs_force(facetrack: Facetrack, tmp_path: Path) -> N
     assert (out / "mine.txt").read_text() == "keep me\n"
     assert facetrack(*args, "--force").code == 0
     assert sorted(p.name for p in out.iterdir()) == ["00_neutral.png", "labels.csv"]
+
+
+def test_frames_without_an_expression_are_measured(facetrack: Facetrack, tmp_path: Path) -> None:
+    """``--frame N`` alone: the frame's activations measured against the neutral frame, near
+    what the clip's renderer says it shows (truth q.*)."""
+    out = tmp_path / "labels"
+    outcome = facetrack("label", VIDEO, "-o", out, "--frame", "20=neutral", "--frame", "46",
+                        "--frame", "8", "--frame", "90=smile", "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    labels = read_labels(out, MUSCLE_NAMES, LIBRARY)
+    assert labels.expressions == ["neutral", None, None, "smile"]
+    truth = pd.read_csv(CLIP / "truth.csv").set_index("frame")
+    for row, frame in ((1, 46), (2, 8)):
+        shown = truth.loc[frame, [f"q.{m}" for m in MUSCLE_NAMES]].to_numpy(dtype=float)
+        assert np.abs(labels.activations[row] - shown).max() < 0.3, (frame, shown)
+        assert np.abs(labels.activations[row] - shown).mean() < 0.05, frame
+    np.testing.assert_allclose(labels.activations[3], [LIBRARY["smile"].get(m, 0.0)
+                                                       for m in MUSCLE_NAMES])
