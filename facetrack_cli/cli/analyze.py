@@ -29,10 +29,13 @@ def _neutral(ctx: click.Context, param: click.Parameter, value: str) -> int | st
               help="Frame number of a frontal, neutral face, or 'auto' to choose one.")
 @click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
               help="Analyse every k-th frame.")
+@click.option("--roi", "rois", multiple=True, metavar="REGION=x,y,w,h",
+              help="A box of the neutral frame where detection fails: face (the eyes are "
+              "searched in it), eye_l and eye_r (their centres), mouth. Repeatable.")
 @click.option("--force", is_flag=True, help="Replace a non-empty --out folder.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def analyze(video: Path, out: Path, neutral: int | str, every: int, force: bool,
-            quiet: bool) -> None:
+def analyze(video: Path, out: Path, neutral: int | str, every: int, rois: tuple[str, ...],
+            force: bool, quiet: bool) -> None:
     """Measure a video's muscle states by model-based optical flow, as training states.
 
     The output is a take folder: `facetrack train OUT` learns from its measured frames as
@@ -44,8 +47,10 @@ def analyze(video: Path, out: Path, neutral: int | str, every: int, force: bool,
       facetrack train me-take -o me.ftm
     """
     from facetrack_cli.pipeline.analyze import analyze as run
+    from facetrack_cli.pipeline.analyze import parse_roi
 
-    result = run(video, out, neutral=neutral, every=every, force=force, quiet=quiet)
+    boxes = dict(parse_roi(text) for text in rois)
+    result = run(video, out, neutral=neutral, every=every, force=force, quiet=quiet, rois=boxes)
     click.echo(f"analysed {result.frames} frames ({result.succeeded} measured) against "
                f"neutral frame {result.neutral}")
     click.echo(f"labeled: {', '.join(result.labeled)}")

@@ -69,6 +69,8 @@ NEUTRAL_CANDIDATES = 8
 #: Least strength (projection on the action's unit vector, in units of the library's
 #: activation) of the frame chosen to label a facial action.
 MIN_LABEL_STRENGTH = 0.3
+#: Regions whose ``--roi`` box of the neutral frame ``analyze`` takes.
+ROI_REGIONS = ("face", "eye_l", "eye_r", "mouth")
 POSE_COLUMNS = ("pose.scale", "pose.roll", "pose.tx", "pose.ty", "pose.yaw", "pose.pitch")
 
 
@@ -101,9 +103,10 @@ def _find_eyes(finder: FaceFinder, grey: np.ndarray) -> Eyes | None:
 class _Analysis:
     """The registered neutral frame and the flow model measured against it."""
 
-    def __init__(self, neutral: np.ndarray, eyes: Eyes, place: str) -> None:
+    def __init__(self, neutral: np.ndarray, eyes: Eyes, place: str,
+                 mouth: np.ndarray | None = None) -> None:
         size = (neutral.shape[1], neutral.shape[0])
-        mouth = find_mouth(neutral, eyes)
+        mouth = find_mouth(neutral, eyes) if mouth is None else np.asarray(mouth, np.float64)
         model = build_face_model()
         try:
             self.registration: Registration = register(model.mesh, size, eyes.left,
@@ -239,9 +242,48 @@ def _inside(boxes: list, size: tuple[int, int]) -> bool:
 # each other cost more than they share (bench_analyze.py measures the frames/s), and one
 # thread's sums do not depend on the machine's cores.
 @ThreadpoolController().wrap(limits=1, user_api="blas")
+def parse_roi(text: str) -> tuple[str, tuple[float, float, float, float]]:
+    """A ``--roi REGION=x,y,w,h`` value of the neutral frame (``face``, ``eye_l``, ``eye_r``
+    or ``mouth``).
+
+    >>> parse_roi("eye_l=170,90,20,14")
+    ('eye_l', (170.0, 90.0, 20.0, 14.0))
+    """
+    from facetrack_cli.pipeline.label import parse_roi as parse_label_roi
+
+    if "@" in text:
+        raise UsageProblem(f"--roi {text}: expected REGION=x,y,w,h (boxes of the neutral frame)")
+    roi = parse_label_roi(f"{text}@0")
+    if roi.region not in ROI_REGIONS:
+        raise UsageProblem(f"--roi {text}: analyze takes the boxes of {', '.join(ROI_REGIONS)}")
+    return roi.region, roi.box
+
+
+def _given_landmarks(grey: np.ndarray, finder: FaceFinder,
+                     rois: dict[str, tuple[float, float, float, float]],
+                     place: str) -> tuple[Eyes | None, np.ndarray | None]:
+    """The neutral frame's eyes (and mouth) from ``--roi`` boxes, or found."""
+    def centre(box: tuple[float, float, float, float]) -> np.ndarray:
+        return np.array([box[0] + box[2] / 2, box[1] + box[3] / 2])
+
+    mouth = centre(rois["mouth"]) if "mouth" in rois else None
+    if ("eye_l" in rois) != ("eye_r" in rois):
+        raise UsageProblem("--roi: give both eye_l and eye_r, or neither")
+    if "eye_l" in rois:
+        return Eyes(left=centre(rois["eye_l"]), right=centre(rois["eye_r"])), mouth
+    if "face" in rois:
+        eyes = finder.eyes_in(grey, rois["face"])
+        if eyes is None:
+            raise FacetrackError(f"{place}: no eyes found in --roi face; give them with "
+                                 "--roi eye_l=... --roi eye_r=...")
+        return eyes, mouth
+    return _find_eyes(finder, grey), mouth
+
+
 def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
             neutral: int | str = "auto", every: int = 1, force: bool = False,
-            quiet: bool = False) -> AnalysisResult:
+            quiet: bool = False,
+            rois: dict[str, tuple[float, float, float, float]] | None = None) -> AnalysisResult:
     """Measure the muscle states of ``video``'s face, frame by frame; write a take folder.
 
     Parameters
@@ -259,6 +301,10 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
         Replace a non-empty ``out``.
     quiet : bool
         No progress bar.
+    rois : dict, optional
+        Boxes ``(x, y, w, h)`` of the neutral frame, by region (:func:`parse_roi`): ``face``
+        (the eyes are searched in it), ``eye_l`` and ``eye_r`` (their centres are the eyes),
+        ``mouth`` (its centre is the mouth's). They need a ``neutral`` frame number.
 
     Raises
     ------
@@ -269,6 +315,9 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
     """
     if every < 1:
         raise UsageProblem(f"--every: expected a whole number >= 1, got {every}")
+    rois = dict(rois or {})
+    if rois and neutral == "auto":
+        raise UsageProblem("--roi gives boxes of the neutral frame: name it with --neutral N")
     target = Path(out)
     check_target(target)
     if target.exists() and any(target.iterdir()) and not force:
@@ -286,11 +335,16 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
         raise UsageProblem(f"{source.path}: --neutral {neutral_index} is past the video's "
                            f"last frame ({source.frames_read - 1})")
     place = f"{source.path}: frame {neutral_index}"
-    eyes = _find_eyes(finder, neutral_frame)
+    for region, (x, y, w, h) in rois.items():
+        if x + w > neutral_frame.shape[1] or y + h > neutral_frame.shape[0]:
+            raise UsageProblem(f"--roi {region}: the box runs past the "
+                               f"{neutral_frame.shape[1]}x{neutral_frame.shape[0]} frame")
+    eyes, mouth = _given_landmarks(neutral_frame, finder, rois, place)
     if eyes is None:
         raise FacetrackError(f"{place}: no face with both eyes found in the neutral frame; "
-                             "pass --neutral with a frame showing a frontal, neutral face")
-    analysis = _Analysis(neutral_frame, eyes, place)
+                             "pass --neutral with a frame showing a frontal, neutral face "
+                             "(or give its eyes with --roi)")
+    analysis = _Analysis(neutral_frame, eyes, place, mouth)
     flow = analysis.flow
 
     library = {name: activation_vector(values) for name, values in LIBRARY.items()

@@ -195,3 +195,43 @@ def test_the_python_api_returns_the_analysis(tmp_path: Path) -> None:
     assert list(table.frame) == [0, 40, 80]
     assert table.equals(api.read_states(tmp_path / "take" / "analysis.csv"))
     assert {f"q.{m}" for m in MUSCLE_NAMES} <= set(table.columns)
+
+
+def _box(frame: int, region: str) -> str:
+    row = pd.read_csv(CLIP / "truth.csv").set_index("frame").loc[frame]
+    return ",".join(f"{row[f'roi.{region}.{c}']:.1f}" for c in "xywh")
+
+
+def test_eyes_given_by_roi_register_a_frame_the_detector_misses(
+        tmp_path: Path, facetrack: Facetrack) -> None:
+    """The clip's frame 0 (at rest too) shows no eye pair to the cascade; its eye boxes from
+    the truth stand in."""
+    outcome = facetrack("analyze", VIDEO, "-o", tmp_path / "nothing", "--neutral", "0",
+                        "--quiet")
+    outcome.assert_refused("frame 0", "both eyes", "--roi")
+    out = tmp_path / "take"
+    outcome = facetrack("analyze", VIDEO, "-o", out, "--neutral", "0", "--every", "20",
+                        "--roi", f"eye_l={_box(0, 'eye_l')}", "--roi",
+                        f"eye_r={_box(0, 'eye_r')}", "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    analysis = pd.read_csv(out / "analysis.csv")
+    assert analysis.success.all()
+    truth = pd.read_csv(CLIP / "truth.csv").set_index("frame").loc[analysis.frame]
+    error = np.abs(analysis["q.jaw_open"].to_numpy() - truth["q.jaw_open"].to_numpy())
+    assert error.max() < 0.15
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["--roi", "eye_l=150,90,20,14"], ["--neutral N"]),
+    (["--neutral", "0", "--roi", "eye_l=150,90,20,14"], ["both eye_l and eye_r"]),
+    (["--neutral", "0", "--roi", "brows=150,90,20,14"], ["face, eye_l, eye_r, mouth"]),
+    (["--neutral", "0", "--roi", "face=300,200,80,80"], ["runs past", "320x240"]),
+    (["--neutral", "0", "--roi", "face=30,20,80,80@3"], ["REGION=x,y,w,h"]),
+])
+def test_bad_rois_are_refused(args: list[str], words: list[str], tmp_path: Path,
+                              facetrack: Facetrack) -> None:
+    out = tmp_path / "take"
+    outcome = facetrack("analyze", VIDEO, "-o", out, "--quiet", *args)
+    outcome.assert_refused(*words)
+    assert outcome.code == 2
+    assert not out.exists()
