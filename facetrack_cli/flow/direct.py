@@ -408,7 +408,7 @@ class DirectFlow:
         stats = (float("nan"),) * 3
         px, py = lev.points[:, 0], lev.points[:, 1]
         cx, cy = lev.centre
-        J = np.empty((len(px), n))
+        J = np.empty((len(px), n), dtype=np.float32)  # float32 products, float64 solve
         J[:, k + 6:] = lev.constant
         steps = steps or STEPS
         for step in range(steps + 1):
@@ -446,9 +446,9 @@ class DirectFlow:
                            + gy_ * (M[1, 1] * dx - M[1, 0] * dy))
             J[:, k + 4] = gx_ * lev.factor
             J[:, k + 5] = gy_ * lev.factor
-            Jw = J * weight[:, None]
-            H = Jw.T @ J
-            g = Jw.T @ r
+            Jw = J * weight[:, None].astype(np.float32)
+            H = (Jw.T @ J).astype(np.float64)
+            g = (Jw.T @ r.astype(np.float32)).astype(np.float64)
             ridge = RIDGE * float(np.mean(np.diag(H)[:k])) + 1e-9
             H[np.arange(k), np.arange(k)] += ridge
             g[:k] += ridge * theta[:k]
