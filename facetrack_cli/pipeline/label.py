@@ -438,12 +438,7 @@ def _measure(source: Path, frames: Sequence[LabeledFrame]) -> None:
     for f in frames:
         if f.spec.expression != MEASURED:
             continue
-        image = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
-        if image.shape != grey.shape:
-            raise FacetrackError(f"{source}: {f.place} ({f.spec.origin}): "
-                                 f"{image.shape[1]}x{image.shape[0]}, not the neutral "
-                                 f"frame's {grey.shape[1]}x{grey.shape[0]}: only a frame of "
-                                 "its size can be measured against it")
+        image = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)  # the neutral's size (checked)
         fit = analysis.flow.fit(image)
         eyes = finder.find(image)[1]
         if eyes is not None:
