@@ -51,7 +51,7 @@ def read_truth(path: str | os.PathLike[str]) -> pd.DataFrame:
     if missing:
         raise FacetrackError(f"{source}: truth needs column(s) {', '.join(missing)}")
     activations = [f"a.{m}" for m in muscle_columns(df, "a")]
-    if not activations and muscle_columns(df, "q") and "score" in df.columns:
+    if {"score", "residual"} <= set(df.columns) and muscle_columns(df, "q"):
         raise FacetrackError(f"{source}: an analysis (states measured by facetrack analyze) "
                              "is no ground truth; score it with --truth against a synth take's "
                              "truth.csv")
