@@ -319,6 +319,7 @@ def train(
     region_map: PathLike | None = None,
     takes: Sequence[PathLike] = (),
     take_every: int = 3,
+    engine: str = "auto",
     quiet: bool = True,
 ) -> Model:
     """Learn templates and RBF networks from a labels folder (``facetrack train``).
@@ -343,6 +344,9 @@ def train(
         Takes ``synth`` wrote (video and ``truth.csv``) whose frames also train the networks.
     take_every : int
         Of each take, every k-th frame.
+    engine : {"auto", "gemm", "fft", "conv", "kornia"}
+        Correlation engine of the searches that score the training frames (manifest
+        ``engine``); ``"auto"`` picks GEMMs or FFTs per window by their cost.
     quiet : bool
         No progress bar (the default here).
 
@@ -361,6 +365,7 @@ def train(
         labels_dir,
         takes=sources,
         take_every=take_every,
+        engine=engine,
         templates=templates,
         smoothing=smoothing,
         region_map_path=None if region_map is None else Path(region_map),
@@ -377,7 +382,8 @@ def train(
 
 
 def track(
-    video: PathLike, model: Model | PathLike, *, filter: str = "predictive", quiet: bool = True
+    video: PathLike, model: Model | PathLike, *, filter: str = "predictive",
+    engine: str = "auto", quiet: bool = True,
 ) -> pd.DataFrame:
     """Track muscle states in a video (``facetrack track``): V(t) → Y(t) → X̂(t).
 
@@ -390,6 +396,10 @@ def track(
     filter : {"none", "ctkf", "predictive", "smooth"}
         Raw Y(t), the paper's continuous Kalman filter, lag-free prediction, or offline
         smoothing.
+    engine : {"auto", "gemm", "fft", "conv", "kornia"}
+        Correlation engine of the template searches: GEMMs or FFTs per window by their cost,
+        Toeplitz GEMMs, FFTs, ``conv2d`` or kornia's ``filter2d``; all give the same scores
+        within float32 rounding.
     quiet : bool
         No progress bar (the default here).
 
@@ -404,14 +414,15 @@ def track(
         ``tx|ty`` in the video's pixels), and ``pose.yaw|pitch`` (degrees) from a model with
         head views.
         ``attrs``: ``fps``, ``source``, ``model_hash``, ``facetrack_version``, ``muscles``,
-        ``filter``, ``frame_scale`` (the factor the frames were resized by, chosen from the
-        face's size; what the EXR header holds).
+        ``filter``, ``engine``, ``frame_scale`` (the factor the frames were resized by,
+        chosen from the face's size; what the EXR header holds).
     """
     from facetrack_cli.pipeline.track import TrackOptions, track_video
     from facetrack_cli.pipeline.track import load_model as load
 
     loaded = model._loaded if isinstance(model, Model) else load(Path(model))
-    table, attrs = track_video(Path(video), loaded, TrackOptions(filter=filter, quiet=quiet))
+    options = TrackOptions(filter=filter, quiet=quiet, engine=engine)
+    table, attrs = track_video(Path(video), loaded, options)
     table.attrs.update(attrs)
     return table
 

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from facetrack_cli.cli import engine_option
+
 
 @click.command("track")
 @click.argument("videos", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
@@ -46,6 +48,10 @@ import click
     show_default=True,
     help="Raw Y(t), the paper's CTKF, lag-free prediction, or offline smoothing.",
 )
+@engine_option(
+    "Correlation engine of the template searches: GEMMs or FFTs per window by cost (auto), "
+    "Toeplitz GEMMs, FFTs, conv2d or kornia's filter2d; the EXR header records it."
+)
 @click.option(
     "--overlay",
     type=click.Path(dir_okay=False, path_type=Path),
@@ -81,6 +87,7 @@ def track(
     exr: Path | None,
     out_dir: Path | None,
     filter_: str,
+    engine: str,
     overlay: Path | None,
     jobs: int | None,
     scheduler: str | None,
@@ -100,7 +107,8 @@ def track(
     from facetrack_cli.io.atomic import check_target
     from facetrack_cli.pipeline.track import TrackOptions, track_one
 
-    options = TrackOptions(filter=filter_, quiet=quiet, allow_truncated=allow_truncated)
+    options = TrackOptions(filter=filter_, quiet=quiet, allow_truncated=allow_truncated,
+                           engine=engine)
     if out_dir is None:
         options = dataclasses.replace(options, jobs=jobs)
         if scheduler is not None:

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from facetrack_cli.cli import engine_option
+
 
 def _finite(value: float) -> float:
     if value != value:  # NaN passes FloatRange's comparisons
@@ -59,6 +61,10 @@ def _finite(value: float) -> float:
     show_default=True,
     help="Of each take, every k-th frame.",
 )
+@engine_option(
+    "Correlation engine of the searches that score the training frames (as track's "
+    "--engine); the bundle's manifest records it."
+)
 @click.option("--force", is_flag=True, help="Overwrite an existing bundle.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def train(
@@ -69,6 +75,7 @@ def train(
     region_map: Path | None,
     takes: tuple[Path, ...],
     take_every: int,
+    engine: str,
     force: bool,
     quiet: bool,
 ) -> None:
@@ -93,6 +100,7 @@ def train(
         region_map=region_map,
         takes=takes,
         take_every=take_every,
+        engine=engine,
         quiet=quiet,
     )
     click.echo(model.summary)

@@ -88,6 +88,11 @@ from facetrack_cli.match.windows import METHODS
 #: kornia's filter2d.
 ENGINES = (*METHODS, "gemm", "kornia")
 
+#: The engines by the names ``facetrack track|train --engine`` gives them: ``conv`` is
+#: ``conv2d``, the ``"direct"`` method.
+COMMAND_ENGINES = {"auto": "auto", "gemm": "gemm", "fft": "fft", "conv": "direct",
+                   "kornia": "kornia"}
+
 #: Multiply-adds of the Toeplitz GEMMs that cost as much as one FFT point·log₂ of the FFT
 #: engine: GEMMs win below this ratio (:func:`gemm_is_cheaper`). Measured on 108 windows
 #: (templates 14×20 to 86×60, 1–15 of them, searched ±1–16 px; 8 frames, one thread, CPU

@@ -276,6 +276,8 @@ def evaluate(
         Frames are aligned on the consecutive range spanned by the paired frames (by the
         states' frame numbers); a frame missing from either, or with ``success`` = 0, is
         left out of every metric and counts against the success rate when it is in both.
+        Its ``config`` holds the states' ``engine`` attribute (the correlation engine that
+        tracked them, from an EXR header or a tracked table) where they have one.
 
     Raises
     ------
@@ -390,6 +392,8 @@ def evaluate(
         "frame_range": [int(grid[0]), int(grid[-1])],
         "unmatched_muscles": sorted(set(main_muscles) ^ set(truth_muscles)),
     }
+    if "engine" in states.attrs:
+        config["engine"] = str(states.attrs["engine"])
     return Report(comparisons, primary.key, grid, timestamps, valid, config, coverage)
 
 

@@ -78,10 +78,11 @@ class FrameScale:
 
 
 def frame_scale(video: VideoSource, local: TemplateBank, face: TemplateBank,
-                layout: FaceLayout) -> FrameScale:
+                layout: FaceLayout, method: str = "auto") -> FrameScale:
     """The factor to resize ``video`` by, from the face's size against the trained face's
     (see the module docstring); ``local``, ``face`` and ``layout`` are the model's reference
-    view.
+    view, ``method`` the correlation engine of its searches
+    (:class:`~facetrack_cli.match.regions.RegionSearch`).
 
     Raises
     ------
@@ -96,7 +97,7 @@ def frame_scale(video: VideoSource, local: TemplateBank, face: TemplateBank,
     guess = layout.size[1] / height
     with one_thread():  # as the tracker matches (FaceTracker's searches, one_thread)
         for frame in _probe_frames(video):
-            native = _native_face_scale(frame, guess, local, face, layout)
+            native = _native_face_scale(frame, guess, local, face, layout, method)
             if native is not None:
                 chosen = choose_factor(native, guess)
                 _check_face_size(video, chosen, native, local, layout)
@@ -151,14 +152,14 @@ def _resized(frame: np.ndarray, factor: float) -> np.ndarray:
 
 
 def _native_face_scale(frame: np.ndarray, guess: float, local: TemplateBank,
-                       face: TemplateBank, layout: FaceLayout) -> float | None:
+                       face: TemplateBank, layout: FaceLayout, method: str) -> float | None:
     """The trained face's size in ``frame`` (the video's own pixels) relative to its trained
     size; None where it is not found (and confirmed) there.
 
     First the tracker's own search at the guess (0.6–1.6 times the trained size), measured
     there; where that finds no face, a search over :data:`PROBE_SCALES`, measured in the
     frame resized so that the face found has its trained size."""
-    tracker = FaceTracker(local, face, layout)
+    tracker = FaceTracker(local, face, layout, method=method)
     at_guess = _resized(frame, guess)
     S, _ = tracker.acquire(at_guess)
     m = tracker.measure(at_guess[None], S[None])

@@ -107,7 +107,8 @@ def measure_segments(
     pass's count of damaged packets, are those of a whole pass."""
     video = open_video(video_path)
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
-    quiet = TrackOptions(filter=options.filter, batch=options.batch, quiet=True)
+    quiet = TrackOptions(filter=options.filter, batch=options.batch, quiet=True,
+                         engine=options.engine)
     pool = None
     try:
         with _interrupt_deferred():  # a Ctrl-C while the pool starts, once it has started

@@ -34,6 +34,7 @@ from facetrack_cli.kalman.filters import make_filter
 from facetrack_cli.kalman.model import DEFAULT_RATE_TAU
 from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank
+from facetrack_cli.match.regions import COMMAND_ENGINES
 from facetrack_cli.match.tracker import (
     GROUP,
     ROI_REGIONS,
@@ -99,10 +100,13 @@ class TrackModel:
     pose: RBFNetwork | None
     pose_index: np.ndarray
 
-    def tracker(self, face_scale: float = 1.0) -> ViewTracker:
+    def tracker(self, face_scale: float = 1.0, engine: str = "auto") -> ViewTracker:
         """A fresh tracker for one video, with a face tracker per view; ``face_scale``: the
-        face's expected size in the frames (:class:`~facetrack_cli.match.tracker.FaceTracker`)."""
-        trackers = [FaceTracker(v.local, v.face, v.layout, face_scale=face_scale)
+        face's expected size in the frames (:class:`~facetrack_cli.match.tracker.FaceTracker`),
+        ``engine``: the correlation engine of its searches, by its name in
+        :data:`~facetrack_cli.match.regions.COMMAND_ENGINES`."""
+        method = COMMAND_ENGINES[engine]
+        trackers = [FaceTracker(v.local, v.face, v.layout, method=method, face_scale=face_scale)
                     for v in self.views]
         pose = self.pose
         index = self.pose_index
@@ -218,6 +222,10 @@ class TrackOptions:
     #: Processes for one video, each tracking a segment of it (None: every core for a
     #: long video, :mod:`facetrack_cli.pipeline.segments`).
     jobs: int | None = 1
+    #: The correlation engine of the template searches, a name of
+    #: :data:`~facetrack_cli.match.regions.COMMAND_ENGINES` ("auto": GEMMs or FFTs per
+    #: window by the cost model).
+    engine: str = "auto"
 
 
 def prefetch(
@@ -286,11 +294,19 @@ def regroup(
         yield np.concatenate(frames_buf), np.concatenate(stamps_buf)
 
 
-def video_scale(video: VideoSource, model: TrackModel) -> FrameScale:
+def check_engine(engine: str) -> None:
+    """Refuse an ``--engine`` that is not a name of
+    :data:`~facetrack_cli.match.regions.COMMAND_ENGINES` (a usage error)."""
+    if engine not in COMMAND_ENGINES:
+        raise FacetrackError(f"--engine: unknown engine '{engine}' "
+                             f"({', '.join(COMMAND_ENGINES)})", 2)
+
+
+def video_scale(video: VideoSource, model: TrackModel, engine: str = "auto") -> FrameScale:
     """How ``video``'s frames are resized for ``model``: the face's size against the face
     of the model's training frames, found in its first frames with the reference view
-    (:func:`~facetrack_cli.pipeline.scaling.frame_scale`)."""
-    return frame_scale(video, model.local, model.face, model.layout)
+    (:func:`~facetrack_cli.pipeline.scaling.frame_scale`) searched by ``engine``."""
+    return frame_scale(video, model.local, model.face, model.layout, COMMAND_ENGINES[engine])
 
 
 def measure_video(
@@ -302,7 +318,7 @@ def measure_video(
     ``scale``: how the frames are resized (None: :func:`video_scale`)."""
     video = open_video(video_path)
     if scale is None:
-        scale = video_scale(video, model)
+        scale = video_scale(video, model, options.engine)
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
     try:
         chunks = measure_rows(video, model, options, scale, on_group=bar.update)
@@ -330,7 +346,7 @@ def measure_rows(
     ``start`` and ``stop`` should be multiples of :data:`GROUP`, so that the groups are
     those of a whole pass. ``pass_over``: as :meth:`~facetrack_cli.io.video.VideoSource.
     batches` reaches ``start`` (False: decoding every frame before it)."""
-    tracker = model.tracker(scale.face_scale)
+    tracker = model.tracker(scale.face_scale, options.engine)
     bounds = activation_bounds(model.muscles)
     chunks: list[Rows] = []
     left = None if stop is None else stop - start
@@ -423,10 +439,12 @@ def track_video(
 ) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Track one video; the per-frame table and the attributes for the state file (with
     ``frame_scale``, the factor its frames were resized by (:func:`video_scale`), and
-    ``truncated``, the one-line message, when decoding stopped early)."""
+    ``truncated``, the one-line message, when decoding stopped early) and ``engine``, the
+    correlation engine of its searches (``options.engine``)."""
     if options.filter not in FILTERS:
         raise FacetrackError(f"--filter: unknown filter '{options.filter}'", 2)
-    scale = video_scale(open_video(video_path), model)
+    check_engine(options.engine)
+    scale = video_scale(open_video(video_path), model, options.engine)
     table, fps, shortfall = _measure_all(video_path, model, options, scale)
     X = estimate(table, model, options.filter, fps)
     attrs = {
@@ -437,6 +455,7 @@ def track_video(
         "muscles": model.muscles,
         "filter": options.filter,
         "frame_scale": scale.factor,
+        "engine": options.engine,
     }
     if shortfall is not None:
         attrs["truncated"] = str(shortfall)

@@ -37,6 +37,7 @@ from facetrack_cli.io.labels import REGIONS, LabelSet, read_labels
 from facetrack_cli.io.takes import STATE_FILES, TakeFrames, read_take_frames
 from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank, extract_template
+from facetrack_cli.match.regions import COMMAND_ENGINES
 from facetrack_cli.match.tracker import ROI_REGIONS, FaceLayout, FaceTracker, one_thread
 from facetrack_cli.match.views import POSE_REGION
 from facetrack_cli.progress import progress
@@ -429,11 +430,17 @@ def train(
     quiet: bool = False,
     takes: Sequence[Path] = (),
     take_every: int = TAKE_EVERY,
+    engine: str = "auto",
 ) -> TrainResult:
     """Learn a model bundle's contents from ``labels_dir`` (see the module docstring), and
-    every ``take_every``-th frame of each of ``takes`` (:func:`with_takes`)."""
+    every ``take_every``-th frame of each of ``takes`` (:func:`with_takes`); ``engine``
+    correlates the templates with the frames that train the networks (a name of
+    :data:`~facetrack_cli.match.regions.COMMAND_ENGINES`, recorded in the manifest)."""
     if templates not in FEATURES:
         raise FacetrackError(f"--templates: unknown mode '{templates}' (local, full or both)", 2)
+    if engine not in COMMAND_ENGINES:
+        raise FacetrackError(f"--engine: unknown engine '{engine}' "
+                             f"({', '.join(COMMAND_ENGINES)})", 2)
     region_map = (
         load_region_map(region_map_path, MUSCLE_NAMES) if region_map_path else DEFAULT_REGION_MAP
     )
@@ -484,7 +491,7 @@ def train(
         layout = FaceLayout(size=(w, h), centres=centres, boxes=view.boxes,
                             face_template=face_template)
         layouts.append(layout)
-        view.tracker = FaceTracker(local, face, layout)
+        view.tracker = FaceTracker(local, face, layout, method=COMMAND_ENGINES[engine])
 
     rng = np.random.default_rng(AUGMENT_SEED)
     n = len(images)
@@ -565,6 +572,7 @@ def train(
         "takes": [{"folder": t.folder.name, "frames": k, "every": take_every}
                   for t, k in zip(read, joined, strict=True)],
         "trained_with": __version__,
+        "engine": engine,
     }
     if len(views) > 1:
         manifest["views"] = [

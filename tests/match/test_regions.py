@@ -150,7 +150,7 @@ def assert_maps_equal_the_definition(search: RegionSearch, bank: TemplateBank,
                 np.testing.assert_allclose(maps[b, row], expected, atol=1e-6, rtol=0)
 
 
-@pytest.mark.parametrize("method", ["auto", "direct", "fft", "kornia"])
+@pytest.mark.parametrize("method", ["auto", "gemm", "direct", "fft", "kornia"])
 def test_every_engine_equals_the_float64_definition_on_random_windows(method: str) -> None:
     """Random frames with a flat patch, windows shared by 1 to 6 random templates: every map
     equals the float64 definition, and windows inside the patch score exactly 0."""

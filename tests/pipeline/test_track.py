@@ -300,7 +300,7 @@ def test_a_brief_loss_is_recovered_near_the_last_pose(
     video = write_video(tmp_path / "blink.mkv", face[:20] + grey + face[20:])
     model = load_model(clip_model)
     scale = video_scale(open_video(video), model)  # its own search for the face not counted
-    monkeypatch.setattr(track_module, "video_scale", lambda video, model: scale)
+    monkeypatch.setattr(track_module, "video_scale", lambda video, model, engine: scale)
     searched: list[int] = []  # scales tried by each of the tracker's acquisitions
     acquire = FaceTracker.acquire
 
