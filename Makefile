@@ -7,7 +7,12 @@ STAMP  := $(VENV)/.installed
 # Torch first and pinned: on this machine 2.13.0 is a CPU build on disk; left to
 # itself pip would pull a multi-GB CUDA build to satisfy kornia.
 TORCH  := torch==2.13.0
-THREADS ?= 2
+# `make test`: pytest-xdist workers, each test file on one of them (its module fixtures
+# built once) in the order collected (tests/conftest.py puts the longest first), and
+# OpenMP/BLAS threads per worker: together the two cores, no more (idle BLAS threads spin
+# on the core the other worker needs).
+TEST_WORKERS ?= 2
+THREADS ?= 1
 
 .PHONY: setup test lint bench bench-peers peers-venv demo clean
 
@@ -20,7 +25,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: setup
-	OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest
+	OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 lint: setup
 	$(VENV)/bin/ruff check facetrack_cli tests benchmarks

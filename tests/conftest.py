@@ -35,6 +35,17 @@ def unwritable_dir(tmp_path: Path) -> Path:
     pytest.skip("no unwritable directory available to root here")
 
 
+#: Modules run before the others: the end-to-end takes are the longest setup of the
+#: suite, so that under pytest-xdist (``make test``) one worker starts on them at once
+#: while the other takes the rest.
+FIRST = ("test_end_to_end.py",)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The tests of :data:`FIRST` first, the rest in their order (a stable sort)."""
+    items.sort(key=lambda item: item.path.name not in FIRST)
+
+
 # A shell starts background jobs with SIGINT ignored, and a process inherits that: the
 # tests that interrupt facetrack with SIGINT would then see it ignored. A handler installed
 # here is reset to the default in every process the tests start.

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from support.cache import made_once, run_folder
 
 from facetrack_cli.cli.main import main
 
@@ -77,16 +78,17 @@ def facetrack() -> Facetrack:
 
 
 def trained_model(basetemp: Path) -> Path:
-    """The bundle trained with the defaults on ``fixtures/clip/labels``, once per session.
+    """The bundle trained with the defaults on ``fixtures/clip/labels``, once per test run.
 
-    Cached by file name in the session's base temporary folder, so that every test module
-    of the session (``tests/pipeline/test_track.py`` trains the same way) shares it.
+    Cached by file name in the folder the run's processes share
+    (:func:`support.cache.run_folder` of the session's base temporary folder), so that every
+    test module (``tests/pipeline/test_track.py`` trains the same way) shares it.
     """
-    path = basetemp / "clip-model.ftm"
-    if not path.exists():
+    def make(path: Path) -> None:
         outcome = run_facetrack("train", CLIP / "labels", "-o", path, "--quiet")
         assert outcome.code == 0, outcome.stderr
-    return path
+
+    return made_once(run_folder(basetemp) / "clip-model.ftm", make)
 
 
 @pytest.fixture(scope="session")

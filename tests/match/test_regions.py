@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from skimage import color, data
+from support.cache import made_once, run_folder
 from support.video import first_frames
 
 from facetrack_cli.match.bank import TemplateBank
@@ -246,9 +247,8 @@ def test_refuses_windows_off_the_canvas_and_bad_images() -> None:
 def clip_model(tmp_path_factory: pytest.TempPathFactory) -> TrackModel:
     """The default model on the fixture clip's labels (the file tests/pipeline and tests/cli
     share, trained once per session)."""
-    path = tmp_path_factory.getbasetemp() / "clip-model.ftm"
-    if not path.exists():
-        save(train(CLIP / "labels", quiet=True), path)
+    path = made_once(run_folder(tmp_path_factory.getbasetemp()) / "clip-model.ftm",
+                     lambda path: save(train(CLIP / "labels", quiet=True), path))
     return load_model(path)
 
 
