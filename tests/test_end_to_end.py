@@ -12,6 +12,7 @@ noted beside it), so a regression in any stage shows here.
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -109,7 +110,10 @@ def takes(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
+@functools.cache
 def scores(root: Path, kind: str, take: str = "test") -> dict[str, float]:
+    """``eval``'s summary of ``take`` tracked with the filter ``kind`` (tracked once per
+    take and filter: several tests read the same run)."""
     states = root / f"{take}-{kind}.csv"
     report = root / f"{take}-{kind}.json"
     run(
