@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -33,6 +35,22 @@ def unwritable_dir(tmp_path: Path) -> Path:
     os.close(fd)
     os.unlink(name)
     pytest.skip("no unwritable directory available to root here")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def one_face_model_per_resolution() -> Iterator[None]:
+    """The pipelines (synth, train, analyze, the overlay, ``model info``) build the face
+    model each run, a pure function of its arguments: in the tests' process each
+    distinct call builds it once for the session (the FEM's own tests call it as it is)."""
+    from facetrack_cli.fem.model import build_face_model
+    from facetrack_cli.pipeline import analyze, overlay, synth, train
+    from facetrack_cli.pipeline import model as model_info
+
+    built = functools.cache(build_face_model)
+    with pytest.MonkeyPatch.context() as patch:
+        for module in (analyze, model_info, overlay, synth, train):
+            patch.setattr(module, "build_face_model", built)
+        yield
 
 
 #: Modules run before the others: the end-to-end takes are the longest setup of the
