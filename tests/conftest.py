@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -33,6 +35,33 @@ def unwritable_dir(tmp_path: Path) -> Path:
     os.close(fd)
     os.unlink(name)
     pytest.skip("no unwritable directory available to root here")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def one_face_model_per_resolution() -> Iterator[None]:
+    """The pipelines (synth, train, analyze, the overlay, ``model info``) build the face
+    model each run, a pure function of its arguments: in the tests' process each
+    distinct call builds it once for the session (the FEM's own tests call it as it is)."""
+    from facetrack_cli.fem.model import build_face_model
+    from facetrack_cli.pipeline import analyze, overlay, synth, train
+    from facetrack_cli.pipeline import model as model_info
+
+    built = functools.cache(build_face_model)
+    with pytest.MonkeyPatch.context() as patch:
+        for module in (analyze, model_info, overlay, synth, train):
+            patch.setattr(module, "build_face_model", built)
+        yield
+
+
+#: Modules run before the others: the end-to-end takes are the longest setup of the
+#: suite, so that under pytest-xdist (``make test``) one worker starts on them at once
+#: while the other takes the rest.
+FIRST = ("test_end_to_end.py",)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The tests of :data:`FIRST` first, the rest in their order (a stable sort)."""
+    items.sort(key=lambda item: item.path.name not in FIRST)
 
 
 # A shell starts background jobs with SIGINT ignored, and a process inherits that: the
