@@ -126,14 +126,11 @@ class Fit:
         Robust RMS of the brightness residual at the finest level, grey levels.
     score : float
         Normalized correlation of the warped frame with the neutral face (weighted), −1…1.
-    inliers : float
-        Share of the face's weight whose residual is within the Huber threshold.
     """
 
     params: Params
     residual: float
     score: float
-    inliers: float
 
     def matrix(self, centre: np.ndarray) -> np.ndarray:
         """(2, 3) similarity from neutral-frame pixels to this frame's pixels."""
@@ -349,8 +346,7 @@ class DirectFlow:
 
     def start(self) -> Params:
         """The neutral frame's own parameters (no activation, no motion, no light change)."""
-        low, high = activation_bounds(list(self.names))
-        return Params(a=np.clip(np.zeros(self.k), low, high))
+        return Params(a=np.zeros(self.k))
 
     def fit(self, frame: np.ndarray, start: Params | None = None,
             levels: list[np.ndarray] | None = None, local: bool = False) -> Fit:
@@ -375,7 +371,7 @@ class DirectFlow:
         images = levels if levels is not None else pyramid(frame, self.n_levels)
         theta = (start or self.start()).vector()
         prior = theta.copy()
-        last: tuple[float, float, float] = (float("nan"),) * 3
+        last: tuple[float, float] = (float("nan"),) * 2
         # from the frame before, the face has moved little: the coarsest levels, which
         # catch motion of several pixels, are left out
         top = min(LOCAL_LEVELS, self.n_levels) - 1 if local else self.n_levels - 1
@@ -393,11 +389,10 @@ class DirectFlow:
             theta[column] = lo[column] = hi[column] = self._search(images[0], theta, column,
                                                                    eyes, near)
         theta, last = self._level(0, images[0], theta, lo, hi, FINAL_STEPS)
-        return Fit(params=Params.of_vector(theta, self.k), residual=last[0], score=last[1],
-                   inliers=last[2])
+        return Fit(params=Params.of_vector(theta, self.k), residual=last[0], score=last[1])
 
     def _level(self, L: int, image: np.ndarray, theta: np.ndarray, lower: np.ndarray,
-               upper: np.ndarray, steps: int = 0) -> tuple[np.ndarray, tuple[float, float, float]]:
+               upper: np.ndarray, steps: int = 0) -> tuple[np.ndarray, tuple[float, float]]:
         lev = self.levels[L]
         k = self.k
         gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / 8.0)
@@ -405,7 +400,6 @@ class DirectFlow:
         stack = np.dstack([image, gx, gy])
         h, w = image.shape
         n = len(theta)
-        stats = (float("nan"),) * 3
         px, py = lev.points[:, 0], lev.points[:, 1]
         cx, cy = lev.centre
         J = np.empty((len(px), n), dtype=np.float32)  # float32 products, float64 solve
@@ -465,6 +459,4 @@ class DirectFlow:
         y = lev.values - (lev.values * base).sum() / total
         score = float((base * x * y).sum() / max(np.sqrt((base * x * x).sum()
                                                           * (base * y * y).sum()), 1e-12))
-        inliers = float((base * (huber >= 1.0)).sum() / total)
-        stats = (residual, score, inliers)
-        return theta, stats
+        return theta, (residual, score)

@@ -27,6 +27,22 @@ def muscle_columns(df: pd.DataFrame, prefix: str) -> list[str]:
     return [str(c)[len(head) :] for c in df.columns if str(c).startswith(head) and str(c) != head]
 
 
+def _finite(df: pd.DataFrame, columns: list[str], source: Path,
+            rows: np.ndarray | None = None) -> pd.DataFrame:
+    """``df`` with ``columns`` as float64, refused on the first value that is not a finite
+    number (among ``rows`` only, where given), naming the column and the data row."""
+    for column in columns:
+        values = pd.to_numeric(df[column], errors="coerce").to_numpy(dtype=np.float64)
+        bad = ~np.isfinite(values) if rows is None else ~np.isfinite(values) & rows
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise FacetrackError(
+                f"{source}: column '{column}' needs finite numbers; data row {row + 1} has "
+                f"'{df[column].iloc[row]}'")
+        df[column] = values
+    return df
+
+
 def read_truth(path: str | os.PathLike[str]) -> pd.DataFrame:
     """Read a truth table (CSV, or EXR like the state files) and check its columns.
 
@@ -57,17 +73,7 @@ def read_truth(path: str | os.PathLike[str]) -> pd.DataFrame:
                              "truth.csv")
     if not activations:
         raise FacetrackError(f"{source}: truth has no activation (a.*) columns")
-    for column in ["timestamp", *activations]:
-        values = pd.to_numeric(df[column], errors="coerce").to_numpy(dtype=np.float64)
-        bad = ~np.isfinite(values)
-        if bad.any():
-            row = int(np.flatnonzero(bad)[0])
-            raise FacetrackError(
-                f"{source}: column '{column}' needs finite numbers; data row {row + 1} has "
-                f"'{df[column].iloc[row]}'"
-            )
-        df[column] = values
-    return df
+    return _finite(df, ["timestamp", *activations], source)
 
 
 def read_analysis(path: str | os.PathLike[str]) -> pd.DataFrame:
@@ -101,14 +107,4 @@ def read_analysis(path: str | os.PathLike[str]) -> pd.DataFrame:
         raise FacetrackError(f"{source}: column 'success' needs 0 or 1; data row {row + 1} has "
                              f"'{df['success'].iloc[row]}'")
     df["success"] = success.astype(np.int64)
-    measured = success == 1.0
-    for column in ["timestamp", *states]:
-        values = pd.to_numeric(df[column], errors="coerce").to_numpy(dtype=np.float64)
-        bad = ~np.isfinite(values) & measured
-        if bad.any():
-            row = int(np.flatnonzero(bad)[0])
-            raise FacetrackError(
-                f"{source}: column '{column}' needs finite numbers; data row {row + 1} has "
-                f"'{df[column].iloc[row]}'")
-        df[column] = values
-    return df
+    return _finite(df, ["timestamp", *states], source, rows=success == 1.0)

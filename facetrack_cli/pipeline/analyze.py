@@ -39,7 +39,7 @@ import io
 import json
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,6 +57,8 @@ from facetrack_cli.flow.registration import Registration, register
 from facetrack_cli.io.atomic import atomic_dir, check_target
 from facetrack_cli.io.labels import REGIONS, ROI_FIELDS
 from facetrack_cli.io.video import VideoSource, open_video
+from facetrack_cli.kalman.filters import make_filter
+from facetrack_cli.kalman.model import MIN_NOISE, rate_intensity
 from facetrack_cli.match.detect import Eyes, FaceFinder, find_mouth, region_boxes
 from facetrack_cli.progress import progress
 
@@ -85,13 +87,17 @@ class AnalysisResult:
     labeled: list[str]
 
 
-def _grey_frames(source: VideoSource, every: int = 1) -> Iterator[tuple[int, float, np.ndarray]]:
-    """(frame number, timestamp, grey frame copy) of every ``every``-th frame."""
+def _grey_frames(source: VideoSource, keep: Callable[[int], bool],
+                 last: int | None = None) -> Iterator[tuple[int, float, np.ndarray]]:
+    """(frame number, timestamp, grey frame copy) of the frames ``keep`` accepts, up to frame
+    ``last`` (the pass ends there) or the video's end."""
     index = 0
     for batch, stamps in source.batches(32, grey=True):
         for j in range(len(batch)):
-            if index % every == 0:
+            if keep(index):
                 yield index, float(stamps[j]), np.array(batch[j])
+            if index == last:
+                return
             index += 1
 
 
@@ -143,25 +149,25 @@ def _strength(a: np.ndarray, action: np.ndarray) -> float:
     return (along - off) / norm
 
 
-def _choose_neutral(source: VideoSource, finder: FaceFinder, quiet: bool) -> int:
-    """The frame, of :data:`NEUTRAL_CANDIDATES` spread over the video, against which the
-    others' measurements leave the least residual."""
+def _choose_neutral(source: VideoSource, finder: FaceFinder,
+                    quiet: bool) -> tuple[int, np.ndarray]:
+    """The frame (number and grey image), of :data:`NEUTRAL_CANDIDATES` spread over the
+    video, against which the others' measurements leave the least residual."""
     count = source.frame_count or 0
     if count <= 0:
         count = sum(len(b) for b, _ in source.batches(64, grey=True))
     step = max(1, count // NEUTRAL_CANDIDATES)
     wanted = set(range(0, count, step)[:NEUTRAL_CANDIDATES])
     candidates: list[tuple[int, np.ndarray, Eyes]] = []
-    for index, _, grey in _grey_frames(source):
-        if index in wanted:
-            eyes = _find_eyes(finder, grey)
-            if eyes is not None:
-                candidates.append((index, grey, eyes))
+    for index, _, grey in _grey_frames(source, wanted.__contains__, max(wanted)):
+        eyes = _find_eyes(finder, grey)
+        if eyes is not None:
+            candidates.append((index, grey, eyes))
     if not candidates:
         raise FacetrackError(f"{source.path}: no frame of {len(wanted)} tried shows a face "
                              "with both eyes; pass --neutral with a frame that does")
     if len(candidates) == 1:
-        return candidates[0][0]
+        return candidates[0][0], candidates[0][1]
     costs = []
     for index, grey, eyes in progress(candidates, desc="neutral", quiet=quiet, unit="frame"):
         try:
@@ -172,7 +178,8 @@ def _choose_neutral(source: VideoSource, finder: FaceFinder, quiet: bool) -> int
         residuals = [analysis.flow.fit(other, analysis.from_eyes(other_eyes)).residual
                      for j, other, other_eyes in candidates if j != index]
         costs.append(float(np.mean(residuals)))
-    return candidates[int(np.argmin(costs))][0]
+    best = candidates[int(np.argmin(costs))]
+    return best[0], best[1]
 
 
 def _box_at(box: tuple[float, float, float, float], fit: Fit,
@@ -185,9 +192,8 @@ def _box_at(box: tuple[float, float, float, float], fit: Fit,
     return (float(cx - s * w / 2), float(cy - s * h / 2), float(s * w), float(s * h))
 
 
-def _row(index: int, stamp: float, fit: Fit, ok: bool, analysis: _Analysis) -> list[str]:
+def _row(index: int, stamp: float, fit: Fit, ok: bool, boxes: list) -> list[str]:
     p = fit.params
-    boxes = [_box_at(analysis.boxes[r], fit, analysis.flow.centre) for r in REGIONS]
     alpha, beta, tx, ty = p.similarity
     pose = [1.0 + alpha, -math.degrees(beta), tx, ty, p.turn[0], p.turn[1]]
     return [str(index), f"{stamp:.6f}", str(int(ok)), f"{fit.score:.6f}",
@@ -201,12 +207,10 @@ def smoothed(measured: np.ndarray, ok: np.ndarray, dynamics: dict[str, np.ndarra
     estimation, §4): the activations ``a.*`` that drive the face to what each frame shows.
 
     Each channel's measurement noise is its measured states' own, estimated from their
-    second differences (robustly: 1.4826 · MAD / √6, at least ``track``'s ``MIN_NOISE``),
-    the rate's white noise ``track``'s. Frames with ``success`` 0 are predicted through.
+    second differences (robustly: 1.4826 · MAD / √6, at least ``MIN_NOISE``), the rate's
+    prior ``track``'s (:func:`~facetrack_cli.kalman.model.rate_intensity`). Frames with
+    ``success`` 0 are predicted through.
     """
-    from facetrack_cli.kalman.filters import make_filter
-    from facetrack_cli.kalman.model import DEFAULT_RATE_TAU
-    from facetrack_cli.pipeline.track import ACTIVATION_RATE, MIN_NOISE
 
     good = measured[ok]
     if len(good) >= 3:
@@ -215,8 +219,7 @@ def smoothed(measured: np.ndarray, ok: np.ndarray, dynamics: dict[str, np.ndarra
     else:
         noise = np.zeros(measured.shape[1])
     noise = np.maximum(noise, MIN_NOISE)
-    q = 2.0 * ACTIVATION_RATE ** 2 / DEFAULT_RATE_TAU
-    estimator = make_filter("smooth", dynamics, noise, dt, q_intensity=q)
+    estimator = make_filter("smooth", dynamics, noise, dt, q_intensity=rate_intensity())
     estimator.update(np.where(ok[:, None], measured, 0.0), ok)
     low, high = activation_bounds(MUSCLE_NAMES)
     return np.clip(np.asarray(estimator.finish()), low, high)
@@ -324,13 +327,15 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
         raise UsageProblem(f"{target}: exists and is not empty (use --force to replace it)")
     source = open_video(video)
     finder = FaceFinder()
+    neutral_frame: np.ndarray | None
     if neutral == "auto":
-        neutral_index = _choose_neutral(source, finder, quiet)
+        neutral_index, neutral_frame = _choose_neutral(source, finder, quiet)
     else:
         neutral_index = int(neutral)
         if neutral_index < 0:
             raise UsageProblem(f"--neutral: expected a frame number >= 0 or 'auto', got {neutral}")
-    neutral_frame = next((g for i, _, g in _grey_frames(source) if i == neutral_index), None)
+        neutral_frame = next((g for _, _, g in _grey_frames(
+            source, neutral_index.__eq__, neutral_index)), None)
     if neutral_frame is None:
         raise UsageProblem(f"{source.path}: --neutral {neutral_index} is past the video's "
                            f"last frame ({source.frames_read - 1})")
@@ -359,7 +364,7 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
     previous: Params | None = None
     total = source.frame_count and -(-source.frame_count // every)
     with progress(total=total or None, desc="analyze", quiet=quiet) as bar:
-        for index, stamp, grey in _grey_frames(source, every):
+        for index, stamp, grey in _grey_frames(source, lambda i: i % every == 0):
             start = params.copy()
             if previous is not None:  # constant velocity of the head in the image
                 start.similarity = 2 * params.similarity - previous.similarity
@@ -375,12 +380,12 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
             ok = fit.score >= MIN_SCORE
             previous, params = (params, fit.params) if ok else (None, params)
             succeeded += ok
-            rows.append(_row(index, stamp, fit, ok, analysis))
+            boxes = [_box_at(analysis.boxes[r], fit, flow.centre) for r in REGIONS]
+            rows.append(_row(index, stamp, fit, ok, boxes))
             measured.append(fit.params.a)
             oks.append(ok)
             if ok:
                 a = fit.params.a
-                boxes = [_box_at(analysis.boxes[r], fit, flow.centre) for r in REGIONS]
                 if _inside(boxes, flow.size) and abs(fit.params.turn).max() < 5.0:
                     for name, vector in library.items():
                         s = _strength(a, vector)

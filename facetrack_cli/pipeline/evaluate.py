@@ -232,7 +232,7 @@ def evaluate(
     truth: pd.DataFrame,
     *,
     reference: str = "a",
-    estimate: str = "x",
+    estimate: str | None = None,
     max_lag_frames: int = MAX_LAG_FRAMES,
     fps: float | None = None,
     moving_threshold: float = MOVING_THRESHOLD,
@@ -252,8 +252,9 @@ def evaluate(
         synth's truth: ``frame``, ``timestamp``, ``a.<muscle>``, ``q.<muscle>``, ...
     reference : {"a", "q"}
         Truth prefix of the primary comparison (activation, or deformation state).
-    estimate : {"x", "y", "q"}
-        States prefix of the primary comparison (``q``: an analysis's measured states).
+    estimate : {"x", "y", "q"}, optional
+        States prefix of the primary comparison; by default ``x``, or ``q`` for states that
+        have neither ``x.*`` nor ``y.*`` but ``q.*`` (an analysis's measured states).
     max_lag_frames : int
         Lag search range ±frames (capped at half the take).
     fps : float, optional
@@ -291,6 +292,10 @@ def evaluate(
     """
     if reference not in REFERENCES:
         raise ValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
+    if estimate is None:
+        analysis = not muscle_columns(states, "x") and not muscle_columns(states, "y") \
+            and bool(muscle_columns(states, "q"))
+        estimate = "q" if analysis else "x"
     if estimate not in ESTIMATES:
         raise ValueError(f"estimate must be one of {ESTIMATES}, got {estimate!r}")
     if max_lag_frames < 0:
@@ -417,12 +422,8 @@ def evaluate_files(states_path: Path, truth_path: Path, **options: Any) -> Repor
     if states_path.suffix.lower() == ".exr" and options.get("fps") is None:
         stored = read_exr_attributes(states_path).get("fps")
         options["fps"] = float(stored[0]) if stored is not None else None
-    states = read_states(states_path)
-    if "estimate" not in options and not muscle_columns(states, "x") \
-            and not muscle_columns(states, "y") and muscle_columns(states, "q"):
-        options["estimate"] = "q"  # an analysis: its measured states are the estimate
     return evaluate(
-        states,
+        read_states(states_path),
         read_truth(truth_path),
         states_name=str(states_path),
         truth_name=str(truth_path),

@@ -31,7 +31,7 @@ from facetrack_cli.io.bundle import bundle_hash, load_bundle, load_bundle_bytes
 from facetrack_cli.io.states import write_states
 from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.kalman.filters import make_filter
-from facetrack_cli.kalman.model import DEFAULT_RATE_TAU
+from facetrack_cli.kalman.model import MIN_NOISE, rate_intensity
 from facetrack_cli.match import align
 from facetrack_cli.match.bank import TemplateBank
 from facetrack_cli.match.regions import COMMAND_ENGINES
@@ -48,8 +48,6 @@ from facetrack_cli.pipeline.scaling import FrameScale, frame_scale
 from facetrack_cli.progress import progress
 
 FILTERS = ("none", "ctkf", "predictive", "smooth")
-#: Floor of the measurement noise standard deviation (activation units).
-MIN_NOISE = 0.01
 #: Share of the leave-one-out error the filters take as white measurement noise. The
 #: leave-one-out error measures interpolation between labeled expressions, much of it
 #: slow bias that filtering cannot remove; taken whole it made the filters smooth too
@@ -58,12 +56,6 @@ MIN_NOISE = 0.01
 NOISE_FRACTION = 0.5
 #: Frames below this confidence do not update the filters (they are predicted).
 MIN_CONFIDENCE = TRUSTED_CONFIDENCE
-#: RMS rate of change of the activations the filters' prior allows (1/s). Blinks close
-#: in about 0.1 s and visemes change in 0.1–0.2 s (rates of 5–10 /s). On synthetic takes
-#: this gave the lowest error for the causal filters and the smoother alike; a slower
-#: prior (0.75 /s) lagged by 0.6 frame and raised the RMSE by half, because the RBF
-#: observations' error is mostly slow bias, which no prior removes, not white noise.
-ACTIVATION_RATE = 7.5
 
 
 @dataclass
@@ -416,8 +408,7 @@ def estimate(table: pd.DataFrame, model: TrackModel, kind: str, fps: float) -> n
     # the leave-one-out error is the measurement noise; a perfect fit must not make the
     # filter trust Y(t) blindly
     noise = np.maximum(np.nan_to_num(NOISE_FRACTION * model.loo, nan=MIN_NOISE), MIN_NOISE)
-    q = 2.0 * ACTIVATION_RATE**2 / DEFAULT_RATE_TAU  # white-noise intensity of the rate
-    estimator = make_filter(kind, model.dynamics, noise, 1.0 / fps, q_intensity=q)
+    estimator = make_filter(kind, model.dynamics, noise, 1.0 / fps, q_intensity=rate_intensity())
     X = estimator.update(Y, success if kind == "none" else valid)
     if kind == "smooth":
         X = np.asarray(estimator.finish())
