@@ -33,7 +33,7 @@ import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -415,17 +415,20 @@ def train(
 
 
 def track(
-    video: PathLike, model: Model | PathLike, *, filter: str = "predictive",
-    engine: str = "auto", quiet: bool = True,
-) -> pd.DataFrame:
+    video: PathLike,
+    model: Model | PathLike | Sequence[PathLike] | Mapping[str, Model | PathLike],
+    *, filter: str = "predictive", engine: str = "auto", quiet: bool = True,
+) -> Any:
     """Track muscle states in a video (``facetrack track``): V(t) → Y(t) → X̂(t).
 
     Parameters
     ----------
     video : path-like
         A video file FFmpeg decodes, or a folder of numbered images.
-    model : Model or path-like
-        A :class:`Model`, or the path of a ``.ftm`` bundle.
+    model : Model, path-like, sequence of path-like, or mapping of str to either
+        A :class:`Model`, or the path of a ``.ftm`` bundle: one person. Several people in
+        one video, one model each: their bundles' paths (each person named after the file's
+        stem, as ``facetrack track -m a.ftm -m b.ftm`` names them), or ``{name: model}``.
     filter : {"none", "ctkf", "predictive", "smooth"}
         Raw Y(t), the paper's continuous Kalman filter, lag-free prediction, or offline
         smoothing.
@@ -438,26 +441,46 @@ def track(
 
     Returns
     -------
-    pandas.DataFrame
-        One row per frame, the columns of the state CSV: ``frame``, ``timestamp`` (s),
-        ``success`` (0/1), ``confidence`` (0–1), ``x.*`` (estimates), ``y.*`` (observations),
-        ``score.*``, ``peak.*.x|y`` and ``roi.*.x|y|w|h`` (the video's pixels, whatever the
-        resize), ``pose.scale|roll|tx|ty`` (``scale``: the face's size against the model's
-        trained face in the frames as resized, ÷ ``frame_scale`` for the video's pixels;
-        ``tx|ty`` in the video's pixels), and ``pose.yaw|pitch`` (degrees) from a model with
-        head views.
+    pandas.DataFrame, or dict of str to pandas.DataFrame
+        One person: one row per frame, the columns of the state CSV: ``frame``,
+        ``timestamp`` (s), ``success`` (0/1), ``confidence`` (0–1), ``x.*`` (estimates),
+        ``y.*`` (observations), ``score.*``, ``peak.*.x|y`` and ``roi.*.x|y|w|h`` (the video's
+        pixels, whatever the resize), ``pose.scale|roll|tx|ty`` (``scale``: the face's size
+        against the model's trained face in the frames as resized, ÷ ``frame_scale`` for the
+        video's pixels; ``tx|ty`` in the video's pixels), and ``pose.yaw|pitch`` (degrees)
+        from a model with head views.
         ``attrs``: ``fps``, ``source``, ``model_hash``, ``facetrack_version``, ``muscles``,
         ``filter``, ``engine``, ``frame_scale`` (the factor the frames were resized by,
         chosen from the face's size; what the EXR header holds).
+        Several people: each one's table by name, ``attrs`` also holding ``person``.
+
+    Raises
+    ------
+    FacetrackError
+        A model given twice, or two people of one name (usage).
     """
-    from facetrack_cli.pipeline.track import TrackOptions, track_video
+    from facetrack_cli.pipeline.people import person_names
+    from facetrack_cli.pipeline.track import TrackOptions, track_people, track_video
     from facetrack_cli.pipeline.track import load_model as load
 
-    loaded = model._loaded if isinstance(model, Model) else load(Path(model))
+    def loaded(m: Model | PathLike) -> TrackModel:
+        return m._loaded if isinstance(m, Model) else load(Path(m))
+
     options = TrackOptions(filter=filter, quiet=quiet, engine=engine)
-    table, attrs = track_video(Path(video), loaded, options)
-    table.attrs.update(attrs)
-    return table
+    if isinstance(model, Model | str | os.PathLike):
+        table, attrs = track_video(Path(video), loaded(model), options)
+        table.attrs.update(attrs)
+        return table
+    if isinstance(model, Mapping):
+        models = {str(name): loaded(m) for name, m in model.items()}
+    else:
+        paths = [Path(m) for m in model]
+        models = {name: loaded(p) for name, p in zip(person_names(paths), paths, strict=True)}
+    out = {}
+    for name, (table, attrs) in track_people(Path(video), models, options).items():
+        table.attrs.update(attrs)
+        out[name] = table
+    return out
 
 
 def evaluate(

@@ -29,6 +29,9 @@ import click
               default=None, help="CSV with columns frame|time, expression[, intensity].")
 @click.option("--roi", "rois", multiple=True, metavar="REGION=x,y,w,h@FRAME",
               help="Override one box of one labeled frame (or image name). Repeatable.")
+@click.option("--face", type=int, default=None, metavar="N",
+              help="Frames with several people: label the N-th face from the left (1 = "
+              "leftmost); without it such a frame is refused.")
 @click.option("--sheet", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Contact sheet PNG: every labeled frame with its boxes.")
 @click.option("--force", is_flag=True, help="Replace a non-empty output folder.")
@@ -41,6 +44,7 @@ def label(
     images: tuple[str, ...],
     keyframes: Path | None,
     rois: tuple[str, ...],
+    face: int | None,
     sheet: Path | None,
     force: bool,
     quiet: bool,
@@ -54,6 +58,7 @@ def label(
       facetrack label take.mp4 -o me/labels --frame 43=neutral --frame 80 --frame 95
       facetrack label take.mp4 -o me/labels --keyframes keys.csv
       facetrack label photos/ -o me/labels --image neutral.jpg=neutral --image grin.jpg=smile
+      facetrack label talk.mp4 -o guest/labels --face 2 --frame 10=neutral --frame 90
     """
     from facetrack_cli.pipeline.label import label as run
     from facetrack_cli.pipeline.label import parse_roi, parse_spec, read_keyframes
@@ -64,7 +69,7 @@ def label(
     if keyframes is not None:
         specs += read_keyframes(keyframes)
     result = run(source, output, specs, [parse_roi(r) for r in rois], sheet=sheet, force=force,
-                 quiet=quiet)
+                 quiet=quiet, face=face)
     click.echo(result.summary)
     click.echo(f"wrote {output} ({len(result.frames)} labeled frames)")
     if sheet is not None:

@@ -15,10 +15,12 @@ from facetrack_cli.cli import engine_option
 @click.option(
     "-m",
     "--model",
-    "model_path",
+    "model_paths",
     required=True,
+    multiple=True,
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="Model bundle from facetrack train (.ftm).",
+    help="Model bundle from facetrack train (.ftm). Several -m: one person each, each "
+    "person's files named after its model (states.csv -> states.host.csv).",
 )
 @click.option(
     "-o",
@@ -82,7 +84,7 @@ from facetrack_cli.cli import engine_option
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def track(
     videos: tuple[Path, ...],
-    model_path: Path,
+    model_paths: tuple[Path, ...],
     output: Path | None,
     exr: Path | None,
     out_dir: Path | None,
@@ -102,13 +104,19 @@ def track(
       facetrack track take2/video.mkv -m face.ftm -o states.csv --exr states.exr
       facetrack track videos/*.mkv -m face.ftm --out-dir states/ --jobs 2
       facetrack track videos/*.mkv -m face.ftm --out-dir states/ --scheduler tcp://host:8786
+      facetrack track talk.mp4 -m host.ftm -m guest.ftm -o states.csv   # states.host.csv, ...
     """
     from facetrack_cli.errors import FacetrackError, UsageProblem
     from facetrack_cli.io.atomic import check_target
     from facetrack_cli.io.bundle import check_bundle
 
-    check_bundle(model_path)  # before the pipeline's imports, which a hostile bundle never needs
-    from facetrack_cli.pipeline.track import TrackOptions, track_one
+    for model_path in model_paths:  # before the pipeline's imports, which a hostile bundle
+        check_bundle(model_path)  # never needs
+    from facetrack_cli.pipeline.people import person_names, person_path
+    from facetrack_cli.pipeline.track import TrackOptions, track_one, track_several
+
+    names = person_names(model_paths)
+    several = len(model_paths) > 1
 
     options = TrackOptions(filter=filter_, quiet=quiet, allow_truncated=allow_truncated,
                            engine=engine)
@@ -120,19 +128,41 @@ def track(
             raise UsageProblem("several videos need --out-dir DIR (one CSV per video)")
         if output is None and exr is None:
             raise UsageProblem("give -o STATES.csv and/or --exr STATES.exr, or --out-dir DIR")
+        if several and jobs is not None and jobs > 1:
+            raise UsageProblem("--jobs: several people (-m) are tracked in one process")
         kinds = ((output, (".csv", ".exr")), (exr, (".exr",)), (overlay, (".mp4",)))
         for target, suffixes in kinds:
             if target is None:
                 continue
-            if target.exists() and not force:
-                raise UsageProblem(f"{target} exists (use --force to overwrite)")
+            named = [target] if not several or target is overlay else [
+                person_path(target, n) for n in names]
+            for path in named:
+                if path.exists() and not force:
+                    raise UsageProblem(f"{path} exists (use --force to overwrite)")
             check_target(target, suffixes)
-        table = track_one(videos[0], model_path, options, csv=output, exr=exr, overlay=overlay)
-        if table.attrs.get("truncated"):
-            click.echo(f"facetrack: warning: {table.attrs['truncated']}", err=True)
-        for target in (output, exr, overlay):
-            if target is not None:
-                click.echo(f"wrote {target}")
+        if not several:
+            table = track_one(videos[0], model_paths[0], options, csv=output, exr=exr,
+                              overlay=overlay)
+            if table.attrs.get("truncated"):
+                click.echo(f"facetrack: warning: {table.attrs['truncated']}", err=True)
+            for target in (output, exr, overlay):
+                if target is not None:
+                    click.echo(f"wrote {target}")
+            return
+        tables = track_several(videos[0], list(model_paths), options, csv=output, exr=exr,
+                               overlay=overlay)
+        truncated = next(iter(tables.values())).attrs.get("truncated")
+        if truncated:
+            click.echo(f"facetrack: warning: {truncated}", err=True)
+        for name, table in tables.items():
+            if not table["success"].any():
+                click.echo(f"facetrack: warning: {name} was not found in {videos[0]} "
+                           "(every frame success 0)", err=True)
+            for target in (output, exr):
+                if target is not None:
+                    click.echo(f"wrote {person_path(target, name)}")
+        if overlay is not None:
+            click.echo(f"wrote {overlay}")
         return
     if output is not None or exr is not None or overlay is not None:
         raise UsageProblem(
@@ -141,7 +171,7 @@ def track(
     from facetrack_cli.pipeline.batch import BATCH_CSV, track_many  # Dask: many videos only
 
     results = track_many(
-        list(videos), model_path, out_dir, options, jobs=jobs or 1, scheduler=scheduler,
+        list(videos), list(model_paths), out_dir, options, jobs=jobs or 1, scheduler=scheduler,
         force=force,
     )
     failed = 0

@@ -83,6 +83,12 @@ class Eyes:
         return float(np.arctan2(dy, dx))
 
 
+#: A second face of a frame counts as a person (:meth:`FaceFinder.people`) from this share of
+#: the largest face's width: smaller cascade hits with an eye pair are texture (hair, a
+#: patterned background) far more often than a person.
+PERSON_SIZE = 0.5
+
+
 class FaceFinder:
     """The face and eye cascades, loaded once."""
 
@@ -146,6 +152,29 @@ class FaceFinder:
                 if best is None or cost < best[0]:
                     best = (cost, Eyes(left=b, right=a))
         return None if best is None else best[1]
+
+    def people(self, grey: np.ndarray, faces: list[Box] | None = None
+               ) -> list[tuple[Box, Eyes]]:
+        """The distinct faces of a frame, each with its eye pair, left to right.
+
+        A candidate counts where the eye cascade finds a pair in it, it is at least
+        :data:`PERSON_SIZE` of the largest such face's width, and its centre lies outside
+        every face already counted (the cascade reports one face at several sizes), taken
+        largest first. ``faces``: the candidates, if :meth:`faces` already gave them.
+        """
+        kept: list[tuple[Box, Eyes]] = []
+        for face in self.faces(grey) if faces is None else faces:
+            x, y, w, h = face
+            if kept and w < PERSON_SIZE * kept[0][0][2]:
+                break  # largest first: the rest are smaller still
+            cx, cy = x + w / 2, y + h / 2
+            if any(kx <= cx <= kx + kw and ky <= cy <= ky + kh
+                   for (kx, ky, kw, kh), _ in kept):
+                continue
+            eyes = self.eyes_in(grey, face)
+            if eyes is not None:
+                kept.append((face, eyes))
+        return sorted(kept, key=lambda k: k[0][0] + k[0][2] / 2)
 
     def find(self, grey: np.ndarray) -> tuple[list[Box], tuple[Box, Eyes] | None]:
         """All face candidates, and the largest with an eye pair the cascade finds (or None)."""

@@ -198,6 +198,9 @@ class FaceTracker:
         self._searched_S = np.zeros((2, 3))
         # the neutral full-face template, half resolution like the face bank
         self._face = face.templates[layout.face_template - self.n_local].astype(np.float32)
+        #: (K, 4) frame boxes (x, y, w, h) of faces other trackers hold: a search anywhere
+        #: never places this face's centre inside one (several people, one per tracker)
+        self.held = np.empty((0, 4))
 
     def _plan_searches(self) -> None:
         """The canonical crop every pass warps into, and each pass's fixed-window search.
@@ -271,6 +274,8 @@ class FaceTracker:
                 continue
             template = cv2.resize(self._face, (tw, th), interpolation=cv2.INTER_AREA)
             scores = ncc(frames_t, torch.from_numpy(template)[None, None])
+            if len(self.held):
+                scores = self._held_out(scores, centre, angles, (tw, th))
             values, xy = subpixel_peak(scores)
             k = int(torch.argmax(values[:, 0]))
             if float(values[k, 0]) > best[0]:
@@ -286,6 +291,43 @@ class FaceTracker:
         S = align.similarity(scale, angle, 0.0, 0.0)
         S[:, 2] = p_full - S[:, :2] @ face_centre
         return S, score
+
+    def _held_out(self, scores: torch.Tensor, centre: np.ndarray, angles: tuple[float, ...],
+                  size: tuple[int, int]) -> torch.Tensor:
+        """``scores`` (A, 1, h, w) of the ``size`` template at ``angles`` about ``centre``
+        (half-resolution frame), with -1 where the template's centre would fall in a
+        :attr:`held` box (full-resolution frame pixels)."""
+        A, _, h, w = scores.shape
+        xs = np.arange(w) + (size[0] - 1) / 2.0
+        ys = np.arange(h) + (size[1] - 1) / 2.0
+        boxes = self.held
+        out = scores.clone()
+        for a, angle in enumerate(angles):
+            R = cv2.getRotationMatrix2D((float(centre[0]), float(centre[1])), -angle, 1.0)
+            Ri = cv2.invertAffineTransform(R)
+            fx = 2.0 * (Ri[0, 0] * xs[None, :] + Ri[0, 1] * ys[:, None] + Ri[0, 2])
+            fy = 2.0 * (Ri[1, 0] * xs[None, :] + Ri[1, 1] * ys[:, None] + Ri[1, 2])
+            inside = np.zeros((h, w), bool)
+            for x, y, bw, bh in boxes:
+                inside |= (fx >= x) & (fx <= x + bw) & (fy >= y) & (fy <= y + bh)
+            out[a, 0][torch.from_numpy(inside)] = -1.0
+        return out
+
+    def forget(self) -> None:
+        """Lose the face held now, with no last good pose to start from: the next group
+        searches the frame for it (as at the start of a video) — for a tracker whose face
+        proved to be another tracker's person's."""
+        self._history = []
+        self._last_good = None
+
+    def start_at(self, S: np.ndarray, rewind: int = 0) -> None:
+        """Hold the face at similarity ``S`` (2, 3) from now on, as if a good frame had just
+        been measured there; ``rewind``: frames of the current group to measure again (the
+        frame count behind the search rationing goes back by as many)."""
+        self._history = [np.asarray(S, dtype=np.float64)]
+        self._gap = 1
+        self._last_good = self._history[0]
+        self._frames -= rewind
 
     # -- measurement ---------------------------------------------------------------------
     def _match(self, frames: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -237,6 +237,23 @@ class ViewTracker:
         W = np.where(W.sum(axis=1, keepdims=True) > 0, W, tracked)
         return W / W.sum(axis=1, keepdims=True)
 
+    def hold_out(self, boxes: np.ndarray) -> None:
+        """Faces that other trackers hold, (K, 4) frame boxes (x, y, w, h): no view's
+        search places this face inside one (:attr:`FaceTracker.held`)."""
+        for tracker in self.trackers:
+            tracker.held = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+
+    def forget(self) -> None:
+        """Lose the face held now (:meth:`FaceTracker.forget`)."""
+        self.trackers[self.current].forget()
+
+    def track_from(self, S: np.ndarray, frames: np.ndarray
+                   ) -> tuple[Measurement, Readings, np.ndarray]:
+        """Track ``frames``, the last frames of the group just tracked, again from the face
+        at similarity ``S`` (2, 3) in the first of them (:meth:`FaceTracker.start_at`)."""
+        self.trackers[self.current].start_at(S, rewind=len(frames))
+        return self.track(frames)
+
     def rois(self, S: np.ndarray, view: np.ndarray) -> dict[str, np.ndarray]:
         """Region boxes (B, 4) in frame pixels, each frame's from its own view's layout."""
         out: dict[str, np.ndarray] = {}

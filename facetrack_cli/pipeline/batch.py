@@ -13,10 +13,12 @@ working folder is not the client's), so the files have the same bytes wherever t
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -24,8 +26,8 @@ from typing import TYPE_CHECKING
 import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
-from facetrack_cli.io.atomic import remove_partials, write_text
-from facetrack_cli.io.states import read_exr_attributes
+from facetrack_cli.io.atomic import atomic_path, remove_partials, write_text
+from facetrack_cli.io.states import read_exr_attributes, write_states
 from facetrack_cli.pipeline.cluster import Interrupted, connect, run_tasks
 
 if TYPE_CHECKING:  # the tracker (torch, OpenCV) is imported where a video is tracked:
@@ -58,6 +60,8 @@ class VideoResult:
         Wall time of the task on its worker (NaN unless tracked in this run).
     error : str
         The one-line reason of a failure, else empty.
+    person : str
+        The person of the row's state files, when several were tracked; else empty.
     """
 
     video: str
@@ -68,6 +72,8 @@ class VideoResult:
     frame_scale: float = math.nan
     seconds: float = math.nan
     error: str = ""
+    #: The person, with several models (:mod:`~facetrack_cli.pipeline.people`); else "".
+    person: str = ""
 
     @property
     def message(self) -> str:
@@ -75,17 +81,22 @@ class VideoResult:
         if self.status == "failed":
             return self.error
         text = f"{self.frames} frames, success {100 * self.success_rate:.1f} %"
+        if self.person:
+            text = f"{self.person}: {text}"
         return text if self.status == "ok" else f"{text} (outputs exist)"
 
 
-def outputs_for(video: Path, out_dir: Path) -> tuple[Path, Path]:
-    """``DIR/<video-stem>.csv`` and ``.exr`` (a folder of images is named by the folder)."""
+def outputs_for(video: Path, out_dir: Path, person: str = "") -> tuple[Path, Path]:
+    """``DIR/<video-stem>.csv`` and ``.exr`` (a folder of images is named by the folder);
+    a ``person``'s of several, ``DIR/<video-stem>.<person>.csv`` and ``.exr``."""
     stem = video.name if video.is_dir() else video.stem
+    if person:
+        stem = f"{stem}.{person}"
     return out_dir / f"{stem}.csv", out_dir / f"{stem}.exr"
 
 
 def _summary(video: str, status: str, table: pd.DataFrame, frame_scale: float,
-             seconds: float) -> VideoResult:
+             seconds: float, person: str = "") -> VideoResult:
     n = len(table)
     return VideoResult(
         video,
@@ -95,6 +106,7 @@ def _summary(video: str, status: str, table: pd.DataFrame, frame_scale: float,
         mean_confidence=float(table["confidence"].mean()) if n else 0.0,
         frame_scale=frame_scale,
         seconds=seconds,
+        person=person,
     )
 
 
@@ -125,22 +137,58 @@ def track_task(
     return _summary(video, "ok", table, attrs["frame_scale"], time.perf_counter() - start)
 
 
-def _skipped(video: str, csv_path: Path, exr_path: Path) -> VideoResult:
+def people_task(
+    video: str,
+    source: str,
+    out_dir: str,
+    options: TrackOptions,
+    *,
+    bundles: list[bytes],
+    model_names: list[str],
+) -> list[VideoResult]:
+    """One video and several people on a worker (:func:`~facetrack_cli.pipeline.track.
+    track_people`): each person's two state files in ``out_dir`` (all or none), a row each.
+    A FacetrackError becomes a failed row for every person."""
+    from facetrack_cli.pipeline.people import person_names
+    from facetrack_cli.pipeline.track import model_from_bytes, track_people
+
+    names = person_names([Path(n) for n in model_names])
+    start = time.perf_counter()
+    try:
+        models = {name: model_from_bytes(b, Path(n))
+                  for name, b, n in zip(names, bundles, model_names, strict=True)}
+        tracked = track_people(Path(source), models, options)
+        first = next(iter(tracked.values()))[1]
+        if "truncated" in first and not options.allow_truncated:
+            raise FacetrackError(f"{first['truncated']} (--allow-truncated keeps the frames "
+                                 "decoded)")
+        with contextlib.ExitStack() as stack:  # every person's files land, or none
+            for name, (table, attrs) in tracked.items():
+                for target in outputs_for(Path(video), Path(out_dir), name):
+                    write_states(stack.enter_context(atomic_path(target)), table, attrs)
+    except FacetrackError as exc:
+        return [VideoResult(video, "failed", error=str(exc), person=n) for n in names]
+    seconds = time.perf_counter() - start
+    return [_summary(video, "ok", table, attrs["frame_scale"], seconds, name)
+            for name, (table, attrs) in tracked.items()]
+
+
+def _skipped(video: str, csv_path: Path, exr_path: Path, person: str = "") -> VideoResult:
     try:
         table = pd.read_csv(csv_path, usecols=["success", "confidence"])
     except (OSError, ValueError, pd.errors.ParserError):
-        return VideoResult(video, "skipped")
+        return VideoResult(video, "skipped", person=person)
     try:
         stored = read_exr_attributes(exr_path).get("frame_scale")
     except FacetrackError:
         stored = None
     frame_scale = float(stored[0]) if stored is not None else math.nan
-    return _summary(video, "skipped", table, frame_scale, math.nan)
+    return _summary(video, "skipped", table, frame_scale, math.nan, person)
 
 
 def track_many(
     videos: list[Path],
-    model_path: Path,
+    model_paths: Path | list[Path],
     out_dir: Path,
     options: TrackOptions,
     jobs: int = 1,
@@ -153,19 +201,23 @@ def track_many(
     ----------
     videos : list of Path
         Files (or folders of images) every worker can read; their stems name the outputs.
-    model_path : Path
-        The bundle, read here and sent to the workers.
+    model_paths : Path or list of Path
+        The bundle, read here and sent to the workers; several: one person each
+        (:mod:`~facetrack_cli.pipeline.people`), each person's outputs named
+        ``<stem>.<person>.csv`` and ``.exr``, and a row each in :data:`BATCH_CSV`, which
+        then has a ``person`` column.
     out_dir : Path
         Created if missing; gets ``<stem>.csv``, ``<stem>.exr`` and :data:`BATCH_CSV`.
     jobs, scheduler
         Where the tasks run (see :func:`~facetrack_cli.pipeline.cluster.connect`).
     force : bool
-        Track again videos whose two outputs exist.
+        Track again videos whose outputs all exist.
 
     Returns
     -------
     list of VideoResult
-        In the order of ``videos``; also written to ``out_dir/batch.csv``.
+        In the order of ``videos`` (and of the people within a video); also written to
+        ``out_dir/batch.csv``.
 
     Raises
     ------
@@ -174,6 +226,10 @@ def track_many(
         :class:`~facetrack_cli.pipeline.cluster.Interrupted` on Ctrl-C (the tasks are
         cancelled; finished videos keep their complete outputs, nothing else is left).
     """
+    paths = [model_paths] if isinstance(model_paths, Path) else list(model_paths)
+    from facetrack_cli.pipeline.people import person_names
+
+    names = person_names(paths) if len(paths) > 1 else [""]
     stems = [outputs_for(v, out_dir)[0].stem for v in videos]
     repeated = sorted({s for s in stems if stems.count(s) > 1})
     if repeated:
@@ -184,32 +240,48 @@ def track_many(
         raise FacetrackError(
             f"--out-dir: a video named '{Path(BATCH_CSV).stem}' would overwrite {BATCH_CSV}"
         )
-    try:
-        bundle = model_path.read_bytes()
-    except OSError as exc:
-        raise FacetrackError(f"{model_path}: cannot read ({exc.strerror or exc})") from None
+    bundles = []
+    for path in paths:
+        try:
+            bundles.append(path.read_bytes())
+        except OSError as exc:
+            raise FacetrackError(f"{path}: cannot read ({exc.strerror or exc})") from None
     from facetrack_cli.pipeline.track import model_from_bytes
 
-    model_from_bytes(bundle, model_path)  # a bad bundle is refused before any work
-    results: dict[int, VideoResult] = {}
+    for bundle, path in zip(bundles, paths, strict=True):
+        model_from_bytes(bundle, path)  # a bad bundle is refused before any work
+
+    def targets(i: int) -> list[Path]:
+        return [p for n in names for p in outputs_for(videos[i], out_dir, n)]
+
+    results: dict[int, list[VideoResult]] = {}
     todo: list[int] = []
     for i, v in enumerate(videos):
-        csv_path, exr_path = outputs_for(v, out_dir)
-        if csv_path.exists() and exr_path.exists() and not force:
-            results[i] = _skipped(str(v), csv_path, exr_path)
+        if all(p.exists() for p in targets(i)) and not force:
+            results[i] = [_skipped(str(v), *outputs_for(v, out_dir, n), person=n) for n in names]
         else:
             todo.append(i)
     quiet = replace(options, quiet=True)
     calls = []
     for i in todo:
-        csv_path, exr_path = (p.resolve() for p in outputs_for(videos[i], out_dir))
-        args = (str(videos[i]), str(videos[i].resolve()), str(csv_path), str(exr_path), quiet)
+        if len(paths) == 1:
+            csv_path, exr_path = (p.resolve() for p in outputs_for(videos[i], out_dir))
+            args: tuple[object, ...] = (str(videos[i]), str(videos[i].resolve()), str(csv_path),
+                                        str(exr_path), quiet)
+        else:
+            args = (str(videos[i]), str(videos[i].resolve()), str(out_dir.resolve()), quiet)
         calls.append((f"track-{stems[i]}", args))
 
-    def failed(k: int, exc: BaseException) -> VideoResult:
+    def failed(k: int, exc: BaseException) -> list[VideoResult]:
         reason = " ".join(str(exc).split()) or "no message"
-        return VideoResult(str(videos[todo[k]]), "failed", error=f"{type(exc).__name__}: {reason}")
+        return [VideoResult(str(videos[todo[k]]), "failed",
+                            error=f"{type(exc).__name__}: {reason}", person=n) for n in names]
 
+    function: Callable[..., VideoResult | list[VideoResult]] = track_task
+    shared: dict[str, object] = {"bundle": bundles[0], "model_name": str(paths[0])}
+    if len(paths) > 1:
+        function = people_task
+        shared = {"bundles": bundles, "model_names": [str(p) for p in paths]}
     try:
         # no cluster for nothing to do, nor more local workers than videos
         local_jobs = max(1, min(jobs, len(todo)))
@@ -217,10 +289,10 @@ def track_many(
             out_dir.mkdir(parents=True, exist_ok=True)  # once a cluster is there to fill it
             done = run_tasks(
                 client,
-                track_task,
+                function,
                 calls,
-                failed,
-                shared={"bundle": bundle, "model_name": str(model_path)},
+                failed if len(paths) > 1 else (lambda k, exc: failed(k, exc)[0]),
+                shared=shared,
                 desc="videos",
                 unit="video",
                 quiet=options.quiet,
@@ -231,26 +303,30 @@ def track_many(
         # a worker killed mid-write leaves its temporary files: the task ran again
         # elsewhere, or was cancelled
         for i in todo:
-            for target in outputs_for(videos[i], out_dir):
+            for target in targets(i):
                 remove_partials(target)
-    results.update(zip(todo, done, strict=True))
-    rows = [results[i] for i in range(len(videos))]
+    for i, result in zip(todo, done, strict=True):
+        results[i] = list(result) if isinstance(result, list) else [result]
+    rows = [r for i in range(len(videos)) for r in results[i]]
     write_text(out_dir / BATCH_CSV, batch_table(rows))
     return rows
 
 
 def batch_table(rows: list[VideoResult]) -> str:
-    """``batch.csv``: :data:`BATCH_COLUMNS`, one row per video; unknown numbers empty."""
+    """``batch.csv``: :data:`BATCH_COLUMNS`, one row per video (several people: a row per
+    video and person, ``person`` after ``video``); unknown numbers empty."""
 
     def number(value: float, spec: str) -> str:
         return format(value, spec) if math.isfinite(value) else ""
 
+    people = any(r.person for r in rows)  # several people: a row per video and person
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(BATCH_COLUMNS)
+    writer.writerow([BATCH_COLUMNS[0], *(["person"] if people else []), *BATCH_COLUMNS[1:]])
     for r in rows:
         writer.writerow([
             r.video,
+            *([r.person] if people else []),
             "" if r.frames is None else r.frames,
             number(r.success_rate, ".4f"),
             number(r.mean_confidence, ".4f"),

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from facetrack_cli.io.atomic import atomic_path
-from facetrack_cli.pipeline.track import load_model
+from facetrack_cli.pipeline.trackmodel import load_model
 from facetrack_cli.report import template_sheet
 
 

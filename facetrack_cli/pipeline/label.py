@@ -105,6 +105,8 @@ class LabeledFrame:
     found: str = ""
     #: (k,) activations measured by the analysis (a label that names no expression)
     measured: np.ndarray | None = None
+    #: the eye centres its boxes were placed from
+    eyes: Eyes | None = None
 
     @property
     def place(self) -> str:
@@ -338,9 +340,11 @@ def _centre(box: Box) -> np.ndarray:
 
 
 def _find_boxes(source: Path, frames: list[LabeledFrame], rois: Sequence[RoiOverride],
-                quiet: bool) -> None:
+                quiet: bool, face: int | None = None) -> None:
     """Fill each frame's boxes: from the eyes (cascade, or the neutral frame's eye band),
-    then the ``--roi`` overrides."""
+    then the ``--roi`` overrides. ``face``: the frames show several people, and the labels
+    are for the ``face``-th from the left (1-based, :meth:`~facetrack_cli.match.detect.
+    FaceFinder.people`); without it a frame with several is refused."""
     finder = FaceFinder()
     order = sorted(range(len(frames)), key=lambda i: frames[i].spec.expression != "neutral")
     reference: tuple[np.ndarray, Eyes] | None = None
@@ -358,6 +362,19 @@ def _find_boxes(source: Path, frames: list[LabeledFrame], rois: Sequence[RoiOver
             else:
                 faces, hit = finder.find(grey)
                 cascade = None if hit is None else hit[1]
+                people = finder.people(grey, faces) if faces else []
+                if face is not None:
+                    if face > len(people):
+                        raise FacetrackError(
+                            f"{source}: {f.place}: --face {face}: {len(people)} face(s) with "
+                            f"both eyes found {hint}")
+                    chosen, cascade = people[face - 1]
+                    faces = [chosen]
+                elif len(people) > 1:
+                    raise FacetrackError(
+                        f"{source}: {f.place}: {len(people)} faces found; choose whose "
+                        f"label it is with --face N (1 = leftmost) or --roi "
+                        f"face=x,y,w,h@{f.key}")
             if not faces:
                 raise FacetrackError(f"{source}: {f.place} ({f.spec.expression}): no face found "
                                      f"{hint}")
@@ -378,6 +395,7 @@ def _find_boxes(source: Path, frames: list[LabeledFrame], rois: Sequence[RoiOver
             f.found = how if reference is None else f"{how} (NCC {score:.2f} with neutral)"
         if reference is None:
             reference = (grey, eyes)
+        f.eyes = eyes
         f.boxes = _inside(source, f, {**region_boxes(eyes), **given})
 
 
@@ -428,21 +446,18 @@ def _measure(source: Path, frames: Sequence[LabeledFrame]) -> None:
 
     neutral = next(f for f in frames if f.spec.expression == "neutral")
     grey = cv2.cvtColor(neutral.image, cv2.COLOR_BGR2GRAY)
-    finder = FaceFinder()
-    found = finder.find(grey)[1]
-    if found is None:
+    if neutral.eyes is None:
         raise FacetrackError(f"{source}: {neutral.place} (neutral): no face with both eyes "
                              "found, which the frames labeled without an expression are "
                              "measured against")
-    analysis = _Analysis(grey, found[1], f"{source}: {neutral.place}")
+    analysis = _Analysis(grey, neutral.eyes, f"{source}: {neutral.place}")
     for f in frames:
         if f.spec.expression != MEASURED:
             continue
         image = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)  # the neutral's size (checked)
         fit = analysis.flow.fit(image)
-        eyes = finder.find(image)[1]
-        if eyes is not None:
-            retry = analysis.flow.fit(image, analysis.from_eyes(eyes[1]))
+        if f.eyes is not None:  # the eyes its boxes were placed from
+            retry = analysis.flow.fit(image, analysis.from_eyes(f.eyes))
             fit = retry if retry.score > fit.score else fit
         if fit.score < MIN_SCORE:
             raise FacetrackError(f"{source}: {f.place} ({f.spec.origin}): the analysis does "
@@ -485,17 +500,21 @@ def label(
     sheet: Path | None = None,
     force: bool = False,
     quiet: bool = False,
+    face: int | None = None,
 ) -> LabelResult:
     """Write the labels folder ``output`` (and the contact sheet ``sheet``) for ``specs``.
 
-    Nothing is written unless every frame is found, labeled once and boxed.
+    Nothing is written unless every frame is found, labeled once and boxed. ``face``: the
+    labels are for the ``face``-th person from the left of frames that show several
+    (1-based); without it, a frame with several faces is refused.
 
     Raises
     ------
     UsageProblem
         No labels, no neutral frame, a non-empty ``output`` without ``force``, bad ``--roi``.
     FacetrackError
-        A frame or time past the end, a frame labeled twice, no face or eyes found.
+        A frame or time past the end, a frame labeled twice, no face or eyes found,
+        several faces and no ``face`` (or fewer than ``face``).
     """
     if not specs:
         raise UsageProblem(f"{source}: nothing to label (give --frame, --time, --image or "
@@ -507,7 +526,9 @@ def label(
     frames = _load_images(source, specs) if source.is_dir() else _load_video_frames(
         source, specs, quiet)
     _check_labels(source, frames, rois)
-    _find_boxes(source, frames, rois, quiet)
+    if face is not None and face < 1:
+        raise UsageProblem(f"--face: {face}: faces are counted from 1 (the leftmost)")
+    _find_boxes(source, frames, rois, quiet, face)
     if any(f.spec.expression == MEASURED for f in frames):
         _measure(source, frames)
     # folders above the outputs (``-o me/labels --sheet me/labels.png``) are made only now

@@ -31,7 +31,7 @@ from facetrack_cli.fem.model import FaceModel, build_face_model, static_response
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.video import VideoSink, open_video
 from facetrack_cli.match.tracker import ROI_REGIONS
-from facetrack_cli.pipeline.track import TrackModel
+from facetrack_cli.pipeline.trackmodel import TrackModel
 from facetrack_cli.progress import progress
 from facetrack_cli.render.camera import Camera, Pose
 from facetrack_cli.render.scene import FaceScene, Light, render
@@ -435,3 +435,72 @@ def write_overlay(
             raise FacetrackError(
                 f"{video}: gave {i} frames on re-reading, its tracking table has {len(frames)}"
             )
+
+
+#: Box colours of the people of a several-person overlay (BGR), in the order given.
+PERSON_COLOURS = ((80, 200, 255), (255, 160, 60), (120, 230, 120), (200, 120, 255),
+                  (60, 220, 220), (230, 230, 230))
+
+
+def draw_people(image: np.ndarray, people: dict[str, Frames], i: int, style: Style) -> None:
+    """Draw frame ``i``'s face box of every person found in it, with their name and
+    confidence, onto ``image`` (H, W, 3) in place; a person not found is listed as lost."""
+    t = style.thickness
+    face = ROI_REGIONS.index("face")
+    for k, (name, frames) in enumerate(people.items()):
+        colour = PERSON_COLOURS[k % len(PERSON_COLOURS)]
+        ok = bool(frames.success[i])
+        style.text(image, f"{name} {'ok' if ok else 'LOST'} {frames.confidence[i]:.2f}",
+                   (2 * t, (k + 1) * style.line), colour if ok else LOST_COLOUR)
+        x, y, bw, bh = frames.rois[i, face]
+        if not ok or not np.all(np.isfinite((x, y, bw, bh))) or bw <= 0 or bh <= 0:
+            continue
+        cv2.rectangle(image, (round(x), round(y)), (round(x + bw - 1), round(y + bh - 1)),
+                      colour, t)
+        style.text(image, name, (round(x), max(style.line, round(y) - t)), colour)
+
+
+def write_people_overlay(
+    video: Path, tables: dict[str, pd.DataFrame], models: dict[str, TrackModel], overlay: Path,
+    quiet: bool,
+) -> None:
+    """Write the preview of several people tracked in ``video`` to ``overlay`` (mp4v,
+    atomic): the input with every person's face box and name, then each person's tracked
+    face model with its gauges, side by side ((1 + P)·W × H pixels).
+
+    Raises
+    ------
+    FacetrackError
+        The video does not give one frame per table row, or the file cannot be written.
+    """
+    source = open_video(video)
+    people = {name: frames_of(table, models[name]) for name, table in tables.items()}
+    n = len(next(iter(people.values())))
+    width, height = source.size
+    renderer = FaceRenderer((width, height))
+    style = Style(height)
+    i = 0
+    with (
+        progress(total=n, desc=f"overlay {Path(video).name}", quiet=quiet) as bar,
+        VideoSink(overlay, source.fps, ((1 + len(people)) * width, height),
+                  codec="mp4v") as sink,
+    ):
+        for batch, _ in source.batches(BATCH):
+            for frame in batch:
+                if i >= n:
+                    raise FacetrackError(f"{video}: has more frames than its tracking table ({n})")
+                left = frame.copy()
+                draw_people(left, people, i, style)
+                panels = [left]
+                for k, (name, frames) in enumerate(people.items()):
+                    right = renderer(frames.X[i])
+                    draw_gauges(right, frames.X[i], style)
+                    style.text(right, name, (2 * style.thickness, height - 2 * style.thickness
+                                             - 1), PERSON_COLOURS[k % len(PERSON_COLOURS)])
+                    panels.append(right)
+                sink.write(np.concatenate(panels, axis=1))
+                i += 1
+            bar.update(len(batch))
+        if i != n:
+            raise FacetrackError(
+                f"{video}: gave {i} frames on re-reading, its tracking table has {n}")

@@ -30,15 +30,9 @@ import pandas as pd
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.match.tracker import GROUP
+from facetrack_cli.pipeline.measure import Rows, TrackOptions, measure_rows, rows_table
 from facetrack_cli.pipeline.scaling import FrameScale
-from facetrack_cli.pipeline.track import (
-    Rows,
-    TrackModel,
-    TrackOptions,
-    _table,
-    load_model,
-    measure_rows,
-)
+from facetrack_cli.pipeline.trackmodel import TrackModel, load_model
 from facetrack_cli.progress import progress
 
 #: Frames tracked before each seam and dropped (about 2 s at 30 fps). On the fixture clip
@@ -147,7 +141,8 @@ def measure_segments(
             break  # the stream ended inside this segment
     if not chunks:
         raise FacetrackError(f"{video_path}: no frames decoded")
-    table = _table(chunks, model.muscles, model.manifest["templates"], model.pose is not None)
+    table = rows_table(chunks, model.muscles, model.manifest["templates"],
+                       model.pose is not None)
     return table, float(video.fps), None if shortfall is None else TruncatedVideo(*shortfall)
 
 

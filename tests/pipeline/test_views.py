@@ -22,7 +22,7 @@ from facetrack_cli.io.video import open_video
 from facetrack_cli.match import views as views_module
 from facetrack_cli.match.tracker import GROUP, one_thread
 from facetrack_cli.match.views import BLEND_BAND, blend_weights, grid_of
-from facetrack_cli.pipeline import track as track_module
+from facetrack_cli.pipeline import trackmodel as trackmodel_module
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize, view_name
 from facetrack_cli.pipeline.track import TrackOptions, load_model, measure_video
 from facetrack_cli.pipeline.train import save, train
@@ -241,7 +241,7 @@ def test_only_the_frames_turned_between_views_are_blended(
     is the same; Y(t) differs only on the frames that the renderer turned between two
     views (the views at 0 and ±15° share the frames near ±7.5°)."""
     model = load_model(takes / "views.ftm")
-    monkeypatch.setattr(track_module, "ViewTracker",
+    monkeypatch.setattr(trackmodel_module, "ViewTracker",
                         functools.partial(views_module.ViewTracker, band=0.0))
     nearest, _, _ = measure_video(next((takes / "test").glob("video.*")), model,
                                   TrackOptions(quiet=True))
