@@ -245,3 +245,35 @@ def test_frames_without_an_expression_are_measured(facetrack: Facetrack, tmp_pat
         assert np.abs(labels.activations[row] - shown).mean() < 0.05, frame
     np.testing.assert_allclose(labels.activations[3], [LIBRARY["smile"].get(m, 0.0)
                                                        for m in MUSCLE_NAMES])
+
+
+TWO = FIXTURES / "bad" / "two_faces"  # two people side by side, each 160×120
+
+
+def test_a_frame_with_two_faces_is_refused_saying_how_to_choose(
+        facetrack: Facetrack, tmp_path: Path) -> None:
+    out = tmp_path / "labels"
+    outcome = facetrack("label", TWO, "-o", out, "--image", "two.png=neutral", "--quiet")
+    outcome.assert_refused("two.png", "2 faces", "--face N")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("face", "left"), [(1, True), (2, False)])
+def test_face_n_labels_the_nth_face_from_the_left(facetrack: Facetrack, tmp_path: Path,
+                                                   face: int, left: bool) -> None:
+    out = tmp_path / "labels"
+    outcome = facetrack("label", TWO, "-o", out, "--image", "two.png=neutral",
+                        "--face", face, "--quiet")
+    assert outcome.code == 0, outcome.stderr
+    labels = read_labels(out, MUSCLE_NAMES, LIBRARY)
+    for region in ("eye_l", "eye_r", "mouth", "face"):
+        x, _, w, _ = labels.rois[region][0]
+        assert (x + w <= 160) if left else (x >= 160), (region, x, w)
+
+
+def test_face_n_beyond_the_faces_found_is_refused(facetrack: Facetrack, tmp_path: Path) -> None:
+    out = tmp_path / "labels"
+    outcome = facetrack("label", TWO, "-o", out, "--image", "two.png=neutral", "--face", 3,
+                        "--quiet")
+    outcome.assert_refused("--face 3", "2 face(s)")
+    assert not out.exists()
