@@ -374,9 +374,19 @@ def build_templates(
     return names, regions, pixels
 
 
-@dataclass
+@dataclass(frozen=True)
 class _View:
-    """One head view's part of training: its rows, neutral frame, boxes and templates."""
+    """One head view's part of training: its rows, neutral frame, boxes and action images.
+
+    Attributes
+    ----------
+    name : the view's name in ``labels.csv`` (``front`` where there is one view).
+    rows : label rows of the view (its templates' frames, mixtures, frames of takes).
+    neutral : the label row of its neutral frame (:func:`_canonical_row`).
+    groups : its template rows per facial action (:func:`_groups`).
+    boxes : region → canonical (x, y, w, h) box (:func:`_region_boxes`).
+    canon_images : action → its first frame warped into the canonical face frame.
+    """
 
     name: str
     rows: np.ndarray
@@ -384,27 +394,123 @@ class _View:
     groups: dict[str, list[int]]
     boxes: dict[str, tuple[float, float, float, float]]
     canon_images: dict[str, np.ndarray]
-    pixels: list[np.ndarray] | None = None
-    tracker: FaceTracker | None = None
+
+    @property
+    def neutral_action(self) -> str:
+        """The facial action whose group holds the neutral frame."""
+        return _action_of(self.groups, self.neutral)
 
 
 def _views(labels: LabelSet, S: np.ndarray, canon: np.ndarray,
            region_map: dict[str, list[str]], size: tuple[int, int]) -> list[_View]:
-    """Every view's rows, neutral frame, canonical boxes and canonical action images."""
+    """Every view of ``labels`` (:func:`_view`), in ``labels.view_names`` order.
+
+    Raises FacetrackError when there are several views and a frame has no head turn.
+    """
     if len(labels.view_names) > 1 and np.isnan(labels.poses).any():
         raise FacetrackError(f"{labels.folder / 'labels.csv'}: {len(labels.view_names)} views "
                              "need the head turn of every frame (pose.yaw, pose.pitch columns)")
-    views = []
-    for name in labels.view_names:
-        neutral = _canonical_row(labels, name)
-        groups = _groups(labels, name)
-        boxes = _region_boxes(labels, S, groups, neutral, region_map, size)
-        # the canonical view of each action: its first frame (synth renders it unposed)
-        canon_images = {action: canon[members[0]] for action, members in groups.items()}
-        canon_images[_action_of(groups, neutral)] = canon[neutral]
-        rows = np.flatnonzero(np.asarray(labels.views) == name)
-        views.append(_View(name, rows, neutral, groups, boxes, canon_images))
-    return views
+    return [_view(labels, name, S, canon, region_map, size) for name in labels.view_names]
+
+
+def _view(labels: LabelSet, name: str, S: np.ndarray, canon: np.ndarray,
+          region_map: dict[str, list[str]], size: tuple[int, int]) -> _View:
+    """View ``name`` of ``labels``: ``S`` (N, 2, 3) are the label frames' canonical → image
+    similarities and ``canon`` (N, H, W) the frames warped into the canonical face frame
+    of ``size`` (width, height)."""
+    neutral = _canonical_row(labels, name)
+    groups = _groups(labels, name)
+    boxes = _region_boxes(labels, S, groups, neutral, region_map, size)
+    # the canonical view of each action: its first frame (synth renders it unposed)
+    canon_images = {action: canon[members[0]] for action, members in groups.items()}
+    canon_images[_action_of(groups, neutral)] = canon[neutral]
+    rows = np.flatnonzero(np.asarray(labels.views) == name)
+    return _View(name, rows, neutral, groups, boxes, canon_images)
+
+
+@dataclass(frozen=True)
+class _Templates:
+    """The templates of every view, in bank order: the views' own, as the reference view
+    chose them (:func:`build_templates`), then the pose templates (the same in every view).
+
+    Attributes
+    ----------
+    reference : the name of the view that chose them (the first).
+    names, regions : the views' own templates ('<region>.<action>') and their regions, the
+        local regions first and the full face after them.
+    face_template : index of the neutral full-face template.
+    pose_names : the pose templates ('pose.<view>'), none with a single view.
+    pose_pixels : their half-resolution pixels.
+    pose_centres : (P, 2) their canonical centres (x, y).
+    """
+
+    reference: str
+    names: list[str]
+    regions: list[str]
+    face_template: int
+    pose_names: list[str]
+    pose_pixels: list[np.ndarray]
+    pose_centres: np.ndarray
+
+    @property
+    def all_names(self) -> list[str]:
+        return [*self.names, *self.pose_names]
+
+    @property
+    def all_regions(self) -> list[str]:
+        return [*self.regions, *[POSE_REGION] * len(self.pose_names)]
+
+    @property
+    def n_local(self) -> int:
+        """How many templates are local (the tracker's anchors), before the full face."""
+        return self.regions.index("face")
+
+
+def _view_tracker(view: _View, templates: _Templates, labels: LabelSet,
+                  region_map: dict[str, list[str]], size: tuple[int, int],
+                  engine: str) -> FaceTracker:
+    """The tracker that measures ``view``'s frames and whose banks the bundle keeps.
+
+    Its own templates are ``templates.names`` cut from the view's action images, in that
+    order, followed by the pose templates; the local ones (the tracker's anchors) form one
+    bank and the full-face and pose ones the other, each centred in its canonical box of a
+    face frame ``size`` (width, height) big. ``engine`` is a name of
+    :data:`~facetrack_cli.match.regions.COMMAND_ENGINES`.
+
+    Raises FacetrackError when the view lacks the action of one of the reference view's
+    templates.
+    """
+    got, _, cut = build_templates(view.canon_images, labels, view.groups, view.neutral,
+                                  view.boxes, region_map, only=templates.names)
+    missing = sorted(set(templates.names) - set(got))
+    if missing:
+        raise FacetrackError(
+            f"{labels.folder / 'labels.csv'}: view '{view.name}' lacks the action(s) of "
+            f"template(s) {', '.join(missing)} that view '{templates.reference}' has")
+    pixels = [*(cut[got.index(n)] for n in templates.names), *templates.pose_pixels]
+    n, names, regions = templates.n_local, templates.all_names, templates.all_regions
+    local = TemplateBank(names[:n], regions[:n], pixels[:n])
+    face = TemplateBank(names[n:], regions[n:], pixels[n:])
+    boxes = [template_box(r, view.boxes) for r in templates.regions]
+    centres = np.concatenate([np.array(
+        [[x + (bw - 1) / 2.0, y + (bh - 1) / 2.0] for x, y, bw, bh in boxes]
+    ).reshape(-1, 2), templates.pose_centres])
+    layout = FaceLayout(size=size, centres=centres, boxes=view.boxes,
+                        face_template=templates.face_template)
+    return FaceTracker(local, face, layout, method=COMMAND_ENGINES[engine])
+
+
+def _view_arrays(prefix: str, tracker: FaceTracker,
+                 network: LocalNetworks) -> dict[str, np.ndarray]:
+    """A view's bundle arrays, named ``<prefix>bank.local.*``, ``<prefix>bank.face.*``,
+    ``<prefix>rbf.*`` and ``<prefix>layout.centres``."""
+    arrays: dict[str, np.ndarray] = {}
+    for key, bank in (("local", tracker.local), ("face", tracker.face)):
+        bank_arrays, _, _ = bank.to_arrays()
+        arrays.update({f"{prefix}bank.{key}.{a}": v for a, v in bank_arrays.items()})
+    arrays.update({f"{prefix}rbf.{a}": v for a, v in network.to_arrays().items()})
+    arrays[f"{prefix}layout.centres"] = tracker.layout.centres
+    return arrays
 
 
 def _pose_templates(views: list[_View]) -> tuple[list[str], list[np.ndarray], np.ndarray]:
@@ -415,7 +521,7 @@ def _pose_templates(views: list[_View]) -> tuple[list[str], list[np.ndarray], np
     names, pixels, centres = [], [], []
     for view in views:
         x, y, w, h = view.boxes["face"]
-        neutral = view.canon_images[_action_of(view.groups, view.neutral)]
+        neutral = view.canon_images[view.neutral_action]
         pixels.append(extract_template(cv2.pyrDown(neutral), (x / 2, y / 2, w / 2, h / 2)))
         names.append(f"{POSE_REGION}.{view.name}")
         centres.append([x + (w - 1) / 2.0, y + (h - 1) / 2.0])
@@ -461,37 +567,15 @@ def train(
     views = _views(labels, S_labels, canon, region_map, (w, h))
     ref = views[0]
 
-    names, regions, ref.pixels = build_templates(
+    # the reference view chooses the templates; every view then has them, cut from its own
+    names, regions, _ = build_templates(
         ref.canon_images, labels, ref.groups, ref.neutral, ref.boxes, region_map
     )
-    for view in views[1:]:
-        got, _, pixels = build_templates(view.canon_images, labels, view.groups, view.neutral,
-                                         view.boxes, region_map, only=names)
-        missing = sorted(set(names) - set(got))
-        if missing:
-            raise FacetrackError(
-                f"{labels.folder / 'labels.csv'}: view '{view.name}' lacks the action(s) of "
-                f"template(s) {', '.join(missing)} that view '{ref.name}' has")
-        view.pixels = [pixels[got.index(n)] for n in names]
-    pose_names, pose_pixels, pose_centres = _pose_templates(views)
-    n_local = regions.index("face")
-    face_template = names.index(f"face.{_action_of(ref.groups, ref.neutral)}")
-    all_names = [*names, *pose_names]
-    all_regions = [*regions, *[POSE_REGION] * len(pose_names)]
-    layouts = []
-    for view in views:
-        assert view.pixels is not None
-        pixels = [*view.pixels, *pose_pixels]
-        local = TemplateBank(names[:n_local], regions[:n_local], pixels[:n_local])
-        face = TemplateBank(all_names[n_local:], all_regions[n_local:], pixels[n_local:])
-        cut = [template_box(r, view.boxes) for r in regions]
-        centres = np.concatenate([np.array(
-            [[x + (bw - 1) / 2.0, y + (bh - 1) / 2.0] for x, y, bw, bh in cut]
-        ).reshape(-1, 2), pose_centres])
-        layout = FaceLayout(size=(w, h), centres=centres, boxes=view.boxes,
-                            face_template=face_template)
-        layouts.append(layout)
-        view.tracker = FaceTracker(local, face, layout, method=COMMAND_ENGINES[engine])
+    shared = _Templates(ref.name, names, regions, names.index(f"face.{ref.neutral_action}"),
+                        *_pose_templates(views))
+    trackers = [_view_tracker(view, shared, labels, region_map, (w, h), engine)
+                for view in views]
+    all_names, all_regions = shared.all_names, shared.all_regions
 
     rng = np.random.default_rng(AUGMENT_SEED)
     n = len(images)
@@ -501,11 +585,10 @@ def train(
         for noise, blur in AUGMENTATIONS:
             variant = degrade_grey(stack, noise, blur, rng)
             scores = np.empty((n, len(all_names)))
-            for view in views:
-                assert view.tracker is not None
+            for view, tracker in zip(views, trackers, strict=True):
                 for start in range(0, len(view.rows), 16):
                     rows = view.rows[start:start + 16]
-                    scores[rows] = view.tracker.measure(variant[rows], S_labels[rows]).scores
+                    scores[rows] = tracker.measure(variant[rows], S_labels[rows]).scores
                     bar.update(len(rows))
             per_variant.append(scores)
     bar.close()
@@ -538,14 +621,8 @@ def train(
     reduced = build_face_model().reduced
 
     arrays: dict[str, np.ndarray] = {}
-    for k, (view, layout, net) in enumerate(zip(views, layouts, networks, strict=True)):
-        prefix = "" if k == 0 else f"view{k}."
-        assert view.tracker is not None
-        for key, bank in (("local", view.tracker.local), ("face", view.tracker.face)):
-            bank_arrays, _, _ = bank.to_arrays()
-            arrays.update({f"{prefix}bank.{key}.{a}": v for a, v in bank_arrays.items()})
-        arrays.update({f"{prefix}rbf.{a}": v for a, v in net.to_arrays().items()})
-        arrays[f"{prefix}layout.centres"] = layout.centres
+    for k, (tracker, net) in enumerate(zip(trackers, networks, strict=True)):
+        arrays.update(_view_arrays("" if k == 0 else f"view{k}.", tracker, net))
     if pose_net is not None:
         arrays.update({f"pose.rbf.{a}": v for a, v in pose_net.to_arrays().items()})
     arrays.update({f"dynamics.{k}": v for k, v in reduced.to_arrays().items()})
@@ -562,7 +639,7 @@ def train(
         "template_mode": templates,
         "training_size": [w, h],
         "boxes": {r: list(b) for r, b in ref.boxes.items()},
-        "face_template": face_template,
+        "face_template": shared.face_template,
         "rbf": {"kernel": "linear", "degree": 1,
                 "smoothing": {region: net.smoothing
                               for region, (net, _, _) in networks[0].networks.items()}},
