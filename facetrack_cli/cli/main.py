@@ -17,7 +17,7 @@ from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError
 
 # Before torch is imported by any command: OpenMP threads that spin while waiting stall
-# each other on a 2-core machine that is also decoding video (measured 3–9× slower).
+# each other on a 2-core machine that is also decoding video (``docs/design.md``, "Threads").
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # name -> ("module", "attribute", "one-line help"); the help is repeated here so the

@@ -73,7 +73,8 @@ def factorize(A: Matrix, name: str) -> Callable[[np.ndarray], np.ndarray]:
 
     M, D, K and so K̂ are symmetric positive definite once the boundary conditions are applied;
     for a symmetric sparse ``A`` a symmetric ordering without pivoting (SuperLU's symmetric
-    mode) has about half the fill of the default and solves ~2.5× faster on the face model.
+    mode) has less fill than the default and solves faster on the face model
+    (``benchmarks/bench_fem.py`` times the factorization and a step).
     """
     try:
         if sp.issparse(A):

@@ -380,8 +380,8 @@ class RBFNetwork:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Training points, targets and settings as numeric arrays, and the solved system
-        (:data:`SOLUTION`), which loading restores instead of solving it again (for the
-        61 networks of a 15-view model: 0.7 s of CPU)."""
+        (:data:`SOLUTION`), which loading restores instead of solving it again (a views
+        model has dozens of networks)."""
         _, (shift, domain, coeffs) = self._interpolator.__getstate__()
         return {
             "V": self.V.copy(),

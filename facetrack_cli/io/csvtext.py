@@ -24,9 +24,10 @@ from collections.abc import Iterator
 import numpy as np
 import pandas as pd
 
-#: Rows formatted at once. A block's byte matrix and the temporaries of its digits take
-#: about 14 MB for 229 columns, against 77 MB at 2048 rows, and the smaller block is also
-#: faster (0.95 s against 1.3 s for 5400 rows: the temporaries stay in cache).
+#: Rows formatted at once: a block's byte matrix and the temporaries of its digits take a
+#: few MB for a table of a few hundred columns, so memory stays flat in the video's length
+#: and the temporaries stay in cache (``benchmarks/bench_track.py`` measures memory, and the
+#: CSV writing among a run's fixed costs).
 BLOCK = 256
 #: Bytes of a cell's slot: enough for any int64, float64 repr or float32 str.
 SLOT = 24

@@ -149,9 +149,9 @@ def _write_rows(
 ) -> None:
     """Header, then per row ``lead[i]`` and ``values[i]`` as ``%.8f``, atomically.
 
-    One ``%`` per row over Python floats: a 1-hour take at 30 frames/s (108,000 rows of 61
-    values) formats about 2.5× faster than a csv.writer over per-value f-strings. No field
-    needs quoting: names and timecodes hold no commas.
+    One ``%`` per row over Python floats, rather than a csv.writer over per-value
+    f-strings, which is slower on hour-long takes. No field needs quoting: names and
+    timecodes hold no commas.
     """
     n, k = values.shape
     row = "%s," + ",".join(["%.8f"] * k) + "\n"

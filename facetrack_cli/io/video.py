@@ -319,9 +319,9 @@ def _stored_grey(frame: av.VideoFrame) -> tuple[np.ndarray, bool]:
 
 def _shrink(image: np.ndarray, k: int, shape: tuple[int, ...]) -> np.ndarray:
     """``cv2.resize(image, None, fx=1/k, fy=1/k, interpolation=cv2.INTER_AREA)`` for an odd
-    integer k ≥ 3, byte for byte, in half its time (1280x720 to 427x240: 0.71 ms against
-    1.34, CPU, one thread): OpenCV's area resize averages each k×k block with a plain loop,
-    its box filter with vectors.
+    integer k ≥ 3, byte for byte and faster: OpenCV's area resize averages each k×k block
+    with a plain loop, its box filter with vectors (``benchmarks/bench_track.py`` decodes
+    and tracks 1280×720 H.264 through it).
 
     A whole block's mean is the box filter's at the block's centre (both round sum / k² to
     the nearest integer, which an odd k² never ties); the blocks that the right or bottom

@@ -26,8 +26,8 @@ import numpy as np
 
 DEFAULT_TAU = 5.0
 """Activation correlation time τ (s). Long against the seconds an expression is held: the
-mean reversion only keeps the prior stationary, and pulls a held activation toward neutral
-by under 1 % (on simulated ramps τ = 2…30 s changes the error by under 3 %)."""
+mean reversion only keeps the prior stationary and barely pulls a held activation toward
+neutral."""
 
 DEFAULT_RATE_TAU = 0.3
 """Correlation time τ_r of the activation rate (s): the middle of the 0.2–0.6 s ramps."""
@@ -35,10 +35,9 @@ DEFAULT_RATE_TAU = 0.3
 #: Floor of the measurement noise standard deviation (activation units).
 MIN_NOISE = 0.01
 #: RMS rate of change of the activations the filters' prior allows (1/s). Blinks close
-#: in about 0.1 s and visemes change in 0.1–0.2 s (rates of 5–10 /s). On synthetic takes
-#: this gave the lowest error for the causal filters and the smoother alike; a slower
-#: prior (0.75 /s) lagged by 0.6 frame and raised the RMSE by half, because the RBF
-#: observations' error is mostly slow bias, which no prior removes, not white noise.
+#: in about 0.1 s and visemes change in 0.1–0.2 s (rates of 5–10 /s). A slower prior lags:
+#: the RBF observations' error is mostly slow bias, which no prior removes, not white noise
+#: (``benchmarks/bench_sweep.py`` measures error and lag per filter).
 ACTIVATION_RATE = 7.5
 
 

@@ -107,7 +107,8 @@ def warp_to_canonical(frames: np.ndarray, S: np.ndarray, size: tuple[int, int],
     Pixels that fall outside the frame take the border value (replicated), which
     gives flat windows there and so NCC scores near 0 rather than false matches.
     One OpenCV call per frame: kornia.geometry's batched ``warp_affine`` (``grid_sample``)
-    took 38× as long for a group of 8 frames into the tracker's 186×148 crop.
+    is far slower on the tracker's groups of frames (``docs/design.md``, "Tracking in a
+    canonical face frame").
     """
     w, h = size
     if out is None:

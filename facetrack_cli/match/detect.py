@@ -14,8 +14,8 @@ The boxes are then placed from the eye centres alone, by fixed proportions in th
 (origin halfway between the eyes, unit the distance between them, x along the eye line), so
 every labeled frame's boxes have the same shape relative to the eyes and the face box, from
 which ``facetrack train`` maps each frame into the canonical one, moves with the eyes rather
-than with the face cascade's box (whose size varies by ±15 % from frame to frame on the same
-face). ``eye_l`` is the subject's own left eye, on the image right.
+than with the face cascade's box (whose size varies from frame to frame on the same face).
+``eye_l`` is the subject's own left eye, on the image right.
 """
 
 from __future__ import annotations
@@ -30,12 +30,9 @@ Box = tuple[float, float, float, float]
 
 #: Region boxes in the eye frame: centre (cx, cy) and size (w, h), in units of the distance
 #: between the eye centres; y points down the face. Measured on facetrack's own labels
-#: (fixtures/clip/labels, 34 rows, eye distance 47–50 px): centres are the medians over the
-#: rows, sizes the 90th percentiles, so that a box holds the region in nine expressions of ten
-#: (brows rise, the mouth opens). Medians and ranges of the centres there: brows cy -0.327
-#: (-0.367 to -0.318); mouth cy 1.149 (1.112 to 1.273); face cy 0.388 (0.371 to 0.465); every
-#: cx within 0.03 of its value here. Median sizes: brows 1.989 × 0.383, eyes 0.694 × 0.490,
-#: mouth 1.163 × 0.538, face 2.469 × 3.469.
+#: (``fixtures/clip/labels``, whose boxes synth projected from the face model): centres are
+#: the medians over the rows, sizes the 90th percentiles, so that a box holds the region in
+#: nine expressions of ten (brows rise, the mouth opens).
 PROPORTIONS: dict[str, tuple[float, float, float, float]] = {
     "brows": (0.0, -0.327, 2.041, 0.438),
     "eye_l": (0.5, 0.0, 0.712, 0.520),
@@ -45,12 +42,12 @@ PROPORTIONS: dict[str, tuple[float, float, float, float]] = {
 }
 
 #: Face candidates are searched with the longer image side brought to at most this many
-#: pixels: the LBP cascade takes ~0.5 s on a 512 × 512 image and grows with the area.
+#: pixels: the LBP cascade's time grows with the image's area.
 DETECT_SIDE = 480
-#: The eye cascade runs on the face's upper part resized so the face is this wide: eyes of a
-#: 90-pixel face (a 320 × 240 take) are near the cascade's 20-pixel minimum; at the take's own
-#: size no pair was found in 27 of 60 fixture frames, at 200 px in 15 of 60 (closed eyes and
-#: an open mouth, which :func:`match_eyes` handles).
+#: The eye cascade runs on the face's upper part resized so the face is this wide: the eyes
+#: of a 320 × 240 take's face are near the cascade's 20-pixel minimum, and enlarged it finds
+#: more of them; the frames where it still fails (closed eyes, most often) go to
+#: :func:`match_eyes`.
 EYE_SEARCH_WIDTH = 200.0
 #: Least NCC of the reference eye band for :func:`match_eyes` to accept a position.
 MIN_BAND_SCORE = 0.5

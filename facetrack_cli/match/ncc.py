@@ -14,8 +14,8 @@ Windows whose standard deviation is below ``FLAT_RTOL`` times their frame's scor
 
 Two real correlations share one complex inverse FFT: with T_a, T_b the spectra of two templates
 and F the frame's, IFFT(F · (conj T_a + i conj T_b)) = c_a + i c_b, since both correlations c
-are real.  Here that is faster than two real inverse FFTs (10 maps of 240×320: 0.42 ms against
-0.68 ms for ``irfft2``, 2 threads).
+are real: one complex inverse transform where two real ones would be needed
+(``benchmarks/bench_ncc.py`` times the full-frame NCC built on it).
 
 :func:`ncc` is the one-call form; :class:`NCCMatcher` keeps the normalized templates and their
 spectra for repeated calls.
@@ -125,9 +125,8 @@ def inverse_window_norms(images: Tensor, template_size: tuple[int, int],
     into one tall image for a single ``cv2.integral2`` call, several times faster here than
     torch's ``cumsum`` (the stacking only adds the sums of the images above, which cancel in
     each window's four-corner difference). kornia's ``integral_image`` (float64 ``cumsum``)
-    and float64 box sums by ``filter2d_separable`` hold the same accuracy (relative error of
-    the norms ≤ 1.1e-7 against direct float64 sums, all three) but took 2–13× and 17–23× as long
-    on the tracker's windows (8 frames, one thread).
+    and float64 box sums by ``filter2d_separable`` are as accurate but slower
+    (``docs/design.md``, "Window norms").
 
     Parameters
     ----------
@@ -189,9 +188,10 @@ def frame_moments(frames: Tensor) -> tuple[Tensor, Tensor]:
 
 #: Windows of at most this many placements that overlap share one integral image in
 #: :class:`WindowNorms` (the full-face templates of a views model, several sizes searched ±1
-#: px at one place: 0.34× the time of their band products); windows of more placements keep
-#: band products (an integral image over the coarse pass's anchors, ±6 px, took 1.4×, over
-#: the fine pass's eyes and brows, ±3 px, 1.6×: reading every placement's corners costs more).
+#: px at one place); windows of more placements keep band products, since reading every
+#: placement's four corners then costs more than the products. Chosen by timing both on the
+#: tracker's windows (``docs/design.md``, "Window norms"; ``benchmarks/bench_ncc.py
+#: --windows-only`` times the windows with it).
 SHARED_INTEGRAL_PLACEMENTS = 9
 
 
@@ -204,14 +204,13 @@ class WindowNorms:
     products with two band matrices of ones, B_y (H − h + 1, H) and B_x (W, W − w + 1):
     S = B_y · F · B_x, where F is f (or f²) in float64.  For windows whose placements are few
     (the tracker's ±1–6 px) this reads each pixel once, as an integral image would, but
-    without its running totals (which only cancel in the four-corner differences), and took
-    0.4–0.7× the time of ``cv2.integral2`` with the corners read by index (8 frames, one
-    thread).  Windows of few placements that overlap (:data:`SHARED_INTEGRAL_PLACEMENTS`)
-    share instead one pair of float64 integral images over the box around them (Lewis 1995,
-    eq. 10; one ``cv2.integral2`` call for every image of the batch, stacked), where a
-    window's sums are four corners.  The energies S₂ − S₁²/n and the flat test of all
-    windows are then one set of array operations, as in :func:`inverse_window_norms` (the
-    same float32 norms but for the last bit).
+    without its running totals (which only cancel in the four-corner differences), and
+    without indexing every placement's corners.  Windows of few placements that overlap
+    (:data:`SHARED_INTEGRAL_PLACEMENTS`) share instead one pair of float64 integral images
+    over the box around them (Lewis 1995, eq. 10; one ``cv2.integral2`` call for every image
+    of the batch, stacked), where a window's sums are four corners.  The energies S₂ − S₁²/n
+    and the flat test of all windows are then one set of array operations, as in
+    :func:`inverse_window_norms` (the same float32 norms but for the last bit).
 
     Parameters
     ----------

@@ -1,68 +1,47 @@
 """Templates searched in fixed windows of the canonical face frame, one window per region.
 
-Once a frame is warped into the canonical face frame (:mod:`~facetrack_cli.match.align`), every
-template is searched around its trained centre, which is the same in every frame, and every
-template of one face region (the brow templates of all expressions, say) shares that centre.
-So the search windows are fixed slices of the canonical image, and the templates of a region
-share one: it is cut, centred and normalized once, and one correlation correlates it with all
-of the region's templates in every frame of a batch, by GEMMs where they cost less than FFTs
-(:func:`gemm_is_cheaper`, calibrated on GEMMs): every search of the tracker, the ±1–3 px
-searches of the fine pass and the single anchors of the coarse pass, searched ±6 px (169
-placements), where GEMMs took 0.15–0.33× the time of real FFTs. One call per region instead
-of one per (template, size) removes most of the per-call cost (``benchmarks/bench_track.py``).
-Windows of several template sizes at one place (a views model's full-face templates) go
-further and share one product (:func:`merged_windows`): their templates zero-padded to the
-box around them all, which adds nothing to a numerator, while each window keeps its own norms.
+The image measurement of the paper's §3.1: the peak normalized correlation of every trained
+template near where it belongs. Once a frame is warped into the canonical face frame
+(:mod:`~facetrack_cli.match.align`), every template is searched around its trained centre,
+the same in every frame, and the templates of one face region (the brow templates of all
+facial actions, say) share that centre. So the search windows are fixed slices of the
+canonical image, and a region's templates share one: it is cut, centred and normalized once
+per batch, and one correlation scores it against all of them.
 
-The direct correlation of ``"auto"`` (and ``"gemm"``) is GEMMs (BLAS), not ``conv2d``: the
-templates of a window are laid out once as a Toeplitz matrix (:func:`toeplitz`, each template
-once per horizontal placement, rows of the window's width), and the h rows of the window from
-each row of placements on, flattened, times that matrix are every template's correlation at
-that row of placements. It does (w + 2s)/w of the direct multiply-adds (5–15 % more here) at
-GEMM speed: on the tracker's windows (8 frames, one thread) 2–2.5× as fast as ``conv2d`` on
-the brows, the eyes and the face, the same on the mouth (11 templates, where ``conv2d`` is
-already at GEMM speed); measure() took 0.72–0.85× the CPU time of ``conv2d`` (and the
-three searches of a 15-view model 0.63×, with every frame's rows in one GEMM a window,
-``bench_ncc.py --windows-only``). Its scores equal ``conv2d``'s within float32 rounding
-(≤ 4.3e-6 on two trained models' maps of a 600-frame take); where a map's two highest
-samples are that close, the peak may be the other. ``"direct"`` stays ``conv2d``.
+The score is the NCC of :mod:`~facetrack_cli.match.ncc` (OpenCV's ``TM_CCOEFF_NORMED``):
+numerators Σ t'f by one of the engines below, window norms from float64 sums by one
+:class:`~facetrack_cli.match.ncc.WindowNorms` call for every window of a search, flat
+windows scoring exactly 0.
 
-On one thread (the tracker's), a frame's maps do not depend on the frames searched with it
-but for float32 rounding, whatever the engine: on an Intel Xeon MKL rounds a product alike
-whatever its number of rows, but for a product of one row (a GEMV) and a transform of a
-batch of one, so the GEMMs never have fewer than 3 rows a frame and the FFT engine
-transforms frame by frame; there a frame's maps are the same bit for bit. On an AMD EPYC
-MKL's sums follow the number of rows, and the maps of a frame alone and in its group are up
-to 9e-8 apart. (On two threads MKL splits a product's sums by its shape.)
+Engines (:data:`ENGINES`; ``facetrack track|train --engine`` names them as
+:data:`COMMAND_ENGINES` does):
 
-One more engine, ``"kornia"``, computes every numerator with ``kornia.filters.filter2d``
-(correlation, ``padding="valid"``), the same numbers as ``conv2d`` (difference 0.0 on the
-tracker's windows here). It is the benchmarks' comparison, not the default, because no
-layout makes filter2d share one window among a region's templates: its kernel batch is 1 or
-the input's, each sample's channels share the sample's kernel, and it always calls
-``conv2d`` with one group per (sample, channel), a grouped (depthwise) convolution of one
-channel in and one out. Here each (frame, template) pair is a sample of its own: the window
-repeated once per template, the templates once per frame (kept per batch size, so that
-filter2d's own kernel broadcast copies nothing). On a trained model's windows (the three
-searches of :class:`~facetrack_cli.match.tracker.FaceTracker` on one group of its take, 8
-frames, one thread, CPU time, ``benchmarks/bench_ncc.py --windows-only``) the maps took
-1.1–1.3× today's on the fine pass's eye and brow windows (4–5 templates), 2.1× and 2.6× on
-the mouth's and the face's (11 and 15), 1.2–1.4× on the coarse anchors (FFTs today), and
-2.2–2.5× for the three searches together. kornia's other layouts and primitives, numerators
-alone against today's: the templates as kernel batch over a G-sample view of the windows
-(the frames its channels: grouped as well) 1.3–5.1×; the roles swapped (each window the one
-kernel over the zero-padded templates: ungrouped but one output channel) 7–13×;
-``extract_tensor_patches`` (im2col) and one GEMM against the (h·w, G) templates 1.4–2.5×;
-``fft_conv`` on the coarse anchors (one kernel shared by the batch, transformed on every
-call) 1.4–1.7× today's FFTs. Where kornia's own code applies a bank of kernels to one
-channel (``median_blur``, ``spatial_gradient``), it calls ``conv2d`` with the bank as its
-output channels, which is the direct engine here.
+- ``"gemm"``: the templates of a window laid out once as a Toeplitz matrix
+  (:func:`toeplitz`); the h rows of the window from each row of placements on, flattened,
+  times that matrix are every template's correlation along that row of placements. It does
+  (w + 2s)/w of the direct multiply-adds, at BLAS speed. Windows of several template sizes
+  at one place (a views model's full-face templates) share one product
+  (:func:`merged_windows`): their templates zero-padded to the box around them all, which
+  adds nothing to a numerator, while each window keeps its own norms.
+- ``"fft"``: real FFTs, for wide searches.
+- ``"direct"``: torch's ``conv2d``.
+- ``"kornia"``: ``kornia.filters.filter2d`` (correlation, ``padding="valid"``). filter2d
+  cannot share one window among several kernels (each sample's channels share the sample's
+  kernel), so each (frame, template) pair is a sample of its own: the window repeated once
+  per template, the templates once per frame.
+- ``"auto"`` (the default): GEMMs or FFTs per window, by :func:`gemm_is_cheaper`.
 
-The score is the NCC of :mod:`~facetrack_cli.match.ncc` (OpenCV's ``TM_CCOEFF_NORMED``), with
-the window norms from float64 sums and flat windows scoring exactly 0: the norms of every
-placement of every window of a search by one :class:`~facetrack_cli.match.ncc.WindowNorms`
-call (two float64 products with band matrices per window, or per group of overlapping
-windows, the rest one set of array operations for all windows).
+Every engine gives the same scores within float32 rounding (``tests/match/test_regions.py``
+holds each to the float64 oracle); where a map's two highest samples are that close, the
+peak may be the other. On one thread (the tracker's), a frame's scores do not depend on the
+frames searched with it, but for float32 rounding where the BLAS sums a product's terms in
+an order that follows its number of rows; so the GEMMs never have fewer than 3 rows a frame
+(a GEMV rounds otherwise) and the FFT engine transforms frame by frame.
+
+Why GEMMs and FFTs per window, and why kornia is a choice and not the default:
+``docs/design.md``, "The correlation engine", measured by ``benchmarks/bench_ncc.py``
+(``--windows-only`` for the tracker's windows, ``--cost-model`` for the choice) and
+``benchmarks/bench_track.py``.
 """
 
 from __future__ import annotations
@@ -94,27 +73,24 @@ COMMAND_ENGINES = {"auto": "auto", "gemm": "gemm", "fft": "fft", "conv": "direct
                    "kornia": "kornia"}
 
 #: Multiply-adds of the Toeplitz GEMMs that cost as much as one FFT point·log₂ of the FFT
-#: engine: GEMMs win below this ratio (:func:`gemm_is_cheaper`). Measured on 108 windows
-#: (templates 14×20 to 86×60, 1–15 of them, searched ±1–16 px; 8 frames, one thread, CPU
-#: time, the engines taking turns; ``benchmarks/bench_ncc.py --cost-model``): the crossover
-#: lies at 20–45 (lower for larger templates and more of them); at 32 the engine picked took
-#: on average 1.01× the time of the faster one (at worst 1.55×, 6 windows of 108 on the
-#: slower one). The coarse pass's anchors (±6 px, cost ratio 8–12) took 0.15–0.33× the time
-#: of FFTs frame by frame.
+#: engine: GEMMs win below this ratio (:func:`gemm_is_cheaper`). Calibrated by
+#: ``benchmarks/bench_ncc.py --cost-model``, which times both engines on windows of the
+#: tracker's sizes and prints, per candidate ratio, how much slower the engine it picks is
+#: than the faster one.
 GEMM_COST_RATIO = 32.0
 
-#: The Toeplitz matrices' columns are padded with zeros to a multiple of this many: MKL's
-#: products with few columns run at a fraction of its speed (a window of 1–2 templates
-#: searched ±1 px has 3–6 columns).
+#: The Toeplitz matrices' columns are padded with zeros to a multiple of this many: BLAS
+#: products with a handful of columns (a window of 1–2 templates searched ±1 px has 3–6)
+#: run far below its speed. ``benchmarks/bench_ncc.py --windows-only`` times the windows.
 GEMM_COLUMNS = 16
 
 
 #: GEMM windows share one product where their templates, zero-padded to the box around
 #: all of their placements (0, 0), have at most this many times the pixels of each of them:
-#: the full-face templates of a views model (several sizes at one place, ±1 px), whose
-#: padded box holds 1.05–1.08× their pixels. Measured on ``bench_track``'s 320×240 take
-#: (8 windows of 1–16 templates, 8 frames, one thread): 57–105 µs per frame in one product
-#: against 195–281 µs in eight.
+#: it admits the full-face templates of a views model (several sizes at one place, searched
+#: ±1 px), whose padded box holds a few percent more than their pixels, and no windows of
+#: distinct places. ``benchmarks/bench_ncc.py --windows-only --model VIEWS.ftm`` times the
+#: products of a views model.
 MERGED_AREA = 1.3
 
 
@@ -227,8 +203,8 @@ class SharedWindow:
             return self._gemm(cut, n).view(cut.shape[0], n, len(self.weights), n).transpose(1, 2)
         if self.fft_size is None:
             return functional.conv2d(cut[:, None], self.weights)
-        # frame by frame: MKL transforms a batch of one differently from a larger batch
-        # (a frame's scores 1.2e-7 apart), so a frame's scores would follow its companions
+        # frame by frame: MKL rounds a batch's transforms otherwise than one frame's, so a
+        # frame's scores would follow its companions (module docstring)
         return torch.stack([
             torch.fft.irfft2(torch.fft.rfft2(frame, s=self.fft_size) * self.spectra,
                              s=self.fft_size)[..., :n, :n] for frame in cut])
@@ -247,12 +223,10 @@ class SharedWindow:
         """(B, n, G·n): row dy of frame b the window's rows dy … dy + h − 1 times :meth:`rows`.
 
         One GEMM for the whole batch, its rows every (frame, row of placements) pair: the
-        Toeplitz matrix is read once. MKL sums each product's terms in an order that does
-        not depend on how many rows there are, except for a 1-row product (a GEMV, which
-        rounded a frame's scores up to 1.6e-6 apart alone and in its group): there are at
-        least 3 rows a frame when searched ± 1 px or more, so on an Intel Xeon a frame's
-        scores do not depend on the frames measured with it; on an AMD EPYC they do, within
-        float32 rounding (tests/match/test_regions.py checks it).
+        Toeplitz matrix is read once. A search of ± 1 px or more gives at least 3 rows a
+        frame, never the 1-row product (a GEMV) that BLAS rounds otherwise, so a frame's
+        scores depend on the frames measured with it by float32 rounding at most
+        (``tests/match/test_regions.py``).
         """
         B, H, W = cut.shape
         band = self.template_size[0] * W
@@ -262,8 +236,8 @@ class SharedWindow:
     def _filter2d(self, cut: Tensor) -> Tensor:
         """kornia's filter2d correlation (B·G, 1, 2s + 1, 2s + 1), row b·G + g the pair of
         frame b and template g (module docstring)."""
-        # imported here: it adds about 13 % to torch's import time, which every ``track``
-        # pays at start-up, and the default engines never use it
+        # imported here: the default engines never use it, and importing it slows every
+        # ``track``'s start-up
         from kornia.filters import filter2d
 
         B, (H, W), G = cut.shape[0], cut.shape[1:], len(self.weights)

@@ -40,16 +40,18 @@ from facetrack_cli.match.ncc import (
 )
 from facetrack_cli.match.peaks import subpixel_peak
 
-#: Frame pairs are correlated in chunks whose complex spectra take about this many bytes (the
-#: best of 0.25–4 MB measured here; larger chunks fall out of cache).
+#: Frame pairs are correlated in chunks whose complex spectra take about this many bytes:
+#: larger chunks fall out of cache. Chosen by timing chunk sizes on the windowed search
+#: (``benchmarks/bench_ncc.py``, windowed rows, measures it).
 WINDOW_CHUNK_BYTES = 1 << 20
 
 #: Engines of :class:`WindowMatcher`.
 METHODS = ("auto", "direct", "fft")
 
 #: Multiply-adds of the direct engine that cost as much as one complex FFT point·log₂ of the
-#: FFT engine: direct wins below this ratio (measured crossover 3–8 on one thread, 8 frames of
-#: 8 templates of 16–86 px searched ±1–16 px, lower when no two templates share a window).
+#: FFT engine: direct wins below this ratio. Set where the two engines took the same time on
+#: one thread, on the tracker's template sizes and searches; ``benchmarks/bench_ncc.py``
+#: (windowed rows) measures the engine it picks.
 DIRECT_COST_RATIO = 4.0
 
 

@@ -24,8 +24,7 @@ if TYPE_CHECKING:
     import distributed
 
 # Dask is imported where a cluster is used: a run of many videos in this process (one job,
-# no scheduler; ``track --out-dir``, ``eval --truth-dir``) starts without it, 0.9 s sooner
-# (importing batch and track, median of 8: 6.48 s → 5.59 s on a loaded machine).
+# no scheduler; ``track --out-dir``, ``eval --truth-dir``) starts without paying for it.
 
 R = TypeVar("R")
 #: Seconds to keep trying to reach a scheduler. Dask retries a refused connection until

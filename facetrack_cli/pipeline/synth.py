@@ -65,23 +65,17 @@ LABEL_TURN = 8.0
 LABEL_LIGHT_SWING = 25.0
 #: Spreads of the mixture labels' pose and light, taken in turn: (head turn, light swing,
 #: scale of the misalignment and light-level draws), as for ``_label_pose``. Mixtures teach
-#: the networks how combined actions look. Measured on 20 s held-out takes of face 0 with
-#: 150 mixtures (causal mean r / RMSE; apex labels alone: `random` still 0.903 / 0.071,
-#: `random` with head motion, light and noise 0.861 / 0.099, default timeline 0.977 / 0.031):
-#: all near the canonical pose (0, 0, 0.5): 0.937 / 0.051, 0.880 / 0.089, 0.986 / 0.023;
-#: all spread like the apex variants (8, 25, 1): 0.937 / 0.058, 0.899 / 0.081, 0.979 / 0.030;
-#: the two in turn: 0.942 / 0.048, 0.896 / 0.081, 0.986 / 0.023. Spread over yaw ±20° and
-#: light ±35° they did not help turned heads (yaw ±20° with pitch ±10°: 0.575 → 0.538): the
-#: scores alone cannot tell a turn from an expression. 300 mixtures in turn: 0.953 / 0.045,
-#: 0.898 / 0.079, 0.982 / 0.022, at 3.5× the training time (``--label-mixtures``).
+#: the networks how combined actions look; half near the canonical pose and half spread like
+#: the apex variants did better together than either alone, and spreading them over large
+#: head turns did not help turned heads, which the head views do (``docs/design.md``,
+#: "Mixture labels"; ``benchmarks/bench_generalize.py`` measures apex against mixtures).
 MIXTURE_SPREADS = ((0.0, 0.0, 0.5), (LABEL_TURN, LABEL_LIGHT_SWING, 1.0))
 #: Head views (yaw, pitch in degrees) labeled beside the front one: each gets templates and
 #: networks of its own in ``facetrack train``, chosen while tracking by the estimated head
 #: turn (paper refs. [3, 4], view-based recognition, carried to head pose).
-#: The grid of yaw 0, ±10°, ±20° by pitch 0, ±10°: with views of yaw and of pitch alone,
-#: a turn that also nods fell between them (on 20 s held-out `random` takes turning yaw ±20°
-#: and pitch ±10°, causal mean r: front view alone 0.51; yaw and pitch views alone 0.73; the
-#: grid 0.89).
+#: The grid of yaw 0, ±10°, ±20° by pitch 0, ±10°: with views of yaw and of pitch alone, a
+#: turn that also nods falls between them (``docs/design.md``, "Head views";
+#: ``benchmarks/bench_generalize.py``, the turning takes).
 LABEL_VIEWS = tuple((yaw, pitch) for yaw in (-20.0, -10.0, 0.0, 10.0, 20.0)
                     for pitch in (-10.0, 0.0, 10.0) if (yaw, pitch) != (0.0, 0.0))
 #: Head-turn spread of a view's labels around the view, degrees (yaw ±, pitch ±): half the
@@ -99,18 +93,17 @@ POLL_S = 0.2
 FEM_ENVIRONMENT = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
                                           "MKL_NUM_THREADS")}  # fmt: skip
 
-# Limits of a take, checked by `check_options` before any work. Measured on the 2-core
-# development machine (busy), one 2× supersampled render plus one encoded frame:
-# 1280x720 1.6 s + FFV1 1.0 s, 1920x1080 3.7 s + 2.1 s, 4096x4096 32 s + 6.9 s (2.9 GB peak);
-# 16x12 renders and encodes. mp4v refuses 8192 pixels wide (FFV1 still writes 8192x8192),
-# so 4096 is both encoders' and a user's patience's bound. Both encoders keep 4:2:0 colour:
+# Limits of a take, checked by `check_options` before any work. 16x12 renders and encodes;
+# mp4v refuses 8192 pixels wide (FFV1 still writes 8192x8192), and a 4096x4096 frame takes
+# tens of seconds to render and gigabytes of memory (`benchmarks/bench_render.py` times a
+# frame), so 4096 is both encoders' and a user's patience's bound. Both encoders keep 4:2:0 colour:
 # OpenCV drops an odd last row or column (a 17x13 take decodes as 16x12), so sides are even.
 MIN_SIDE, MAX_SIDE = 16, 4096
 #: Frames per second: from one a second to a high-speed camera's 240.
 MIN_FPS, MAX_FPS = 1.0, 240.0
-#: Seconds: an hour. Frames: an hour at 60 frames/s. The truth rows are held until the take is
-#: complete (3.2 kB a frame as measured: 0.7 GB at the limit), and at synth's 30 frames/s
-#: (320x240, 2 cores) 216,000 frames are two hours of work.
+#: Seconds: an hour. Frames: an hour at 60 frames/s. The truth rows are held until the take
+#: is complete (a few kB a frame: under a gigabyte at the limit), and the limit is hours of
+#: rendering (``benchmarks/bench_synth.py`` measures frames per second).
 MAX_DURATION = 3600.0
 MAX_FRAMES = 216_000
 #: Largest labeled head turn, degrees: beyond it one eye is hidden.
