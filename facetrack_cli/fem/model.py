@@ -14,8 +14,8 @@ these low modes are out-of-plane motions of the skin on its foundation.
 
 The muscles mostly *slide* the skin in its plane, and the membrane stiffness of skin puts those
 patterns at 240–900 Hz (Rayleigh quotients of the basis columns), far above the 10th mode,
-where βK overdamps them: they relax like a Kelvin–Voigt solid with time constant ≈ β
-(≈ 4 ms), so a step of activation is followed with t90 ≈ 9 ms (jaw_open: 17 ms, 8 % overshoot).
+where βK overdamps them: they relax like a Kelvin–Voigt solid with time constant ≈ β, so
+the deformation follows a step of activation within about a frame of 30 frames/s video.
 
 >>> model = build_face_model(0.5)
 >>> bool(8.0 < natural_frequencies(model, k=1)[0] < 20.0)

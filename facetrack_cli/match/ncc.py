@@ -35,11 +35,13 @@ from torch import Tensor, nn
 #: standard deviation is below this fraction of its largest magnitude) is flat and scores 0.
 FLAT_RTOL = 1e-4
 
-#: Window norms of whole frames are computed this many output rows at a time (cache).
+#: Window norms of whole frames are computed this many output rows at a time, so that a
+#: band's sums stay in cache (``benchmarks/bench_ncc.py``, full-frame rows, measures it).
 ENERGY_BAND = 128
 
 #: Frames and template pairs are processed in chunks whose complex spectra take about this many
-#: bytes: bigger chunks fall out of cache and run slower per frame.
+#: bytes: bigger chunks fall out of cache and run slower per frame (``benchmarks/bench_ncc.py``,
+#: full-frame rows, measures it).
 CHUNK_BYTES = 4 << 20
 
 

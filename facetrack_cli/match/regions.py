@@ -194,8 +194,11 @@ class SharedWindow:
     _kernels: dict[int, Tensor] = field(default_factory=dict, repr=False, compare=False)
 
     def numerator(self, cut: Tensor, search: int) -> Tensor:
-        """Σ t' f of every template at every placement: (B, G, 2s + 1, 2s + 1) from the
-        centred windows ``cut`` (B, h + 2s, w + 2s)."""
+        """Σ t' f of every template at every placement, by this window's engine.
+
+        ``cut`` (B, h + 2s, w + 2s) float32 are the windows of B frames, centred on their
+        frame's mean, and ``search`` is s; returns (B, G, 2s + 1, 2s + 1) float32, placement
+        (dy, dx) at [..., dy, dx]."""
         n = 2 * search + 1
         if self.kornia:
             return self._filter2d(cut).view(cut.shape[0], len(self.weights), n, n)
@@ -379,7 +382,11 @@ class RegionSearch:
         return len(self.order)
 
     def maps(self, images: np.ndarray) -> Tensor:
-        """NCC maps (B, T, 2s + 1, 2s + 1) of (B, H, W) float32 images, rows in :attr:`order`."""
+        """NCC maps (B, T, 2s + 1, 2s + 1) float32 in [−1, 1] of (B, H, W) images (grey
+        levels, any real dtype), rows in :attr:`order`; a flat window scores 0.
+
+        Raises ValueError when ``images`` is not a non-empty batch of the canvas's size.
+        """
         f = np.ascontiguousarray(images, dtype=np.float32)
         if f.ndim != 3 or f.shape[0] == 0 or (f.shape[2], f.shape[1]) != self.canvas:
             raise ValueError(f"images: expected (B, {self.canvas[1]}, {self.canvas[0]}), "
@@ -407,7 +414,7 @@ class RegionSearch:
         """Peak scores (B, T) float32 and template centres at the peaks (B, T, 2) float64.
 
         Centres are canvas pixels (x, y), sub-pixel (:func:`~facetrack_cli.match.peaks.
-        subpixel_peak`); both in bank order.
+        subpixel_peak`); both in bank order. Raises ValueError as :meth:`maps` does.
         """
         values, xy = subpixel_peak(self.maps(images))
         peaks = xy.numpy().astype(np.float64) + self._offset

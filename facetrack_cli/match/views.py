@@ -39,7 +39,9 @@ _TRACKING_STATE = ("_history", "_gap", "_last_good", "_frames", "_searched",
                    "_searched_full", "_searched_S")
 #: Width of the band (a fraction of the spacing of two neighbouring views) around the border
 #: of their cells in which both measure a frame and their outputs are blended; 1 is
-#: bilinear interpolation over the whole cell, 0 the nearest view alone.
+#: bilinear interpolation over the whole cell, 0 the nearest view alone. Wider bands measure
+#: more frames twice; ``benchmarks/bench_generalize.py`` (the turning takes) measures the
+#: accuracy it buys.
 BLEND_BAND = 0.5
 
 

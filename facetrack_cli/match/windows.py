@@ -15,9 +15,9 @@ around one centre) share one window: it is cut, normalized and transformed once.
 compute the correlations, chosen by a cost model (:func:`direct_is_cheaper`):
 
 - *direct*: ``conv2d`` of each window with the templates that share it (oneDNN's direct
-  convolution), best for the small searches of tracking (a ±3 px search is 49 placements);
-- *fft*: batched complex FFT, two frames per transform (faster than grouped ``conv2d`` and than
-  real FFTs for large searches of windows of 40–110 px).
+  convolution), for the small searches of tracking (a ±3 px search is 49 placements);
+- *fft*: batched complex FFT, two frames per transform, for large searches (where it beats
+  grouped ``conv2d`` and real FFTs; ``benchmarks/bench_ncc.py``, windowed rows).
 
 Window norms come from float64 integral images as in ``ncc``, once per distinct window.
 """
