@@ -134,3 +134,33 @@ def test_a_brow_part_is_kept_by_its_own_pixels_where_its_whole_region_hardly_cha
         expected = (whole if kind == "brows" else part)[action]
         np.testing.assert_array_equal(pixels[names.index(name)], expected)
         assert regions[names.index(name)] == kind
+
+
+def test_templates_cut_again_by_name_are_the_ones_chosen() -> None:
+    """Every view's templates are cut by the reference view's names (``only``), the
+    reference view's own included: cut again from the same images they are the chosen
+    templates, in their order, with the near-duplicates left out (surprise repeats the
+    brow raise here, so it has no brows template) and none dropped for repeating another."""
+    rng = np.random.default_rng(1)
+    neutral = rng.uniform(40, 200, (240, 320)).astype(np.float32)
+    images = {"neutral": neutral}
+    for action in ("brow_raise", "smile", "mouth_open"):
+        images[action] = neutral + rng.normal(0.0, 20.0, neutral.shape).astype(np.float32)
+    images["surprise"] = images["brow_raise"].copy()
+    actions = list(images)
+    activations = np.zeros((len(actions), len(MUSCLE_NAMES)))
+    for row, action in enumerate(actions[1:], start=1):
+        activations[row] = activation_vector(LIBRARY[action])
+    labels = cast(LabelSet, SimpleNamespace(activations=activations))
+    boxes = {"brows": (100.0, 60.0, 100.0, 20.0), "eye_l": (200.0, 90.0, 30.0, 20.0),
+             "eye_r": (90.0, 90.0, 30.0, 20.0), "mouth": (120.0, 150.0, 80.0, 30.0),
+             "face": (80.0, 40.0, 160.0, 180.0)}
+    groups = {a: [i] for i, a in enumerate(actions)}
+    names, regions, pixels = build_templates(images, labels, groups, 0, boxes,
+                                             DEFAULT_REGION_MAP)
+    assert "brows.brow_raise" in names and "brows.surprise" not in names
+    again, again_regions, again_pixels = build_templates(images, labels, groups, 0, boxes,
+                                                         DEFAULT_REGION_MAP, only=names)
+    assert again == names and again_regions == regions
+    for chosen, cut in zip(pixels, again_pixels, strict=True):
+        np.testing.assert_array_equal(cut, chosen)
