@@ -53,21 +53,18 @@ NEAR_ANGLES = (-10.0, 0.0, 10.0)
 CROP_MARGIN = 4
 #: The trained face is in view where its best full-face template scores at least
 #: ``FACE_LOST`` (success), and fully trusted from ``FACE_GOOD`` (confidence ramps between).
-#: Local templates match any face's eyes and mouth well (another procedural face scored a
-#: confidence of 0.52 on them alone), the whole face only the trained one. Measured with
-#: the trained face turning (yaw ±20°, pitch ±10°, with head views) or under motion, light
-#: change and noise: p1 0.82, median 0.93; other faces: 0.48 (p95 0.54) and a photo face
-#: 0.37 (a third procedural face, of the same shape and brows, scored 0.90: too alike).
+#: Local templates match any face's eyes and mouth well, the whole face only the trained
+#: one: the bounds lie between the trained face's scores under turns, motion, light and
+#: noise and other faces' (docs/design.md, "Is it the trained face?"; measured by
+#: ``benchmarks/bench_generalize.py``'s success and ``bench_real.py``'s other people).
 FACE_LOST = 0.65
 FACE_GOOD = 0.85
 #: While the face is lost (another face, a cut, a turn beyond the templates), a frame is
 #: searched for it at most every ``SEARCH_EVERY`` frames, over the whole frame at the scales
 #: and angles near the last good pose (a sixth of the cost of every scale and angle), and at
 #: every scale and angle at most every ``FULL_SEARCH_EVERY`` frames; the frames between are
-#: measured where the face was last. Measured on a take turning ±20° with a model of the
-#: front view only (31 % of frames lost): 34 ms per frame searching every lost frame, 22 with
-#: full searches every 6th, 12 also rationing the searches and starting a lost group where
-#: the face was last (CPU time, one thread, loaded machine).
+#: measured where the face was last: a lost face costs a fraction of a full search per
+#: frame (docs/design.md, "Searching for a lost face"; ``benchmarks/bench_track.py``).
 SEARCH_EVERY = 3
 FULL_SEARCH_EVERY = 6
 #: Frames below this confidence are doubted: the next group is predicted from the others
@@ -80,12 +77,10 @@ def one_thread() -> Iterator[None]:
     """Run the block on one torch thread and one OpenCV thread, restoring both afterwards.
 
     Matching works on many small tensors, where a second intra-op thread costs more in
-    synchronization than it gains (measured 15–40× slower on a loaded 2-core machine);
-    the other core is better spent decoding video. OpenCV's pool is the same trade for
-    the warps and pyramids of small crops: its idle worker spins (``sched_yield``) between
-    calls, which took 0.8 ms of CPU per frame on top of matching's 1.25 (one 2-thread
-    pool against one thread, ``benchmarks/bench_track.py``'s 320×240 take, AMD EPYC), for
-    the same pixels.
+    synchronization than it gains; the other core is better spent decoding video. OpenCV's
+    pool is the same trade for the warps and pyramids of small crops, whose idle worker
+    spins between calls. The same pixels either way (docs/design.md, "Threads";
+    ``benchmarks/bench_track.py``).
     """
     torch_threads, cv2_threads = torch.get_num_threads(), cv2.getNumThreads()
     torch.set_num_threads(1)

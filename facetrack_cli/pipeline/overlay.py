@@ -12,8 +12,7 @@ Each preview frame is two panels of the input's size side by side (output 2W × 
 
 The input is re-read as a stream in batches and every preview frame is written as soon as it
 is drawn, so memory does not grow with the length of the video. The face model and its scene
-are built once per process (about 7 s) and reused; rendering a 320×240 face panel takes
-about 20 ms.
+are built once per process and reused (tests/pipeline/test_overlay.py checks both).
 """
 
 from __future__ import annotations

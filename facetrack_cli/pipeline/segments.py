@@ -35,14 +35,13 @@ from facetrack_cli.pipeline.scaling import FrameScale
 from facetrack_cli.pipeline.trackmodel import TrackModel, load_model
 from facetrack_cli.progress import progress
 
-#: Frames tracked before each seam and dropped (about 2 s at 30 fps). On the fixture clip
-#: a fresh tracker's pose is within 0.17 px of a whole pass's 16 to 48 frames after it
-#: acquired the face, against 0.4–2 px at the frame of acquisition.
+#: Frames tracked before each seam and dropped (about 2 s at 30 fps): a fresh tracker's
+#: pose settles on a whole pass's within a few groups of acquiring the face
+#: (tests/pipeline/test_segments.py holds the joined rows to a whole pass).
 OVERLAP = 64
-#: Videos shorter than this are tracked in one process. Two segments save half the
-#: tracking time but add a worker's start (imports and the model: about 2 s idle, far
-#: more on a loaded machine), so they pay from about 2 × start × frames/s of one
-#: process: some 1,600 frames at 400 frames/s.
+#: Videos shorter than this are tracked in one process: segments save tracking time but add
+#: a worker's start (imports and the model), so they pay only from a few thousand frames
+#: (``benchmarks/bench_targets.py`` measures ``--jobs`` against one process).
 MIN_FRAMES = 3000
 
 

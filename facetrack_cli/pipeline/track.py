@@ -60,8 +60,8 @@ FILTERS = ("none", "ctkf", "predictive", "smooth")
 #: Share of the leave-one-out error the filters take as white measurement noise. The
 #: leave-one-out error measures interpolation between labeled expressions, much of it
 #: slow bias that filtering cannot remove; taken whole it made the filters smooth too
-#: much. Measured on two synthetic takes (RMSE of smooth / predictive): at 1.0,
-#: 0.037 / 0.045 and 0.037 / 0.046; at 0.5, 0.034 / 0.041 and 0.039 / 0.046.
+#: much (docs/design.md, "The filters' prior": how it was chosen, and what measures the
+#: filters now).
 NOISE_FRACTION = 0.5
 #: Frames below this confidence do not update the filters (they are predicted).
 MIN_CONFIDENCE = TRUSTED_CONFIDENCE
