@@ -74,7 +74,7 @@ class Take:
     ----------
     folder : Path
     video : Path
-        ``video.mkv`` (lossless FFV1) or ``video.mp4`` (mp4v).
+        ``video.mkv`` (lossless HuffYUV or FFV1) or ``video.mp4`` (mp4v).
     truth : Path
         ``truth.csv``: per frame ``frame, timestamp, a.*, q.*, pose.*, light.*, roi.*``.
     labels : Path
@@ -114,7 +114,7 @@ def synth(
     light_direction: float = 0.0,
     noise: float = 0.0,
     blur: float = 0.0,
-    codec: str = "ffv1",
+    codec: str = "huffyuv",
     labels_per_expression: int = 6,
     label_mixtures: int = 150,
     label_views: str | Sequence[tuple[float, float]] = "default",
@@ -158,8 +158,8 @@ def synth(
         ± relative image gain; ± grey levels of offset.
     noise, blur : float
         Sensor noise sigma (grey levels); Gaussian blur sigma (pixels).
-    codec : {"ffv1", "mp4v"}
-        Lossless FFV1 (``video.mkv``) or mp4v (``video.mp4``).
+    codec : {"huffyuv", "ffv1", "mp4v"}
+        Lossless HuffYUV or FFV1 (``video.mkv``) or mp4v (``video.mp4``).
     labels_per_expression : int
         Training renders per facial action.
     label_mixtures : int

@@ -104,10 +104,11 @@ def _amplitude(name: str, help_text: str) -> Callable[[FC], FC]:
 @_amplitude("--blur", "Gaussian blur sigma, pixels.")
 @click.option(
     "--codec",
-    type=click.Choice(["ffv1", "mp4v"]),
-    default="ffv1",
+    type=click.Choice(["huffyuv", "ffv1", "mp4v"]),
+    default="huffyuv",
     show_default=True,
-    help="ffv1 (lossless .mkv) or mp4v (.mp4).",
+    help="huffyuv or ffv1 (lossless .mkv; huffyuv decodes faster, ffv1 is smaller) or mp4v "
+         "(.mp4).",
 )
 @click.option(
     "--labels-per-expression",

@@ -7,9 +7,10 @@ display rotation applied), at the container's presentation times (a variable fra
 its true times), in BGR or, for tracking, as grey taken from the luma plane without a detour
 through colour (any size, 4:2:0 to 4:4:4, grey or RGB pixel formats).
 
-Output goes through :func:`facetrack_cli.io.atomic.atomic_path`: lossless FFV1 (``.mkv``) for
-ground truth, ``mp4v`` (``.mp4``) for previews; both are byte-for-byte the same for the same
-frames (Matroska identifiers are derived from the content, :mod:`~facetrack_cli.io.matroska`).
+Output goes through :func:`facetrack_cli.io.atomic.atomic_path`: lossless HuffYUV or FFV1
+(``.mkv``) for ground truth, ``mp4v`` (``.mp4``) for previews; each is byte-for-byte the same
+for the same frames (Matroska identifiers are derived from the content,
+:mod:`~facetrack_cli.io.matroska`).
 
 A truncated video file decodes what it can: the stream simply ends early (``frame_count``, read
 from the container, is then larger than the number of frames delivered); after the last batch,
@@ -37,7 +38,11 @@ from facetrack_cli.io.matroska import LayoutError, make_deterministic
 
 DEFAULT_FPS = 30.0
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"})
-CODECS = {"ffv1": "FFV1", "mp4v": "mp4v"}
+#: The codecs :class:`VideoSink` writes, by name: their FourCCs for OpenCV's FFmpeg writer.
+#: HuffYUV and FFV1 are lossless RGB as OpenCV writes them (stored ``bgr0`` and ``bgra``);
+#: HuffYUV, the default, decodes several times faster, in files about 1.4× larger
+#: (``bench_targets.py --parts decode``).
+CODECS = {"huffyuv": "HFYU", "ffv1": "FFV1", "mp4v": "mp4v"}
 #: Frames a complete pass may fall short of the container's count. FFmpeg derives the count of
 #: some containers from duration × fps, an estimate that can be off by one; for the mp4 and mkv
 #: files of our writers it is exact (fixtures/clip/video.mp4: 120 of 120; an FFV1 .mkv cut to
@@ -112,6 +117,10 @@ LUMA_FORMATS = frozenset({
     "yuva420p", "yuva422p", "yuva444p", "yuvj420p", "yuvj422p", "yuvj444p", "yuvj440p",
     "yuvj411p", "gray",
 })
+#: 8-bit packed BGR pixel formats (a fourth byte unused or alpha): what OpenCV's writer stores
+#: for HuffYUV (``bgr0``) and FFV1 (``bgra``). Their BGR and grey are taken from the plane as it
+#: is, without a conversion by FFmpeg.
+PACKED_BGR = frozenset({"bgr0", "bgra"})
 #: Limited ("MPEG", 16–235) luma to full-range grey: the grey OpenCV's BGR→grey gives of the
 #: same frame decoded to BGR, since BT.601 luma weights are those of ``cv2.COLOR_BGR2GRAY``.
 _LIMITED_TO_FULL = np.clip(np.round((np.arange(256) - 16) * 255 / 219), 0, 255).astype(np.uint8)
@@ -241,7 +250,7 @@ class _AvReader:
             luma, full = _stored_grey(frame)
             _fit(luma, scale, full, self.rotation, out)
         else:
-            _fit(frame.to_ndarray(format="bgr24"), 1.0, True, self.rotation, out)
+            _fit(_stored_bgr(frame), 1.0, True, self.rotation, out)
         self._time(frame)
         return True
 
@@ -296,6 +305,21 @@ class _AvReader:
         self.container.close()
 
 
+def _packed(frame: av.VideoFrame) -> np.ndarray:
+    """(H, W, 4) uint8 view of a packed 4-byte frame's plane (its rows' padding left out)."""
+    plane = frame.planes[0]
+    rows = np.frombuffer(memoryview(plane), np.uint8).reshape(-1, plane.line_size)
+    return rows[:frame.height, :4 * frame.width].reshape(frame.height, frame.width, 4)
+
+
+def _stored_bgr(frame: av.VideoFrame) -> np.ndarray:
+    """(H, W, 3) uint8 BGR of a decoded frame as stored: a packed BGR frame's first three
+    bytes per pixel (:data:`PACKED_BGR`), else FFmpeg's conversion to ``bgr24``."""
+    if frame.format.name in PACKED_BGR:
+        return cv2.cvtColor(_packed(frame), cv2.COLOR_BGRA2BGR)
+    return frame.to_ndarray(format="bgr24")
+
+
 def _stored_grey(frame: av.VideoFrame) -> tuple[np.ndarray, bool]:
     """(H, W) uint8 grey of a decoded frame as stored, and whether it is full range (else
     limited, 16–235).
@@ -306,6 +330,8 @@ def _stored_grey(frame: av.VideoFrame) -> tuple[np.ndarray, bool]:
     luma weights are OpenCV's grey weights.
     """
     name = frame.format.name
+    if name in PACKED_BGR:  # COLOR_BGRA2GRAY: COLOR_BGR2GRAY's weights, the fourth byte unread
+        return cv2.cvtColor(_packed(frame), cv2.COLOR_BGRA2GRAY), True
     if name not in LUMA_FORMATS:
         return cv2.cvtColor(frame.to_ndarray(format="bgr24"), cv2.COLOR_BGR2GRAY), True
     plane = frame.planes[0]
@@ -673,15 +699,18 @@ class VideoSink:
     Parameters
     ----------
     path : path-like
-        Output file: ``.mkv`` for FFV1 (lossless), ``.mp4`` for mp4v.
+        Output file: ``.mkv`` for HuffYUV or FFV1 (lossless), ``.mp4`` for mp4v.
     fps : float
         Frame rate written to the container.
     size : tuple of int
         Frame size ``(width, height)`` in pixels.
-    codec : {"ffv1", "mp4v"}
-        FFV1 is lossless (ground truth); mp4v is lossy (previews).
+    codec : {"huffyuv", "ffv1", "mp4v"}
+        HuffYUV and FFV1 are lossless (ground truth): HuffYUV decodes faster, FFV1 makes
+        smaller files; mp4v is lossy (previews).
     is_color : bool
-        Frames are (H, W, 3) uint8 BGR if True, (H, W) uint8 grey otherwise.
+        Frames are (H, W, 3) uint8 BGR if True, (H, W) uint8 grey otherwise. Grey frames are
+        written as BGR with three equal channels, so that a lossless codec returns them
+        exactly (OpenCV would store HuffYUV's grey as limited-range YUV).
 
     Examples
     --------
@@ -698,7 +727,7 @@ class VideoSink:
         path: str | os.PathLike[str],
         fps: float,
         size: tuple[int, int],
-        codec: str = "ffv1",
+        codec: str = "huffyuv",
         is_color: bool = True,
     ) -> None:
         if codec not in CODECS:
@@ -726,7 +755,7 @@ class VideoSink:
                 raise FacetrackError(f"{self.path}: cannot write ({e.strerror})") from e
             fourcc = cv2.VideoWriter.fourcc(*CODECS[self.codec])
             writer = cv2.VideoWriter(
-                str(tmp), cv2.CAP_FFMPEG, fourcc, self.fps, self.size, self.is_color
+                str(tmp), cv2.CAP_FFMPEG, fourcc, self.fps, self.size, True
             )
             if not writer.isOpened():
                 raise FacetrackError(
@@ -746,7 +775,7 @@ class VideoSink:
         shape = (h, w, 3) if self.is_color else (h, w)
         if frame.shape != shape or frame.dtype != np.uint8:
             raise ValueError(f"frame must be {shape} uint8, got {frame.shape} {frame.dtype}")
-        self._writer.write(frame)
+        self._writer.write(frame if self.is_color else cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))
         self.frames_written += 1
 
     def __exit__(

@@ -87,7 +87,7 @@ LABEL_VIEWS = tuple((yaw, pitch) for yaw in (-20.0, -10.0, 0.0, 10.0, 20.0)
 #: Head-turn spread of a view's labels around the view, degrees (yaw ±, pitch ±): half the
 #: grid's spacing, so that the views' labels meet.
 VIEW_TURN = 5.0
-VIDEO_NAMES = {"ffv1": "video.mkv", "mp4v": "video.mp4"}
+VIDEO_NAMES = {"huffyuv": "video.mkv", "ffv1": "video.mkv", "mp4v": "video.mp4"}
 #: How many frames the FEM process may run ahead of the renderer (about 50 kB each).
 FEM_AHEAD = 8
 #: How many rendered frames may wait for the encoder thread.
@@ -130,7 +130,7 @@ class SynthOptions:
     texture: str = "procedural"
     texture_landmarks: tuple[float, ...] | None = None
     conditions: Conditions = field(default_factory=Conditions)
-    codec: str = "ffv1"
+    codec: str = "huffyuv"
     labels_per_expression: int = 6
     label_mixtures: int = 150
     label_views: tuple[tuple[float, float], ...] = LABEL_VIEWS
@@ -208,7 +208,7 @@ def check_options(options: SynthOptions) -> int:
     if len(set(options.label_views)) != len(options.label_views):
         raise UsageProblem("--label-views: a view is listed twice")
     if options.codec not in VIDEO_NAMES:
-        raise UsageProblem(f"--codec: unknown codec '{options.codec}' (ffv1 or mp4v)")
+        raise UsageProblem(f"--codec: unknown codec '{options.codec}' (huffyuv, ffv1 or mp4v)")
     n_frames = frame_count(options.duration, options.fps)
     if n_frames < 1:
         raise UsageProblem("--duration × --fps gives no frame")

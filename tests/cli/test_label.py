@@ -69,7 +69,7 @@ def test_boxes_follow_a_real_face_moved_by_a_known_similarity(
 ) -> None:
     photo = cv2.imread(str(LABEL / "photos" / "astronaut.jpg"))
     video = tmp_path / "moving.mkv"
-    with VideoSink(video, 25.0, (256, 256)) as sink:  # FFV1: lossless
+    with VideoSink(video, 25.0, (256, 256)) as sink:  # HuffYUV: lossless
         for k in range(9):
             sink.write(cv2.warpAffine(photo, _moved(k), (256, 256),
                                       borderMode=cv2.BORDER_REFLECT))

@@ -163,7 +163,7 @@ def test_video_has_exactly_round_duration_times_fps_frames(take: Path) -> None:
     assert frames.shape == (TINY_FRAMES, 120, 160, 3)
     capture = cv2.VideoCapture(str(take / "video.mkv"))
     assert capture.get(cv2.CAP_PROP_FPS) == pytest.approx(30.0)
-    assert int(capture.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").lower() == b"ffv1"
+    assert int(capture.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").lower() == b"hfyu"
     assert sorted(p.name for p in take.iterdir()) == ["labels", "meta.json", "truth.csv",
                                                       "video.mkv"]  # fmt: skip
 
@@ -222,7 +222,7 @@ def test_meta_records_the_options_and_seed(take: Path) -> None:
     assert options["duration"] == 0.6 and options["fps"] == 30.0
     assert options["size"] == [160, 120]
     assert options["timeline"] == "default" and options["texture"] == "procedural"
-    assert options["codec"] == "ffv1" and options["labels_per_expression"] == 1
+    assert options["codec"] == "huffyuv" and options["labels_per_expression"] == 1
     assert meta["frames"] == TINY_FRAMES
     assert meta["muscles"] == list(MUSCLE_NAMES)
 
@@ -233,7 +233,7 @@ def test_same_options_and_seed_give_the_same_take(take_pair: tuple[Path, Path]) 
     assert (first / "labels" / "labels.csv").read_bytes() == (
         second / "labels" / "labels.csv"
     ).read_bytes()
-    np.testing.assert_array_equal(decode(first / "video.mkv"), decode(second / "video.mkv"))
+    assert (first / "video.mkv").read_bytes() == (second / "video.mkv").read_bytes()
 
 
 def test_another_seed_gives_another_take(take: Path, other_seed: Path) -> None:
@@ -562,7 +562,7 @@ def test_an_encoder_failure_names_the_output_not_a_temporary_folder(
     video's final name; the temporary folder it was written in is gone."""
     import facetrack_cli.io.video as video
 
-    monkeypatch.setitem(video.CODECS, "ffv1", "ZZZZ")
+    monkeypatch.setitem(video.CODECS, "huffyuv", "ZZZZ")
     out = tmp_path / "take"
     outcome = facetrack("synth", "--out", out, *TINY)
     # FFmpeg prints its own notice about the tag before facetrack's one line

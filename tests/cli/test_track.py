@@ -216,9 +216,9 @@ def test_bad_videos_are_refused(
 
 @pytest.fixture
 def truncated_take(tmp_path: Path) -> tuple[Path, int]:
-    """A 30-frame FFV1 take cut to 55 % of its bytes, and how many frames OpenCV decodes."""
+    """A 30-frame HuffYUV take cut to 55 % of its bytes, and how many frames OpenCV decodes."""
     whole = tmp_path / "whole.mkv"
-    with VideoSink(whole, 30.0, (320, 240), codec="ffv1") as sink:
+    with VideoSink(whole, 30.0, (320, 240), codec="huffyuv") as sink:
         for frame in first_frames(VIDEO, 30):
             sink.write(frame)
     truncated = tmp_path / "in" / "truncated.mkv"

@@ -25,9 +25,9 @@ def frames(seed: int, n: int = 6) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, (n, SIZE[1], SIZE[0], 3), np.uint8)
 
 
-def raw_ffmpeg(path: Path, clip: np.ndarray) -> Path:
+def raw_ffmpeg(path: Path, clip: np.ndarray, fourcc: str = "HFYU") -> Path:
     """The file exactly as OpenCV's FFmpeg writer leaves it (random identifiers)."""
-    writer = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter.fourcc(*"FFV1"), 30.0,
+    writer = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter.fourcc(*fourcc), 30.0,
                              SIZE, True)
     for frame in clip:
         writer.write(frame)
@@ -35,7 +35,7 @@ def raw_ffmpeg(path: Path, clip: np.ndarray) -> Path:
     return path
 
 
-def sink(path: Path, clip: np.ndarray, codec: str = "ffv1") -> bytes:
+def sink(path: Path, clip: np.ndarray, codec: str = "huffyuv") -> bytes:
     with VideoSink(path, 30.0, SIZE, codec=codec) as out:
         for frame in clip:
             out.write(frame)
@@ -46,11 +46,12 @@ def decoded(path: Path) -> np.ndarray:
     return np.concatenate([f.copy() for f, _ in open_video(path).batches(16)])
 
 
-def test_the_same_frames_give_the_same_bytes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("codec", ["huffyuv", "ffv1"])
+def test_the_same_frames_give_the_same_bytes(tmp_path: Path, codec: str) -> None:
     clip = frames(0)
-    first = sink(tmp_path / "a.mkv", clip)
-    assert sink(tmp_path / "b.mkv", clip) == first
-    np.testing.assert_array_equal(decoded(tmp_path / "b.mkv"), clip)  # still lossless FFV1
+    first = sink(tmp_path / "a.mkv", clip, codec)
+    assert sink(tmp_path / "b.mkv", clip, codec) == first
+    np.testing.assert_array_equal(decoded(tmp_path / "b.mkv"), clip)  # still lossless
     assert sink(tmp_path / "a.mp4", clip, "mp4v") == sink(tmp_path / "b.mp4", clip, "mp4v")
 
 
@@ -63,9 +64,10 @@ def test_other_frames_give_other_identifiers(tmp_path: Path) -> None:
     assert uids[0] != uids[1]
 
 
-def test_only_the_identifiers_and_their_crcs_change(tmp_path: Path) -> None:
+@pytest.mark.parametrize("fourcc", ["HFYU", "FFV1"])
+def test_only_the_identifiers_and_their_crcs_change(tmp_path: Path, fourcc: str) -> None:
     clip = frames(2)
-    a, b = raw_ffmpeg(tmp_path / "a.mkv", clip), raw_ffmpeg(tmp_path / "b.mkv", clip)
+    a, b = (raw_ffmpeg(tmp_path / name, clip, fourcc) for name in ("a.mkv", "b.mkv"))
     before = [bytearray(p.read_bytes()) for p in (a, b)]
     assert before[0] != before[1]  # FFmpeg's random identifiers
     # FFmpeg's own CRC-32s match zlib.crc32 over the data as this module delimits it

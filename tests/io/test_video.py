@@ -29,7 +29,8 @@ def random_frames(rng: np.random.Generator, n: int) -> np.ndarray:
     return rng.integers(0, 256, size=(n, H, W, 3), dtype=np.uint8)
 
 
-def write_clip(path: Path, frames: np.ndarray, fps: float = 25.0, codec: str = "ffv1") -> None:
+def write_clip(path: Path, frames: np.ndarray, fps: float = 25.0, codec: str = "huffyuv"
+               ) -> None:
     with VideoSink(path, fps=fps, size=(frames.shape[2], frames.shape[1]), codec=codec) as sink:
         for frame in frames:
             sink.write(frame)
@@ -45,10 +46,15 @@ def read_all(source, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 
-def test_ffv1_round_trip_is_bit_exact(tmp_path: Path) -> None:
+#: The lossless codecs: synth's HuffYUV, and FFV1, which older takes hold.
+LOSSLESS = ["huffyuv", "ffv1"]
+
+
+@pytest.mark.parametrize("codec", LOSSLESS)
+def test_lossless_round_trip_is_bit_exact(tmp_path: Path, codec: str) -> None:
     frames = random_frames(np.random.default_rng(1), 10)
     path = tmp_path / "clip.mkv"
-    write_clip(path, frames, fps=25.0)
+    write_clip(path, frames, fps=25.0, codec=codec)
     source = open_video(path)
     assert source.path == path
     assert source.size == (W, H)
@@ -115,10 +121,11 @@ def test_mp4v_sink_writes_a_lossy_preview(tmp_path: Path) -> None:
     assert np.abs(decoded.astype(float) - frames).mean() < 8.0
 
 
-def test_grey_ffv1_round_trip(tmp_path: Path) -> None:
+@pytest.mark.parametrize("codec", LOSSLESS)
+def test_grey_lossless_round_trip(tmp_path: Path, codec: str) -> None:
     grey = np.random.default_rng(6).integers(0, 256, size=(3, H, W), dtype=np.uint8)
     path = tmp_path / "grey.mkv"
-    with VideoSink(path, fps=25.0, size=(W, H), is_color=False) as sink:
+    with VideoSink(path, fps=25.0, size=(W, H), codec=codec, is_color=False) as sink:
         for frame in grey:
             sink.write(frame)
     decoded, _ = read_all(open_video(path), 3)
@@ -126,13 +133,18 @@ def test_grey_ffv1_round_trip(tmp_path: Path) -> None:
         np.testing.assert_array_equal(decoded[..., channel], grey)
 
 
+@pytest.mark.parametrize("codec", LOSSLESS)
 @pytest.mark.parametrize("scale", [1.0, 0.5, 1.5, 1 / 3, 1 / 5])
-def test_grey_batches_are_opencvs_grey_resized(tmp_path: Path, scale: float) -> None:
-    """For an RGB video and an image folder, grey batches are exactly what track made of
-    colour frames before: ``cv2.COLOR_BGR2GRAY``, then an area resize."""
+def test_grey_batches_are_opencvs_grey_resized(tmp_path: Path, scale: float, codec: str) -> None:
+    """For an RGB video (HuffYUV's ``bgr0``, FFV1's ``bgra``) and an image folder, grey
+    batches are exactly what track made of colour frames before: ``cv2.COLOR_BGR2GRAY``,
+    then an area resize."""
     frames = random_frames(np.random.default_rng(8), 5)
     path = tmp_path / "clip.mkv"
-    write_clip(path, frames)
+    write_clip(path, frames, codec=codec)
+    with av.open(str(path)) as container:
+        assert container.streams.video[0].codec_context.pix_fmt == {
+            "huffyuv": "bgr0", "ffv1": "bgra"}[codec]
     folder = tmp_path / "images"
     folder.mkdir()
     for i, frame in enumerate(frames):
@@ -257,8 +269,9 @@ def test_mixed_image_sizes_are_refused_naming_the_image(fixtures_dir: Path) -> N
     assert "same size" in str(info.value)
 
 
-def test_truncated_video_decodes_what_it_can(fixtures_dir: Path) -> None:
-    path = fixtures_dir / "bad" / "truncated.mkv"
+@pytest.mark.parametrize("name", ["truncated.mkv", "truncated_huffyuv.mkv"])
+def test_truncated_video_decodes_what_it_can(fixtures_dir: Path, name: str) -> None:
+    path = fixtures_dir / "bad" / name
     source = open_video(path)
     decoded, times = read_all(source, 4)
     assert source.frame_count is not None and 0 < len(decoded) < source.frame_count
@@ -382,14 +395,15 @@ def test_only_a_keyframe_of_a_closed_gop_is_started_at() -> None:
     assert _closed_keyframe([0, 1, 1, 3], [0, 3], 3) is None  # two frames at one time
 
 
-def test_mp4v_and_ffv1_passes_start_at_a_keyframe(tmp_path: Path) -> None:
+def test_mp4v_ffv1_and_huffyuv_passes_start_at_a_keyframe(tmp_path: Path) -> None:
     frames = moving_frames(30)
-    for name, codec in (("clip.mp4", "mp4v"), ("clip.mkv", "ffv1")):
+    for name, codec in (("clip.mp4", "mp4v"), ("clip.mkv", "ffv1"), ("hfyu.mkv", "huffyuv")):
         write_clip(tmp_path / name, frames, codec=codec)
         passes_from(tmp_path / name, [1, 12, 17, 29])
-        # OpenCV's writer makes every 12th frame a keyframe, in both
-        assert [(_keyframe_plan(tmp_path / name, k) or (None,))[0] for k in (11, 17, 29)] == [
-            None, 12, 24]
+        # OpenCV's writer makes every 12th frame a keyframe in mp4v and FFV1; HuffYUV codes
+        # every frame on its own
+        planned = [(_keyframe_plan(tmp_path / name, k) or (None,))[0] for k in (11, 17, 29)]
+        assert planned == ([11, 17, 29] if codec == "huffyuv" else [None, 12, 24])
 
 
 def test_a_keyframe_that_is_not_the_planned_one_is_not_decoded_from(

@@ -50,7 +50,7 @@ def number(frame: np.ndarray) -> int:
     return sum(1 << b for b, (y, x) in enumerate(centres) if frame[y, x].mean() > 128)
 
 
-@pytest.fixture(scope="module", params=["mp4v", "h264", "ffv1"])
+@pytest.fixture(scope="module", params=["mp4v", "h264", "ffv1", "hfyu"])
 def numbered_video(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> Path:

@@ -7,10 +7,12 @@ ground truth, not the pictures.
 from __future__ import annotations
 
 import json
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
+import av
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
@@ -21,7 +23,9 @@ from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.fem.expressions import BUILTIN_TIMELINES, load_timeline
 from facetrack_cli.fem.model import build_face_model
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.io.video import VideoSink, open_video
 from facetrack_cli.pipeline.synth import SynthOptions, resolve_timeline, synthesize
+from facetrack_cli.render.conditions import Conditions
 
 A = [f"a.{m}" for m in MUSCLE_NAMES]
 Q = [f"q.{m}" for m in MUSCLE_NAMES]
@@ -84,6 +88,35 @@ def test_truth_q_is_the_full_fem_response(take: Path) -> None:
     _, q_reduced, _ = lsim((state, gain, output, np.zeros((k, k))), a, truth["timestamp"])
     gap = np.abs(q - q_reduced).max()
     assert 1e-3 < gap < 0.1, gap
+
+
+def test_the_video_holds_the_rendered_frames_and_their_grey(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, timeline_file: Path
+) -> None:
+    """The frames given to the encoder (rendered, with sensor noise) come back from the
+    take's HuffYUV video byte for byte; the grey frames tracking reads are OpenCV's
+    ``COLOR_BGR2GRAY`` of them; the same options give the same bytes."""
+    written: list[np.ndarray] = []
+
+    class RecordingSink(VideoSink):
+        def write(self, frame: np.ndarray) -> None:
+            written.append(frame.copy())
+            super().write(frame)
+
+    monkeypatch.setattr(synth_pipeline, "VideoSink", RecordingSink)
+    options = replace(small(str(timeline_file), duration=0.4), conditions=Conditions(noise=3.0))
+    video = synthesize(tmp_path / "a", options, quiet=True).video
+    with av.open(str(video)) as container:
+        assert container.streams.video[0].codec_context.name == "huffyuv"
+    rendered = np.stack(written)
+    assert len(rendered) == 12 and rendered.std() > 10  # a face with sensor noise
+    source = open_video(video)
+    colour = np.concatenate([b.copy() for b, _ in source.batches(5)])
+    grey = np.concatenate([b.copy() for b, _ in source.batches(5, grey=True)])
+    np.testing.assert_array_equal(colour, rendered)
+    np.testing.assert_array_equal(grey, [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in rendered])
+    again = synthesize(tmp_path / "b", options, quiet=True).video
+    assert again.read_bytes() == video.read_bytes()
 
 
 def test_meta_holds_every_option(take: Path) -> None:

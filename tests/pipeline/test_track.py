@@ -200,7 +200,7 @@ def clip_frames() -> list[np.ndarray]:
 @pytest.fixture(scope="module")
 def clip_states(tmp_path_factory: pytest.TempPathFactory, clip_model: Path,
                 clip_frames: list[np.ndarray]) -> pd.DataFrame:
-    """The fixture clip's frames (as FFV1, like the padded copies) tracked."""
+    """The fixture clip's frames (as HuffYUV, like the padded copies) tracked."""
     video = write_video(tmp_path_factory.mktemp("original") / "clip.mkv", clip_frames)
     return track_video(video, load_model(clip_model), TrackOptions(quiet=True))[0]
 
@@ -364,7 +364,7 @@ def test_an_image_folder_tracks_like_the_video(tmp_path: Path, clip_model: Path)
         cv2.imwrite(str(folder / f"frame{i + 1}.png"), frame)
     model = load_model(clip_model)
     from_folder, fps, _ = measure_video(folder, model, TrackOptions(quiet=True))
-    video = write_video(tmp_path / "same.mkv", frames)  # FFV1 is lossless: the same pixels
+    video = write_video(tmp_path / "same.mkv", frames)  # lossless: the same pixels
     from_video, _, _ = measure_video(video, model, TrackOptions(quiet=True))
     assert fps == 30.0
     columns = [c for c in from_video.columns if c != "timestamp"]

@@ -36,9 +36,9 @@ def opencv_frames(video: Path) -> np.ndarray:
 
 
 def write_video(path: Path, frames: list[np.ndarray]) -> Path:
-    """``frames`` (BGR) as a lossless FFV1 video at 30 fps."""
+    """``frames`` (BGR) as a lossless HuffYUV video at 30 fps (synth's codec)."""
     h, w = frames[0].shape[:2]
-    with VideoSink(path, 30.0, (w, h), codec="ffv1") as sink:
+    with VideoSink(path, 30.0, (w, h), codec="huffyuv") as sink:
         for frame in frames:
             sink.write(frame)
     return path
