@@ -7,13 +7,13 @@ Writes ``benchmarks/results/bench_synth.{json,md}``. Nothing is cached or downlo
 
 The parts: the per-frame loop of ``pipeline.synth.synthesize`` is run in one thread, one step
 after the other, with a timer around each step — ``simulate_iter`` (full FEM, Newmark, 4
-substeps per frame), ``render`` (supersample 2), ``degrade``, ``VideoSink.write`` (FFV1,
-synth's default) and the truth row (``truth_row``: ``project_rois`` and the columns) — at
-320×240 and 640×480, default options (default timeline, still evenly lit head). Each size runs
-the loop several times after a warm-up run; a step's figure is the median over runs of its
-mean time per frame. The one-off costs of a take (face model, texture and scene, the label
-renders, the Newmark factorization before frame 0) are timed too. Their sum is the cost of a
-take made in turn.
+substeps per frame), ``render`` (supersample 2), ``degrade``, ``VideoSink.write`` (synth's
+default codec, which the results record: HuffYUV, FFV1 before it) and the truth row
+(``truth_row``: ``project_rois`` and the columns) — at 320×240 and 640×480, default options
+(default timeline, still evenly lit head). Each size runs the loop several times after a
+warm-up run; a step's figure is the median over runs of its mean time per frame. The one-off
+costs of a take (face model, texture and scene, the label renders, the Newmark factorization
+before frame 0) are timed too. Their sum is the cost of a take made in turn.
 
 The whole: ``synthesize`` itself overlaps the steps — the FEM runs ahead in a process of its
 own (``FemProcess``) and frames are encoded in a thread (``EncoderThread``) while the next is
