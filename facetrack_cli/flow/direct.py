@@ -153,10 +153,20 @@ class _Level:
     values: np.ndarray  # (K,) neutral grey
     mx: np.ndarray  # (K, k + 2) x motion per unit activation, then per degree of yaw, pitch
     my: np.ndarray  # (K, k + 2) y motion
-    constant: np.ndarray  # (K, 4) the light's columns of the Jacobian: −N, −1, −u, −v
     weight: np.ndarray  # (K,)
     uv: np.ndarray  # (K, 2) place in the face, about −1…1
     centre: np.ndarray  # (2,)
+    # The Jacobian's factors parameter-major, float32: each of its rows is then one
+    # contiguous product over the pixels.
+    mx_rows: np.ndarray = field(init=False)  # (k + 2, K) mx.T
+    my_rows: np.ndarray = field(init=False)  # (k + 2, K) my.T
+    constant: np.ndarray = field(init=False)  # (4, K) the light's rows: −N, −1, −u, −v
+
+    def __post_init__(self) -> None:
+        rows = {"mx_rows": self.mx.T, "my_rows": self.my.T,
+                "constant": -np.vstack([self.values, np.ones(len(self.values)), self.uv.T])}
+        for name, value in rows.items():
+            object.__setattr__(self, name, np.ascontiguousarray(value, dtype=np.float32))
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
@@ -244,7 +254,6 @@ class DirectFlow:
                 factor=f, size=(w, h), points=points, values=values,
                 mx=np.hstack([fields[:, :k], fields[:, 2 * k:2 * k + 2]]),
                 my=np.hstack([fields[:, k:2 * k], fields[:, 2 * k + 2:]]),
-                constant=-np.column_stack([values, np.ones(len(points)), uv]),
                 weight=weight, uv=uv, centre=centre))
         self.centre = self.levels[0].centre / self.levels[0].factor
         self.neutral = neutral
@@ -402,8 +411,8 @@ class DirectFlow:
         n = len(theta)
         px, py = lev.points[:, 0], lev.points[:, 1]
         cx, cy = lev.centre
-        J = np.empty((len(px), n), dtype=np.float32)  # float32 products, float64 solve
-        J[:, k + 6:] = lev.constant
+        J = np.empty((n, len(px)), dtype=np.float32)  # float32 products, float64 solve
+        J[k + 6:] = lev.constant
         steps = steps or STEPS
         for step in range(steps + 1):
             at = theta[:k + 2]
@@ -420,7 +429,6 @@ class DirectFlow:
                                 wy.astype(np.float32).reshape(-1, 1), cv2.INTER_LINEAR,
                                 borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)
             value = sampled[:, 0].astype(np.float64)
-            gx_, gy_ = sampled[:, 1].astype(np.float64), sampled[:, 2].astype(np.float64)
             r = value - ((1.0 + c0) * lev.values + c1 + c2 * lev.uv[:, 0] + c3 * lev.uv[:, 1])
             base = lev.weight * inside
             trusted = base > 0.5  # the robust scale, from the pixels away from the margins
@@ -430,19 +438,26 @@ class DirectFlow:
             weight = base * huber
             if step == steps:
                 break
-            # gradient with respect to the moved point (before the similarity)
-            gmx = gx_ * M[0, 0] + gy_ * M[1, 0]
-            gmy = gx_ * M[0, 1] + gy_ * M[1, 1]
-            np.multiply(lev.mx, gmx[:, None], out=J[:, :k + 2])
-            J[:, :k + 2] += lev.my * gmy[:, None]
-            J[:, k + 2] = gx_ * (R[0, 0] * dx + R[0, 1] * dy) + gy_ * (R[1, 0] * dx + R[1, 1] * dy)
-            J[:, k + 3] = (gx_ * (M[0, 1] * dx - M[0, 0] * dy)
-                           + gy_ * (M[1, 1] * dx - M[1, 0] * dy))
-            J[:, k + 4] = gx_ * lev.factor
-            J[:, k + 5] = gy_ * lev.factor
-            Jw = J * weight[:, None].astype(np.float32)
-            H = (Jw.T @ J).astype(np.float64)
-            g = (Jw.T @ r.astype(np.float32)).astype(np.float64)
+            # the image gradient, with respect to the point after the similarity (gx, gy)
+            # and before it (gmx, gmy)
+            gx_, gy_ = sampled[:, 1], sampled[:, 2]
+            gmx = gx_ * np.float32(M[0, 0]) + gy_ * np.float32(M[1, 0])
+            gmy = gx_ * np.float32(M[0, 1]) + gy_ * np.float32(M[1, 1])
+            np.multiply(lev.mx_rows, gmx, out=J[:k + 2])
+            J[:k + 2] += lev.my_rows * gmy
+            dx32, dy32 = dx.astype(np.float32), dy.astype(np.float32)
+            # ∂(M d)/∂α = R d and ∂(M d)/∂β = M R(90°) d, seen through the gradient
+            J[k + 2] = (gx_ * np.float32(R[0, 0]) + gy_ * np.float32(R[1, 0])) * dx32 \
+                + (gx_ * np.float32(R[0, 1]) + gy_ * np.float32(R[1, 1])) * dy32
+            J[k + 3] = gmy * dx32 - gmx * dy32
+            np.multiply(gx_, np.float32(lev.factor), out=J[k + 4])
+            np.multiply(gy_, np.float32(lev.factor), out=J[k + 5])
+            # H = Jᵀ W J as (√W J)ᵀ(√W J): one matrix times its own transpose, which BLAS
+            # forms as a symmetric rank-k update (half the products of a general one)
+            root = np.sqrt(weight).astype(np.float32)
+            Jw = J * root
+            H = (Jw @ Jw.T).astype(np.float64)
+            g = (Jw @ (root * r.astype(np.float32))).astype(np.float64)
             ridge = RIDGE * float(np.mean(np.diag(H)[:k])) + 1e-9
             H[np.arange(k), np.arange(k)] += ridge
             g[:k] += ridge * theta[:k]
