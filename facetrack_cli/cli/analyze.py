@@ -32,10 +32,13 @@ def _neutral(ctx: click.Context, param: click.Parameter, value: str) -> int | st
 @click.option("--roi", "rois", multiple=True, metavar="REGION=x,y,w,h",
               help="A box of the neutral frame where detection fails: face (the eyes are "
               "searched in it), eye_l and eye_r (their centres), mouth. Repeatable.")
+@click.option("--jobs", type=click.IntRange(min=1), default=None,
+              help="Processes measuring the video's units of frames (default: the cores); "
+              "the output is the same for any number.")
 @click.option("--force", is_flag=True, help="Replace a non-empty --out folder.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def analyze(video: Path, out: Path, neutral: int | str, every: int, rois: tuple[str, ...],
-            force: bool, quiet: bool) -> None:
+            jobs: int | None, force: bool, quiet: bool) -> None:
     """Measure a video's muscle states by model-based optical flow, as training states.
 
     The output is a take folder: `facetrack train OUT` learns from its measured frames as
@@ -50,7 +53,8 @@ def analyze(video: Path, out: Path, neutral: int | str, every: int, rois: tuple[
     from facetrack_cli.pipeline.analyze import parse_roi
 
     boxes = dict(parse_roi(text) for text in rois)
-    result = run(video, out, neutral=neutral, every=every, force=force, quiet=quiet, rois=boxes)
+    result = run(video, out, neutral=neutral, every=every, force=force, quiet=quiet, rois=boxes,
+                 jobs=jobs)
     click.echo(f"analysed {result.frames} frames ({result.succeeded} measured) against "
                f"neutral frame {result.neutral}")
     click.echo(f"labeled: {', '.join(result.labeled)}")

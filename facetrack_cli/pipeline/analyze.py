@@ -13,7 +13,10 @@ any video of one face:
 3. **Measurement**: each frame against the neutral one by the direct model-based flow of
    :mod:`facetrack_cli.flow.direct`, warm-started from the frame before; a frame the fit
    does not explain (normalized correlation under :data:`MIN_SCORE`) is tried again from
-   the eyes the detector finds in it, and marked ``success = 0`` if it still fails.
+   the eyes the detector finds in it, and marked ``success = 0`` if it still fails. The
+   video is measured in units of :data:`UNIT` analysed frames, each starting afresh
+   :data:`WARMUP` frames before its first one, so that units can run in parallel processes
+   (``jobs``) and the output is the same whatever their number.
 4. **Output**, a take folder that ``facetrack train`` reads as it reads a synthetic take:
 
    - ``analysis.csv`` — per analysed frame: ``frame``, ``timestamp``, ``success``,
@@ -34,18 +37,23 @@ any video of one face:
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import math
+import multiprocessing
+import multiprocessing.pool
 import os
+import signal
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
-from threadpoolctl import ThreadpoolController
+from threadpoolctl import threadpool_limits
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.fem.expressions import LIBRARY, activation_vector
@@ -56,7 +64,7 @@ from facetrack_cli.flow.motion import mesh_motion
 from facetrack_cli.flow.registration import Registration, register
 from facetrack_cli.io.atomic import atomic_dir, check_target
 from facetrack_cli.io.labels import REGIONS, ROI_FIELDS
-from facetrack_cli.io.video import VideoSource, open_video
+from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.kalman.filters import make_filter
 from facetrack_cli.kalman.model import MIN_NOISE, rate_intensity
 from facetrack_cli.match.detect import Eyes, FaceFinder, find_mouth, region_boxes
@@ -74,6 +82,13 @@ MIN_LABEL_STRENGTH = 0.3
 #: Regions whose ``--roi`` box of the neutral frame ``analyze`` takes.
 ROI_REGIONS = ("face", "eye_l", "eye_r", "mouth")
 POSE_COLUMNS = ("pose.scale", "pose.roll", "pose.tx", "pose.ty", "pose.yaw", "pose.pitch")
+#: Analysed frames per unit of work (:class:`Unit`): a few dozen seconds of video, so that
+#: a long video's units spread evenly over the processes while the warm-up stays small.
+UNIT = 512
+#: Analysed frames measured before a unit's first one and dropped: a unit starts from the
+#: neutral frame's parameters, as the video's first frame does, and by its first kept frame
+#: its fits start from the frame before, as in one pass.
+WARMUP = 8
 
 
 @dataclass(frozen=True)
@@ -87,12 +102,14 @@ class AnalysisResult:
     labeled: list[str]
 
 
-def _grey_frames(source: VideoSource, keep: Callable[[int], bool],
-                 last: int | None = None) -> Iterator[tuple[int, float, np.ndarray]]:
-    """(frame number, timestamp, grey frame copy) of the frames ``keep`` accepts, up to frame
+def _grey_frames(source: VideoSource, keep: Callable[[int], bool], last: int | None = None,
+                 start: int = 0,
+                 pass_over: bool = True) -> Iterator[tuple[int, float, np.ndarray]]:
+    """(frame number, timestamp, grey frame copy) of the frames ``keep`` accepts, from frame
+    ``start`` (reached as :meth:`VideoSource.batches` does with ``pass_over``) up to frame
     ``last`` (the pass ends there) or the video's end."""
-    index = 0
-    for batch, stamps in source.batches(32, grey=True):
+    index = start
+    for batch, stamps in source.batches(32, grey=True, start=start, pass_over=pass_over):
         for j in range(len(batch)):
             if keep(index):
                 yield index, float(stamps[j]), np.array(batch[j])
@@ -241,10 +258,179 @@ def _inside(boxes: list, size: tuple[int, int]) -> bool:
                for x, y, w, h in boxes)
 
 
-# One BLAS thread: a fit's products are small (thousands × 27), and threads that wait for
-# each other cost more than they share (bench_analyze.py measures the frames/s), and one
-# thread's sums do not depend on the machine's cores.
-@ThreadpoolController().wrap(limits=1, user_api="blas")
+class Unit(NamedTuple):
+    """Video frames ``begin`` to ``stop`` (exclusive; None: to the end) are measured in one
+    pass from the neutral frame's parameters; the rows from frame ``seam`` on are kept."""
+
+    begin: int
+    seam: int
+    stop: int | None
+
+
+def plan_units(frame_count: int | None, every: int) -> list[Unit]:
+    """The units of a video of ``frame_count`` frames analysed every ``every``-th: seams
+    every :data:`UNIT` analysed frames, the last unit holding the rest (one unit when the
+    container does not announce its length). They depend on the video and ``every`` only,
+    so the analysis does not depend on how many processes run them.
+
+    >>> plan_units(2400, 2)
+    [Unit(begin=0, seam=0, stop=1024), Unit(begin=1008, seam=1024, stop=None)]
+    """
+    analysed = -(-(frame_count or 0) // every)
+    seams = [i * UNIT * every for i in range(max(1, analysed // UNIT))]
+    stops: list[int | None] = [*seams[1:], None]
+    return [Unit(max(0, seam - WARMUP * every), seam, stop)
+            for seam, stop in zip(seams, stops, strict=True)]
+
+
+@dataclass
+class _Measured:
+    """A unit's measurement: its kept rows (without the smoothed ``a.*``), measured states,
+    successes, its strongest frame per facial action, and the timestamps of its warm-up."""
+
+    rows: list[list[str]] = field(default_factory=list)
+    measured: list[np.ndarray] = field(default_factory=list)
+    oks: list[bool] = field(default_factory=list)
+    best: dict[str, tuple[float, int, np.ndarray, np.ndarray, list]] = field(
+        default_factory=dict)
+    warmup: list[str] = field(default_factory=list)
+    #: the arguments of the pass's :class:`TruncatedVideo` (the last unit's only)
+    shortfall: tuple[Any, ...] | None = None
+
+
+def _measure_unit(source: VideoSource, analysis: _Analysis, finder: FaceFinder, every: int,
+                  unit: Unit, pass_over: bool = True,
+                  on_frame: Callable[[], None] | None = None) -> _Measured:
+    """Measure one unit's frames (``pass_over``: as :meth:`VideoSource.batches` reaches
+    its first frame)."""
+    flow = analysis.flow
+    library = {name: activation_vector(values) for name, values in LIBRARY.items()
+               if name != "neutral"}
+    out = _Measured()
+    params = flow.start()
+    previous: Params | None = None
+    last = None if unit.stop is None else unit.stop - 1
+    for index, stamp, grey in _grey_frames(source, lambda i: i % every == 0, last,
+                                           unit.begin, pass_over):
+        start = params.copy()
+        if previous is not None:  # constant velocity of the head in the image
+            start.similarity = 2 * params.similarity - previous.similarity
+            start.turn = 2 * params.turn - previous.turn
+        levels = pyramid(grey, flow.n_levels)
+        fit = flow.fit(grey, start, levels, local=previous is not None)
+        if fit.score < MIN_SCORE:
+            found = _find_eyes(finder, grey)
+            if found is not None:
+                retry = flow.fit(grey, analysis.from_eyes(found), levels)
+                if retry.score > fit.score:
+                    fit = retry
+        ok = fit.score >= MIN_SCORE
+        previous, params = (params, fit.params) if ok else (None, params)
+        if index < unit.seam:
+            out.warmup.append(f"{stamp:.6f}")  # as the row of the unit before has it
+            continue
+        boxes = [_box_at(analysis.boxes[r], fit, flow.centre) for r in REGIONS]
+        out.rows.append(_row(index, stamp, fit, ok, boxes))
+        out.measured.append(fit.params.a)
+        out.oks.append(ok)
+        if ok and _inside(boxes, flow.size) and abs(fit.params.turn).max() < 5.0:
+            a = fit.params.a
+            for name, vector in library.items():
+                s = _strength(a, vector)
+                if s >= MIN_LABEL_STRENGTH and s > out.best.get(name, (-1.0,))[0]:
+                    out.best[name] = (s, index, a.copy(), grey, boxes)
+        if on_frame is not None:
+            on_frame()
+    short = source.shortfall() if unit.stop is None else None
+    if short is not None:
+        out.shortfall = (source.path, short.frames_read, short.frame_count, short.rejected)
+    return out
+
+
+def _measure_block(video: Path, landmarks: tuple, every: int,
+                   units: list[Unit]) -> list[_Measured]:
+    """A worker's units, in order, from the neutral frame and its landmarks
+    ``(frame, left eye, right eye, mouth, place)`` (the parent's :class:`_Analysis`, built
+    again: it is deterministic)."""
+    neutral, left, right, mouth, place = landmarks
+    with threadpool_limits(limits=1, user_api="blas"):
+        analysis = _Analysis(neutral, Eyes(left=left, right=right), place, mouth)
+        source, finder = open_video(video), FaceFinder()
+        return [_measure_unit(source, analysis, finder, every, unit) for unit in units]
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+@contextlib.contextmanager
+def _spawned(n: int) -> Iterator[multiprocessing.pool.Pool | None]:
+    """A pool of ``n`` spawned worker processes (None for none) that ignore SIGINT, so that
+    Ctrl-C is the parent's to handle; an error or Ctrl-C in the block ends them at once, as
+    their work is then not needed. Spawned, not forked: torch's thread pools do not survive
+    a fork."""
+    if n < 1:
+        yield None
+        return
+    pool = multiprocessing.get_context("spawn").Pool(
+        n, initializer=signal.signal, initargs=(signal.SIGINT, signal.SIG_IGN))
+    try:
+        yield pool
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+
+
+def _measure_units(source: VideoSource, analysis: _Analysis, finder: FaceFinder, every: int,
+                   units: list[Unit], jobs: int | None, quiet: bool,
+                   landmarks: tuple) -> tuple[list[_Measured], tuple[Any, ...] | None]:
+    """Every unit's measurement, in order, and the last unit's pass's shortfall (the
+    arguments of :class:`TruncatedVideo`, or None): the first block of units here, the
+    others' in worker processes (:func:`_spawned`), at most ``jobs`` processes in all.
+
+    A worker reaches its first frame by passing over the packets before a keyframe
+    undecoded, which numbers the frames as one pass does unless a damaged packet lies there:
+    a unit whose warm-up's timestamps are not those the unit before it has for the same
+    frames is measured again here, decoding every frame before it. Of the units the stream
+    ends before, none is returned.
+    """
+    processes = max(1, min(jobs or _cores(), len(units)))
+    blocks = [units[i * len(units) // processes:(i + 1) * len(units) // processes]
+              for i in range(processes)]
+    total = source.frame_count and -(-source.frame_count // every)
+    with progress(total=total or None, desc="analyze", quiet=quiet) as bar, \
+            threadpool_limits(limits=1, user_api="blas"):
+        # One BLAS thread: a fit's products are small (thousands × 27), threads that wait
+        # for each other cost more than they share, and one thread's sums do not depend
+        # on the machine's cores.
+        with _spawned(processes - 1) as pool:
+            later = [pool.apply_async(_measure_block, (source.path, landmarks, every, block))
+                     for block in blocks[1:]] if pool is not None else []
+            parts = [_measure_unit(source, analysis, finder, every, unit,
+                                   on_frame=lambda: bar.update(1)) for unit in blocks[0]]
+            for result in later:
+                block_parts = result.get()
+                parts += block_parts
+                bar.update(sum(len(p.rows) for p in block_parts))
+        shortfall = parts[-1].shortfall
+        kept = [parts[0]]
+        for unit, part in zip(units[1:], parts[1:], strict=True):
+            rows = kept[-1].rows
+            if not rows or int(rows[-1][0]) + every < unit.seam:  # the stream ended before
+                break
+            if part.warmup != [row[1] for row in rows if int(row[0]) >= unit.begin]:
+                part = _measure_unit(source, analysis, finder, every, unit, pass_over=False)
+                shortfall = part.shortfall if unit.stop is None else shortfall
+            kept.append(part)
+    return kept, shortfall
+
+
 def parse_roi(text: str) -> tuple[str, tuple[float, float, float, float]]:
     """A ``--roi REGION=x,y,w,h`` value of the neutral frame (``face``, ``eye_l``, ``eye_r``
     or ``mouth``).
@@ -286,7 +472,8 @@ def _given_landmarks(grey: np.ndarray, finder: FaceFinder,
 def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
             neutral: int | str = "auto", every: int = 1, force: bool = False,
             quiet: bool = False,
-            rois: dict[str, tuple[float, float, float, float]] | None = None) -> AnalysisResult:
+            rois: dict[str, tuple[float, float, float, float]] | None = None,
+            jobs: int | None = None) -> AnalysisResult:
     """Measure the muscle states of ``video``'s face, frame by frame; write a take folder.
 
     Parameters
@@ -308,6 +495,9 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
         Boxes ``(x, y, w, h)`` of the neutral frame, by region (:func:`parse_roi`): ``face``
         (the eyes are searched in it), ``eye_l`` and ``eye_r`` (their centres are the eyes),
         ``mouth`` (its centre is the mouth's). They need a ``neutral`` frame number.
+    jobs : int, optional
+        Processes that measure the units (:func:`plan_units`); default: the cores this
+        process may run on. The output is the same bytes for any number.
 
     Raises
     ------
@@ -318,6 +508,8 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
     """
     if every < 1:
         raise UsageProblem(f"--every: expected a whole number >= 1, got {every}")
+    if jobs is not None and jobs < 1:
+        raise UsageProblem(f"--jobs: expected a whole number >= 1, got {jobs}")
     rois = dict(rois or {})
     if rois and neutral == "auto":
         raise UsageProblem("--roi gives boxes of the neutral frame: name it with --neutral N")
@@ -352,51 +544,24 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
     analysis = _Analysis(neutral_frame, eyes, place, mouth)
     flow = analysis.flow
 
-    library = {name: activation_vector(values) for name, values in LIBRARY.items()
-               if name != "neutral"}
     neutral_boxes = [analysis.boxes[r] for r in REGIONS]
-    best: dict[str, tuple[float, int, np.ndarray, np.ndarray, list]] = {}
-    rows: list[list[str]] = []
-    measured: list[np.ndarray] = []
-    oks: list[bool] = []
-    succeeded = 0
-    params = flow.start()
-    previous: Params | None = None
-    total = source.frame_count and -(-source.frame_count // every)
-    with progress(total=total or None, desc="analyze", quiet=quiet) as bar:
-        for index, stamp, grey in _grey_frames(source, lambda i: i % every == 0):
-            start = params.copy()
-            if previous is not None:  # constant velocity of the head in the image
-                start.similarity = 2 * params.similarity - previous.similarity
-                start.turn = 2 * params.turn - previous.turn
-            levels = pyramid(grey, flow.n_levels)
-            fit = flow.fit(grey, start, levels, local=previous is not None)
-            if fit.score < MIN_SCORE:
-                found = _find_eyes(finder, grey)
-                if found is not None:
-                    retry = flow.fit(grey, analysis.from_eyes(found), levels)
-                    if retry.score > fit.score:
-                        fit = retry
-            ok = fit.score >= MIN_SCORE
-            previous, params = (params, fit.params) if ok else (None, params)
-            succeeded += ok
-            boxes = [_box_at(analysis.boxes[r], fit, flow.centre) for r in REGIONS]
-            rows.append(_row(index, stamp, fit, ok, boxes))
-            measured.append(fit.params.a)
-            oks.append(ok)
-            if ok:
-                a = fit.params.a
-                if _inside(boxes, flow.size) and abs(fit.params.turn).max() < 5.0:
-                    for name, vector in library.items():
-                        s = _strength(a, vector)
-                        if s >= MIN_LABEL_STRENGTH and s > best.get(name, (-1.0,))[0]:
-                            best[name] = (s, index, a.copy(), grey, boxes)
-            bar.update(1)
+    units = plan_units(source.frame_count, every)
+    landmarks = (neutral_frame, eyes.left, eyes.right, analysis.mouth, place)
+    parts, shortfall = _measure_units(source, analysis, finder, every, units, jobs, quiet,
+                                      landmarks)
+    rows = [row for part in parts for row in part.rows]
     if not rows:
         raise FacetrackError(f"{source.path}: no frames")
-    shortfall = source.shortfall()
     if shortfall is not None:
-        raise shortfall
+        raise TruncatedVideo(*shortfall)
+    measured = [a for part in parts for a in part.measured]
+    oks = [ok for part in parts for ok in part.oks]
+    succeeded = sum(oks)
+    best: dict[str, tuple[float, int, np.ndarray, np.ndarray, list]] = {}
+    for part in parts:  # in frame order: of equal strengths the first frame's, as in one pass
+        for name, candidate in part.best.items():
+            if candidate[0] > best.get(name, (-1.0,))[0]:
+                best[name] = candidate
 
     k = len(flow.names)
     controls = smoothed(np.array(measured), np.array(oks), analysis.dynamics,

@@ -118,7 +118,51 @@ def test_same_video_same_bytes(take: Path, tmp_path: Path, facetrack: Facetrack)
         (take / "labels" / "labels.csv").read_bytes()
 
 
-@pytest.mark.parametrize("args", [["--every", "0"], ["--neutral", "-3"], ["--neutral", "soon"]])
+def test_units_in_two_processes_give_the_bytes_of_one(take: Path, tmp_path: Path,
+                                                      facetrack: Facetrack,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """The clip cut into units of 16 analysed frames (seams at frames 0 and 48): measured in
+    this process and in two, the same bytes. After the seam, a fresh start warmed up on 8
+    frames measures the muscles as one pass does to within 0.02; the gaze, searched from
+    the frame before (so its noise depends on the path), within 0.1."""
+    from facetrack_cli.pipeline import analyze
+
+    monkeypatch.setattr(analyze, "UNIT", 16)
+    assert [u.seam for u in analyze.plan_units(120, EVERY)] == [0, 48]
+    outputs = {}
+    for jobs in ("1", "2"):
+        outputs[jobs] = tmp_path / f"jobs{jobs}"
+        outcome = facetrack("analyze", VIDEO, "-o", outputs[jobs], "--neutral", NEUTRAL,
+                            "--every", EVERY, "--jobs", jobs, "--quiet")
+        assert outcome.code == 0, outcome.stderr
+    assert (outputs["1"] / "analysis.csv").read_bytes() == \
+        (outputs["2"] / "analysis.csv").read_bytes()
+    assert (outputs["1"] / "labels" / "labels.csv").read_bytes() == \
+        (outputs["2"] / "labels" / "labels.csv").read_bytes()
+    units = pd.read_csv(outputs["1"] / "analysis.csv")
+    one_pass = pd.read_csv(take / "analysis.csv")
+    assert list(units.frame) == list(one_pass.frame)
+    difference = (units - one_pass)[[f"q.{m}" for m in MUSCLE_NAMES]].abs().max()
+    assert difference.drop("q.gaze_x").max() < 0.02, difference.round(4).to_dict()
+    assert difference["q.gaze_x"] < 0.1
+
+
+@pytest.mark.parametrize(("frames", "every"), [(1, 1), (511, 1), (1024, 1), (5000, 1),
+                                               (5000, 3), (1537, 3)])
+def test_units_cover_every_analysed_frame_once(frames: int, every: int) -> None:
+    from facetrack_cli.pipeline.analyze import UNIT, WARMUP, plan_units
+
+    units = plan_units(frames, every)
+    kept = [f for i, u in enumerate(units) for f in range(u.seam, u.stop or frames, every)
+            if i == len(units) - 1 or f < units[i + 1].seam]
+    assert kept == list(range(0, frames, every))
+    for u in units[:-1]:
+        assert u.stop is not None and (u.stop - u.seam) // every == UNIT
+    assert all(u.seam - u.begin == WARMUP * every for u in units[1:])
+
+
+@pytest.mark.parametrize("args", [["--every", "0"], ["--neutral", "-3"], ["--neutral", "soon"],
+                                  ["--jobs", "0"]])
 def test_bad_options_are_usage_errors(args: list[str], tmp_path: Path,
                                       facetrack: Facetrack) -> None:
     out = tmp_path / "take"
