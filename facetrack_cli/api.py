@@ -264,12 +264,15 @@ def open_take(folder: PathLike) -> Take:
 
 
 def analyze(video: PathLike, out: PathLike, *, neutral: int | str = "auto", every: int = 1,
-            force: bool = False, quiet: bool = True) -> pd.DataFrame:
+            force: bool = False, quiet: bool = True, jobs: int | None = 1) -> pd.DataFrame:
     """Measure the muscle states of ``video``'s face (``facetrack analyze``) into the take
     folder ``out``, and return its ``analysis.csv`` as a DataFrame.
 
     ``train(out, ...)`` then learns from the measured frames as from a synthetic take. The
     options are the command's (see :func:`facetrack_cli.pipeline.analyze.analyze`).
+    ``jobs``: processes (None: the cores, as the command's default). Here one by default:
+    more are spawned, which a script must allow by calling under
+    ``if __name__ == "__main__":``; the bytes are the same for any number.
 
     Raises
     ------
@@ -281,7 +284,7 @@ def analyze(video: PathLike, out: PathLike, *, neutral: int | str = "auto", ever
     from facetrack_cli.pipeline.analyze import ANALYSIS_FILE
     from facetrack_cli.pipeline.analyze import analyze as run
 
-    result = run(video, out, neutral=neutral, every=every, force=force, quiet=quiet)
+    result = run(video, out, neutral=neutral, every=every, force=force, quiet=quiet, jobs=jobs)
     return read_states(result.folder / ANALYSIS_FILE)
 
 
