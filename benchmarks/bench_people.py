@@ -142,6 +142,7 @@ def real(frames: int) -> list[dict[str, Any]]:
         for pair_name in r_alone:
             rows.append({"person": name, "pair": pair_name, "frames": n,
                          "success": float(success.mean()),
+                         "success_alone": float(alone["success"].mean()),
                          "identity_swaps": int((success & ((centre >= REAL_SIZE[0]) != side)
                                                 ).sum()),
                          "r_alone": r_alone[pair_name], "r_together": r_together[pair_name],
@@ -218,7 +219,8 @@ def main() -> None:
     if real_rows:
         notes += ("\n\n### Real: franck beside cap12, sides swapped halfway, vs MediaPipe on "
                   "each person's own frames\n\n" + markdown_table(real_rows, [
-                      "person", "pair", "frames", "success", "identity_swaps", "r_alone",
+                      "person", "pair", "frames", "success", "success_alone", "identity_swaps",
+                      "r_alone",
                       "r_together", "difference"]) + "\n\nGoal: |difference| ≤ 0.05.")
     write_results("people", f"Several people in one video ({args.duration:.0f} s takes, "
                   f"{2 * SIZE[0]}×{SIZE[1]})", rows,
