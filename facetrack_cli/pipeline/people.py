@@ -27,7 +27,7 @@ Each person's rows are those of today's single-person table, so each state file 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -204,7 +204,6 @@ class _Follower:
 
 def measure_people(
     video_path: Path, people: Sequence[Person], options: TrackOptions,
-    on_group: Callable[[int], object] | None = None,
 ) -> tuple[dict[str, pd.DataFrame], float, TruncatedVideo | None]:
     """Each person's measured table (:func:`~facetrack_cli.pipeline.measure.measure_video`'s
     columns), by their name; the fps; the decoding shortfall of a truncated file."""
@@ -220,8 +219,6 @@ def measure_people(
             for group, (frames, stamps) in enumerate(regroup(grey, GROUP)):
                 _follow(followers, frames, stamps, group)
                 bar.update(len(frames))
-                if on_group is not None:
-                    on_group(len(frames))
     finally:
         bar.close()
     if not followers[0].chunks:
@@ -245,8 +242,8 @@ def _follow(followers: list[_Follower], frames: np.ndarray, stamps: np.ndarray,
     if c is not None:
         _assign(followers, tracked, own, c)
     ms = [m for m, _, _ in tracked]
+    boxes = [f.faces_of(m, r) for f, (m, r, _) in zip(followers, tracked, strict=True)]
     for k, f in enumerate(followers):
-        boxes = [f.faces_of(*tracked[j][:2]) for j in range(len(followers))]
         held = [boxes[j][np.flatnonzero(ms[j].success)[-1]] for j in range(len(followers))
                 if j != k and ms[j].success.any()]
         f.tracker.hold_out(np.array(held).reshape(-1, 4) * f.person.scale.factor)

@@ -150,3 +150,21 @@ def test_success_only_where_the_person_is_in_view(pair: Pair, tmp_path: Path) ->
     f0, f3 = tables["f0"], tables["f3"]
     assert left(f0)[third == 0].all() and not left(f0)[third == 2].any()
     assert not left(f3)[third == 0].any() and left(f3)[third == 1].all()
+
+
+def test_people_of_models_trained_at_other_sizes(pair: Pair, tmp_path: Path) -> None:
+    """f3's model trained on frames twice the size: its frames are resized apart from f0's,
+    and every box is its own model's; the two stay apart and on their sides."""
+    video = pair.compose(tmp_path / "side.mkv", ["ab"])
+    models = {"f0": load_model(pair.models["f0"]), "f3": load_model(pair.root / "f3-big.ftm")}
+    tracked = track_people(video, models, TrackOptions(quiet=True))
+    assert tracked["f0"][1]["frame_scale"] != tracked["f3"][1]["frame_scale"]
+    alone, _ = track_video(pair.video("f3"), models["f3"], TrackOptions(quiet=True))
+    for name, on_left in (("f0", True), ("f3", False)):
+        table = tracked[name][0]
+        assert table["success"].all()
+        np.testing.assert_array_equal(left(table), on_left)
+    # f3's face box is the one it has alone, moved by the left half's width
+    boxes = tracked["f3"][0][["roi.face.x", "roi.face.y", "roi.face.w", "roi.face.h"]].to_numpy()
+    np.testing.assert_allclose(boxes - [SIZE[0], 0, 0, 0], alone[
+        ["roi.face.x", "roi.face.y", "roi.face.w", "roi.face.h"]].to_numpy(), atol=1.0)

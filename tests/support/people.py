@@ -72,4 +72,10 @@ def make_pair(root: Path) -> None:
             face=face, seed=2, duration=FRAMES / 30.0, size=SIZE, timeline="random",
             labels_per_expression=1, label_mixtures=0, label_views=()), quiet=True)
         shutil.rmtree(tmp / f"{name}-train")
+    # f3 again, trained on frames twice the size: another layout and another resize
+    labels = synthesize(tmp / "f3-big-train", SynthOptions(
+        face=3, duration=0.2, size=(2 * SIZE[0], 2 * SIZE[1]), labels_per_expression=1,
+        label_mixtures=0, label_views=()), quiet=True)
+    save(train(labels.labels, quiet=True), tmp / "f3-big.ftm")
+    shutil.rmtree(tmp / "f3-big-train")
     tmp.rename(root)
