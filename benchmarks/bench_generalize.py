@@ -365,7 +365,7 @@ def run_panel(args: argparse.Namespace) -> None:
         f"training (empty where a cached model was used). Training variant: `{args.tag}`. "
         "Per-muscle r of every row is in the JSON (`muscle_r`).",
     ])
-    write_results(f"generalize_panel{'' if args.tag == 'main' else '_' + args.tag}",
+    write_results(args.results or f"generalize_panel{'' if args.tag == 'main' else '_' + args.tag}",
                   "Generalization over a panel of faces: the README's training", rows, columns,
                   notes=notes, extra={"duration": args.duration, "summary": summary,
                                       "losses": losses, "portraits": portraits,
@@ -389,6 +389,9 @@ def main() -> None:
     parser.add_argument("--report", action="store_true",
                         help="with --panel: only gather the rows cached under --tag and write "
                         "the results")
+    parser.add_argument("--results", default=None,
+                        help="with --panel: the results' name (default generalize_panel, "
+                        "with _TAG for another --tag)")
     parser.add_argument("--keep-models", action="store_true",
                         help="reuse model files already in the cache (when only tracking "
                         "changed since they were trained)")
