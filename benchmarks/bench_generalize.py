@@ -363,7 +363,8 @@ def run_panel(args: argparse.Namespace) -> None:
         "take2`), the landmarks of every portrait found by synth itself; causal `predictive` "
         f"filter over {args.duration:.0f} s held-out takes (seed 7). `train_cpu_s`: CPU s of "
         f"training (empty where a cached model was used). Training variant: `{args.tag}`. "
-        "Per-muscle r of every row is in the JSON (`muscle_r`).",
+        "Per-muscle r of every row is in the JSON (`muscle_r`)."
+        + (f" Variant measured: {args.variant}" if args.variant else ""),
     ])
     write_results(args.results or f"generalize_panel{'' if args.tag == 'main' else '_' + args.tag}",
                   "Generalization over a panel of faces: the README's training", rows, columns,
@@ -392,6 +393,8 @@ def main() -> None:
     parser.add_argument("--results", default=None,
                         help="with --panel: the results' name (default generalize_panel, "
                         "with _TAG for another --tag)")
+    parser.add_argument("--variant", default="",
+                        help="with --panel: what the code measured differs in, for the notes")
     parser.add_argument("--keep-models", action="store_true",
                         help="reuse model files already in the cache (when only tracking "
                         "changed since they were trained)")
