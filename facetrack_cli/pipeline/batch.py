@@ -13,7 +13,6 @@ working folder is not the client's), so the files have the same bytes wherever t
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import math
@@ -26,8 +25,8 @@ from typing import TYPE_CHECKING
 import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
-from facetrack_cli.io.atomic import atomic_path, remove_partials, write_text
-from facetrack_cli.io.states import read_exr_attributes, write_states
+from facetrack_cli.io.atomic import remove_partials, write_text
+from facetrack_cli.io.states import read_exr_attributes
 from facetrack_cli.pipeline.cluster import Interrupted, connect, run_tasks
 
 if TYPE_CHECKING:  # the tracker (torch, OpenCV) is imported where a video is tracked:
@@ -150,7 +149,7 @@ def people_task(
     track_people`): each person's two state files in ``out_dir`` (all or none), a row each.
     A FacetrackError becomes a failed row for every person."""
     from facetrack_cli.pipeline.people import person_names
-    from facetrack_cli.pipeline.track import model_from_bytes, track_people
+    from facetrack_cli.pipeline.track import model_from_bytes, track_people, write_files
 
     names = person_names([Path(n) for n in model_names])
     start = time.perf_counter()
@@ -162,10 +161,8 @@ def people_task(
         if "truncated" in first and not options.allow_truncated:
             raise FacetrackError(f"{first['truncated']} (--allow-truncated keeps the frames "
                                  "decoded)")
-        with contextlib.ExitStack() as stack:  # every person's files land, or none
-            for name, (table, attrs) in tracked.items():
-                for target in outputs_for(Path(video), Path(out_dir), name):
-                    write_states(stack.enter_context(atomic_path(target)), table, attrs)
+        write_files([(table, attrs, target) for name, (table, attrs) in tracked.items()
+                     for target in outputs_for(Path(video), Path(out_dir), name)])
     except FacetrackError as exc:
         return [VideoResult(video, "failed", error=str(exc), person=n) for n in names]
     seconds = time.perf_counter() - start

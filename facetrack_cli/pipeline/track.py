@@ -52,7 +52,7 @@ __all__ = [
     "FILTERS", "MIN_NOISE", "Rows", "TrackModel", "TrackOptions", "ViewModel", "check_engine",
     "estimate", "load_model", "measure_rows", "measure_video", "model_from_bytes",
     "partial_name", "prefetch", "regroup", "rows_table", "track_one", "track_people",
-    "track_several", "track_video",
+    "track_several", "track_video", "write_files",
     "value_columns", "video_scale", "with_estimates", "write_outputs", "write_tracked",
 ]
 
@@ -172,14 +172,18 @@ def _measure_all(
 
 
 
+def write_files(files: list[tuple[pd.DataFrame, dict[str, Any], Path]]) -> None:
+    """Write state files, each (table, attributes, path): all land, or none does."""
+    with contextlib.ExitStack() as stack:
+        for table, attrs, target in files:
+            write_states(stack.enter_context(atomic_path(target)), table, attrs)
+
+
 def write_outputs(
     table: pd.DataFrame, attrs: dict[str, Any], csv: Path | None, exr: Path | None
 ) -> None:
     """Write the CSV and/or EXR state files: both land, or neither does."""
-    with contextlib.ExitStack() as stack:
-        for target in (csv, exr):
-            if target is not None:
-                write_states(stack.enter_context(atomic_path(target)), table, attrs)
+    write_files([(table, attrs, target) for target in (csv, exr) if target is not None])
 
 
 def partial_name(target: Path) -> Path:
@@ -247,25 +251,19 @@ def track_several(
     names = person_names(model_paths)
     models = {name: load_model(path) for name, path in zip(names, model_paths, strict=True)}
     tracked = track_people(video, models, options)
-    first = next(iter(tracked.values()))[1]
-    if "truncated" in first and not options.allow_truncated:
-        parts = [partial_name(person_path(t, n)) for n in tracked for t in (csv, exr) if t]
-        with contextlib.ExitStack() as stack:
-            for name, (table, attrs) in tracked.items():
-                for target in (csv, exr):
-                    if target is not None:
-                        path = partial_name(person_path(target, name))
-                        write_states(stack.enter_context(atomic_path(path)), table, attrs)
+    truncated = next(iter(tracked.values()))[1].get("truncated")
+    held_back = truncated is not None and not options.allow_truncated
+    files = [(table, attrs, partial_name(path) if held_back else path)
+             for name, (table, attrs) in tracked.items()
+             for path in (person_path(t, name) for t in (csv, exr) if t is not None)]
+    if held_back:
+        write_files(files)
         raise FacetrackError(
-            f"{first['truncated']}; the states of the frames decoded are in "
-            f"{', '.join(str(p) for p in parts)} (--allow-truncated writes them as asked)")
-    with contextlib.ExitStack() as stack:
-        for name, (table, attrs) in tracked.items():
-            table.attrs["truncated"] = attrs.get("truncated")
-            for target in (csv, exr):
-                if target is not None:
-                    path = person_path(target, name)
-                    write_states(stack.enter_context(atomic_path(path)), table, attrs)
+            f"{truncated}; the states of the frames decoded are in "
+            f"{', '.join(str(f[2]) for f in files)} (--allow-truncated writes them as asked)")
+    for table, _ in tracked.values():
+        table.attrs["truncated"] = truncated
+    write_files(files)
     tables = {name: table for name, (table, _) in tracked.items()}
     if overlay is not None:
         from facetrack_cli.pipeline.overlay import write_people_overlay

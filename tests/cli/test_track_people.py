@@ -120,3 +120,22 @@ def test_jobs_with_several_people_is_refused(facetrack: Facetrack, pair: Pair, s
                     "-o", tmp_path / "states.csv", "--jobs", "2", "--quiet")
     out.assert_refused("--jobs")
     assert out.code == 2
+
+
+def test_a_truncated_video_writes_each_persons_states_under_partial_names(
+        facetrack: Facetrack, pair: Pair, tmp_path: Path) -> None:
+    truncated = Path(__file__).resolve().parents[2] / "fixtures" / "bad" / "truncated.mkv"
+    models = ["-m", pair.models["f0"], "-m", pair.models["f3"]]
+    out = facetrack("track", truncated, *models, "-o", tmp_path / "states.csv", "--quiet")
+    out.assert_refused("decoding stopped at frame 7 of 16", "states.f0.partial.csv",
+                       "states.f3.partial.csv")
+    assert out.code == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["states.f0.partial.csv",
+                                                          "states.f3.partial.csv"]
+    assert len(pd.read_csv(tmp_path / "states.f0.partial.csv")) == 7
+    kept = facetrack("track", truncated, *models, "-o", tmp_path / "kept.csv",
+                     "--allow-truncated", "--quiet")
+    assert kept.code == 0 and "decoding stopped" in kept.stderr
+    for name in ("f0", "f3"):
+        assert (tmp_path / f"kept.{name}.csv").read_bytes() == (
+            tmp_path / f"states.{name}.partial.csv").read_bytes()
