@@ -18,6 +18,7 @@ are built once per process and reused (tests/pipeline/test_overlay.py checks bot
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +29,7 @@ import pandas as pd
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.model import FaceModel, build_face_model, static_response
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
-from facetrack_cli.io.video import VideoSink, open_video
+from facetrack_cli.io.video import VideoSink, VideoSource, open_video
 from facetrack_cli.match.tracker import ROI_REGIONS
 from facetrack_cli.pipeline.trackmodel import TrackModel
 from facetrack_cli.progress import progress
@@ -413,27 +414,33 @@ def write_overlay(
     """
     source = open_video(video)
     frames = frames_of(table, model)
+    renderer = FaceRenderer(source.size)
+    style = Style(source.size[1])
+    _write_preview(source, len(frames), 2, overlay, quiet,
+                   lambda frame, i: compose(frame, frames, i, renderer, style))
+
+
+def _write_preview(source: VideoSource, n: int, panels: int, overlay: Path, quiet: bool,
+                   draw: Callable[[np.ndarray, int], np.ndarray]) -> None:
+    """Re-read ``source`` and write ``draw(frame, i)`` (H, panels·W, 3) for each of its
+    frames to ``overlay``; the video must give exactly ``n`` frames, one per table row."""
+    video = source.path
     width, height = source.size
-    renderer = FaceRenderer((width, height))
-    style = Style(height)
     i = 0
     with (
-        progress(total=len(frames), desc=f"overlay {Path(video).name}", quiet=quiet) as bar,
-        VideoSink(overlay, source.fps, (2 * width, height), codec="mp4v") as sink,
+        progress(total=n, desc=f"overlay {Path(video).name}", quiet=quiet) as bar,
+        VideoSink(overlay, source.fps, (panels * width, height), codec="mp4v") as sink,
     ):
         for batch, _ in source.batches(BATCH):
             for frame in batch:
-                if i >= len(frames):
-                    raise FacetrackError(
-                        f"{video}: has more frames than its tracking table ({len(frames)})"
-                    )
-                sink.write(compose(frame, frames, i, renderer, style))
+                if i >= n:
+                    raise FacetrackError(f"{video}: has more frames than its tracking table ({n})")
+                sink.write(draw(frame, i))
                 i += 1
             bar.update(len(batch))
-        if i != len(frames):
+        if i != n:
             raise FacetrackError(
-                f"{video}: gave {i} frames on re-reading, its tracking table has {len(frames)}"
-            )
+                f"{video}: gave {i} frames on re-reading, its tracking table has {n}")
 
 
 #: Box colours of the people of a several-person overlay (BGR), in the order given.
@@ -474,32 +481,21 @@ def write_people_overlay(
     """
     source = open_video(video)
     people = {name: frames_of(table, models[name]) for name, table in tables.items()}
-    n = len(next(iter(people.values())))
-    width, height = source.size
-    renderer = FaceRenderer((width, height))
+    renderer = FaceRenderer(source.size)
+    height = source.size[1]
     style = Style(height)
-    i = 0
-    with (
-        progress(total=n, desc=f"overlay {Path(video).name}", quiet=quiet) as bar,
-        VideoSink(overlay, source.fps, ((1 + len(people)) * width, height),
-                  codec="mp4v") as sink,
-    ):
-        for batch, _ in source.batches(BATCH):
-            for frame in batch:
-                if i >= n:
-                    raise FacetrackError(f"{video}: has more frames than its tracking table ({n})")
-                left = frame.copy()
-                draw_people(left, people, i, style)
-                panels = [left]
-                for k, (name, frames) in enumerate(people.items()):
-                    right = renderer(frames.X[i])
-                    draw_gauges(right, frames.X[i], style)
-                    style.text(right, name, (2 * style.thickness, height - 2 * style.thickness
-                                             - 1), PERSON_COLOURS[k % len(PERSON_COLOURS)])
-                    panels.append(right)
-                sink.write(np.concatenate(panels, axis=1))
-                i += 1
-            bar.update(len(batch))
-        if i != n:
-            raise FacetrackError(
-                f"{video}: gave {i} frames on re-reading, its tracking table has {n}")
+    corner = (2 * style.thickness, height - 2 * style.thickness - 1)
+
+    def draw(frame: np.ndarray, i: int) -> np.ndarray:
+        left = frame.copy()
+        draw_people(left, people, i, style)
+        panels = [left]
+        for k, (name, frames) in enumerate(people.items()):
+            face = renderer(frames.X[i])
+            draw_gauges(face, frames.X[i], style)
+            style.text(face, name, corner, PERSON_COLOURS[k % len(PERSON_COLOURS)])
+            panels.append(face)
+        return np.concatenate(panels, axis=1)
+
+    _write_preview(source, len(next(iter(people.values()))), 1 + len(people), overlay, quiet,
+                   draw)

@@ -98,6 +98,13 @@ def with_estimates(table: pd.DataFrame, X: np.ndarray, muscles: list[str]) -> pd
     return pd.concat([head, x, table.drop(columns=head.columns)], axis=1)
 
 
+def _check_options(options: TrackOptions) -> None:
+    """Refuse an unknown ``--filter`` or ``--engine`` (usage errors) before any work."""
+    if options.filter not in FILTERS:
+        raise FacetrackError(f"--filter: unknown filter '{options.filter}'", 2)
+    check_engine(options.engine)
+
+
 def track_video(
     video_path: Path, model: TrackModel, options: TrackOptions
 ) -> tuple[pd.DataFrame, dict[str, Any]]:
@@ -105,9 +112,7 @@ def track_video(
     ``frame_scale``, the factor its frames were resized by (:func:`video_scale`), and
     ``truncated``, the one-line message, when decoding stopped early) and ``engine``, the
     correlation engine of its searches (``options.engine``)."""
-    if options.filter not in FILTERS:
-        raise FacetrackError(f"--filter: unknown filter '{options.filter}'", 2)
-    check_engine(options.engine)
+    _check_options(options)
     scale = video_scale(open_video(video_path), model, options.engine)
     table, fps, shortfall = _measure_all(video_path, model, options, scale)
     return _estimated(table, video_path, model, options, fps, scale, shortfall)
@@ -142,9 +147,7 @@ def track_people(
     attributes as :func:`track_video` gives them, plus ``person``, their name. One pass
     over the frames; no face is held by two people (:mod:`~facetrack_cli.pipeline.people`).
     """
-    if options.filter not in FILTERS:
-        raise FacetrackError(f"--filter: unknown filter '{options.filter}'", 2)
-    check_engine(options.engine)
+    _check_options(options)
     video = open_video(video_path)
     people = [Person(name, model, video_scale(video, model, options.engine))
               for name, model in models.items()]
