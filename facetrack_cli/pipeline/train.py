@@ -59,6 +59,11 @@ FEATURES = {
 SMOOTHING_CANDIDATES = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3)
 #: Of a training take (``--take``), every k-th frame trains the networks.
 TAKE_EVERY = 3
+
+#: Frames degraded per noise draw in :func:`degrade_grey` (memory, not results: any size
+#: gives the same images).
+DEGRADE_CHUNK = 64
+
 #: Templates whose pixels correlate above this with a kept one add nothing.
 DUPLICATE_NCC = 0.995
 #: Margin added around each region box (fraction of its size) so that the moving
@@ -177,16 +182,29 @@ def _digest(image: np.ndarray) -> bytes:
 
 
 def degrade_grey(
-    images: np.ndarray, noise: float, blur: float, rng: np.random.Generator
+    images: np.ndarray, noise: float, blur: float, rng: np.random.Generator,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(N, H, W) float32 grey images with Gaussian blur (sigma px) and noise (sigma grey levels)."""
-    out = images.copy()
-    if blur > 0:
-        for i in range(len(out)):
-            out[i] = cv2.GaussianBlur(out[i], (0, 0), blur)
-    if noise > 0:
-        out += rng.normal(0.0, noise, size=out.shape).astype(np.float32)
-    return np.clip(out, 0.0, 255.0)
+    """(N, H, W) float32 grey images with Gaussian blur (sigma px) and noise (sigma grey levels),
+    clipped to 0–255, written into ``out`` (an (N, H, W) float32 buffer) if given.
+
+    The noise is drawn from ``rng`` in the images' order, a few frames at a time: the same
+    values as one draw of the whole (N, H, W), without its float64 temporaries (several
+    times the stack's size in memory).
+    """
+    if out is None:
+        out = np.empty_like(images, dtype=np.float32)
+    for start in range(0, len(out), DEGRADE_CHUNK):
+        chunk = out[start:start + DEGRADE_CHUNK]
+        if blur > 0:
+            for i, image in enumerate(images[start:start + DEGRADE_CHUNK]):
+                chunk[i] = cv2.GaussianBlur(image, (0, 0), blur)
+        else:
+            chunk[...] = images[start:start + DEGRADE_CHUNK]
+        if noise > 0:
+            chunk += rng.normal(0.0, noise, size=chunk.shape).astype(np.float32)
+        np.clip(chunk, 0.0, 255.0, out=chunk)
+    return out
 
 
 def label_similarities(face_boxes: np.ndarray, canonical_box: np.ndarray) -> np.ndarray:
@@ -562,7 +580,9 @@ def train(
     # every view shares the reference view's canonical face frame (its neutral face box)
     canonical = _canonical_row(labels, labels.view_names[0])
     S_labels = label_similarities(labels.rois["face"], labels.rois["face"][canonical])
-    stack = np.stack(images).astype(np.float32)
+    stack = np.stack(images).astype(np.float32, copy=False)
+    n = len(images)
+    del images  # the stack holds them: the label images are not kept twice
     canon = align.warp_to_canonical(stack, S_labels, (w, h))
     views = _views(labels, S_labels, canon, region_map, (w, h))
     ref = views[0]
@@ -578,12 +598,12 @@ def train(
     all_names, all_regions = shared.all_names, shared.all_regions
 
     rng = np.random.default_rng(AUGMENT_SEED)
-    n = len(images)
     bar = progress(total=n * len(AUGMENTATIONS), desc="scores", unit="image", quiet=quiet)
     per_variant = []
+    variant = np.empty_like(stack)  # one buffer for every degraded copy in turn
     with one_thread():
         for noise, blur in AUGMENTATIONS:
-            variant = degrade_grey(stack, noise, blur, rng)
+            degrade_grey(stack, noise, blur, rng, out=variant)
             scores = np.empty((n, len(all_names)))
             for view, tracker in zip(views, trackers, strict=True):
                 for start in range(0, len(view.rows), 16):

@@ -8,6 +8,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import cast
 
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
@@ -19,8 +20,10 @@ from facetrack_cli.io.labels import LabelSet
 from facetrack_cli.pipeline.train import (
     AUGMENTATIONS,
     BROW_PARTS,
+    DEGRADE_CHUNK,
     DUPLICATE_NCC,
     build_templates,
+    degrade_grey,
     train,
     training_summary,
 )
@@ -164,3 +167,26 @@ def test_templates_cut_again_by_name_are_the_ones_chosen() -> None:
     assert again == names and again_regions == regions
     for chosen, cut in zip(pixels, again_pixels, strict=True):
         np.testing.assert_array_equal(cut, chosen)
+
+
+@pytest.mark.parametrize(("noise", "blur"), [(0.0, 0.0), (3.0, 0.0), (1.5, 0.8)])
+def test_degraded_copies_are_one_draw_of_noise_over_the_blurred_stack(
+    noise: float, blur: float
+) -> None:
+    """Drawn a chunk at a time into a reused buffer, the copies equal the whole stack blurred
+    by OpenCV, one ``rng.normal`` of its shape added, then clipped: the bundle's scores do
+    not depend on the chunk size."""
+    stack = np.random.default_rng(3).uniform(-5.0, 260.0, (2 * DEGRADE_CHUNK + 5, 12, 9))
+    stack = stack.astype(np.float32)
+    expected = stack.copy()
+    if blur > 0:
+        expected = np.stack([cv2.GaussianBlur(im, (0, 0), blur) for im in stack])
+    if noise > 0:
+        expected += np.random.default_rng(7).normal(0.0, noise, stack.shape).astype(np.float32)
+    expected = np.clip(expected, 0.0, 255.0)
+    buffer = np.full_like(stack, np.nan)
+    got = degrade_grey(stack, noise, blur, np.random.default_rng(7), out=buffer)
+    assert got is buffer
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(degrade_grey(stack, noise, blur, np.random.default_rng(7)),
+                                  expected)
