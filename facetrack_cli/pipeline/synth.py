@@ -9,6 +9,7 @@ every facial action for ``facetrack train``) and ``meta.json``.
 The three stages of a frame overlap on two cores: the FEM integrates later frames in a
 process of its own (`FemProcess`), this one renders, and a thread encodes the frame before
 (`EncoderThread`). Each stage keeps its order, so the bytes are those of doing them in turn.
+A short take (at most :data:`FEM_HERE_FRAMES`) integrates its FEM here, between the frames.
 """
 
 from __future__ import annotations
@@ -84,6 +85,11 @@ VIEW_TURN = 5.0
 VIDEO_NAMES = {"huffyuv": "video.mkv", "ffv1": "video.mkv", "mp4v": "video.mp4"}
 #: How many frames the FEM process may run ahead of the renderer (about 50 kB each).
 FEM_AHEAD = 8
+#: Takes of at most this many frames integrate their FEM in this process: a second process
+#: pays its start-up (an interpreter, the libraries, the model and its factorization) in CPU
+#: and gains only while the video's frames render. Calibrated by ``benchmarks/bench_synth.py``
+#: (its rows "synthesize, 2 s take (60 frames)": at 60 frames the two ways take the same time).
+FEM_HERE_FRAMES = 60
 #: How many rendered frames may wait for the encoder thread.
 ENCODE_AHEAD = 4
 #: Seconds between one process's checks on the other (still there? told to stop?).
@@ -632,7 +638,7 @@ class EncoderThread:
 
 def synthesize(
     out: Path, options: SynthOptions, *, force: bool = False, quiet: bool = False,
-    fem_process: bool = True,
+    fem_process: bool | None = None,
 ) -> SynthResult:  # fmt: skip
     """Render a take into ``out`` (written atomically as a whole folder).
 
@@ -641,10 +647,13 @@ def synthesize(
     out : destination folder; refused when non-empty unless ``force``.
     options : the take's settings (see :class:`SynthOptions`).
     fem_process : integrate the FEM in a second process, ahead of the rendering
-        (`FemProcess`); False integrates it here, between the frames. The bytes written
-        are the same either way.
+        (`FemProcess`); False integrates it here, between the frames; None (the default)
+        chooses the process for takes longer than :data:`FEM_HERE_FRAMES`. The bytes
+        written are the same either way.
     """
     n_frames = check_options(options)
+    if fem_process is None:
+        fem_process = n_frames > FEM_HERE_FRAMES
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
         raise UsageProblem(f"--out: {out} is not empty (use --force to replace it)")

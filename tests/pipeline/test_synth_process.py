@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
 
 import facetrack_cli.pipeline.synth as synth_pipeline
@@ -52,6 +53,25 @@ def test_a_take_is_the_same_whichever_process_integrates_its_fem(tmp_path: Path)
     np.testing.assert_array_equal(video, decoded(theirs / "video.mkv"))
 
 
+@pytest.mark.parametrize("frames", [synth_pipeline.FEM_HERE_FRAMES,
+                                    synth_pipeline.FEM_HERE_FRAMES + 1])
+def test_by_default_only_a_longer_take_integrates_in_a_process(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, frames: int
+) -> None:
+    started = []
+
+    class Recorded(FemProcess):
+        def __enter__(self) -> FemProcess:
+            started.append(self)
+            return super().__enter__()
+
+    monkeypatch.setattr(synth_pipeline, "FemProcess", Recorded)
+    options = dataclasses.replace(OPTIONS, duration=frames / OPTIONS.fps, label_mixtures=0)
+    synthesize(tmp_path / "take", options, quiet=True)
+    assert len(pd.read_csv(tmp_path / "take" / "truth.csv")) == frames
+    assert len(started) == (frames > synth_pipeline.FEM_HERE_FRAMES)
+
+
 def test_the_fem_process_yields_simulate_iters_frames() -> None:
     model = build_face_model(resolution=0.5)
     rng = np.random.default_rng(0)
@@ -78,7 +98,7 @@ def test_an_error_in_the_fem_process_is_raised_here_and_nothing_is_written(
 
     monkeypatch.setattr(synth_pipeline, "build_face_model", broken)
     with pytest.raises(ValueError, match="one column per load muscle") as caught:
-        synthesize(tmp_path / "take", OPTIONS, quiet=True)
+        synthesize(tmp_path / "take", OPTIONS, quiet=True, fem_process=True)
     assert "simulate_iter" in str(caught.value.__cause__)  # the FEM process's traceback
     assert list(tmp_path.iterdir()) == []
     assert multiprocessing.active_children() == []
