@@ -17,7 +17,11 @@ for MediaPipe 0.10.21: ``make peers-venv``), taking turns, ``--repeats`` times e
   and MediaPipe's own ``FaceMesh.process`` time per frame (decoding excluded), from the
   worker.
 
-    .venv/bin/python benchmarks/bench_peers.py [--quick] [--repeats 3]
+    .venv/bin/python benchmarks/bench_peers.py [--quick] [--repeats 3] [--seconds 600]
+
+``--seconds`` sets the video's length (default 60 s): a run of another length writes
+``results/peers-<seconds>s.{json,md}`` and leaves the 60 s results as they are. Issue 29's
+goals: per frame (marginal) ≥ 5×, and whole process over a 10-minute video ≥ 4×.
 """
 
 from __future__ import annotations
@@ -65,10 +69,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="10 s video, one repeat")
     parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--seconds", type=int, default=None,
+                        help="the video's length (default 60, --quick 10)")
     args = parser.parse_args()
+    if args.seconds is not None and args.seconds < 6:
+        parser.error("--seconds: at least 6 (its first sixth is timed too)")
     check_peer_venv()
     repeats = args.repeats or (1 if args.quick else 3)
-    seconds = 10 if args.quick else 60
+    seconds = args.seconds or (10 if args.quick else 60)
     photo = dict(texture=str(astronaut()), texture_landmarks=ASTRONAUT_LANDMARKS)
     take = synth_take("speed-640x480-random-4s", duration=4.0, size=SIZE, seed=7,
                       timeline="random", codec="mp4v", labels_per_expression=1,
@@ -121,7 +129,8 @@ def main() -> None:
     notes = (
         f"Same 640×480 mp4v video ({frames} frames, astronaut photo face), both as child "
         f"processes taking turns, median of {repeats}. **facetrack / MediaPipe frames/s, whole "
-        f"process: {ratio:.2f}×** (goal ≥ 10×); per frame (marginal): {ratio_marginal:.2f}×; "
+        f"process: {ratio:.2f}×** (goal ≥ 4× over 10 minutes); per frame (marginal): "
+        f"{ratio_marginal:.2f}× (goal ≥ 5×); "
         f"by CPU time of the whole process: {ratio_cpu:.2f}×. "
         f"MediaPipe {worker['mediapipe']} (legacy `solutions.face_mesh`, video mode, one face; "
         f"numpy {worker['numpy']}, OpenCV {worker['opencv']}) ran with network: "
@@ -130,7 +139,8 @@ def main() -> None:
         f"own). Load before: `{load_before}`; after: `{load_after}`."
     )
     write_results(
-        "peers", "Speed against MediaPipe FaceMesh (640×480)", rows,
+        "peers" if seconds == 60 else f"peers-{seconds}s",
+        f"Speed against MediaPipe FaceMesh (640×480, {seconds} s)", rows,
         ["peer", "frames", "wall_s", "cpu_s", "fps_whole_process", "ms_per_frame_marginal",
          "fixed_s", "ms_per_frame_process_call", "found"],
         notes=notes,
@@ -138,7 +148,7 @@ def main() -> None:
                "facetrack_fps_640x480": fps["facetrack"],
                "ratio_facetrack_over_mediapipe": ratio,
                "ratio_marginal_per_frame": ratio_marginal, "ratio_cpu_time": ratio_cpu,
-               "goal_ratio": 10.0,
+               "goal_ratio_whole_process_10min": 4.0, "goal_ratio_marginal": 5.0,
                "video": {"size": list(SIZE), "frames": frames, "codec": "mp4v",
                          "source": "facetrack synth, astronaut texture, random timeline"},
                "mediapipe": {k: worker[k] for k in ("mediapipe", "numpy", "opencv",
