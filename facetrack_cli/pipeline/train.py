@@ -178,7 +178,9 @@ def with_takes(labels: LabelSet, images: list[np.ndarray],
 
 
 def _digest(image: np.ndarray) -> bytes:
-    return hashlib.blake2b(np.ascontiguousarray(image).data, digest_size=16).digest()
+    """The grey levels' digest, the same for equal images held as uint8 or float32."""
+    return hashlib.blake2b(np.ascontiguousarray(image, dtype=np.float32).data,
+                           digest_size=16).digest()
 
 
 def degrade_grey(
@@ -419,7 +421,22 @@ class _View:
         return _action_of(self.groups, self.neutral)
 
 
-def _views(labels: LabelSet, S: np.ndarray, canon: np.ndarray,
+class _Canonical:
+    """The label frames warped into the canonical face frame, each on first use: templates
+    are cut from a few frames of each view, so the others are never warped."""
+
+    def __init__(self, frames: np.ndarray, S: np.ndarray, size: tuple[int, int]) -> None:
+        self._frames, self._S, self._size = frames, S, size
+        self._warped: dict[int, np.ndarray] = {}
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        if i not in self._warped:
+            self._warped[i] = align.warp_to_canonical(self._frames[i:i + 1],
+                                                      self._S[i:i + 1], self._size)[0]
+        return self._warped[i]
+
+
+def _views(labels: LabelSet, S: np.ndarray, canon: _Canonical,
            region_map: dict[str, list[str]], size: tuple[int, int]) -> list[_View]:
     """Every view of ``labels`` (:func:`_view`), in ``labels.view_names`` order.
 
@@ -431,11 +448,11 @@ def _views(labels: LabelSet, S: np.ndarray, canon: np.ndarray,
     return [_view(labels, name, S, canon, region_map, size) for name in labels.view_names]
 
 
-def _view(labels: LabelSet, name: str, S: np.ndarray, canon: np.ndarray,
+def _view(labels: LabelSet, name: str, S: np.ndarray, canon: _Canonical,
           region_map: dict[str, list[str]], size: tuple[int, int]) -> _View:
     """View ``name`` of ``labels``: ``S`` (N, 2, 3) are the label frames' canonical → image
-    similarities and ``canon`` (N, H, W) the frames warped into the canonical face frame
-    of ``size`` (width, height)."""
+    similarities and ``canon`` the frames by row, warped into the canonical face frame of
+    ``size`` (width, height)."""
     neutral = _canonical_row(labels, name)
     groups = _groups(labels, name)
     boxes = _region_boxes(labels, S, groups, neutral, region_map, size)
@@ -569,7 +586,8 @@ def train(
         load_region_map(region_map_path, MUSCLE_NAMES) if region_map_path else DEFAULT_REGION_MAP
     )
     labels = read_labels(labels_dir, list(MUSCLE_NAMES), LIBRARY)
-    images = [labels.load_image(i) for i in range(len(labels.images))]
+    # held as uint8 (the grey levels are whole numbers) until they fill the float32 stack
+    images = [labels.load_image(i).astype(np.uint8) for i in range(len(labels.images))]
     sizes = {im.shape for im in images}
     if len(sizes) != 1:
         raise FacetrackError(f"{labels_dir}: labeled images differ in size ({sorted(sizes)})")
@@ -580,10 +598,12 @@ def train(
     # every view shares the reference view's canonical face frame (its neutral face box)
     canonical = _canonical_row(labels, labels.view_names[0])
     S_labels = label_similarities(labels.rois["face"], labels.rois["face"][canonical])
-    stack = np.stack(images).astype(np.float32, copy=False)
     n = len(images)
-    del images  # the stack holds them: the label images are not kept twice
-    canon = align.warp_to_canonical(stack, S_labels, (w, h))
+    stack = np.empty((n, h, w), dtype=np.float32)
+    for i, image in enumerate(images):
+        stack[i] = image
+    del images  # the stack holds them
+    canon = _Canonical(stack, S_labels, (w, h))
     views = _views(labels, S_labels, canon, region_map, (w, h))
     ref = views[0]
 
