@@ -1,6 +1,9 @@
 """Write outputs atomically: a temporary file beside the target, renamed into place.
 
-An interrupted or failed run never leaves a half-written file under the final name.
+An interrupted or failed run never leaves a half-written file under the final name. A
+temporary file's name says whose it is, ``.<stem>.<host>-<pid>-<random>.part<ext>``
+(``host`` a hash of the host name): a run killed before its clean-up leaves its temporaries,
+and the next writer of the same target on that host removes those whose process has ended.
 """
 
 from __future__ import annotations
@@ -9,7 +12,9 @@ import contextlib
 import glob
 import os
 import shutil
+import socket
 import tempfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -62,7 +67,9 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
     """Yield a temporary path beside ``target``; rename it onto ``target`` on success.
 
     The temporary name keeps the target's extension (``suffix`` overrides it) so that
-    writers which choose a format from the extension (OpenCV, matplotlib) still work.
+    writers which choose a format from the extension (OpenCV, matplotlib) still work; it
+    names this host and process, and the temporaries of ``target`` that ended processes of
+    this host left are removed first (:func:`_remove_orphans`).
     On any exception the temporary file is removed and ``target`` is left untouched; the
     error names ``target``, never the temporary file (``_named_as_target``).
 
@@ -76,9 +83,11 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
     target = Path(target)
     _check_parent(target)
     ext = target.suffix if suffix is None else suffix
+    _remove_orphans(target, ext)
     try:
         fd, name = tempfile.mkstemp(
-            prefix=f".{target.stem}.", suffix=f".part{ext}", dir=target.parent
+            prefix=f".{target.stem}.{_host()}-{os.getpid()}-", suffix=f".part{ext}",
+            dir=target.parent,
         )
     except OSError as exc:
         raise FacetrackError(f"{target}: cannot write ({exc.strerror})") from None
@@ -97,25 +106,57 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
         raise named from error
 
 
-def remove_partials(target: str | os.PathLike[str]) -> list[Path]:
-    """Delete the temporary files :func:`atomic_path` left beside ``target`` when the
-    process writing them was killed (its clean-up never ran); returns those removed.
+def _host() -> str:
+    """This host's mark in temporary names: its name's CRC-32, 8 hex digits (a host name
+    may hold dots, which would read as another target's name)."""
+    return f"{zlib.crc32(socket.gethostname().encode()):08x}"
 
-    A temporary file may itself be the target of another :func:`atomic_path` (the state
-    files of ``track``, written inside the pair's own temporaries so that both land or
-    neither): the temporaries of each one removed are removed with it, and listed after it.
-    Call it only once no writer of ``target`` is still running.
+
+def _temporaries(target: Path, ext: str) -> Iterator[tuple[Path, str]]:
+    """The temporary files :func:`atomic_path` makes for ``target`` (with extension
+    ``ext``) that are there now, each with the part of its name between stem and suffix."""
+    prefix, suffix = f".{target.stem}.", f".part{ext}"
+    for tmp in target.parent.glob(f"{glob.escape(prefix)}*{glob.escape(suffix)}"):
+        middle = tmp.name[len(prefix):-len(suffix)]
+        if "." not in middle:  # with a dot, another target's: ".a.b.x.part.csv" is a.b.csv's
+            yield tmp, middle
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except (ProcessLookupError, OverflowError):  # OverflowError: no pid is that large
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def _remove_orphans(target: Path, ext: str) -> None:
+    """Delete the temporaries of ``target`` left by processes of this host that have ended
+    (killed before their clean-up ran). Those of another host, of a running process (which
+    may be writing ``target`` now) or not named by :func:`atomic_path` stay."""
+    host = _host()
+    for tmp, middle in _temporaries(target, ext):
+        owner = middle.split("-")
+        if len(owner) == 3 and owner[0] == host and owner[1].isdigit() \
+                and not _running(int(owner[1])):
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+
+
+def remove_partials(target: str | os.PathLike[str]) -> list[Path]:
+    """Delete every temporary file :func:`atomic_path` left beside ``target`` (whatever
+    process or host made it); returns those removed. Call it only once no writer of
+    ``target`` is still running, e.g. after the workers of a cluster that may have been
+    killed mid-write (a killed process never runs its clean-up).
     """
     target = Path(target)
-    prefix, suffix = f".{target.stem}.", f".part{target.suffix}"
     removed = []
-    for tmp in target.parent.glob(f"{glob.escape(prefix)}*{glob.escape(suffix)}"):
-        if "." in tmp.name[len(prefix):-len(suffix)]:  # mkstemp's part has no dot: another
-            continue  # target's, e.g. ".a.b.x1y2.part.csv" of a.b.csv, not a.csv's
+    for tmp, _ in _temporaries(target, target.suffix):
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
             removed.append(tmp)
-        removed.extend(remove_partials(tmp))
     return removed
 
 

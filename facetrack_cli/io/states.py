@@ -25,7 +25,7 @@ import math
 import os
 import sys
 import tempfile
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from numbers import Real
 from pathlib import Path
 from typing import Any, TypeVar
@@ -101,8 +101,42 @@ def write_states(
     ValueError
         No ``frame`` column, a non-numeric column, or an attribute EXR cannot hold.
     """
-    target = Path(path)
-    kind = _format(target)
+    write_state_files([(path, df, attrs)])
+
+
+def write_state_files(
+    files: Iterable[tuple[str | os.PathLike[str], pd.DataFrame, Mapping[str, Any] | None]],
+) -> None:
+    """Write several state files, each (path, table, attributes) as :func:`write_states`
+    takes them: all land, or none does.
+
+    Every table is checked before any file is written. Each is written straight into its
+    own temporary file (:func:`~facetrack_cli.io.atomic.atomic_path`, one level: a
+    temporary inside another's name would outlive a killed run unrecognised), and the
+    temporaries are renamed onto their targets only once all are whole.
+
+    Raises
+    ------
+    FacetrackError, ValueError
+        As :func:`write_states`; no file is written then.
+    """
+    checked = [(Path(path), _format(Path(path)), df, dict(attrs or {}))
+               for path, df, attrs in files]
+    for _, _, df, _ in checked:
+        _check_table(df)
+    with contextlib.ExitStack() as stack:
+        for target, kind, df, attrs in checked:
+            tmp = stack.enter_context(atomic_path(target))
+            try:
+                if kind == "csv":
+                    write_csv(tmp, df)
+                else:
+                    _write_exr(tmp, df, attrs)
+            except RuntimeError as e:  # OpenEXR reports I/O failures as RuntimeError
+                raise FacetrackError(f"{target}: cannot write EXR ({reason(e)})") from e
+
+
+def _check_table(df: pd.DataFrame) -> None:
     if "frame" not in df.columns:
         raise ValueError("a state table needs a 'frame' column")
     if not df.columns.is_unique:
@@ -110,16 +144,6 @@ def write_states(
     for name in df.columns:
         if not (pd.api.types.is_numeric_dtype(df[name]) or pd.api.types.is_bool_dtype(df[name])):
             raise ValueError(f"state column {name!r} is not numeric ({df[name].dtype})")
-    try:
-        with atomic_path(target) as tmp:
-            if kind == "csv":
-                write_csv(tmp, df)
-            else:
-                _write_exr(tmp, df, dict(attrs or {}))
-    except OSError as e:
-        raise FacetrackError(f"{target}: cannot write ({e.strerror or e})") from e
-    except RuntimeError as e:  # OpenEXR reports I/O failures as RuntimeError
-        raise FacetrackError(f"{target}: cannot write EXR ({reason(e)})") from e
 
 
 def _header_value(name: str, value: Any) -> Any:

@@ -9,7 +9,6 @@ calls those; none of them calls back.
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +18,7 @@ import pandas as pd
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import activation_bounds
-from facetrack_cli.io.atomic import atomic_path
-from facetrack_cli.io.states import write_states
+from facetrack_cli.io.states import write_state_files
 from facetrack_cli.io.video import TruncatedVideo, open_video
 from facetrack_cli.kalman.filters import make_filter
 from facetrack_cli.kalman.model import MIN_NOISE, rate_intensity
@@ -176,10 +174,9 @@ def _measure_all(
 
 
 def write_files(files: list[tuple[pd.DataFrame, dict[str, Any], Path]]) -> None:
-    """Write state files, each (table, attributes, path): all land, or none does."""
-    with contextlib.ExitStack() as stack:
-        for table, attrs, target in files:
-            write_states(stack.enter_context(atomic_path(target)), table, attrs)
+    """Write state files, each (table, attributes, path): all land, or none does
+    (:func:`~facetrack_cli.io.states.write_state_files`)."""
+    write_state_files([(target, table, attrs) for table, attrs, target in files])
 
 
 def write_outputs(

@@ -1,9 +1,12 @@
 """Atomic outputs: errors raised while writing name the target, never the temporary name;
-the temporary files a killed writer leaves are found and removed (remove_partials)."""
+the temporary files a killed writer leaves are found and removed (by the next writer of
+the target when they are this host's and their process has ended, by remove_partials
+whatever their origin)."""
 
 from __future__ import annotations
 
 import errno
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -32,7 +35,8 @@ def test_an_error_in_a_temporary_file_names_the_target_file(tmp_path: Path) -> N
 
 
 def test_nested_temporary_files_are_named_by_the_outer_target(tmp_path: Path) -> None:
-    """pipeline.track writes each state file through write_states inside an outer atomic_path."""
+    """A writer that writes its target through another atomic writer (a temporary inside
+    a temporary) still names the outer target."""
     target = tmp_path / "states.exr"
     with (
         pytest.raises(FacetrackError) as caught,
@@ -66,18 +70,24 @@ def test_other_exceptions_pass_unchanged(tmp_path: Path) -> None:
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_the_leftovers_of_a_killed_writer_are_removed_and_nothing_else(tmp_path: Path) -> None:
-    target = tmp_path / "take[1].csv"  # a glob character in the name
-    # a writer that dies inside atomic_path: its clean-up never runs
+def killed_writer(target: Path) -> Path:
+    """The temporary file a process killed inside ``atomic_path(target)`` left."""
+    before = set(target.parent.iterdir())
     script = ("import os, sys; from facetrack_cli.io.atomic import atomic_path\n"
               "with atomic_path(sys.argv[1]) as tmp:\n"
               "    tmp.write_text('half'); os._exit(9)\n")  # fmt: skip
     done = subprocess.run([sys.executable, "-c", script, str(target)], cwd=ROOT, check=False)
     assert done.returncode == 9
-    (left,) = tmp_path.iterdir()
+    (left,) = set(target.parent.iterdir()) - before
+    return left
+
+
+def test_the_leftovers_of_a_killed_writer_are_removed_and_nothing_else(tmp_path: Path) -> None:
+    target = tmp_path / "take[1].csv"  # a glob character in the name
+    # a writer that dies inside atomic_path: its clean-up never runs
+    left = killed_writer(target)
     assert left.name.startswith(".take[1].") and left.name.endswith(".part.csv")
-    with atomic_path(target) as tmp:
-        tmp.write_text("whole")
+    target.write_text("whole")
     keep = [tmp_path / ".take[1].x.part.exr", tmp_path / ".take.x.part.csv",
             tmp_path / ".other.x.part.csv", tmp_path / ".take[1].b.x.part.csv"]  # fmt: skip
     for path in keep:
@@ -88,20 +98,29 @@ def test_the_leftovers_of_a_killed_writer_are_removed_and_nothing_else(tmp_path:
     assert target.read_text() == "whole"
 
 
-def test_a_writer_killed_inside_nested_temporaries_leaves_nothing_behind(
+def test_a_temporary_name_says_which_host_and_process_write_it(tmp_path: Path) -> None:
+    with atomic_path(tmp_path / "states.csv") as tmp:
+        prefix, _, suffix = tmp.name.rpartition("-")
+        host, pid = prefix.removeprefix(".states.").split("-")
+        assert (len(host), pid, suffix.endswith(".part.csv")) == (8, str(os.getpid()), True)
+
+
+def test_the_next_writer_removes_what_an_ended_writer_left_and_nothing_else(
         tmp_path: Path) -> None:
-    """pipeline.track writes each state file inside an outer atomic_path (both land or
-    neither): a worker killed there leaves the outer temporary and the inner one, which is
-    named after the outer; both go, and another target's stay."""
+    """The temporary of a process killed mid-write goes when the target is written again;
+    a running process's (this one's), another host's and another target's stay."""
     target = tmp_path / "b.csv"
-    script = ("import os, sys; from facetrack_cli.io.atomic import atomic_path\n"
-              "with atomic_path(sys.argv[1]) as outer, atomic_path(outer) as inner:\n"
-              "    inner.write_text('half'); os._exit(9)\n")  # fmt: skip
-    done = subprocess.run([sys.executable, "-c", script, str(target)], cwd=ROOT, check=False)
-    assert done.returncode == 9
-    outer, inner = sorted(tmp_path.iterdir(), key=lambda p: len(p.name))
-    assert inner.name.startswith(f".{outer.stem}.") and inner.read_text() == "half"
-    other = tmp_path / ".a.x.part.csv"
-    other.write_text("another file's")
-    assert remove_partials(target) == [outer, inner]
-    assert list(tmp_path.iterdir()) == [other]
+    left = killed_writer(target)
+    host, dead = left.name.split(".")[2].split("-")[:2]
+    other_host = "0" * 8 if host != "0" * 8 else "1" * 8
+    keep = [tmp_path / f".b.{host}-{os.getpid()}-running.part.csv",
+            tmp_path / f".b.{other_host}-{dead}-elsewhere.part.csv",
+            tmp_path / f".a.{host}-{dead}-another.part.csv",
+            tmp_path / f".b.{host}-{dead}-other.part.exr"]  # fmt: skip
+    for path in keep:
+        path.write_text("another writer's")
+    with atomic_path(target) as tmp:
+        tmp.write_text("whole")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [target.name, *(p.name for p in keep)])
+    assert target.read_text() == "whole"

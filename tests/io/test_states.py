@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +19,7 @@ from facetrack_cli.io.states import (
     MAX_STATE_COLUMNS,
     read_exr_attributes,
     read_states,
+    write_state_files,
     write_states,
 )
 
@@ -226,6 +229,37 @@ def test_an_existing_file_is_replaced_atomically(tmp_path: Path) -> None:
     write_states(path, pd.DataFrame({"frame": [0, 1]}))
     assert read_states(path)["frame"].tolist() == [0, 1]
     assert [p.name for p in tmp_path.iterdir()] == ["s.csv"]
+
+
+def test_files_written_together_land_together_or_not_at_all(tmp_path: Path) -> None:
+    df = state_table(np.random.default_rng(5))
+    csv, exr = tmp_path / "s.csv", tmp_path / "s.exr"
+    with pytest.raises(ValueError, match="'frame'"):  # the second table refused: no file
+        write_state_files([(csv, df, None), (exr, df.drop(columns="frame"), ATTRS)])
+    assert list(tmp_path.iterdir()) == []
+    write_state_files([(csv, df, None), (exr, df, ATTRS)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.csv", "s.exr"]
+    assert np.array_equal(bits(read_states(exr)["x.gaze_x"]), bits(df["x.gaze_x"]))
+
+
+def test_a_run_killed_while_writing_leaves_one_temporary_per_file_and_the_next_clears_them(
+        tmp_path: Path) -> None:
+    """Killed while the EXR is written (the CSV whole in its temporary): a temporary per
+    file, none inside another's name; writing the files again leaves only the files."""
+    csv, exr = tmp_path / "states.csv", tmp_path / "states.exr"
+    script = ("import os, sys, numpy as np, pandas as pd\n"
+              "from facetrack_cli.io import states\n"
+              "states._write_exr = lambda *args: os._exit(9)\n"
+              "df = pd.DataFrame({'frame': np.arange(3), 'x.a': np.ones(3, np.float32)})\n"
+              "states.write_state_files([(sys.argv[1], df, None), (sys.argv[2], df, None)])\n")
+    done = subprocess.run([sys.executable, "-c", script, str(csv), str(exr)], check=False)
+    assert done.returncode == 9
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert [name.rsplit(".", 1)[1] for name in left] == ["csv", "exr"]
+    assert all(name.startswith(".states.") and name.count(".part") == 1 for name in left)
+    df = state_table(np.random.default_rng(6))
+    write_state_files([(csv, df, None), (exr, df, ATTRS)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["states.csv", "states.exr"]
 
 
 @pytest.mark.parametrize(
