@@ -37,6 +37,7 @@ from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.atomic import atomic_path
 from facetrack_cli.io.csvtext import write_csv
+from facetrack_cli.io.exrchunk import read_channels
 from facetrack_cli.limits import reason, shown
 
 INTEGER_COLUMNS = ("frame", "success")
@@ -204,8 +205,18 @@ def _check_readable(path: Path) -> str:
     return kind
 
 
-def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
+def read_states(
+    path: str | os.PathLike[str], columns: Callable[[str], bool] | None = None
+) -> pd.DataFrame:
     """Read a state table written by :func:`write_states` (or any CSV/1-row EXR of that shape).
+
+    Parameters
+    ----------
+    path : path-like
+        A .csv or .exr state file.
+    columns : callable, optional
+        Which columns to read besides ``frame``, by name (None: all). The others are never
+        held: a reader of a few columns of an hour-long take holds those few.
 
     Returns
     -------
@@ -224,21 +235,24 @@ def read_states(path: str | os.PathLike[str]) -> pd.DataFrame:
     """
     source = Path(path)
     kind = _check_readable(source)
+    keep = None if columns is None else (lambda name: name == "frame" or columns(name))
     if kind == "csv":
         _check_csv_size(source)
         try:
-            df = pd.read_csv(source)
+            df = pd.read_csv(source, usecols=None if keep is None else keep)
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
             raise FacetrackError(f"{source}: not a readable CSV ({reason(e)})") from e
         _overflow_to_inf(df)
         integer = [c for c in INTEGER_COLUMNS if c in df.columns]
     else:
-        df, integer, header = _read_exr(source)
+        df, integer, header = _read_exr(source, keep)
         # an attribute of a type OpenEXR does not know comes as an opaque object, which
         # pandas could not copy with the frame: none of facetrack's own, so left out
         df.attrs = {name: _plain(value) for name, value in header.items()
                     if name not in _STRUCTURAL and isinstance(value, _ATTRIBUTE_TYPES)}
     if "frame" not in df.columns:
+        if keep is not None:  # the message lists every column
+            return read_states(source)
         names = ", ".join(shown(str(c)) for c in df.columns[:10])
         more = f" and {len(df.columns) - 10:,} more" if len(df.columns) > 10 else ""
         raise FacetrackError(f"{source}: no 'frame' column (columns: {names}{more})")
@@ -371,26 +385,35 @@ def _exr_header(source: Path) -> dict[str, Any]:
     }, header_only=True)
 
 
-def _read_exr(source: Path) -> tuple[pd.DataFrame, list[str], dict[str, Any]]:
-    """The table, its integer columns and the file's header (see :func:`_exr_header`);
-    its size is checked on the header before the pixels are read."""
+def _read_exr(
+    source: Path, keep: Callable[[str], bool] | None = None
+) -> tuple[pd.DataFrame, list[str], dict[str, Any]]:
+    """The table (its columns that ``keep`` accepts, None: all), its integer columns and
+    the file's header (see :func:`_exr_header`); its size is checked on the header before
+    the pixels are read, a piece at a time (:func:`~facetrack_cli.io.exrchunk.
+    read_channels`) or, for an EXR of another layout, by OpenEXR."""
     header = _exr_header(source)
     try:
         (x0, y0), (x1, y1) = (tuple(int(v) for v in corner) for corner in header["dataWindow"])
     except (KeyError, TypeError, ValueError):
         raise FacetrackError(f"{source}: not a readable EXR file (no data window)") from None
     _check_size(source, max(x1 - x0 + 1, 0) * max(y1 - y0 + 1, 0), header.get("channels", 0))
-    pixels = _from_exr(source, lambda exr: {
-        name: np.array(ch.pixels) for name, ch in exr.channels().items()
-    }, separate_channels=True)
+    wanted = keep or (lambda name: True)
+    streamed = read_channels(source, wanted)
+    if streamed is not None:
+        pixels = {name: values[None] for name, values in streamed[0].items()}
+    else:
+        pixels = _from_exr(source, lambda exr: {
+            name: np.array(ch.pixels) for name, ch in exr.channels().items() if wanted(name)
+        }, separate_channels=True)
     shapes = {p.shape for p in pixels.values()}
-    if len(shapes) != 1 or next(iter(shapes))[0] != 1:
+    if (len(shapes) != 1 and (keep is None or shapes)) or any(s[0] != 1 for s in shapes):
         raise FacetrackError(f"{source}: not a 1 x n_frames state image (shapes {sorted(shapes)})")
     order, integer = (_names(source, header, key) for key in ("columns", "integer_columns"))
     names = [c for c in order if c in pixels] + sorted(set(pixels) - set(order))
-    df = pd.DataFrame({name: pixels[name][0] for name in names})
+    df = pd.DataFrame({name: pixels.pop(name)[0] for name in names})
     integer += [c for c in INTEGER_COLUMNS if c not in integer]
-    return df, [c for c in integer if c in pixels], header
+    return df, [c for c in integer if c in df.columns], header
 
 
 def _names(source: Path, header: dict[str, Any], key: str) -> list[str]:

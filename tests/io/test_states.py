@@ -231,6 +231,21 @@ def test_an_existing_file_is_replaced_atomically(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["s.csv"]
 
 
+@pytest.mark.parametrize("suffix", [".csv", ".exr"])
+def test_chosen_columns_read_as_in_the_whole_table(tmp_path: Path, suffix: str) -> None:
+    df = state_table(np.random.default_rng(7))
+    path = tmp_path / f"states{suffix}"
+    write_states(path, df, ATTRS if suffix == ".exr" else None)
+    whole = read_states(path)
+    chosen = read_states(path, columns=lambda name: name.startswith("x.") or name == "success")
+    assert list(chosen.columns) == ["frame", "success", *(f"x.{m}" for m in MUSCLES)]
+    pd.testing.assert_frame_equal(chosen, whole[list(chosen.columns)])
+    assert chosen.attrs == whole.attrs
+    (tmp_path / "other.csv").write_text("x.a,y.b\n1,2\n")
+    with pytest.raises(FacetrackError, match="no 'frame' column \\(columns: 'x.a', 'y.b'\\)"):
+        read_states(tmp_path / "other.csv", columns=lambda name: name == "x.a")
+
+
 def test_files_written_together_land_together_or_not_at_all(tmp_path: Path) -> None:
     df = state_table(np.random.default_rng(5))
     csv, exr = tmp_path / "s.csv", tmp_path / "s.exr"
@@ -255,7 +270,7 @@ def test_a_run_killed_while_writing_leaves_one_temporary_per_file_and_the_next_c
     done = subprocess.run([sys.executable, "-c", script, str(csv), str(exr)], check=False)
     assert done.returncode == 9
     left = sorted(p.name for p in tmp_path.iterdir())
-    assert [name.rsplit(".", 1)[1] for name in left] == ["csv", "exr"]
+    assert sorted(name.rsplit(".", 1)[1] for name in left) == ["csv", "exr"]
     assert all(name.startswith(".states.") and name.count(".part") == 1 for name in left)
     df = state_table(np.random.default_rng(6))
     write_state_files([(csv, df, None), (exr, df, ATTRS)])
