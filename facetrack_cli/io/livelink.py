@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -134,45 +134,64 @@ def timecode(seconds: np.ndarray, fps: float) -> list[str]:
     ]
 
 
-def _check(curves: np.ndarray, n: int) -> np.ndarray:
+def _check(curves: np.ndarray, n: int, name: str = "curves", k: int = 52) -> np.ndarray:
     curves = np.asarray(curves, dtype=np.float64)
-    if curves.shape != (n, len(ARKIT_BLENDSHAPES)):
-        raise ValueError(f"curves: expected shape ({n}, 52), got {curves.shape}")
+    if curves.shape != (n, k):
+        raise ValueError(f"{name}: expected shape ({n}, {k}), got {curves.shape}")
     return curves
 
 
-_ROWS_PER_WRITE = 4096
+#: Rows formatted at once: their Python floats and text, a few MB, are all the writer holds.
+_ROWS_PER_WRITE = 1024
 
 
 def _write_rows(
-    path: Path, header: Iterable[str], lead: list[str], values: np.ndarray, quiet: bool
+    path: Path, header: Iterable[str], rows: Iterator[tuple[list[str], np.ndarray]], n: int,
+    quiet: bool,
 ) -> None:
-    """Header, then per row ``lead[i]`` and ``values[i]`` as ``%.8f``, atomically.
+    """Header, then per row its lead and its values as ``%.8f``, atomically; ``rows``
+    yields the leads and values of consecutive blocks of rows, ``n`` in all.
 
     One ``%`` per row over Python floats, rather than a csv.writer over per-value
     f-strings, which is slower on hour-long takes. No field needs quoting: names and
     timecodes hold no commas.
     """
-    n, k = values.shape
-    row = "%s," + ",".join(["%.8f"] * k) + "\n"
     with (
         atomic_path(path) as tmp,
         open(tmp, "w", encoding="utf-8", newline="") as f,
         progress(total=n, desc="export", quiet=quiet) as bar,
     ):
         f.write(",".join(header) + "\n")
-        for start in range(0, n, _ROWS_PER_WRITE):
-            block = values[start : start + _ROWS_PER_WRITE].tolist()
-            f.write("".join(row % (lead[start + i], *v) for i, v in enumerate(block)))
-            bar.update(len(block))
+        written = 0
+        for lead, values in rows:
+            row = "%s," + ",".join(["%.8f"] * values.shape[1]) + "\n"
+            for start in range(0, len(lead), _ROWS_PER_WRITE):
+                block = values[start : start + _ROWS_PER_WRITE].tolist()
+                f.write("".join(row % (lead[start + i], *v) for i, v in enumerate(block)))
+                bar.update(len(block))
+            written += len(lead)
+        if written != n:
+            raise ValueError(f"{n} rows expected, {written} given")
+
+
+def _blocks(
+    n: int, blocks: Iterable[tuple[np.ndarray, ...]]
+) -> Iterator[tuple[int, int, tuple[np.ndarray, ...]]]:
+    """Each block with the rows it covers, (start, stop, arrays)."""
+    start = 0
+    for arrays in blocks:
+        stop = start + len(arrays[0])
+        if stop > n:
+            raise ValueError(f"more than the {n} rows of the timestamps")
+        yield start, stop, arrays
+        start = stop
 
 
 def write_live_link(
     path: str | os.PathLike[str],
     seconds: np.ndarray,
     fps: float,
-    curves: np.ndarray,
-    angles: np.ndarray,
+    blocks: Iterable[tuple[np.ndarray, np.ndarray]],
     quiet: bool = True,
 ) -> None:
     """Write a Live Link Face CSV atomically.
@@ -185,29 +204,34 @@ def write_live_link(
         Frame times since the take's start (s), for the timecode.
     fps : float
         The take's frame rate.
-    curves : (n, 52) array
-        Blendshape weights in :data:`ARKIT_BLENDSHAPES` order (0–1); written in the app's
-        order.
-    angles : (n, 9) array
-        :data:`HEAD_AND_EYES` in radians.
+    blocks : iterable of (curves, angles)
+        Consecutive blocks of the n rows (one block: the whole take), each ``curves``
+        (B, 52), blendshape weights in :data:`ARKIT_BLENDSHAPES` order (0–1), written in
+        the app's order, and ``angles`` (B, 9), :data:`HEAD_AND_EYES` in radians. Blocks
+        let a long take be written without its whole table of curves held.
     quiet : bool
         No progress bar.
     """
     seconds = np.asarray(seconds, dtype=np.float64)
     n = seconds.shape[0]
-    curves = _check(curves, n)[:, _APP_COLUMNS]
-    angles = np.asarray(angles, dtype=np.float64)
-    if angles.shape != (n, len(HEAD_AND_EYES)):
-        raise ValueError(f"angles: expected shape ({n}, 9), got {angles.shape}")
-    lead = [f"{code},{BLENDSHAPE_COUNT}" for code in timecode(seconds, fps)]
-    _write_rows(Path(path), LIVE_LINK_HEADER, lead, np.hstack([curves, angles]), quiet)
+    timecode(seconds[:0], fps)  # refuses a bad frame rate before anything is written
+
+    def rows() -> Iterator[tuple[list[str], np.ndarray]]:
+        for start, stop, (curves, angles) in _blocks(n, blocks):
+            B = stop - start
+            values = np.hstack([_check(curves, B)[:, _APP_COLUMNS],
+                                _check(angles, B, "angles", len(HEAD_AND_EYES))])
+            lead = [f"{code},{BLENDSHAPE_COUNT}" for code in timecode(seconds[start:stop], fps)]
+            yield lead, values
+
+    _write_rows(Path(path), LIVE_LINK_HEADER, rows(), n, quiet)
 
 
 def write_blendshapes(
     path: str | os.PathLike[str],
     frames: np.ndarray,
     seconds: np.ndarray,
-    curves: np.ndarray,
+    blocks: Iterable[np.ndarray],
     quiet: bool = True,
 ) -> None:
     """Write ``frame, timestamp`` and the 52 ARKit curves (camelCase) atomically.
@@ -220,8 +244,9 @@ def write_blendshapes(
         Frame numbers.
     seconds : (n,) array
         Timestamps (s), written exactly (shortest round-trip repr).
-    curves : (n, 52) array
-        Blendshape weights in :data:`ARKIT_BLENDSHAPES` order.
+    blocks : iterable of (B, 52) arrays
+        Consecutive blocks of the n rows' blendshape weights in :data:`ARKIT_BLENDSHAPES`
+        order (one block: the whole take).
     quiet : bool
         No progress bar.
     """
@@ -230,6 +255,11 @@ def write_blendshapes(
     n = frames.shape[0]
     if seconds.shape != (n,):
         raise ValueError(f"seconds: expected shape ({n},), got {seconds.shape}")
-    curves = _check(curves, n)
-    lead = [f"{f},{t!r}" for f, t in zip(frames.tolist(), seconds.tolist(), strict=True)]
-    _write_rows(Path(path), ("frame", "timestamp", *ARKIT_BLENDSHAPES), lead, curves, quiet)
+
+    def rows() -> Iterator[tuple[list[str], np.ndarray]]:
+        for start, stop, (curves,) in _blocks(n, ((c,) for c in blocks)):
+            lead = [f"{f},{t!r}" for f, t in zip(frames[start:stop].tolist(),
+                                                 seconds[start:stop].tolist(), strict=True)]
+            yield lead, _check(curves, stop - start)
+
+    _write_rows(Path(path), ("frame", "timestamp", *ARKIT_BLENDSHAPES), rows(), n, quiet)

@@ -9,6 +9,7 @@ and write a Live Link Face CSV or named curves atomically (:mod:`facetrack_cli.i
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +23,8 @@ from facetrack_cli.io.states import read_exr_attributes, read_states
 
 FORMATS = ("live-link", "blendshapes")
 LOST = ("hold", "neutral")
+#: Rows of curves computed and written at a time: memory flat in the take's length.
+BLOCK = 1024
 
 
 @dataclass(frozen=True)
@@ -117,12 +120,14 @@ def _controls(table: pd.DataFrame, name: str) -> dict[str, np.ndarray]:
 
 
 def _numeric(table: pd.DataFrame, column: str, name: str) -> np.ndarray:
+    """The column's numbers: float32 as an EXR holds them (exact in float64, as they are
+    computed with), else float64."""
     values = pd.to_numeric(table[column], errors="coerce").to_numpy(dtype=np.float64)
     text = table[column].notna().to_numpy() & np.isnan(values)
     if text.any():
         row = int(np.flatnonzero(text)[0])
         raise FacetrackError(f"{name}: column {column!r} has a non-number in data row {row + 1}")
-    return values
+    return values.astype(np.float32) if table[column].dtype == np.float32 else values
 
 
 def _lost_rows(table: pd.DataFrame, inputs: list[np.ndarray]) -> np.ndarray:
@@ -135,14 +140,30 @@ def _lost_rows(table: pd.DataFrame, inputs: list[np.ndarray]) -> np.ndarray:
     return lost
 
 
-def _treat_lost(values: np.ndarray, lost: np.ndarray, policy: str) -> np.ndarray:
-    """Neutral (0) rows where lost, or each lost row the last good row before it."""
-    if policy == "neutral":
-        return np.where(lost[:, None], 0.0, values)
-    index = np.where(lost, -1, np.arange(lost.size))
-    last_good = np.maximum.accumulate(index)
-    held = values[np.maximum(last_good, 0)]
-    return np.where((last_good < 0)[:, None], 0.0, held)
+def _shown_rows(lost: np.ndarray, policy: str) -> np.ndarray:
+    """The row each row's values come from: itself, or for a lost row the last good row
+    before it (hold) or -1, neutral (neutral, or hold with no good row yet)."""
+    rows = np.where(lost, -1, np.arange(lost.size))
+    return np.maximum.accumulate(rows) if policy == "hold" else rows
+
+
+def _curves_and_angles(
+    controls: dict[str, np.ndarray], pose: dict[str, np.ndarray], shown: np.ndarray
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Blocks of :data:`BLOCK` rows: each row's curves and head and eye angles from the
+    inputs of the row it shows (:func:`_shown_rows`), 0 where neutral. Both are functions
+    of one row's inputs, so a block's are those of the whole take."""
+    for start in range(0, shown.size, BLOCK):
+        rows = shown[start:start + BLOCK]
+        neutral = rows < 0
+        at = np.maximum(rows, 0)
+        block = {m: v[at].astype(np.float64) for m, v in controls.items()}
+        curves = blendshapes(block, rows.size)
+        turns = angles({a: v[at].astype(np.float64) for a, v in pose.items()},
+                       block.get("gaze_x"), rows.size)
+        curves[neutral] = 0.0
+        turns[neutral] = 0.0
+        yield curves, turns
 
 
 def export_states(states: Path, output: Path, options: ExportOptions) -> ExportSummary:
@@ -168,7 +189,7 @@ def export_states(states: Path, output: Path, options: ExportOptions) -> ExportS
     if options.lost not in LOST:
         raise ValueError(f"lost must be one of {LOST}, got {options.lost!r}")
     name = str(states)
-    table = read_states(states)
+    table = read_states(states, columns=_read)
     controls = _controls(table, name)
     if len(table) == 0:
         raise FacetrackError(f"{name}: no frames")
@@ -180,13 +201,22 @@ def export_states(states: Path, output: Path, options: ExportOptions) -> ExportS
         if f"pose.{axis}" in table.columns
     }
     lost = _lost_rows(table, [*controls.values(), *pose.values()])
-    curves = _treat_lost(blendshapes(controls, n), lost, options.lost)
+    shown = _shown_rows(lost, options.lost)
+    frames = table["frame"].to_numpy()
+    del table  # the inputs are in controls and pose
     fps = None
     if options.format == "live-link":
         fps = _fps(states, t, options.fps)
-        turns = _treat_lost(angles(pose, controls.get("gaze_x"), n), lost, options.lost)
-        write_live_link(output, t, fps, curves, turns, quiet=options.quiet)
+        write_live_link(output, t, fps, _curves_and_angles(controls, pose, shown),
+                        quiet=options.quiet)
     else:
-        frames = table["frame"].to_numpy()
-        write_blendshapes(output, frames, t, curves, quiet=options.quiet)
+        write_blendshapes(output, frames, t,
+                          (c for c, _ in _curves_and_angles(controls, pose, shown)),
+                          quiet=options.quiet)
     return ExportSummary(frames=n, lost=int(lost.sum()), fps=fps)
+
+
+def _read(column: str) -> bool:
+    """The columns an export reads: times, success, the estimates and the pose angles."""
+    return column in ("timestamp", "success", "pose.yaw", "pose.pitch", "pose.roll") \
+        or column.startswith("x.")

@@ -129,7 +129,7 @@ def test_live_link_round_trip(tmp_path: Path) -> None:
     curves = rng.uniform(0, 1, (n, 52))
     turns = rng.uniform(-1, 1, (n, 9))
     path = tmp_path / "take.csv"
-    write_live_link(path, seconds, fps, curves, turns)
+    write_live_link(path, seconds, fps, [(curves, turns)])
     header, rows = read(path)
     assert ",".join(header) == LIVE_LINK_FACE_HEADER
     assert len(rows) == n and all(len(r) == 63 for r in rows)
@@ -152,7 +152,7 @@ def test_blendshapes_round_trip(tmp_path: Path) -> None:
     seconds = frames / 29.97
     curves = rng.uniform(0, 1, (n, 52))
     path = tmp_path / "curves.csv"
-    write_blendshapes(path, frames, seconds, curves)
+    write_blendshapes(path, frames, seconds, [curves])
     header, rows = read(path)
     assert header == ["frame", "timestamp", *ARKIT_DOCS]
     assert [int(r[0]) for r in rows] == frames.tolist()
@@ -163,7 +163,7 @@ def test_blendshapes_round_trip(tmp_path: Path) -> None:
 def test_writers_are_deterministic(tmp_path: Path) -> None:
     curves = np.full((3, 52), 0.25)
     for name in ("a.csv", "b.csv"):
-        write_live_link(tmp_path / name, np.arange(3) / 30, 30.0, curves, np.zeros((3, 9)))
+        write_live_link(tmp_path / name, np.arange(3) / 30, 30.0, [(curves, np.zeros((3, 9)))])
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
 
 
@@ -193,6 +193,7 @@ def test_a_write_failing_midway_leaves_the_old_file(
     monkeypatch.setattr(livelink, "_ROWS_PER_WRITE", 10)
     monkeypatch.setattr(livelink, "progress", FailingBar)
     with pytest.raises(FacetrackError, match=r"take\.csv: cannot write \(disk full\)"):
-        write_live_link(target, np.arange(50) / 30, 30.0, np.zeros((50, 52)), np.zeros((50, 9)))
+        write_live_link(target, np.arange(50) / 30, 30.0,
+                        [(np.zeros((50, 52)), np.zeros((50, 9)))])
     assert target.read_text() == "mine\n"
     assert [p.name for p in tmp_path.iterdir()] == ["take.csv"]
