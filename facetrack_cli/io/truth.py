@@ -8,6 +8,7 @@ needed to score a run. This module checks what scoring relies on — ``frame`` (
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -43,8 +44,19 @@ def _finite(df: pd.DataFrame, columns: list[str], source: Path,
     return df
 
 
-def read_truth(path: str | os.PathLike[str]) -> pd.DataFrame:
+#: Columns :func:`read_truth` checks: the times and activations, and what tells an
+#: analysis (``score``, ``residual`` and ``q.*``).
+_CHECKED, _CHECKED_PREFIXES = ("timestamp", "score", "residual"), ("a.", "q.")
+
+
+def read_truth(
+    path: str | os.PathLike[str], columns: Callable[[str], bool] | None = None
+) -> pd.DataFrame:
     """Read a truth table (CSV, or EXR like the state files) and check its columns.
+
+    ``columns``: which to read besides ``frame`` (None: all), as :func:`~facetrack_cli.io.
+    states.read_states` takes it; those checked here (``timestamp``, ``a.*``, and ``score``,
+    ``residual``, ``q.*``, which an analysis has) are read whatever it says.
 
     Returns
     -------
@@ -62,7 +74,8 @@ def read_truth(path: str | os.PathLike[str]) -> pd.DataFrame:
     source = Path(path)
     if not source.exists():
         raise UsageProblem(f"{source}: no such truth file")
-    df = read_states(source)
+    df = read_states(source, None if columns is None else (
+        lambda c: c in _CHECKED or c.startswith(_CHECKED_PREFIXES) or columns(c)))
     missing = [c for c in ("frame", "timestamp") if c not in df.columns]
     if missing:
         raise FacetrackError(f"{source}: truth needs column(s) {', '.join(missing)}")

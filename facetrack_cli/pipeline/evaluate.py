@@ -357,14 +357,25 @@ def evaluate(
     pairs = [(estimate, reference)] + [
         (e, r) for e in ESTIMATES for r in REFERENCES if (e, r) != (estimate, reference)
     ]
+    # one aligned array per prefix and muscles, shared by the comparisons that use it
+    aligned: dict[tuple[str, ...], np.ndarray] = {}
+
+    def on_grid(which: str, columns: list[str]) -> np.ndarray:
+        key = (which, *columns)
+        if key not in aligned:
+            table, frames, name = ((states, state_frames, states_name) if which == "states"
+                                   else (truth, truth_frames, truth_name))
+            aligned[key] = _on_grid(table, frames, grid, columns, name)
+        return aligned[key]
+
     for e, r in pairs:
         ours = muscle_columns(states, e)
         theirs = set(muscle_columns(truth, r))
         names = [m for m in ours if m in theirs]
         if not names:
             continue
-        X = _on_grid(states, state_frames, grid, [f"{e}.{m}" for m in names], states_name)
-        T = _on_grid(truth, truth_frames, grid, [f"{r}.{m}" for m in names], truth_name)
+        X = on_grid("states", [f"{e}.{m}" for m in names])
+        T = on_grid("truth", [f"{r}.{m}" for m in names])
         muscles = {
             m: compare(X[:, j], T[:, j], valid=valid, fps=fps, max_lag_frames=K)
             for j, m in enumerate(names)
@@ -423,9 +434,16 @@ def evaluate_files(states_path: Path, truth_path: Path, **options: Any) -> Repor
         stored = read_exr_attributes(states_path).get("fps")
         options["fps"] = float(stored[0]) if stored is not None else None
     return evaluate(
-        read_states(states_path),
-        read_truth(truth_path),
+        read_states(states_path, columns=lambda c: _scored(c, ("timestamp", "success"),
+                                                          ESTIMATES)),
+        read_truth(truth_path, columns=lambda c: _scored(c, (), REFERENCES)),
         states_name=str(states_path),
         truth_name=str(truth_path),
         **options,
     )
+
+
+def _scored(column: str, names: tuple[str, ...], prefixes: tuple[str, ...]) -> bool:
+    """Whether :func:`evaluate` reads ``column``: one of ``names``, or a muscle's of one of
+    ``prefixes``."""
+    return column in names or ("." in column and column.split(".", 1)[0] in prefixes)
