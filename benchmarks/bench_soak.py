@@ -2,8 +2,9 @@
 left under a temporary name, and a run killed at a random point harmless to the next?
 
 Run from the repository root: ``.venv/bin/python benchmarks/bench_soak.py [--minutes M]
-[--quick]`` (M = 60 by default, the issue's hour; ``--quick``: 3). Writes
-``benchmarks/results/bench_soak.{json,md}``. Not part of CI.
+[--kill-minutes K] [--quick]`` (M = 60 by default, the issue's hour; ``--quick``: 3; the
+kills on a take of K minutes, M by default). Writes ``benchmarks/results/bench_soak.{json,md}``.
+Not part of CI.
 
 A 10 s 320×240 mp4v take rendered by ``synth`` with its default head views, and the views
 model ``train`` makes of its labels, are cached under ``benchmarks/.cache/``. The take is
@@ -18,10 +19,11 @@ user runs it, one process per command:
 Recorded: each command's peak RSS (its own VmHWM, read as it exits) and wall time; the
 M-minute run's peaks against the 1-minute run's; the SHA-256 of every output of a second
 M-minute run into the same folder against the first; the files in the folder after each
-run against the expected names. Then five ``track`` runs of the M-minute video are sent
-SIGKILL at a random point of the first run's duration (seeded; a run that finishes before
+run against the expected names. Then five ``track`` runs of the K-minute video are sent
+SIGKILL at a random point of a first run's duration (seeded; a run that finishes before
 its point is discarded and a point drawn from a shorter span): the folder must hold no
-file under a final name, and ``track`` run again there must write the first run's bytes.
+file under a final name, and ``track`` run again there must write the first run's bytes
+and leave only the final names (the killed run's temporaries removed).
 """
 
 from __future__ import annotations
@@ -174,16 +176,20 @@ def kill_at_random(video: Path, truth: Path, model: Path, out: Path, status: Pat
     same = all(again[name] == reference[name] for name in ("states.csv", "states.exr"))
     shutil.rmtree(out)
     return {"killed_after_s": at, "finished_before_drawn_s": missed, "left_after_kill": left,
-            "under_final_names": final, "rerun_files": sorted(again), "rerun_same_bytes": same}
+            "under_final_names": final, "rerun_files": sorted(again), "rerun_same_bytes": same,
+            "rerun_only_final_names": sorted(again) == ["states.csv", "states.exr"]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=None,
                         help="length of the long take (default 60; --quick 3)")
+    parser.add_argument("--kill-minutes", type=float, default=None,
+                        help="length of the take track is killed on (default: --minutes)")
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
     minutes = args.minutes or (3.0 if args.quick else 60.0)
+    kill_minutes = args.kill_minutes or minutes
     CACHE.mkdir(exist_ok=True)
     take = cached_take(CACHE, f"soak-320x240-10s-seed{SEED}",
                        SynthOptions(seed=SEED, duration=10.0, size=(320, 240), codec="mp4v"))
@@ -207,12 +213,19 @@ def main() -> None:
         second_digests = digests(folder / "run")
         shutil.rmtree(folder / "run")
         reference = runs[minutes]["digests"]
+        if kill_minutes not in runs:
+            video, truth = looped(take, kill_minutes)
+            print(f"  pipeline on {kill_minutes:g} min (the take to kill) ...", flush=True)
+            runs[kill_minutes] = pipeline(video, truth, model, folder / "run", status)
+            runs[kill_minutes]["digests"] = digests(folder / "run")
+            shutil.rmtree(folder / "run")
+        video, truth = looped(take, kill_minutes)
         kills = []
         for i in range(KILLS):
             print(f"  SIGKILL {i + 1}/{KILLS} ...", flush=True)
             kills.append(kill_at_random(video, truth, model, folder / "run", status,
-                                        runs[minutes]["measured"]["track"]["wall_s"], rng,
-                                        reference))
+                                        runs[kill_minutes]["measured"]["track"]["wall_s"], rng,
+                                        runs[kill_minutes]["digests"]))
     for command in ("track", "export", "eval"):
         short, long = (runs[length]["measured"][command] for length in (1.0, minutes))
         rows.append({"command": command, "minutes": minutes,
@@ -227,16 +240,18 @@ def main() -> None:
     notes = (f"Long take: {minutes:g} min of 320x240 mp4v at the take's frame rate, views "
              f"model ({model.name}). Second run, same bytes in every output: {same}. "
              f"Only the final names after every run: {clean}. SIGKILL x{KILLS} during "
-             "track: " + "; ".join(
+             f"track of the {kill_minutes:g}-minute take: " + "; ".join(
                  f"after {k['killed_after_s']:.1f} s, left {k['left_after_kill'] or 'nothing'},"
                  f" under final names {k['under_final_names'] or 'none'}, rerun same bytes "
-                 f"{k['rerun_same_bytes']}" for k in kills))
+                 f"{k['rerun_same_bytes']}, only final names after the rerun "
+                 f"{k['rerun_only_final_names']}" for k in kills))
     write_results("bench_soak", f"Soak: a {minutes:g}-minute take against a 1-minute one",
                   rows, ["command", "minutes", "peak_rss_1min_mib", "peak_rss_long_mib",
                          "rss_ratio", "wall_1min_s", "wall_long_s", "wall_second_s"],
                   notes=notes,
                   extra={"second_run_same_bytes": same, "only_final_names": clean,
-                         "kills": kills, "digests": reference, "seed": SEED,
+                         "kills": kills, "kill_minutes": kill_minutes,
+                         "digests": reference, "seed": SEED,
                          "files": {f"{k:g}": v["files"] for k, v in runs.items()}})
 
 
