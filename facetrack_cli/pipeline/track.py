@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from facetrack_cli import __version__
+from facetrack_cli import __version__, heap
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import activation_bounds
 from facetrack_cli.io.states import write_state_files
@@ -113,6 +113,7 @@ def track_video(
     _check_options(options)
     scale = video_scale(open_video(video_path), model, options.engine)
     table, fps, shortfall = _measure_all(video_path, model, options, scale)
+    heap.trim()  # what measuring freed, before the filter and the state files
     return _estimated(table, video_path, model, options, fps, scale, shortfall)
 
 
@@ -150,6 +151,7 @@ def track_people(
     people = [Person(name, model, video_scale(video, model, options.engine))
               for name, model in models.items()]
     tables, fps, shortfall = measure_people(video_path, people, options)
+    heap.trim()
     out = {}
     for p in people:
         table, attrs = _estimated(tables[p.name], video_path, p.model, options, fps, p.scale,
