@@ -56,8 +56,8 @@ def read_channels(
     try:
         with path.open("rb") as f:
             return _read(f, keep)
-    except (_Unsupported, zlib.error, struct.error, ValueError, UnicodeDecodeError):
-        return None
+    except (_Unsupported, zlib.error, struct.error, ValueError, IndexError, OSError):
+        return None  # OpenEXR reads it, or says what is wrong with it
 
 
 def _read(f: BinaryIO, keep: Callable[[str], bool]) -> tuple[dict[str, np.ndarray], int]:

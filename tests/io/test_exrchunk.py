@@ -75,12 +75,16 @@ def test_a_chunk_stored_as_it_is_is_read(tmp_path: Path) -> None:
     assert np.array_equal(bits(read[0]["c1"]), bits(pixels["c1"]))
 
 
-@pytest.mark.parametrize("layout", ["two rows", "piz", "no compression", "not an exr"])
+@pytest.mark.parametrize("layout",
+                         ["two rows", "piz", "no compression", "not an exr", "cut short"])
 def test_other_layouts_are_left_to_openexr(tmp_path: Path, layout: str) -> None:
     pixels = channels(np.random.default_rng(4), 50, 3)
     path = tmp_path / "other.exr"
     if layout == "not an exr":
         path.write_bytes(b"frame,x.a\n0,1\n")
+    elif layout == "cut short":  # inside the channel list
+        write(path, pixels, OpenEXR.ZIP_COMPRESSION)
+        path.write_bytes(path.read_bytes()[:40])
     else:
         compression = {"two rows": OpenEXR.ZIP_COMPRESSION, "piz": OpenEXR.PIZ_COMPRESSION,
                        "no compression": OpenEXR.NO_COMPRESSION}[layout]
