@@ -9,18 +9,16 @@ calls those; none of them calls back.
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from facetrack_cli import __version__
+from facetrack_cli import __version__, heap
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import activation_bounds
-from facetrack_cli.io.atomic import atomic_path
-from facetrack_cli.io.states import write_states
+from facetrack_cli.io.states import write_state_files
 from facetrack_cli.io.video import TruncatedVideo, open_video
 from facetrack_cli.kalman.filters import make_filter
 from facetrack_cli.kalman.model import MIN_NOISE, rate_intensity
@@ -115,6 +113,7 @@ def track_video(
     _check_options(options)
     scale = video_scale(open_video(video_path), model, options.engine)
     table, fps, shortfall = _measure_all(video_path, model, options, scale)
+    heap.trim()  # what measuring freed, before the filter and the state files
     return _estimated(table, video_path, model, options, fps, scale, shortfall)
 
 
@@ -152,6 +151,7 @@ def track_people(
     people = [Person(name, model, video_scale(video, model, options.engine))
               for name, model in models.items()]
     tables, fps, shortfall = measure_people(video_path, people, options)
+    heap.trim()
     out = {}
     for p in people:
         table, attrs = _estimated(tables[p.name], video_path, p.model, options, fps, p.scale,
@@ -176,10 +176,9 @@ def _measure_all(
 
 
 def write_files(files: list[tuple[pd.DataFrame, dict[str, Any], Path]]) -> None:
-    """Write state files, each (table, attributes, path): all land, or none does."""
-    with contextlib.ExitStack() as stack:
-        for table, attrs, target in files:
-            write_states(stack.enter_context(atomic_path(target)), table, attrs)
+    """Write state files, each (table, attributes, path): all land, or none does
+    (:func:`~facetrack_cli.io.states.write_state_files`)."""
+    write_state_files([(target, table, attrs) for table, attrs, target in files])
 
 
 def write_outputs(
