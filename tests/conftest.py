@@ -53,15 +53,18 @@ def one_face_model_per_resolution() -> Iterator[None]:
         yield
 
 
-#: Modules run before the others: the end-to-end takes are the longest setup of the
-#: suite, so that under pytest-xdist (``make test``) one worker starts on them at once
-#: while the other takes the rest.
-FIRST = ("test_end_to_end.py",)
+#: Modules run before the others, longest first: under pytest-xdist (``make test``, each
+#: file on one worker) one worker starts on the end-to-end takes, the longest setup of the
+#: suite, while the other takes the next longest, and the short files left at the end
+#: even out when the workers finish.
+FIRST = ("test_end_to_end.py", "test_batch.py", "test_segments.py", "test_track_people.py",
+         "test_synth_process.py", "test_track.py", "test_analyze.py", "test_views.py")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The tests of :data:`FIRST` first, the rest in their order (a stable sort)."""
-    items.sort(key=lambda item: item.path.name not in FIRST)
+    """The tests of :data:`FIRST` first, in its order, the rest in theirs (a stable sort)."""
+    order = {name: k for k, name in enumerate(FIRST)}
+    items.sort(key=lambda item: order.get(item.path.name, len(FIRST)))
 
 
 # A shell starts background jobs with SIGINT ignored, and a process inherits that: the
