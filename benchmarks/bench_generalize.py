@@ -31,8 +31,9 @@ faces 0 and 3 and the portraits of ``portraits.py`` (packages' sample photos, ea
 eyes and mouth found by synth itself), each row of the accuracy goal per face, then the
 median and the worst over the panel, and per test and muscle where the portraits fall behind
 the procedural faces (``results/generalize_panel.md``). Takes, models and rows are cached by
-content (the options, the photo's bytes, the landmarks found), so several processes can
-share a panel (each takes the next face no other has claimed) and ``--report`` gathers them:
+content (the options, the photo's bytes, the landmarks found, a variant's ``--tag``), so
+several processes can share a panel (each takes the next face no other has claimed) and
+``--report`` gathers them:
 
     nice -n 10 .venv/bin/python benchmarks/bench_generalize.py --panel [--faces a,b] [--report]
 """
@@ -146,11 +147,14 @@ def measure_face(face: str, base: SynthOptions, kinds: list[str], duration: floa
     """The rows of one face: each model of ``kinds`` trained, then tracking each of ``TESTS``.
 
     With ``tag`` (the panel), takes and models are cached under names that digest their
-    content (and ``tag``, which names the training code's variant), so a rerun reuses them.
+    content (and ``tag``, which names the code's variant), so a rerun reuses them. A variant
+    other than ``main`` renders takes of its own (a lever may change the rendering, as a
+    photo's texture map).
     """
+    variant = () if tag in (None, "main") else (str(tag),)
 
     def take(name: str, options: SynthOptions) -> Path:
-        return _take(name if tag is None else f"{name}-{_key(options)}", options)
+        return _take(name if tag is None else f"{name}-{_key(options, *variant)}", options)
 
     rows: list[dict[str, object]] = []
     models = {}
@@ -385,8 +389,8 @@ def main() -> None:
                         help="the panel of portraits (benchmarks/portraits.py) and procedural "
                         "faces, the README's training only; results in generalize_panel")
     parser.add_argument("--tag", default="main",
-                        help="with --panel: the name of the training code's variant (a lever); "
-                        "models and rows are cached under it")
+                        help="with --panel: the name of the code's variant (a lever); takes "
+                        "(but main's), models and rows are cached under it")
     parser.add_argument("--report", action="store_true",
                         help="with --panel: only gather the rows cached under --tag and write "
                         "the results")
