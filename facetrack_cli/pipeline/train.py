@@ -66,6 +66,13 @@ DEGRADE_CHUNK = 64
 
 #: Templates whose pixels correlate above this with a kept one add nothing.
 DUPLICATE_NCC = 0.995
+#: The same for a part of a region (the glabella, the lip corners): a part's few pixels
+#: change less with an action than a whole region's do, so a part template is dropped only
+#: when it nearly repeats one. Calibrated on the portrait panel
+#: (``benchmarks/bench_generalize.py --panel``, ``results/generalize_panel_part_ncc.md``): at
+#: 0.995 the frown's glabella of a long face fell just above it and its corrugators went
+#: unseen.
+PART_DUPLICATE_NCC = 0.999
 #: Margin added around each region box (fraction of its size) so that the moving
 #: parts (a dropping jaw, a rising brow) stay inside the template.
 BOX_MARGIN = {"brows": 0.15, "eye_l": 0.15, "eye_r": 0.15, "mouth": 0.15, "face": 0.0}
@@ -359,9 +366,9 @@ def build_templates(
     'corner_r.<action>', :data:`CORNER_WIDTH`), the brows' by its brow parts
     (:data:`BROW_PARTS`). A region has a template of the neutral face and of each action
     that moves one of its muscles, less those nearly the same as one it already has
-    (:data:`DUPLICATE_NCC`); a part is held to that test on its own pixels, since it can
-    change where its whole region hardly does (a frown's inner brows on a face whose brows
-    are faint).
+    (:data:`DUPLICATE_NCC`); a part is held to such a test on its own pixels, with the
+    stricter :data:`PART_DUPLICATE_NCC`, since it can change where its whole region hardly
+    does (a frown's inner brows on a face whose brows are faint).
     ``only``: exactly these names, none dropped as a near-duplicate (another view's
     templates, which must match the reference view's one for one).
     """
@@ -376,6 +383,7 @@ def build_templates(
                   or neutral in members or _moves(labels, members[0], region_map.get(region, []))]
         half = region == "face"  # matched at half resolution (see match.tracker)
         for part, box in {region: boxes[region], **part_boxes(region, boxes)}.items():
+            limit = DUPLICATE_NCC if part == region else PART_DUPLICATE_NCC
             kept: list[np.ndarray] = []
             for action in moving:
                 name = f"{part}.{action}"
@@ -385,7 +393,7 @@ def build_templates(
                                         [v / 2 for v in box]) if half \
                     else extract_template(canon_images[action], box)
                 # the neutral one comes first, and nothing is kept yet to repeat
-                if only is None and any(_ncc_same_size(crop, k) > DUPLICATE_NCC for k in kept):
+                if only is None and any(_ncc_same_size(crop, k) > limit for k in kept):
                     continue
                 kept.append(crop)
                 names.append(name)

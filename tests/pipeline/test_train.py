@@ -22,6 +22,7 @@ from facetrack_cli.pipeline.train import (
     BROW_PARTS,
     DEGRADE_CHUNK,
     DUPLICATE_NCC,
+    PART_DUPLICATE_NCC,
     build_templates,
     degrade_grey,
     train,
@@ -137,6 +138,48 @@ def test_a_brow_part_is_kept_by_its_own_pixels_where_its_whole_region_hardly_cha
         expected = (whole if kind == "brows" else part)[action]
         np.testing.assert_array_equal(pixels[names.index(name)], expected)
         assert regions[names.index(name)] == kind
+
+
+def test_a_part_is_dropped_only_when_it_nearly_repeats_one_kept() -> None:
+    """Oracle: numpy's correlation of the crops, and each kind's limit. A whole-brows
+    template correlating with a kept one in (DUPLICATE_NCC, PART_DUPLICATE_NCC] is dropped;
+    a glabella template in that band is kept (its few pixels change less)."""
+    assert DUPLICATE_NCC < PART_DUPLICATE_NCC
+    rng = np.random.default_rng(4)
+    neutral = rng.uniform(40, 200, (240, 320)).astype(np.float32)
+    box = (100.0, 60.0, 100.0, 20.0)
+    x, y, w, h = (int(v) for v in box)
+    frown = neutral.copy()  # a faint change in the middle of the brows
+    frown[y:y + h, x + 45:x + 55] += rng.normal(0.0, 8.5, (h, 10)).astype(np.float32)
+    raised = neutral.copy()  # a faint change over the whole brows
+    raised[y:y + h, x:x + w] += rng.normal(0.0, 3.5, (h, w)).astype(np.float32)
+    images = {"neutral": neutral, "frown": frown, "brow_raise": raised}
+    actions = list(images)
+    activations = np.zeros((len(actions), len(MUSCLE_NAMES)))
+    for row, action in enumerate(actions[1:], start=1):
+        activations[row] = activation_vector(LIBRARY[action])
+    labels = cast(LabelSet, SimpleNamespace(activations=activations))
+    boxes = {"brows": box, "eye_l": (200.0, 90.0, 30.0, 20.0), "eye_r": (90.0, 90.0, 30.0, 20.0),
+             "mouth": (120.0, 150.0, 80.0, 30.0), "face": (80.0, 40.0, 160.0, 180.0)}
+    names, _, _ = build_templates(images, labels, {a: [i] for i, a in enumerate(actions)}, 0,
+                                  boxes, {"brows": DEFAULT_REGION_MAP["brows"]}, only=None)
+    gx0, gw = x + round(0.2 * w), round(0.8 * w) - round(0.2 * w)
+    crops = {"brows": {a: images[a][y:y + h, x:x + w] for a in actions},
+             "glabella": {a: images[a][y:y + h, gx0:gx0 + gw] for a in actions}}
+    band = (DUPLICATE_NCC, PART_DUPLICATE_NCC)
+    # the cases are in the band the two limits disagree on
+    assert band[0] < _ncc(crops["brows"]["brow_raise"], crops["brows"]["neutral"]) <= band[1]
+    assert band[0] < _ncc(crops["glabella"]["frown"], crops["glabella"]["neutral"]) <= band[1]
+    expected = []
+    for kind, limit in (("brows", DUPLICATE_NCC), ("glabella", PART_DUPLICATE_NCC)):
+        kept: list[np.ndarray] = []
+        for action in actions:
+            if all(_ncc(crops[kind][action], k) <= limit for k in kept):
+                kept.append(crops[kind][action])
+                expected.append(f"{kind}.{action}")
+    assert [n for n in names if n.startswith(("brows.", "glabella."))] == expected
+    assert expected == ["brows.neutral", "glabella.neutral", "glabella.frown",
+                        "glabella.brow_raise"]
 
 
 def test_templates_cut_again_by_name_are_the_ones_chosen() -> None:
