@@ -367,7 +367,7 @@ def build_templates(
     (:data:`BROW_PARTS`). A region has a template of the neutral face and of each action
     that moves one of its muscles, less those nearly the same as one it already has
     (:data:`DUPLICATE_NCC`); a part is held to such a test on its own pixels, with the
-    stricter :data:`PART_DUPLICATE_NCC`, since it can change where its whole region hardly
+    higher :data:`PART_DUPLICATE_NCC`, since it can change where its whole region hardly
     does (a frown's inner brows on a face whose brows are faint).
     ``only``: exactly these names, none dropped as a near-duplicate (another view's
     templates, which must match the reference view's one for one).
