@@ -97,6 +97,10 @@ class LabelSet:
     poses : np.ndarray
         (N, 2) float64 head yaw and pitch in degrees (the ``pose.*`` columns), NaN without
         them.
+    grey : list of np.ndarray
+        Each image's (H, W) uint8 grey levels as :func:`read_labels` decoded them (it
+        decodes every image to check it), so that :meth:`grey_image` does not decode it
+        again; empty for a set built otherwise.
     """
 
     folder: Path
@@ -109,6 +113,7 @@ class LabelSet:
     templates: np.ndarray
     views: list[str] = field(default_factory=list)
     poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    grey: list[np.ndarray] = field(default_factory=list, repr=False)
 
     @property
     def view_names(self) -> list[str]:
@@ -121,6 +126,18 @@ class LabelSet:
         Grey is ``cv2.cvtColor(BGR2GRAY)`` of the 8-bit image, the conversion the tracker
         applies to video frames, so templates and frames match.
         """
+        if gray:
+            return self.grey_image(i).astype(np.float32)
+        return self._decode(i).astype(np.float32)
+
+    def grey_image(self, i: int) -> np.ndarray:
+        """Image ``i``'s (H, W) uint8 grey levels (:meth:`load_image`'s, before the cast):
+        the one :func:`read_labels` kept, else the file decoded now."""
+        if i < len(self.grey):
+            return self.grey[i]
+        return cv2.cvtColor(self._decode(i), cv2.COLOR_BGR2GRAY)
+
+    def _decode(self, i: int) -> np.ndarray:
         path = self.images[i]
         problem = image_problem(path)
         if problem:
@@ -128,9 +145,7 @@ class LabelSet:
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise FacetrackError(f"{path}: not an image OpenCV can read")
-        if gray:
-            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        return image.astype(np.float32)
+        return image
 
 
 def image_size(path: Path) -> tuple[int, int] | None:
@@ -419,6 +434,7 @@ def _parse_rows(
 ) -> LabelSet:
     n = len(lines)
     images: list[Path] = []
+    grey: list[np.ndarray] = []
     sizes: list[tuple[int, int]] = []
     expressions: list[str | None] = []
     activations = np.zeros((n, len(muscles)))
@@ -452,6 +468,9 @@ def _parse_rows(
             raise table.error(line, f"image '{relative}' is not an image OpenCV can read")
         images.append(path)
         sizes.append((image.shape[1], image.shape[0]))
+        grey.append(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
+        grey[-1].setflags(write=False)  # shared with whoever reads the set
+        del image  # the colour is not kept: one image's worth at a time
         expression, activations[i] = _row_activations(
             table, line, cells, header, columns, muscles, library
         )
@@ -475,4 +494,4 @@ def _parse_rows(
     default = named[0] if named else DEFAULT_VIEW
     views = [v or default for v in views]
     return LabelSet(root, images, activations, rois, expressions, muscles, sizes, templates,
-                    views, poses)
+                    views, poses, grey)

@@ -594,8 +594,8 @@ def train(
         load_region_map(region_map_path, MUSCLE_NAMES) if region_map_path else DEFAULT_REGION_MAP
     )
     labels = read_labels(labels_dir, list(MUSCLE_NAMES), LIBRARY)
-    # held as uint8 (the grey levels are whole numbers) until they fill the float32 stack
-    images = [labels.load_image(i).astype(np.uint8) for i in range(len(labels.images))]
+    # held as uint8 (read_labels decoded them) until they fill the float32 stack
+    images = [labels.grey_image(i) for i in range(len(labels.images))]
     sizes = {im.shape for im in images}
     if len(sizes) != 1:
         raise FacetrackError(f"{labels_dir}: labeled images differ in size ({sorted(sizes)})")

@@ -93,6 +93,32 @@ def test_load_image_matches_opencv(folder: Path) -> None:
     np.testing.assert_array_equal(colour, bgr.astype(np.float32))
 
 
+def test_each_image_is_decoded_once_and_its_grey_kept(folder: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    write_csv(folder, *good_rows())
+    decoded: list[str] = []
+    read = cv2.imread
+
+    def imread(path: str, flags: int) -> np.ndarray | None:
+        decoded.append(Path(path).name)
+        return read(path, flags)
+
+    monkeypatch.setattr(labels_module.cv2, "imread", imread)
+    labels = read_labels(folder, MUSCLES, LIBRARY)
+    greys = [labels.grey_image(i) for i in range(3)]
+    assert decoded == ["a.png", "b.png", "c.png"]  # read_labels checks each by decoding it
+    monkeypatch.undo()
+    for path, grey in zip(labels.images, greys, strict=True):
+        bgr = cv2.imread(str(path))
+        assert grey.dtype == np.uint8 and not grey.flags.writeable
+        np.testing.assert_array_equal(grey, cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY))
+    # a set built without them decodes the file when asked
+    bare = labels_module.LabelSet(labels.folder, labels.images, labels.activations,
+                                  labels.rois, labels.expressions, labels.muscles,
+                                  labels.sizes, labels.templates)
+    np.testing.assert_array_equal(bare.grey_image(2), greys[2])
+
+
 def test_relative_path_spellings_inside_the_folder(folder: Path) -> None:
     header = ["image", "a.jaw_open", *ROI_HEADER]
     rows = [["./a.png", "0", *ROI_CELLS], ["sub\\c.png", "0", *ROI_CELLS]]
