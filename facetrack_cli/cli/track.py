@@ -106,12 +106,40 @@ def track(
       facetrack track videos/*.mkv -m face.ftm --out-dir states/ --scheduler tcp://host:8786
       facetrack track talk.mp4 -m host.ftm -m guest.ftm -o states.csv   # states.host.csv, ...
     """
-    from facetrack_cli.errors import FacetrackError, UsageProblem
-    from facetrack_cli.io.atomic import check_target
     from facetrack_cli.io.bundle import check_bundle
 
     for model_path in model_paths:  # before the pipeline's imports, which a hostile bundle
         check_bundle(model_path)  # never needs
+    if out_dir is None and len(videos) == 1 and len(model_paths) == 1:
+        from facetrack_cli.pipeline.segment_pool import started_early
+
+        # a long video's segment workers start up beside this process's imports
+        with started_early(videos[0], model_paths[0], jobs):
+            _track(videos, model_paths, output, exr, out_dir, filter_, engine, overlay, jobs,
+                   scheduler, allow_truncated, force, quiet)
+        return
+    _track(videos, model_paths, output, exr, out_dir, filter_, engine, overlay, jobs, scheduler,
+           allow_truncated, force, quiet)
+
+
+def _track(
+    videos: tuple[Path, ...],
+    model_paths: tuple[Path, ...],
+    output: Path | None,
+    exr: Path | None,
+    out_dir: Path | None,
+    filter_: str,
+    engine: str,
+    overlay: Path | None,
+    jobs: int | None,
+    scheduler: str | None,
+    allow_truncated: bool,
+    force: bool,
+    quiet: bool,
+) -> None:
+    """:func:`track`, once the bundles are checked."""
+    from facetrack_cli.errors import FacetrackError, UsageProblem
+    from facetrack_cli.io.atomic import check_target
     from facetrack_cli.pipeline.people import person_names, person_path
     from facetrack_cli.pipeline.track import TrackOptions, track_one, track_several
 

@@ -9,18 +9,14 @@ estimate`), so X̂(t) carries across the seams exactly; what differs from a whol
 only what the tracker measured just after a seam (tests/pipeline/test_segments.py).
 
 The first segment is tracked in the calling process while spawned workers track the others
-(spawned, not forked: torch's thread pools do not survive a fork).
+(:mod:`~facetrack_cli.pipeline.segment_pool`, which can start them before this process has
+imported the tracker).
 """
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing
 import multiprocessing.pool
-import os
-import signal
-import threading
-from collections.abc import Iterator
 from pathlib import Path
 from typing import NamedTuple
 
@@ -30,19 +26,21 @@ import pandas as pd
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.match.tracker import GROUP
+from facetrack_cli.pipeline import segment_pool
 from facetrack_cli.pipeline.measure import Rows, TrackOptions, measure_rows, rows_table
 from facetrack_cli.pipeline.scaling import FrameScale
+from facetrack_cli.pipeline.segment_pool import (
+    MIN_FRAMES,
+    OVERLAP,
+    available_cores,
+    interrupt_deferred,
+    segment_count,
+)
 from facetrack_cli.pipeline.trackmodel import TrackModel, load_model
 from facetrack_cli.progress import progress
 
-#: Frames tracked before each seam and dropped (about 2 s at 30 fps): a fresh tracker's
-#: pose settles on a whole pass's within a few groups of acquiring the face
-#: (tests/pipeline/test_segments.py holds the joined rows to a whole pass).
-OVERLAP = 64
-#: Videos shorter than this are tracked in one process: segments save tracking time but add
-#: a worker's start (imports and the model), so they pay only from a few thousand frames
-#: (``benchmarks/bench_targets.py`` measures ``--jobs`` against one process).
-MIN_FRAMES = 3000
+__all__ = ["MIN_FRAMES", "OVERLAP", "Segment", "available_cores", "measure_segments", "plan",
+           "segment_count"]
 
 
 class Segment(NamedTuple):
@@ -52,25 +50,6 @@ class Segment(NamedTuple):
     begin: int
     seam: int
     stop: int | None
-
-
-def available_cores() -> int:
-    """Cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-def segment_count(frame_count: int | None, jobs: int | None, overlap: int = OVERLAP) -> int:
-    """Segments to cut a video of ``frame_count`` frames into: ``jobs`` (None: the cores
-    for a video of :data:`MIN_FRAMES` frames or more, else 1), at most one per
-    2 × ``overlap`` frames; 1 when the container does not announce its length."""
-    if frame_count is None:
-        return 1
-    if jobs is None:
-        jobs = available_cores() if frame_count >= MIN_FRAMES else 1
-    return max(1, min(jobs, frame_count // max(2 * overlap, 2 * GROUP)))
 
 
 def plan(frame_count: int, segments: int, overlap: int = OVERLAP) -> list[Segment]:
@@ -104,8 +83,8 @@ def measure_segments(
                          engine=options.engine)
     pool = None
     try:
-        with _interrupt_deferred():  # a Ctrl-C while the pool starts, once it has started
-            pool = _workers(len(segments) - 1)
+        with interrupt_deferred():  # a Ctrl-C while the pool starts, once it has started
+            pool = _workers(len(segments) - 1, model.path)
         later = [pool.apply_async(_measure, (video_path, model.path, quiet, scale, s))
                  for s in segments[1:]]
         first = segments[0]
@@ -155,29 +134,10 @@ def _continues(rows: Rows, before: Segment, segment: Segment, overlap: np.ndarra
     return bool(np.array_equal(rows.timestamp[a:b], overlap))
 
 
-@contextlib.contextmanager
-def _interrupt_deferred() -> Iterator[None]:
-    """Hold a SIGINT that arrives in the block until it ends (in the main thread): a pool
-    interrupted half-built could be neither used nor ended."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda number, frame: caught.append(number))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if caught:
-        raise KeyboardInterrupt
-
-
-def _workers(n: int) -> multiprocessing.pool.Pool:
-    """``n`` spawned worker processes that ignore SIGINT (from before they import torch):
-    Ctrl-C is this process's to handle, which ends them, and no worker prints a traceback
-    of its own."""
-    return multiprocessing.get_context("spawn").Pool(n, initializer=signal.signal,
-                                                     initargs=(signal.SIGINT, signal.SIG_IGN))
+def _workers(n: int, model_path: Path | None = None) -> multiprocessing.pool.Pool:
+    """``n`` spawned worker processes, each with the model at ``model_path`` loaded
+    (:func:`~facetrack_cli.pipeline.segment_pool.start`: those started early, if any)."""
+    return segment_pool.start(n, model_path)
 
 
 def _measure(
@@ -188,7 +148,7 @@ def _measure(
     frames (before its seam), and its pass's shortfall as the arguments of
     :class:`~facetrack_cli.io.video.TruncatedVideo` (which does not pickle)."""
     video = open_video(video_path)
-    model = load_model(model_path)
+    model = segment_pool.loaded(model_path) or load_model(model_path)
     chunks = measure_rows(video, model, options, scale, segment.begin, segment.stop)
     overlap = np.concatenate([c.timestamp for c in chunks])[:segment.seam - segment.begin] \
         if chunks else np.empty(0)

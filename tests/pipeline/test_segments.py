@@ -19,7 +19,7 @@ import pytest
 
 from facetrack_cli.io.video import VideoSink, open_video
 from facetrack_cli.match.tracker import GROUP
-from facetrack_cli.pipeline import segments
+from facetrack_cli.pipeline import segment_pool, segments
 from facetrack_cli.pipeline.scaling import FrameScale
 from facetrack_cli.pipeline.track import (
     MIN_NOISE,
@@ -176,7 +176,7 @@ def test_a_worker_numbering_its_frames_unlike_a_whole_pass_is_tracked_again(
     options = TrackOptions(quiet=True)
     plan = segments.plan(120, 2, overlap=32)
     clean, _, _ = segments.measure_segments(VIDEO, model, options, plan, ITS_SIZE)
-    monkeypatch.setattr(segments, "_workers", lambda n: OffByOnePool())
+    monkeypatch.setattr(segments, "_workers", lambda n, model_path=None: OffByOnePool())
     rows, overlap, _ = segments._measure(VIDEO, model.path, options, ITS_SIZE, segments.Segment(
         plan[1].begin + 1, plan[1].seam + 1, None))
     assert not segments._continues(segments._kept(measure_rows(
@@ -187,14 +187,51 @@ def test_a_worker_numbering_its_frames_unlike_a_whole_pass_is_tracked_again(
     pd.testing.assert_frame_equal(joined, clean, check_exact=True)
 
 
+def long_video(path: Path) -> Path:
+    """The fixture clip four times over: 480 frames, two segments with ``--jobs 2``."""
+    frames = [f[0].copy() for f, _ in open_video(VIDEO).batches(1)]
+    with VideoSink(path, 30.0, (320, 240), codec="mp4v") as sink:
+        for frame in frames * 4:
+            sink.write(frame)
+    return path
+
+
+def test_workers_started_early_hold_the_model_and_are_the_ones_the_segments_take(
+    tmp_path: Path, clip_model: Path,
+) -> None:
+    assert segment_pool.GROUP == GROUP
+    long = long_video(tmp_path / "long.mp4")
+    with segment_pool.started_early(long, clip_model, 2):
+        assert segment_pool._early is not None
+        pool = segment_pool._early[1]
+        assert segment_pool.start(1, clip_model) is pool and segment_pool._early is None
+    try:  # taken, so the block left it running: its worker loaded the model while it waited
+        assert pool.apply(segment_pool.loaded, (clip_model,)).hash == load_model(clip_model).hash
+    finally:
+        pool.terminate()
+        pool.join()
+    with segment_pool.started_early(long, clip_model, 2):
+        workers = [psutil.Process(p.pid) for p in segment_pool._early[1]._pool]  # type: ignore
+    _, alive = psutil.wait_procs(workers, timeout=30)
+    assert alive == [] and segment_pool._early is None  # nothing took it: ended with the block
+    for video, jobs in ((long, 1), (VIDEO, None), (VIDEO, 2), (tmp_path / "none.mp4", 2)):
+        with segment_pool.started_early(video, clip_model, jobs):  # one segment, or no video
+            assert segment_pool._early is None
+
+
+def test_segment_pool_imports_no_torch() -> None:
+    """The command starts the workers before its own imports of the tracker."""
+    code = ("import sys, facetrack_cli.pipeline.segment_pool; "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'kornia'}))")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True).stdout
+    assert out.strip() == "[]"
+
+
 def test_ctrl_c_ends_the_workers_and_exits_in_one_line(tmp_path: Path, clip_model: Path) -> None:
     """Provably mid-run: the process is stopped (SIGSTOP) once it has a worker, sent SIGINT
     and continued; then it and every worker it had are gone, with the one-line message."""
-    long = tmp_path / "long.mp4"
-    frames = [f[0].copy() for f, _ in open_video(VIDEO).batches(1)]
-    with VideoSink(long, 30.0, (320, 240), codec="mp4v") as sink:
-        for frame in frames * 4:  # 480 frames: two segments
-            sink.write(frame)
+    long = long_video(tmp_path / "long.mp4")
     csv = tmp_path / "states.csv"
     process = subprocess.Popen(
         [sys.executable, "-m", "facetrack_cli", "track", str(long), "-m", str(clip_model),
