@@ -1,4 +1,5 @@
-"""The speed targets of issues 14 and 29, each measured in one run, whole process included.
+"""The speed targets of issues 14 and 29 (issue 29's goals), each measured in one run, whole
+process included.
 
 Run from the repository root: ``.venv/bin/python benchmarks/bench_targets.py [--quick]``.
 Writes ``benchmarks/results/bench_targets.{json,md}``; ``summary.py`` puts its table at the
@@ -26,8 +27,14 @@ top of ``SUMMARY.md`` (with the MediaPipe row when ``results/peers.json`` exists
   checked before they are timed. Beside it: the CPU per frame of writing each file
   (``VideoSink.write``) and its size.
 
+- views (issue 29): the tracking CPU per frame of ``facetrack track --jobs 1`` with the
+  still take's views model against a front-only model of the same labels, and with the views
+  model on a take turning yaw ±20° and pitch ±10° against the still take; each the CPU of a
+  2 s loop's process taken from a 60 s loop's (start-up removed), the least of three runs
+  (``--quick``: one), round-robin.
+
 ``--parts`` runs some of these (``track`` for the track / decode ratios and the ``--jobs 1``
-run, ``startup``, ``memory``, ``matching``, ``decode``); a run of only some writes
+run, ``startup``, ``memory``, ``matching``, ``decode``, ``views``); a run of only some writes
 ``results/bench_targets-<parts>.{json,md}`` and leaves the whole run's results as they are.
 
 The machine's load average is recorded beside the results: on a shared machine every wall
@@ -57,6 +64,8 @@ from bench_track import (  # noqa: E402
     CACHE,
     H264_MODEL_SIZE,
     H264_SIZE,
+    SEED,
+    TRAIN_SOURCES,
     cached_h264_loop,
     cached_loop,
     cached_model,
@@ -65,6 +74,7 @@ from bench_track import (  # noqa: E402
     grey_frames,
     measure_all,
     reference_similarities,
+    source_hash,
     timed,
     track_memory,
     tracker_for,
@@ -77,9 +87,10 @@ from facetrack_cli.io.video import VideoSink, open_video  # noqa: E402
 from facetrack_cli.match.tracker import GROUP  # noqa: E402
 from facetrack_cli.pipeline.synth import SynthOptions  # noqa: E402
 from facetrack_cli.pipeline.track import TrackOptions, load_model  # noqa: E402
+from facetrack_cli.pipeline.train import save, train  # noqa: E402
 from facetrack_cli.render.conditions import Conditions  # noqa: E402
 
-PARTS = ("track", "startup", "memory", "matching", "decode")
+PARTS = ("track", "startup", "memory", "matching", "decode", "views")
 #: The takes of the decode part: the still take synth makes by default, and one turning
 #: (as issue 29's turning take) with sensor noise, which HuffYUV codes less tightly.
 DECODE_TAKES = {
@@ -87,12 +98,15 @@ DECODE_TAKES = {
     "turning, noise 2": Conditions(pose_yaw=20.0, pose_pitch=10.0, noise=2.0),
 }
 #: Each target: the ratio's name → (comparison, goal).
+#: Issue 29 restated issue 14's goals for two cores (track / decode, matching alone).
 TARGETS = {
     "track / decode, 1280x720 H.264": (">=", 0.9),
-    "track / decode, 640x480 mp4v": (">=", 0.6),
-    "track / decode, 320x240 mp4v": (">=", 0.3),
-    "matching alone, ms per frame": ("<=", 0.4),
+    "track / decode, 640x480 mp4v": (">=", 0.35),
+    "track / decode, 320x240 mp4v": (">=", 0.2),
+    "matching alone, ms per frame": ("<=", 0.6),
     "peak RSS 10 min / 1 min": ("<=", 1.1),
+    "views model / front-only model, CPU per frame, still take": ("<=", 1.05),
+    "views model, turning take / still take, CPU per frame": ("<=", 1.5),
     # issue 29: a lossless synth take decoded in ≤ 0.9 ms, at least 5× faster than FFV1
     **{f"decoding a synth take ({label}), 320x240, CPU ms per frame": ("<=", 0.9)
        for label in DECODE_TAKES},
@@ -195,6 +209,92 @@ def decode_targets(seconds: float, repeats: int, rows: list[dict[str, Any]],
     return checks
 
 
+#: The views part's loops, seconds: the CPU of the short one's process, start-up and all,
+#: is taken from the long one's, leaving the cost of the frames between.
+VIEWS_SECONDS = (2, 60)
+
+
+def cached_front_model(take: Path) -> Path:
+    """The bundle trained on the front view's rows of the take's labels alone (a front-only
+    model of the same face, beside :func:`cached_model`'s views model)."""
+    path = CACHE / f"{take.name}-front-{source_hash(TRAIN_SOURCES)}.ftm"
+    if not path.is_file():
+        import shutil
+
+        import pandas as pd
+
+        for stale in CACHE.glob(f"{take.name}-front-*.ftm"):
+            stale.unlink()
+        print(f"train {path.name} ...", flush=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            labels = Path(tmp) / "labels"
+            table = pd.read_csv(take / "labels" / "labels.csv")
+            front = table[table["view"] == "front"]
+            for image in front["image"]:
+                (labels / image).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy(take / "labels" / image, labels / image)
+            front.to_csv(labels / "labels.csv", index=False)
+            save(train(labels, quiet=True), path)
+    return path
+
+
+def child_cpu(args: list[str]) -> float:
+    """User + system CPU seconds of ``facetrack ARGS`` run in a child process (its own
+    children included), one thread for OpenMP."""
+    import resource
+
+    def used() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
+    before = used()
+    subprocess.run([sys.executable, "-m", "facetrack_cli", *args], check=True,
+                   stdout=subprocess.DEVNULL, env={**os.environ, "OMP_NUM_THREADS": "1",
+                                                   "PYTHONPATH": str(ROOT)})
+    return used() - before
+
+
+def views_targets(take_s: float, repeats: int, folder: Path, rows: list[dict[str, Any]],
+                  ratios: dict[str, float]) -> None:
+    """Issue 29's views targets: the tracking CPU per frame (``track --jobs 1``, the CPU of
+    a 2 s loop's process taken from a 60 s loop's, the least of ``repeats`` runs each,
+    round-robin) of the views model of the still 320×240 take against a front-only model
+    of the same labels, and of the views model on a take turning yaw ±20° and pitch ±10°
+    (the ``random`` timeline) against the still take."""
+    still = cached_take((320, 240), take_s)
+    turning = cached_synth(CACHE, f"turning-320x240-{take_s:g}s-mp4v-seed{SEED + 1}",
+                           SynthOptions(seed=SEED + 1, duration=take_s, size=(320, 240),
+                                        codec="mp4v", timeline="random",
+                                        conditions=Conditions(pose_yaw=20.0, pose_pitch=10.0),
+                                        labels_per_expression=1, label_mixtures=0,
+                                        label_views=()))
+    views, front = cached_model(still), cached_front_model(still)
+    cases = {"views model, still take": (views, still),
+             "front-only model, still take": (front, still),
+             "views model, turning take": (views, turning)}
+    frames = [s * 30 for s in VIEWS_SECONDS]
+    cpu: dict[tuple[str, int], list[float]] = {}
+    for _ in range(repeats):
+        for name, (model, take) in cases.items():
+            for n in frames:
+                video = cached_loop(take, n)
+                cpu.setdefault((name, n), []).append(child_cpu(
+                    ["track", str(video), "-m", str(model), "-o", str(folder / "views.csv"),
+                     "--jobs", "1", "--force", "--quiet"]))
+    per_frame = {}
+    for name in cases:
+        short, long = (min(cpu[(name, n)]) for n in frames)
+        per_frame[name] = (long - short) / (frames[1] - frames[0])
+        rows.append({"case": f"track --jobs 1, {name}, 320x240 mp4v (the {VIEWS_SECONDS[1]} s "
+                             f"loop's CPU less the {VIEWS_SECONDS[0]} s loop's)",
+                     "frames": frames[1] - frames[0],
+                     "cpu_ms_per_frame": 1e3 * per_frame[name]})
+    ratios["views model / front-only model, CPU per frame, still take"] = (
+        per_frame["views model, still take"] / per_frame["front-only model, still take"])
+    ratios["views model, turning take / still take, CPU per frame"] = (
+        per_frame["views model, turning take"] / per_frame["views model, still take"])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true",
@@ -272,6 +372,9 @@ def main() -> None:
         rows.append({"case": f"matching alone, {n_templates} templates, 1 torch and 1 OpenCV "
                              "thread", "frames": len(grey), "wall_s": t["median"],
                      "fps": len(grey) / t["median"]})
+    if "views" in parts:
+        with tempfile.TemporaryDirectory() as tmp:
+            views_targets(take_s, 1 if args.quick else 3, Path(tmp), rows, ratios)
     if "decode" in parts:
         extra["decode_checks"] = decode_targets(2.0 if args.quick else 10.0,
                                                 1 if args.quick else 5, rows, ratios)
