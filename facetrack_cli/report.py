@@ -54,8 +54,9 @@ class Comparison:
     summary : Summary
     static : tuple of str
         Muscles whose reference never moves (left out of the correlation means).
-    estimates, references : ndarray, shape (N, k)
-        The aligned signals (NaN where a frame is missing), columns in ``muscles`` order.
+    estimates, references : ndarray, shape (N, k), or None
+        The aligned signals (NaN where a frame is missing), columns in ``muscles`` order;
+        None when the report was made without them (``evaluate(..., series=False)``).
     """
 
     estimate: str
@@ -63,8 +64,8 @@ class Comparison:
     muscles: dict[str, MuscleMetrics]
     summary: Summary
     static: tuple[str, ...]
-    estimates: np.ndarray
-    references: np.ndarray
+    estimates: np.ndarray | None
+    references: np.ndarray | None
 
     @property
     def key(self) -> str:
@@ -300,11 +301,18 @@ def write_plots(report: Report, directory: str | Path) -> list[Path]:
     missing frames shaded) and ``lag.png`` (a bar per muscle, in frames, for every
     estimate scored against the primary reference). ``directory`` must exist. Returns
     the files written, in order.
+
+    Raises
+    ------
+    ValueError
+        The report holds no signals (made with ``series=False``).
     """
     from matplotlib.figure import Figure
 
     directory = Path(directory)
     main = report.main
+    if main.estimates is None or main.references is None:
+        raise ValueError("the report holds no signals to plot (evaluate with series=True)")
     names = list(main.muscles)
     t = report.timestamps
     observation = next((c for c in report.comparisons.values()
@@ -317,7 +325,8 @@ def write_plots(report: Report, directory: str | Path) -> list[Path]:
             j = names.index(name)
             ax.plot(t, main.references[:, j], color="black", linewidth=1.2,
                     label=f"truth {main.reference}.{name}")
-            if observation is not None and name in observation.muscles:
+            if observation is not None and observation.estimates is not None \
+                    and name in observation.muscles:
                 ax.plot(t, observation.estimates[:, list(observation.muscles).index(name)],
                         color="0.65", linewidth=0.8, label=f"{observation.estimate}.{name}")
             ax.plot(t, main.estimates[:, j], color="tab:red", linewidth=1.0,

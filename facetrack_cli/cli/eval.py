@@ -166,7 +166,7 @@ def eval_(
             raise FacetrackError(f"{len(corpus.failed)} of {len(corpus.takes)} takes failed")
         return
     assert truth_path is not None  # one of the two, checked above
-    report = evaluate_files(states, truth_path, **options)
+    report = evaluate_files(states, truth_path, series=plots_dir is not None, **options)
     document = json.dumps(report.to_dict(), indent=2, allow_nan=False) + "\n"
 
     written: list[Path] = []

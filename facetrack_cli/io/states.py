@@ -38,6 +38,7 @@ from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.atomic import atomic_path
 from facetrack_cli.io.csvtext import write_csv
 from facetrack_cli.io.exrchunk import read_channels
+from facetrack_cli.io.spill import SpilledTable
 from facetrack_cli.limits import reason, shown
 
 INTEGER_COLUMNS = ("frame", "success")
@@ -69,6 +70,15 @@ MAX_STATE_VALUES = 1 << 28
 MAX_STATE_COLUMNS = 10_000
 #: Longest header line of a state CSV, in bytes: far beyond ``MAX_STATE_COLUMNS`` names.
 _MAX_HEADER_BYTES = 1 << 20
+#: Rows of a state CSV that :func:`spill_states` parses at a time. pandas holds a chunk's
+#: text, every column of it, while it parses: this many rows of a views model's states are
+#: about what a minute's file holds whole, so that an hour's take read this way peaks as a
+#: minute's (calibrated by ``benchmarks/bench_eval_memory.py``).
+SPILL_CSV_ROWS = 1024
+#: Channels of a state EXR that :func:`spill_states` keeps per pass over its pixels: each
+#: pass inflates the whole image, each channel kept is held whole (calibrated with
+#: :data:`SPILL_CSV_ROWS`).
+SPILL_EXR_CHANNELS = 8
 
 
 def _format(path: Path) -> str:
@@ -259,6 +269,99 @@ def read_states(
     for name in integer:
         df[name] = _as_int(source, df, name)
     return df
+
+
+def spill_states(
+    path: str | os.PathLike[str],
+    directory: Path,
+    columns: Callable[[str], bool] | None = None,
+) -> SpilledTable | None:
+    """A state file's columns (as :func:`read_states` takes ``columns``), read into a
+    :class:`~facetrack_cli.io.spill.SpilledTable` in ``directory`` a piece at a time.
+
+    A CSV is parsed :data:`SPILL_CSV_ROWS` rows at a time, an EXR's pixels inflated once
+    per :data:`SPILL_EXR_CHANNELS` channels. The values are those :func:`read_states`
+    reads: ``frame``, ``success`` and an EXR's ``integer_columns`` as int64, the other
+    columns of a CSV as float64, of an EXR as float32; the columns in the same order, an
+    EXR's header attributes in ``attrs``.
+
+    Returns
+    -------
+    SpilledTable or None
+        None for a file that is not a plain numeric table — no ``frame`` column, text or
+        integers beyond a float's range in a column, whole-number columns that are not,
+        no rows, an EXR of another layout — or that :func:`read_states` refuses: it reads
+        that one whole, or says what is wrong with it.
+    """
+    source = Path(path)
+    kind = _check_readable(source)
+    keep = (lambda name: True) if columns is None else (
+        lambda name: name == "frame" or columns(name))
+    try:
+        table = (_spill_csv if kind == "csv" else _spill_exr)(source, directory, keep)
+    except FacetrackError:
+        return None
+    return table if table is not None and "frame" in table.columns and len(table) else None
+
+
+def _spill_csv(source: Path, directory: Path, keep: Callable[[str], bool]) -> SpilledTable | None:
+    _check_csv_size(source)
+    table = SpilledTable(directory)
+    try:
+        with pd.read_csv(source, usecols=keep, chunksize=SPILL_CSV_ROWS) as chunks:
+            for chunk in chunks:
+                arrays = {}
+                for name in chunk.columns:
+                    values = chunk[name].to_numpy()
+                    if values.dtype.kind not in "fi":
+                        return None  # text, booleans, huge integers: read_states' care
+                    converted = (_whole(values) if name in INTEGER_COLUMNS
+                                 else values.astype(np.float64))
+                    if converted is None:
+                        return None
+                    arrays[str(name)] = converted
+                table.append(arrays)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError):
+        return None
+    return table
+
+
+def _spill_exr(source: Path, directory: Path, keep: Callable[[str], bool]) -> SpilledTable | None:
+    header = _exr_header(source)
+    try:
+        (x0, y0), (x1, y1) = (tuple(int(v) for v in corner) for corner in header["dataWindow"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    _check_size(source, max(x1 - x0 + 1, 0) * max(y1 - y0 + 1, 0), header.get("channels", 0))
+    channels = _from_exr(source, lambda exr: [c.name for c in exr.header()["channels"]],
+                         header_only=True)
+    order, integer = (_names(source, header, key) for key in ("columns", "integer_columns"))
+    wanted = {name for name in channels if keep(name)}
+    names = [c for c in order if c in wanted] + sorted(wanted - set(order))
+    integer += INTEGER_COLUMNS
+    table = SpilledTable(directory, {name: _plain(value) for name, value in header.items()
+                                     if name not in _STRUCTURAL
+                                     and isinstance(value, _ATTRIBUTE_TYPES)})
+    for start in range(0, len(names), SPILL_EXR_CHANNELS):
+        group = names[start:start + SPILL_EXR_CHANNELS]
+        streamed = read_channels(source, set(group).__contains__)
+        if streamed is None or set(streamed[0]) != set(group):
+            return None
+        for name in group:
+            values = streamed[0].pop(name)
+            whole = _whole(values) if name in integer else values
+            if whole is None or (table.columns and whole.size != len(table)):
+                return None
+            table.add_column(name, whole)
+    return table
+
+
+def _whole(values: np.ndarray) -> np.ndarray | None:
+    """``values`` as int64 when every one is a whole number int64 holds, else None."""
+    if values.dtype.kind == "i":
+        return values.astype(np.int64)
+    ok = np.isfinite(values) & (values == np.round(values)) & (np.abs(values) < 2.0**63)
+    return values.astype(np.int64) if ok.all() else None
 
 
 def _overflow_to_inf(df: pd.DataFrame) -> None:

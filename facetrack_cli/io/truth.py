@@ -8,18 +8,28 @@ needed to score a run. This module checks what scoring relies on — ``frame`` (
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
-from facetrack_cli.io.states import read_states
+from facetrack_cli.io.spill import SpilledTable
+from facetrack_cli.io.states import read_states, spill_states
 
 
-def muscle_columns(df: pd.DataFrame, prefix: str) -> list[str]:
-    """Muscle names of the columns ``<prefix>.<muscle>``, in column order.
+class Columned(Protocol):
+    """A table as :func:`muscle_columns` reads it: a DataFrame, a
+    :class:`~facetrack_cli.io.spill.SpilledTable`."""
+
+    @property
+    def columns(self) -> Iterable[Any]: ...
+
+
+def muscle_columns(df: Columned, prefix: str) -> list[str]:
+    """Muscle names of the columns ``<prefix>.<muscle>`` of a table, in column order.
 
     >>> muscle_columns(pd.DataFrame(columns=["frame", "a.jaw_open", "a.gaze_x", "q.jaw_open"]), "a")
     ['jaw_open', 'gaze_x']
@@ -87,6 +97,36 @@ def read_truth(
     if not activations:
         raise FacetrackError(f"{source}: truth has no activation (a.*) columns")
     return _finite(df, ["timestamp", *activations], source)
+
+
+def spill_truth(
+    path: str | os.PathLike[str], directory: Path, columns: Callable[[str], bool] | None = None
+) -> SpilledTable | None:
+    """:func:`read_truth`'s columns, checked as it checks them, read into a
+    :class:`~facetrack_cli.io.spill.SpilledTable` in ``directory`` by
+    :func:`~facetrack_cli.io.states.spill_states`.
+
+    Returns
+    -------
+    SpilledTable or None
+        None where :func:`read_truth` would refuse the file (or
+        :func:`~facetrack_cli.io.states.spill_states` gives None): it says why.
+    """
+    source = Path(path)
+    if not source.exists():
+        return None
+    table = spill_states(source, directory, None if columns is None else (
+        lambda c: c in _CHECKED or c.startswith(_CHECKED_PREFIXES) or columns(c)))
+    if table is None or "timestamp" not in table.columns:
+        return None
+    analysis = {"score", "residual"} <= set(table.columns) and muscle_columns(table, "q")
+    activations = [f"a.{m}" for m in muscle_columns(table, "a")]
+    if analysis or not activations:
+        return None
+    for column in ["timestamp", *activations]:
+        if not np.isfinite(table.values(column)).all():
+            return None
+    return table
 
 
 def read_analysis(path: str | os.PathLike[str]) -> pd.DataFrame:

@@ -4,21 +4,28 @@ The estimate (``x.*``, and the RBF observations ``y.*`` when present) is compare
 truth's activations ``a.*`` — the paper's state — and with its deformation state ``q.*``.
 One pair is primary (``x`` vs ``a`` by default) and gives the report's top-level summary
 and muscles; every available pair is in ``Report.comparisons``.
+
+Muscles are scored one at a time, each on its two columns aligned by frame, so that what is
+held beside the metrics' own arrays is two columns, whatever the number of muscles:
+:func:`evaluate_files` reads the files into a temporary folder
+(:mod:`facetrack_cli.io.spill`) and takes the columns from there.
 """
 
 from __future__ import annotations
 
 import math
+import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
-from facetrack_cli.io.states import read_exr_attributes, read_states
-from facetrack_cli.io.truth import muscle_columns, read_truth
-from facetrack_cli.metrics import compare, is_flat, success_rate, summarize
+from facetrack_cli.io.spill import SpilledTable
+from facetrack_cli.io.states import read_exr_attributes, read_states, spill_states
+from facetrack_cli.io.truth import muscle_columns, read_truth, spill_truth
+from facetrack_cli.metrics import MuscleMetrics, compare, is_flat, success_rate, summarize
 from facetrack_cli.report import MEANING, Comparison, Report
 
 #: States prefixes scored: the filtered estimate, the RBF observations, and the deformation
@@ -32,10 +39,84 @@ MAX_LAG_FRAMES = 30
 MOVING_THRESHOLD = 0.01
 
 
-def _frames(table: pd.DataFrame, name: str) -> np.ndarray:
+class _Table(Protocol):
+    """A states or truth table as :func:`evaluate` reads it, one column at a time."""
+
+    columns: list[str]
+    attrs: dict[str, Any]
+
+    def __len__(self) -> int: ...
+
+    def numeric(self, column: str) -> np.ndarray:
+        """``column`` as float64; its first value that is not a number is refused."""
+
+    def coerced(self, column: str) -> np.ndarray:
+        """``column`` as float64, NaN for a value that is not a number."""
+
+    def check(self, columns: list[str]) -> None:
+        """Refuse, as :meth:`numeric` would, the first of ``columns`` that holds text."""
+
+    def select(self, rows: np.ndarray, frames: np.ndarray) -> _Table:
+        """The table's ``rows``, numbered ``frames``."""
+
+
+class _Frame:
+    """A DataFrame: each column converted when asked (``name`` the file, for messages)."""
+
+    def __init__(self, df: pd.DataFrame, name: str) -> None:
+        self.df, self.name = df, name
+        self.columns = [str(c) for c in df.columns]
+        self.attrs = df.attrs
+
+    def __len__(self) -> int:
+        return len(self.df)
+
+    def numeric(self, column: str) -> np.ndarray:
+        return _numeric(self.df, column, self.name)
+
+    def coerced(self, column: str) -> np.ndarray:
+        return pd.to_numeric(self.df[column], errors="coerce").to_numpy(dtype=np.float64)
+
+    def check(self, columns: list[str]) -> None:
+        for column in columns:
+            self.numeric(column)
+
+    def select(self, rows: np.ndarray, frames: np.ndarray) -> _Table:
+        return _Frame(self.df.iloc[rows].assign(frame=frames), self.name)
+
+
+class _Spilled:
+    """A :class:`~facetrack_cli.io.spill.SpilledTable`, whose values are numbers (or a
+    selection of its rows)."""
+
+    def __init__(self, table: SpilledTable, rows: np.ndarray | None = None,
+                 frames: np.ndarray | None = None) -> None:
+        self.table, self.rows, self.frames = table, rows, frames
+        self.columns = table.columns
+        self.attrs = table.attrs
+
+    def __len__(self) -> int:
+        return len(self.table) if self.rows is None else self.rows.size
+
+    def numeric(self, column: str) -> np.ndarray:
+        if self.frames is not None and column == "frame":
+            return self.frames.astype(np.float64)
+        values = self.table.values(column).astype(np.float64)
+        return values if self.rows is None else values[self.rows]
+
+    coerced = numeric
+
+    def check(self, columns: list[str]) -> None:
+        pass  # spill_states kept numbers only
+
+    def select(self, rows: np.ndarray, frames: np.ndarray) -> _Table:
+        return _Spilled(self.table, rows if self.rows is None else self.rows[rows], frames)
+
+
+def _frames(table: _Table, name: str) -> np.ndarray:
     if "frame" not in table.columns:
         raise FacetrackError(f"{name}: missing column 'frame'")
-    frames = pd.to_numeric(table["frame"], errors="coerce").to_numpy(dtype=np.float64)
+    frames = table.coerced("frame")
     bad = ~np.isfinite(frames) | (frames != np.round(frames))
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
@@ -60,24 +141,22 @@ def _numeric(table: pd.DataFrame, column: str, name: str) -> np.ndarray:
     return values
 
 
-def _on_grid(
-    table: pd.DataFrame, frames: np.ndarray, grid: np.ndarray, columns: list[str], name: str
-) -> np.ndarray:
-    """Columns of ``table`` as an array (len(grid), len(columns)), NaN for absent frames."""
-    out = np.full((grid.size, len(columns)), np.nan)
+def _on_grid(table: _Table, frames: np.ndarray, grid: np.ndarray, column: str) -> np.ndarray:
+    """A column of ``table`` on the frames ``grid``, shape (len(grid),), NaN for absent
+    frames."""
+    out = np.full(grid.size, np.nan)
     rows = np.searchsorted(grid, frames)
     inside = (rows < grid.size) & (grid[np.minimum(rows, grid.size - 1)] == frames)
-    for j, column in enumerate(columns):
-        out[rows[inside], j] = _numeric(table, column, name)[inside]
+    out[rows[inside]] = table.numeric(column)[inside]
     return out
 
 
-def _frame_step(table: pd.DataFrame) -> float | None:
+def _frame_step(table: _Table) -> float | None:
     """Seconds per frame: the median timestamp step per frame number; None without at
     least two timestamped frames."""
     if "timestamp" in table.columns and "frame" in table.columns and len(table) > 1:
-        t = pd.to_numeric(table["timestamp"], errors="coerce").to_numpy(dtype=np.float64)
-        f = pd.to_numeric(table["frame"], errors="coerce").to_numpy(dtype=np.float64)
+        t = table.coerced("timestamp")
+        f = table.coerced("frame")
         ok = np.isfinite(t) & np.isfinite(f)
         if ok.sum() > 1:
             order = np.argsort(f[ok])
@@ -88,7 +167,7 @@ def _frame_step(table: pd.DataFrame) -> float | None:
     return None
 
 
-def _fps(states: pd.DataFrame, *tables: pd.DataFrame) -> float | None:
+def _fps(states: _Table, *tables: _Table) -> float | None:
     """Frame rate from the states' attributes (EXR header), else from the timestamps of
     ``tables`` (the first that has them)."""
     fps = states.attrs.get("fps")
@@ -112,13 +191,13 @@ def _span(frames: np.ndarray) -> str:
     return f"{frames.min()}-{frames.max()} ({frames.size} frames)"
 
 
-def _rates(states: pd.DataFrame, truth: pd.DataFrame) -> str:
+def _rates(states: _Table, truth: _Table) -> str:
     """``"30 vs 25 fps"`` from the timestamps, for messages."""
     steps = [_frame_step(t) for t in (states, truth)]
     return " vs ".join("? fps" if s is None else f"{1.0 / s:.4g} fps" for s in steps)
 
 
-def _half_frame(states: pd.DataFrame, truth: pd.DataFrame) -> float | None:
+def _half_frame(states: _Table, truth: _Table) -> float | None:
     """Half the shorter frame step of the two tables (s): timestamps of one frame that
     differ by more disagree."""
     steps = [s for s in (_frame_step(states), _frame_step(truth)) if s is not None]
@@ -126,8 +205,8 @@ def _half_frame(states: pd.DataFrame, truth: pd.DataFrame) -> float | None:
 
 
 def _check_timestamps(
-    states: pd.DataFrame,
-    truth: pd.DataFrame,
+    states: _Table,
+    truth: _Table,
     state_frames: np.ndarray,
     truth_frames: np.ndarray,
     common: np.ndarray,
@@ -139,8 +218,8 @@ def _check_timestamps(
     tolerance = _half_frame(states, truth)
     if tolerance is None or not {"timestamp"} <= {*states.columns} & {*truth.columns}:
         return
-    ts = _by_frame(states, state_frames, common, "timestamp", states_name)
-    tt = _by_frame(truth, truth_frames, common, "timestamp", truth_name)
+    ts = _by_frame(states, state_frames, common, "timestamp")
+    tt = _by_frame(truth, truth_frames, common, "timestamp")
     off = np.abs(ts - tt) > tolerance
     if off.any():
         k = int(np.flatnonzero(off)[0])
@@ -151,17 +230,15 @@ def _check_timestamps(
         )
 
 
-def _by_frame(
-    table: pd.DataFrame, frames: np.ndarray, wanted: np.ndarray, column: str, name: str
-) -> np.ndarray:
+def _by_frame(table: _Table, frames: np.ndarray, wanted: np.ndarray, column: str) -> np.ndarray:
     """``table[column]`` at the frame numbers ``wanted`` (all present in ``frames``)."""
     order = np.argsort(frames)
     rows = order[np.searchsorted(frames, wanted, sorter=order)]
-    return _numeric(table, column, name)[rows]
+    return table.numeric(column)[rows]
 
 
 def _pair_by_time(
-    states: pd.DataFrame, truth: pd.DataFrame, states_name: str, truth_name: str
+    states: _Table, truth: _Table, states_name: str, truth_name: str
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rows of states and truth that are each other's nearest timestamp, within half a
     frame: (states rows, truth rows), one to one, in the states' order."""
@@ -174,8 +251,8 @@ def _pair_by_time(
             f"{states_name}: cannot align by timestamp with {truth_name}: neither has two "
             "timestamped frames to tell its frame rate"
         )
-    ts = _numeric(states, "timestamp", states_name)
-    tt = _numeric(truth, "timestamp", truth_name)
+    ts = states.numeric("timestamp")
+    tt = truth.numeric("timestamp")
     to_truth = _nearest(ts, tt)
     to_states = _nearest(tt, ts)
     rows = np.arange(ts.size)
@@ -194,14 +271,14 @@ def _nearest(query: np.ndarray, values: np.ndarray) -> np.ndarray:
 
 
 def _pair(
-    states: pd.DataFrame,
-    truth: pd.DataFrame,
+    states: _Table,
+    truth: _Table,
     state_frames: np.ndarray,
     truth_frames: np.ndarray,
     align: str,
     states_name: str,
     truth_name: str,
-) -> tuple[pd.DataFrame, np.ndarray, np.ndarray, str]:
+) -> tuple[_Table, np.ndarray, np.ndarray, str]:
     """The truth numbered by the states' frames it pairs with, its frame numbers, the
     sorted paired frames, and how they paired (for messages)."""
     if align == "timestamp":
@@ -212,8 +289,7 @@ def _pair(
                 f"({_rates(states, truth)})"
             )
         frames = state_frames[state_rows]
-        return truth.iloc[truth_rows].assign(frame=frames), frames, np.sort(frames), (
-            "pair by timestamp")
+        return truth.select(truth_rows, frames), frames, np.sort(frames), "pair by timestamp"
     common = np.intersect1d(state_frames, truth_frames)
     if common.size == 0:
         raise FacetrackError(
@@ -240,6 +316,7 @@ def evaluate(
     truth_name: str = "truth",
     allow_partial: bool = False,
     align: str = "frame",
+    series: bool = True,
 ) -> Report:
     """Compare tracked states with the truth of the same take, muscle by muscle.
 
@@ -272,6 +349,10 @@ def evaluate(
         then agree within half a frame — or each states row with the truth row of the
         nearest timestamp (mutually nearest, within half a frame; e.g. truth at another
         frame rate, or numbered from another start). Never row by row.
+    series : bool
+        Keep the aligned signals in the report (``Comparison.estimates`` and
+        ``references``), which :func:`~facetrack_cli.report.write_plots` draws; without
+        them a report holds no column of the take.
 
     Returns
     -------
@@ -290,6 +371,29 @@ def evaluate(
         disagree by more than half a frame (``align="frame"``); tables that cover
         different frames, without ``allow_partial`` (naming both files and both ranges).
     """
+    return _evaluate(_Frame(states, states_name), _Frame(truth, truth_name),
+                     reference=reference, estimate=estimate, max_lag_frames=max_lag_frames,
+                     fps=fps, moving_threshold=moving_threshold, states_name=states_name,
+                     truth_name=truth_name, allow_partial=allow_partial, align=align,
+                     series=series)
+
+
+def _evaluate(
+    states: _Table,
+    truth: _Table,
+    *,
+    reference: str,
+    estimate: str | None,
+    max_lag_frames: int,
+    fps: float | None,
+    moving_threshold: float,
+    states_name: str,
+    truth_name: str,
+    allow_partial: bool,
+    align: str,
+    series: bool,
+) -> Report:
+    """:func:`evaluate` on tables read column by column."""
     if reference not in REFERENCES:
         raise ValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
     if estimate is None:
@@ -342,7 +446,7 @@ def evaluate(
     grid = np.arange(common[0], common[-1] + 1)
     in_both = np.isin(grid, common)
     if "success" in states.columns:
-        success = _on_grid(states, state_frames, grid, ["success"], states_name)[:, 0]
+        success = _on_grid(states, state_frames, grid, "success")
         success = np.where(in_both, success, np.nan)
     else:
         success = np.where(in_both, 1.0, np.nan)
@@ -357,39 +461,32 @@ def evaluate(
     pairs = [(estimate, reference)] + [
         (e, r) for e in ESTIMATES for r in REFERENCES if (e, r) != (estimate, reference)
     ]
-    # one aligned array per prefix and muscles, shared by the comparisons that use it
-    aligned: dict[tuple[str, ...], np.ndarray] = {}
-
-    def on_grid(which: str, columns: list[str]) -> np.ndarray:
-        key = (which, *columns)
-        if key not in aligned:
-            table, frames, name = ((states, state_frames, states_name) if which == "states"
-                                   else (truth, truth_frames, truth_name))
-            aligned[key] = _on_grid(table, frames, grid, columns, name)
-        return aligned[key]
-
     for e, r in pairs:
         ours = muscle_columns(states, e)
         theirs = set(muscle_columns(truth, r))
         names = [m for m in ours if m in theirs]
         if not names:
             continue
-        X = on_grid("states", [f"{e}.{m}" for m in names])
-        T = on_grid("truth", [f"{r}.{m}" for m in names])
-        muscles = {
-            m: compare(X[:, j], T[:, j], valid=valid, fps=fps, max_lag_frames=K)
-            for j, m in enumerate(names)
-        }
-        static = tuple(
-            m
-            for j, m in enumerate(names)
-            if is_flat(T[valid, j]) or np.ptp(T[valid, j]) < moving_threshold
-        )
+        states.check([f"{e}.{m}" for m in names])
+        truth.check([f"{r}.{m}" for m in names])
+        muscles: dict[str, MuscleMetrics] = {}
+        static: list[str] = []
+        signals: list[tuple[np.ndarray, np.ndarray]] = []
+        for m in names:  # one muscle's two columns at a time
+            x = _on_grid(states, state_frames, grid, f"{e}.{m}")
+            t = _on_grid(truth, truth_frames, grid, f"{r}.{m}")
+            muscles[m] = compare(x, t, valid=valid, fps=fps, max_lag_frames=K)
+            if is_flat(t[valid]) or np.ptp(t[valid]) < moving_threshold:
+                static.append(m)
+            if series:
+                signals.append((x, t))
         summary = summarize(muscles, set(names) - set(static), rate, int(in_both.sum()))
-        comparison = Comparison(e, r, muscles, summary, static, X, T)
+        X, T = ((np.column_stack(s) for s in zip(*signals, strict=True)) if series
+                else (None, None))
+        comparison = Comparison(e, r, muscles, summary, tuple(static), X, T)
         comparisons[comparison.key] = comparison
 
-    timestamps = _timestamps(truth, truth_frames, grid, fps, truth_name)
+    timestamps = _timestamps(truth, truth_frames, grid, fps)
     primary = comparisons[f"{estimate}_vs_{reference}"]
     config: dict[str, Any] = {
         "states": states_name,
@@ -416,31 +513,50 @@ def evaluate(
 
 
 def _timestamps(
-    truth: pd.DataFrame, frames: np.ndarray, grid: np.ndarray, fps: float | None, name: str
+    truth: _Table, frames: np.ndarray, grid: np.ndarray, fps: float | None
 ) -> np.ndarray:
     """Seconds for each grid frame: the truth's timestamps, filled in by frame/fps."""
     if "timestamp" in truth.columns:
-        t = _on_grid(truth, frames, grid, ["timestamp"], name)[:, 0]
+        t = _on_grid(truth, frames, grid, "timestamp")
         known = np.isfinite(t)
         if known.sum() >= 2:
             return np.interp(grid, grid[known], t[known])
     return grid / fps if fps and math.isfinite(fps) else grid.astype(np.float64)
 
 
-def evaluate_files(states_path: Path, truth_path: Path, **options: Any) -> Report:
+def evaluate_files(
+    states_path: Path, truth_path: Path, *, series: bool = False, **options: Any
+) -> Report:
     """:func:`evaluate` on a state file (CSV or EXR, whose header's ``fps`` is used) and a
-    truth file; ``options`` are :func:`evaluate`'s keywords, the names are the paths."""
+    truth file; ``options`` are :func:`evaluate`'s keywords, the names are the paths.
+
+    The columns scored are read a piece at a time into a temporary folder and scored from
+    there (:func:`~facetrack_cli.io.states.spill_states`), so that no more of the take
+    is held than :func:`evaluate` holds of one muscle; ``series`` (off by default) keeps
+    the aligned signals for plots. A file those readers pass over (text in a column,
+    another EXR layout) is read whole, and refused, as :func:`evaluate` reads it.
+    """
     if states_path.suffix.lower() == ".exr" and options.get("fps") is None:
         stored = read_exr_attributes(states_path).get("fps")
         options["fps"] = float(stored[0]) if stored is not None else None
-    return evaluate(
-        read_states(states_path, columns=lambda c: _scored(c, ("timestamp", "success"),
-                                                          ESTIMATES)),
-        read_truth(truth_path, columns=lambda c: _scored(c, (), REFERENCES)),
-        states_name=str(states_path),
-        truth_name=str(truth_path),
-        **options,
-    )
+    options = {"reference": "a", "estimate": None, "max_lag_frames": MAX_LAG_FRAMES,
+               "fps": None, "moving_threshold": MOVING_THRESHOLD, "allow_partial": False,
+               "align": "frame", **options, "series": series,
+               "states_name": str(states_path), "truth_name": str(truth_path)}
+    state_columns = lambda c: _scored(c, ("timestamp", "success"), ESTIMATES)  # noqa: E731
+    truth_columns = lambda c: _scored(c, (), REFERENCES)  # noqa: E731
+    with tempfile.TemporaryDirectory(prefix="facetrack-eval-") as tmp:
+        folder = Path(tmp)
+        (folder / "states").mkdir()
+        (folder / "truth").mkdir()
+        states = spill_states(states_path, folder / "states", state_columns)
+        truth = spill_truth(truth_path, folder / "truth", truth_columns) \
+            if states is not None else None
+        if states is not None and truth is not None:
+            return _evaluate(_Spilled(states), _Spilled(truth), **options)
+    return _evaluate(_Frame(read_states(states_path, columns=state_columns), str(states_path)),
+                     _Frame(read_truth(truth_path, columns=truth_columns), str(truth_path)),
+                     **options)
 
 
 def _scored(column: str, names: tuple[str, ...], prefixes: tuple[str, ...]) -> bool:
