@@ -43,7 +43,7 @@ def rmse(estimate: object, truth: object) -> float:
     1.1547005383792515
     """
     e = _vector(estimate) - _vector(truth)
-    return math.sqrt(float(np.mean(e**2))) if e.size else math.nan
+    return math.sqrt(float(np.mean(np.square(e, out=e)))) if e.size else math.nan
 
 
 def mae(estimate: object, truth: object) -> float:
@@ -53,7 +53,7 @@ def mae(estimate: object, truth: object) -> float:
     0.6666666666666666
     """
     e = _vector(estimate) - _vector(truth)
-    return float(np.mean(np.abs(e))) if e.size else math.nan
+    return float(np.mean(np.abs(e, out=e))) if e.size else math.nan
 
 
 def pearson_r(estimate: object, truth: object) -> float:
@@ -62,12 +62,7 @@ def pearson_r(estimate: object, truth: object) -> float:
     >>> pearson_r([1.0, 2.0, 3.0], [10.0, 30.0, 50.0])
     1.0
     """
-    x, y = _vector(estimate), _vector(truth)
-    if is_flat(x) or is_flat(y):
-        return math.nan
-    dx, dy = x - x.mean(), y - y.mean()
-    r = float(np.sum(dx * dy) / math.sqrt(float(np.sum(dx**2) * np.sum(dy**2))))
-    return max(-1.0, min(1.0, r))
+    return _correlations(_vector(estimate).copy(), _vector(truth).copy())[0]
 
 
 def concordance(estimate: object, truth: object) -> float:
@@ -81,11 +76,26 @@ def concordance(estimate: object, truth: object) -> float:
     >>> round(concordance([2.0, 3.0, 4.0], [1.0, 2.0, 3.0]), 12)  # (4/3) / (2/3 + 2/3 + 1)
     0.571428571429
     """
-    x, y = _vector(estimate), _vector(truth)
+    return _correlations(_vector(estimate).copy(), _vector(truth).copy())[1]
+
+
+def _correlations(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Pearson's r and Lin's ρ_c of two signals from their centred sums Σ dx·dy, Σ dx²,
+    Σ dy², NaN when either is flat. ``x`` and ``y`` are centred in place: pass copies."""
     if is_flat(x) or is_flat(y):
-        return math.nan
-    s_xy = float(np.mean((x - x.mean()) * (y - y.mean())))
-    return 2.0 * s_xy / (float(x.var()) + float(y.var()) + float(x.mean() - y.mean()) ** 2)
+        return math.nan, math.nan
+    n = x.size
+    mean_x, mean_y = x.mean(), y.mean()
+    x -= mean_x
+    y -= mean_y
+    product = x * y
+    s_xy = np.sum(product)
+    s_xx = np.sum(np.multiply(x, x, out=product))
+    s_yy = np.sum(np.multiply(y, y, out=product))
+    r = float(s_xy / math.sqrt(float(s_xx * s_yy)))
+    ccc = 2.0 * float(s_xy / n) / (float(s_xx / n) + float(s_yy / n)
+                                   + float(mean_x - mean_y) ** 2)
+    return max(-1.0, min(1.0, r)), ccc
 
 
 def cross_correlation(
@@ -123,6 +133,7 @@ def cross_correlation(
     n = x.size
     lags = np.arange(-max_lag, max_lag + 1)
     c = np.full(lags.size, np.nan)
+    scratch = np.empty(n)  # the products summed, one lag's at a time
     for i, k in enumerate(lags.tolist()):
         if abs(k) >= n:
             continue
@@ -133,10 +144,13 @@ def cross_correlation(
         if np.count_nonzero(both) < 2:
             continue
         xs, ys = x[est][both], y[ref][both]
-        xs, ys = xs - xs.mean(), ys - ys.mean()
-        norm = float(np.sum(xs**2) * np.sum(ys**2))
+        xs -= xs.mean()
+        ys -= ys.mean()
+        product = scratch[:xs.size]
+        norm = float(np.sum(np.multiply(xs, xs, out=product))
+                     * np.sum(np.multiply(ys, ys, out=product)))
         if norm > 0:
-            c[i] = float(np.sum(xs * ys)) / math.sqrt(norm)
+            c[i] = float(np.sum(np.multiply(xs, ys, out=product))) / math.sqrt(norm)
     return lags, c
 
 
@@ -251,13 +265,16 @@ def compare(
     if valid is not None:
         ok &= np.asarray(valid, dtype=bool).reshape(-1)
     K = max(0, min(int(max_lag_frames), (x.size - 1) // 2))
-    lag = lag_frames(np.where(ok, x, 0.0), np.where(ok, y, 0.0), K, ok)
+    lag = lag_frames(x, y, K, ok)  # the frames not ok are never read
     lag_ms = lag * 1000.0 / fps if fps else math.nan
+    scored_x, scored_y = x[ok], y[ok]
+    errors = rmse(scored_x, scored_y), mae(scored_x, scored_y)
+    r, ccc = _correlations(scored_x, scored_y)  # the copies, centred in place
     return MuscleMetrics(
-        rmse=rmse(x[ok], y[ok]),
-        mae=mae(x[ok], y[ok]),
-        r=pearson_r(x[ok], y[ok]),
-        ccc=concordance(x[ok], y[ok]),
+        rmse=errors[0],
+        mae=errors[1],
+        r=r,
+        ccc=ccc,
         lag_frames=lag,
         lag_ms=lag_ms,
         frames=int(np.count_nonzero(ok)),

@@ -117,7 +117,8 @@ def _inflated(f: BinaryIO, packed: int, width: int, names: list[str],
     if position != 2 * half:
         raise _Unsupported
     out = {}
-    for j, part in parts.items():
+    for j in wanted:  # each channel's bytes let go of once its values are made
+        part = parts.pop(j)
         values = np.empty(4 * width, np.uint8)
         values[0::2], values[1::2] = part
         out[names[j]] = values.view("<f4").astype(np.float32, copy=False)

@@ -101,7 +101,7 @@ class _Spilled:
     def numeric(self, column: str) -> np.ndarray:
         if self.frames is not None and column == "frame":
             return self.frames.astype(np.float64)
-        values = self.table.values(column).astype(np.float64)
+        values = self.table.values(column).astype(np.float64, copy=False)
         return values if self.rows is None else values[self.rows]
 
     coerced = numeric
@@ -124,10 +124,18 @@ def _frames(table: _Table, name: str) -> np.ndarray:
             f"{name}: column 'frame' has a non-integer value in data row {row + 1}"
         )
     frames = frames.astype(np.int64)
+    if _increasing(frames):
+        return frames
     unique, counts = np.unique(frames, return_counts=True)
     if (counts > 1).any():
         raise FacetrackError(f"{name}: frame {int(unique[counts > 1][0])} appears more than once")
     return frames
+
+
+def _increasing(values: np.ndarray) -> bool:
+    """Whether ``values`` rise strictly (a table in frame order, as written): no sort is
+    needed to order them or to find a repeat."""
+    return bool(np.all(values[1:] > values[:-1]))
 
 
 def _numeric(table: pd.DataFrame, column: str, name: str) -> np.ndarray:
@@ -141,14 +149,28 @@ def _numeric(table: pd.DataFrame, column: str, name: str) -> np.ndarray:
     return values
 
 
-def _on_grid(table: _Table, frames: np.ndarray, grid: np.ndarray, column: str) -> np.ndarray:
-    """A column of ``table`` on the frames ``grid``, shape (len(grid),), NaN for absent
-    frames."""
-    out = np.full(grid.size, np.nan)
-    rows = np.searchsorted(grid, frames)
-    inside = (rows < grid.size) & (grid[np.minimum(rows, grid.size - 1)] == frames)
-    out[rows[inside]] = table.numeric(column)[inside]
-    return out
+class _OnGrid:
+    """Where the rows of a table numbered ``frames`` go on the frame ``grid``: nothing is
+    held for a table whose frames are the grid itself, in order (a whole take)."""
+
+    def __init__(self, frames: np.ndarray, grid: np.ndarray) -> None:
+        self.size = grid.size
+        self.inside: np.ndarray | None = None
+        self.at: np.ndarray | None = None
+        if frames.size == grid.size and bool(np.all(frames == grid)):
+            return
+        rows = np.searchsorted(grid, frames)
+        self.inside = (rows < grid.size) & (grid[np.minimum(rows, grid.size - 1)] == frames)
+        self.at = rows[self.inside]
+
+    def column(self, table: _Table, column: str) -> np.ndarray:
+        """A column of ``table`` on the grid, shape (len(grid),), NaN for absent frames."""
+        values = table.numeric(column)
+        if self.at is None:
+            return values
+        out = np.full(self.size, np.nan)
+        out[self.at] = values[self.inside]
+        return out
 
 
 def _frame_step(table: _Table) -> float | None:
@@ -159,8 +181,13 @@ def _frame_step(table: _Table) -> float | None:
         f = table.coerced("frame")
         ok = np.isfinite(t) & np.isfinite(f)
         if ok.sum() > 1:
-            order = np.argsort(f[ok])
-            dt = np.diff(t[ok][order]) / np.diff(f[ok][order])
+            if not ok.all():
+                t, f = t[ok], f[ok]
+            if not _increasing(f):
+                order = np.argsort(f)
+                t, f = t[order], f[order]
+            dt = np.diff(t)
+            dt /= np.diff(f)
             dt = dt[np.isfinite(dt) & (dt > 0)]
             if dt.size:
                 return float(np.median(dt))
@@ -232,6 +259,8 @@ def _check_timestamps(
 
 def _by_frame(table: _Table, frames: np.ndarray, wanted: np.ndarray, column: str) -> np.ndarray:
     """``table[column]`` at the frame numbers ``wanted`` (all present in ``frames``)."""
+    if frames.size == wanted.size and bool(np.all(frames == wanted)):
+        return table.numeric(column)
     order = np.argsort(frames)
     rows = order[np.searchsorted(frames, wanted, sorter=order)]
     return table.numeric(column)[rows]
@@ -442,16 +471,18 @@ def _evaluate(
             f"frames {_span(truth_frames)}; only {common.size} frames {how} "
             "(--allow-partial scores those)"
         )
-    truth, truth_frames = paired, paired_frames
+    truth = paired
     grid = np.arange(common[0], common[-1] + 1)
     in_both = np.isin(grid, common)
+    on_states, on_truth = _OnGrid(state_frames, grid), _OnGrid(paired_frames, grid)
+    del state_frames, truth_frames, paired_frames, common  # what is held per muscle is a column
     if "success" in states.columns:
-        success = _on_grid(states, state_frames, grid, "success")
-        success = np.where(in_both, success, np.nan)
+        success = np.where(in_both, on_states.column(states, "success"), np.nan)
     else:
         success = np.where(in_both, 1.0, np.nan)
     valid = in_both & (success == 1)
     rate = success_rate(success[in_both])
+    del success
     if fps is None:
         # by timestamp, the grid is the states' frames: their own rate first
         fps = _fps(states, states, truth) if align == "timestamp" else _fps(states, truth, states)
@@ -473,8 +504,8 @@ def _evaluate(
         static: list[str] = []
         signals: list[tuple[np.ndarray, np.ndarray]] = []
         for m in names:  # one muscle's two columns at a time
-            x = _on_grid(states, state_frames, grid, f"{e}.{m}")
-            t = _on_grid(truth, truth_frames, grid, f"{r}.{m}")
+            x = on_states.column(states, f"{e}.{m}")
+            t = on_truth.column(truth, f"{r}.{m}")
             muscles[m] = compare(x, t, valid=valid, fps=fps, max_lag_frames=K)
             if is_flat(t[valid]) or np.ptp(t[valid]) < moving_threshold:
                 static.append(m)
@@ -486,7 +517,7 @@ def _evaluate(
         comparison = Comparison(e, r, muscles, summary, tuple(static), X, T)
         comparisons[comparison.key] = comparison
 
-    timestamps = _timestamps(truth, truth_frames, grid, fps)
+    timestamps = _timestamps(truth, on_truth, grid, fps)
     primary = comparisons[f"{estimate}_vs_{reference}"]
     config: dict[str, Any] = {
         "states": states_name,
@@ -512,14 +543,14 @@ def _evaluate(
     return Report(comparisons, primary.key, grid, timestamps, valid, config, coverage)
 
 
-def _timestamps(
-    truth: _Table, frames: np.ndarray, grid: np.ndarray, fps: float | None
-) -> np.ndarray:
+def _timestamps(truth: _Table, on_grid: _OnGrid, grid: np.ndarray, fps: float | None
+                ) -> np.ndarray:
     """Seconds for each grid frame: the truth's timestamps, filled in by frame/fps."""
     if "timestamp" in truth.columns:
-        t = _on_grid(truth, frames, grid, "timestamp")
+        t = on_grid.column(truth, "timestamp")
         known = np.isfinite(t)
-        if known.sum() >= 2:
+        if known.all() and t.size >= 2:
+            return t  # np.interp at its own points: the very values
             return np.interp(grid, grid[known], t[known])
     return grid / fps if fps and math.isfinite(fps) else grid.astype(np.float64)
 
