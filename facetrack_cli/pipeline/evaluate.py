@@ -492,6 +492,16 @@ def _evaluate(
     pairs = [(estimate, reference)] + [
         (e, r) for e in ESTIMATES for r in REFERENCES if (e, r) != (estimate, reference)
     ]
+    # the signals kept (series), one array per prefix and muscles, shared by the
+    # comparisons that use it
+    kept: dict[tuple[str, ...], np.ndarray] = {}
+
+    def signals(table: str, columns: list[str]) -> np.ndarray | None:
+        key = (table, *columns)
+        if series and key not in kept:
+            kept[key] = np.full((grid.size, len(columns)), np.nan)
+        return kept.get(key)
+
     for e, r in pairs:
         ours = muscle_columns(states, e)
         theirs = set(muscle_columns(truth, r))
@@ -502,18 +512,17 @@ def _evaluate(
         truth.check([f"{r}.{m}" for m in names])
         muscles: dict[str, MuscleMetrics] = {}
         static: list[str] = []
-        signals: list[tuple[np.ndarray, np.ndarray]] = []
-        for m in names:  # one muscle's two columns at a time
+        X = signals("states", [f"{e}.{m}" for m in names])
+        T = signals("truth", [f"{r}.{m}" for m in names])
+        for j, m in enumerate(names):  # one muscle's two columns at a time
             x = on_states.column(states, f"{e}.{m}")
             t = on_truth.column(truth, f"{r}.{m}")
             muscles[m] = compare(x, t, valid=valid, fps=fps, max_lag_frames=K)
             if is_flat(t[valid]) or np.ptp(t[valid]) < moving_threshold:
                 static.append(m)
-            if series:
-                signals.append((x, t))
+            if X is not None and T is not None:
+                X[:, j], T[:, j] = x, t
         summary = summarize(muscles, set(names) - set(static), rate, int(in_both.sum()))
-        X, T = ((np.column_stack(s) for s in zip(*signals, strict=True)) if series
-                else (None, None))
         comparison = Comparison(e, r, muscles, summary, tuple(static), X, T)
         comparisons[comparison.key] = comparison
 
