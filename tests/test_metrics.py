@@ -188,3 +188,30 @@ def test_correlations_bounded_and_ccc_never_above_r(seed: int, gain: float, offs
     assert lag_frames(gain * estimate + offset, truth, 5) == pytest.approx(
         lag_frames(estimate, truth, 5), abs=1e-9
     )
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_cross_correlation_is_pearson_r_of_each_overlap(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    x, y = rng.normal(size=97), rng.normal(size=97)
+    valid = rng.random(97) > 0.2
+    lags, c = cross_correlation(x, y, 6, valid)
+    for k, c_k in zip(lags.tolist(), c, strict=True):
+        est, ref = slice(max(k, 0), 97 + min(k, 0)), slice(max(-k, 0), 97 - max(k, 0))
+        both = valid[est] & valid[ref]
+        assert c_k == pytest.approx(np.corrcoef(x[est][both], y[ref][both])[0, 1], abs=1e-12)
+
+
+def test_metrics_leave_their_inputs_as_they_were() -> None:
+    rng = np.random.default_rng(4)
+    x, y = rng.normal(size=40), rng.normal(size=40)
+    kept = x.copy(), y.copy()
+    pearson_r(x, y), concordance(x, y), rmse(x, y), mae(x, y)
+    compare(x, y, max_lag_frames=3)
+    np.testing.assert_array_equal(x, kept[0])
+    np.testing.assert_array_equal(y, kept[1])
+    # r and CCC as the textbook formulas give them
+    assert pearson_r(x, y) == pytest.approx(np.corrcoef(x, y)[0, 1], abs=1e-12)
+    assert concordance(x, y) == pytest.approx(
+        2 * np.cov(x, y, bias=True)[0, 1] / (x.var() + y.var() + (x.mean() - y.mean()) ** 2),
+        abs=1e-12)

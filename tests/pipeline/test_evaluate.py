@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from facetrack_cli.errors import FacetrackError
-from facetrack_cli.metrics import compare, lag_frames
+from facetrack_cli.io.states import read_states, write_states
+from facetrack_cli.io.truth import read_truth
+from facetrack_cli.metrics import compare, lag_frames, parabolic_offset
 from facetrack_cli.pipeline.evaluate import evaluate
 
 FPS = 30.0
@@ -282,3 +285,78 @@ def test_bad_alignment_is_a_value_error() -> None:
     states, truth = take(n=30)
     with pytest.raises(ValueError, match="align"):
         evaluate(states, truth, align="row")
+
+
+def noisy_take(n: int, delay: int, seed: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """:func:`take` with noise on the estimates, failed frames and a missing value."""
+    states, truth = take(n=n, delay=float(delay))
+    rng = np.random.default_rng(seed)
+    for column in [c for c in states.columns if c.startswith(("x.", "y."))]:
+        states[column] += rng.normal(scale=0.02, size=n)
+    states.loc[rng.choice(n, size=n // 10, replace=False), "success"] = 0
+    states.loc[n // 3, f"x.{MOVING[0]}"] = np.nan
+    return states, truth
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".exr"])
+def test_files_scored_in_pieces_equal_the_whole_tables_and_the_oracles(
+    tmp_path: Path, suffix: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """evaluate_files reads the files a few rows (CSV) or channels (EXR) at a time and holds
+    one muscle's columns at a time: the same report as the whole tables give, and the
+    metrics that np.corrcoef, a mean of squares and scipy's correlation give."""
+    from scipy.signal import correlate, correlation_lags
+
+    from facetrack_cli.io import states as states_io
+    from facetrack_cli.pipeline import evaluate as evaluate_module
+
+    states, truth = noisy_take(n=301, delay=3, seed=5)
+    states_path, truth_path = tmp_path / f"states{suffix}", tmp_path / "truth.csv"
+    write_states(states_path, states, {"fps": FPS})
+    truth.to_csv(truth_path, index=False)
+    whole = evaluate(read_states(states_path), read_truth(truth_path), max_lag_frames=8,
+                     fps=FPS, states_name=str(states_path), truth_name=str(truth_path))
+
+    monkeypatch.setattr(states_io, "SPILL_CSV_ROWS", 7)  # chunk boundaries inside the lags
+    monkeypatch.setattr(states_io, "SPILL_EXR_CHANNELS", 2)
+
+    def whole_table(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a clean file is read whole")
+
+    monkeypatch.setattr(evaluate_module, "read_states", whole_table)
+    monkeypatch.setattr(evaluate_module, "read_truth", whole_table)
+    report = evaluate_module.evaluate_files(states_path, truth_path, max_lag_frames=8)
+    assert report.to_dict() == whole.to_dict()
+    assert all(c.estimates is None and c.references is None
+               for c in report.comparisons.values())  # no column of the take is kept
+
+    scored = read_states(states_path)  # this module's own import: the reader itself
+    for m in MOVING:
+        x = scored[f"x.{m}"].to_numpy(dtype=np.float64)
+        a = truth[f"a.{m}"].to_numpy()
+        ok = (scored["success"].to_numpy() == 1) & np.isfinite(x)
+        got = report.main.muscles[m]
+        assert got.frames == ok.sum()
+        assert got.rmse == pytest.approx(np.sqrt(np.mean((x[ok] - a[ok]) ** 2)), rel=1e-12)
+        assert got.r == pytest.approx(np.corrcoef(x[ok], a[ok])[0, 1], abs=1e-12)
+        # Pearson's r per overlap of the valid frames, lag by lag, from scipy's sums
+        valid, x0, a0 = ok.astype(np.float64), np.where(ok, x, 0.0), np.where(ok, a, 0.0)
+        near = np.abs(correlation_lags(x.size, a.size)) <= 8
+        n_k, s_x, s_a, s_xa, s_xx, s_aa = (correlate(u, v)[near] for u, v in (
+            (valid, valid), (x0, valid), (valid, a0), (x0, a0), (x0**2, valid), (valid, a0**2)))
+        c = (s_xa - s_x * s_a / n_k) / np.sqrt((s_xx - s_x**2 / n_k) * (s_aa - s_a**2 / n_k))
+        i = int(np.argmax(c))
+        assert correlation_lags(x.size, a.size)[near][i] == 3
+        assert got.lag_frames == pytest.approx(3 + parabolic_offset(*c[i - 1:i + 2]), abs=1e-9)
+
+
+def test_kept_signals_are_each_tables_own() -> None:
+    """An analysis's q.* scored against the truth's q.*: the same column names, two tables."""
+    states, truth = take(n=120)
+    analysis = states[["frame", "timestamp", "success"]].assign(
+        **{f"q.{m}": 0.5 * truth[f"q.{m}"] for m in MOVING})
+    report = evaluate(analysis, truth, reference="q")
+    q = report.comparisons["q_vs_q"]
+    assert q.estimates is not None and q.references is not None
+    np.testing.assert_array_equal(q.estimates, 0.5 * truth[[f"q.{m}" for m in MOVING]])
+    np.testing.assert_array_equal(q.references, truth[[f"q.{m}" for m in MOVING]])
