@@ -333,8 +333,8 @@ def _pair(
 
 
 def evaluate(
-    states: pd.DataFrame,
-    truth: pd.DataFrame,
+    states: pd.DataFrame | SpilledTable,
+    truth: pd.DataFrame | SpilledTable,
     *,
     reference: str = "a",
     estimate: str | None = None,
@@ -351,10 +351,12 @@ def evaluate(
 
     Parameters
     ----------
-    states : DataFrame
+    states : DataFrame or SpilledTable
         Tracking output: ``frame``, optional ``timestamp`` and ``success`` (0/1), and
-        ``x.<muscle>`` (and/or ``y.<muscle>``) columns.
-    truth : DataFrame
+        ``x.<muscle>`` (and/or ``y.<muscle>``) columns; a
+        :class:`~facetrack_cli.io.spill.SpilledTable` (numbers only, as
+        :func:`~facetrack_cli.io.states.spill_states` reads them) is read a column at a time.
+    truth : DataFrame or SpilledTable
         synth's truth: ``frame``, ``timestamp``, ``a.<muscle>``, ``q.<muscle>``, ...
     reference : {"a", "q"}
         Truth prefix of the primary comparison (activation, or deformation state).
@@ -400,29 +402,23 @@ def evaluate(
         disagree by more than half a frame (``align="frame"``); tables that cover
         different frames, without ``allow_partial`` (naming both files and both ranges).
     """
-    return _evaluate(_Frame(states, states_name), _Frame(truth, truth_name),
-                     reference=reference, estimate=estimate, max_lag_frames=max_lag_frames,
-                     fps=fps, moving_threshold=moving_threshold, states_name=states_name,
-                     truth_name=truth_name, allow_partial=allow_partial, align=align,
-                     series=series)
+    return _scored_tables(
+        _table(states, states_name), _table(truth, truth_name), reference=reference,
+        estimate=estimate, max_lag_frames=max_lag_frames, fps=fps,
+        moving_threshold=moving_threshold, states_name=states_name, truth_name=truth_name,
+        allow_partial=allow_partial, align=align, series=series)
 
 
-def _evaluate(
-    states: _Table,
-    truth: _Table,
-    *,
-    reference: str,
-    estimate: str | None,
-    max_lag_frames: int,
-    fps: float | None,
-    moving_threshold: float,
-    states_name: str,
-    truth_name: str,
-    allow_partial: bool,
-    align: str,
-    series: bool,
+def _table(table: pd.DataFrame | SpilledTable, name: str) -> _Table:
+    return _Frame(table, name) if isinstance(table, pd.DataFrame) else _Spilled(table)
+
+
+def _scored_tables(
+    states: _Table, truth: _Table, *, reference: str, estimate: str | None,
+    max_lag_frames: int, fps: float | None, moving_threshold: float, states_name: str,
+    truth_name: str, allow_partial: bool, align: str, series: bool,
 ) -> Report:
-    """:func:`evaluate` on tables read column by column."""
+    """:func:`evaluate`, on the tables as it reads them."""
     if reference not in REFERENCES:
         raise ValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
     if estimate is None:
@@ -579,10 +575,7 @@ def evaluate_files(
     if states_path.suffix.lower() == ".exr" and options.get("fps") is None:
         stored = read_exr_attributes(states_path).get("fps")
         options["fps"] = float(stored[0]) if stored is not None else None
-    options = {"reference": "a", "estimate": None, "max_lag_frames": MAX_LAG_FRAMES,
-               "fps": None, "moving_threshold": MOVING_THRESHOLD, "allow_partial": False,
-               "align": "frame", **options, "series": series,
-               "states_name": str(states_path), "truth_name": str(truth_path)}
+    options.update(series=series, states_name=str(states_path), truth_name=str(truth_path))
     state_columns = lambda c: _scored(c, ("timestamp", "success"), ESTIMATES)  # noqa: E731
     truth_columns = lambda c: _scored(c, (), REFERENCES)  # noqa: E731
     with tempfile.TemporaryDirectory(prefix="facetrack-eval-") as tmp:
@@ -593,10 +586,9 @@ def evaluate_files(
         truth = spill_truth(truth_path, folder / "truth", truth_columns) \
             if states is not None else None
         if states is not None and truth is not None:
-            return _evaluate(_Spilled(states), _Spilled(truth), **options)
-    return _evaluate(_Frame(read_states(states_path, columns=state_columns), str(states_path)),
-                     _Frame(read_truth(truth_path, columns=truth_columns), str(truth_path)),
-                     **options)
+            return evaluate(states, truth, **options)
+    return evaluate(read_states(states_path, columns=state_columns),
+                    read_truth(truth_path, columns=truth_columns), **options)
 
 
 def _scored(column: str, names: tuple[str, ...], prefixes: tuple[str, ...]) -> bool:
