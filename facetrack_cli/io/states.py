@@ -71,9 +71,9 @@ MAX_STATE_COLUMNS = 10_000
 #: Longest header line of a state CSV, in bytes: far beyond ``MAX_STATE_COLUMNS`` names.
 _MAX_HEADER_BYTES = 1 << 20
 #: Rows of a state CSV that :func:`spill_states` parses at a time. pandas holds a chunk's
-#: text, every column of it, while it parses: this many rows of a views model's states are
-#: about what a minute's file holds whole, so that an hour's take read this way peaks as a
-#: minute's (calibrated by ``benchmarks/bench_eval_memory.py``).
+#: text, every column of it, while it parses: fewer rows than a minute's take has (1,800 at
+#: 30 frames/s), so that an hour's take read this way peaks no higher than a minute's read
+#: whole (calibrated by ``benchmarks/bench_eval_memory.py``).
 SPILL_CSV_ROWS = 1024
 #: Channels of a state EXR that :func:`spill_states` keeps per pass over its pixels: each
 #: pass inflates the whole image, each channel kept is held whole (calibrated with
@@ -282,8 +282,9 @@ def spill_states(
     A CSV is parsed :data:`SPILL_CSV_ROWS` rows at a time, an EXR's pixels inflated once
     per :data:`SPILL_EXR_CHANNELS` channels. The values are those :func:`read_states`
     reads: ``frame``, ``success`` and an EXR's ``integer_columns`` as int64, the other
-    columns of a CSV as float64, of an EXR as float32; the columns in the same order, an
-    EXR's header attributes in ``attrs``.
+    columns of a CSV as float64 (also one it reads as int64: a column's first chunk may be
+    whole numbers and a later one not), of an EXR as float32; the columns in the same
+    order, an EXR's header attributes in ``attrs``.
 
     Returns
     -------
@@ -295,8 +296,7 @@ def spill_states(
     """
     source = Path(path)
     kind = _check_readable(source)
-    keep = (lambda name: True) if columns is None else (
-        lambda name: name == "frame" or columns(name))
+    keep = None if columns is None else (lambda name: name == "frame" or columns(name))
     try:
         table = (_spill_csv if kind == "csv" else _spill_exr)(source, directory, keep)
     except FacetrackError:
@@ -304,7 +304,8 @@ def spill_states(
     return table if table is not None and "frame" in table.columns and len(table) else None
 
 
-def _spill_csv(source: Path, directory: Path, keep: Callable[[str], bool]) -> SpilledTable | None:
+def _spill_csv(source: Path, directory: Path, keep: Callable[[str], bool] | None
+               ) -> SpilledTable | None:
     _check_csv_size(source)
     table = SpilledTable(directory)
     try:
@@ -326,7 +327,8 @@ def _spill_csv(source: Path, directory: Path, keep: Callable[[str], bool]) -> Sp
     return table
 
 
-def _spill_exr(source: Path, directory: Path, keep: Callable[[str], bool]) -> SpilledTable | None:
+def _spill_exr(source: Path, directory: Path, keep: Callable[[str], bool] | None
+               ) -> SpilledTable | None:
     header = _exr_header(source)
     try:
         (x0, y0), (x1, y1) = (tuple(int(v) for v in corner) for corner in header["dataWindow"])
@@ -336,7 +338,7 @@ def _spill_exr(source: Path, directory: Path, keep: Callable[[str], bool]) -> Sp
     channels = _from_exr(source, lambda exr: [c.name for c in exr.header()["channels"]],
                          header_only=True)
     order, integer = (_names(source, header, key) for key in ("columns", "integer_columns"))
-    wanted = {name for name in channels if keep(name)}
+    wanted = {name for name in channels if keep is None or keep(name)}
     names = [c for c in order if c in wanted] + sorted(wanted - set(order))
     integer += INTEGER_COLUMNS
     table = SpilledTable(directory, {name: _plain(value) for name, value in header.items()

@@ -17,6 +17,7 @@ import hashlib
 import io
 import json
 import math
+import tempfile
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,11 +30,12 @@ import pandas as pd
 from hypothesis import strategies as st
 
 from facetrack_cli import api
+from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.expressions import LIBRARY, MAX_KEYFRAME_TIME, load_timeline
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.bundle import load_bundle_bytes, save_bundle
 from facetrack_cli.io.labels import read_labels
-from facetrack_cli.io.states import read_states, write_states
+from facetrack_cli.io.states import read_states, spill_states, write_states
 from facetrack_cli.io.truth import read_truth
 from facetrack_cli.pipeline.label import MAX_FRAME, read_keyframes
 
@@ -312,6 +314,29 @@ def _states_run(path: Path) -> None:
     assert len(table.columns) == len(set(table.columns))
 
 
+def _spilled_run(path: Path) -> None:
+    """spill_states reads a file as read_states does, or leaves it to read_states: all
+    columns, and some (as eval asks for them)."""
+    for columns in (None, lambda name: name.startswith(("x.", "timestamp", "success"))):
+        with tempfile.TemporaryDirectory() as tmp:
+            spilled = spill_states(path, Path(tmp), columns)
+            try:
+                whole = read_states(path, columns)
+            except FacetrackError:
+                assert spilled is None, "spill_states read a file that read_states refuses"
+                raise
+            if spilled is None:
+                continue
+            assert spilled.columns == list(whole.columns)
+            assert spilled.attrs.keys() == whole.attrs.keys()
+            for column in whole.columns:
+                values, expected = spilled.values(column), whole[column].to_numpy()
+                if expected.dtype.kind == "i" and values.dtype == np.float64:
+                    expected = expected.astype(np.float64)  # a CSV's numbers, as eval reads them
+                assert values.dtype == expected.dtype, column
+                np.testing.assert_array_equal(values, expected)
+
+
 def _truth_run(path: Path) -> None:
     truth = read_truth(path)
     assert truth["frame"].dtype == np.int64
@@ -346,6 +371,8 @@ PARSERS = {
         Parser("label_keyframes", _label_keyframes_setup, "keys.csv", _label_keyframes_run),
         Parser("states_csv", _states_csv_setup, "states.csv", _states_run),
         Parser("states_exr", _states_exr_setup, "states.exr", _states_run),
+        Parser("spilled_states_csv", _states_csv_setup, "states.csv", _spilled_run),
+        Parser("spilled_states_exr", _states_exr_setup, "states.exr", _spilled_run),
         Parser("truth", _states_csv_setup, "truth.csv", _truth_run),
         Parser("meta_json", _meta_setup, "meta.json", _meta_run),
     )
