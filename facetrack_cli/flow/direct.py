@@ -74,6 +74,9 @@ MAX_TURN = 25.0
 #: descent from the gradient's estimate stalls on), refined down to steps of EYE_STEP.
 EYE_GRID = 4
 EYE_STEP = 0.04
+#: Closure of both lids (orbicularis oculi activation) from which the irises are taken to be
+#: covered: the gaze is not measured there but kept from the fit's start.
+GAZE_HIDDEN = 0.8
 #: Window around each lid opening, as a share of the eye distance on each side.
 EYE_PAD = 0.12
 #: Depth added to the eyeball's points so that the skin of a closing lid is drawn over them.
@@ -192,6 +195,26 @@ class _Eye:
     triangles: np.ndarray  # (t, 3) local indices
     opening: np.ndarray  # (o,) local indices of the margin points
     pad: float
+    skin: np.ndarray  # (t,) bool: the triangle is the lid's skin (not the eyeball's)
+    hole: np.ndarray  # (h, w) bool: the neutral frame's pixels that show the eyeball
+    skin_at: np.ndarray  # (h, w, 2) float32: the nearest pixel outside the hole, each
+    hole_origin: np.ndarray  # (2,) int: the neutral frame's pixel at hole[0, 0]
+
+    def lid_texture(self, tex: np.ndarray, skin: np.ndarray) -> np.ndarray:
+        """``tex`` (K, 2), the neutral frame's pixels drawn at fragments, with those of lid
+        skin (``skin``, (K,) bool) that fall where the neutral frame shows the eyeball
+        moved to the nearest pixel of skin: the closing lid is drawn as the skin beside
+        the opening, not as the eyeball it covers."""
+        ij = np.rint(tex).astype(np.int64) - self.hole_origin
+        h, w = self.hole.shape
+        inside = skin & (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+        at = np.flatnonzero(inside)
+        at = at[self.hole[ij[at, 1], ij[at, 0]]]
+        if not at.size:
+            return tex
+        out = tex.copy()
+        out[at] = self.skin_at[ij[at, 1], ij[at, 0]]
+        return out
 
 
 def _ncc(x: np.ndarray, y: np.ndarray) -> float:
@@ -274,10 +297,29 @@ class DirectFlow:
         depth = motion.depth[used] + EYEBALL_BEHIND * (used >= motion.n_skin)
         tree = cKDTree(motion.xy[used])
         _, margin = tree.query(opening)
+        triangles = local.reshape(-1, 3)
+        skin = np.asarray(~(used >= motion.n_skin)[triangles].all(axis=1))
+        # where the neutral frame shows the eyeball: a closing lid's skin drawn from there
+        # would show the eyeball's pixels, which the frame's lid covers (not predicted)
+        xy = motion.xy[used]
+        origin = np.floor(xy.min(axis=0)).astype(np.int64) - 1
+        w, h = (np.ceil(xy.max(axis=0)).astype(np.int64) - origin + 2).tolist()
+        frags = rasterize(xy - origin, depth, triangles, w, h)
+        hole = np.zeros(w * h, np.uint8)
+        hole[frags.pixel[~skin[frags.triangle]]] = 1
+        hole = cv2.dilate(hole.reshape(h, w), np.ones((5, 5), np.uint8))
+        # each pixel's nearest pixel outside the hole (its own, outside it)
+        labels = np.asarray(cv2.distanceTransformWithLabels(
+            hole, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)[1], np.int64)
+        outside = hole == 0
+        lut = np.zeros((int(labels.max()) + 1, 2), np.float32)
+        rows, cols = np.nonzero(outside)
+        lut[labels[rows, cols]] = np.column_stack([cols, rows]) + origin
         return _Eye(column=self.names.index(f"orbicularis_oculi{name[-2:]}"),
-                    xy=motion.xy[used], basis=motion.basis[used], turn=motion.turn[used],
-                    depth=depth, triangles=local.reshape(-1, 3), opening=np.unique(margin),
-                    pad=pad)
+                    xy=xy, basis=motion.basis[used], turn=motion.turn[used],
+                    depth=depth, triangles=triangles, opening=np.unique(margin),
+                    pad=pad, skin=skin, hole=~outside, skin_at=lut[labels],
+                    hole_origin=origin)
 
     def _search(self, frame: np.ndarray, theta: np.ndarray, column: int, eyes: list[_Eye],
                 local: bool = False) -> float:
@@ -322,8 +364,10 @@ class DirectFlow:
                     if len(frags.pixel) < 8:
                         total -= 1.0
                         continue
-                    tex = frags.interpolate(eye.xy, eye.triangles).reshape(-1, 1, 2)
-                    predicted = cv2.remap(self.neutral, tex, None, cv2.INTER_LINEAR,
+                    tex = eye.lid_texture(frags.interpolate(eye.xy, eye.triangles),
+                                          eye.skin[frags.triangle])
+                    predicted = cv2.remap(self.neutral, tex.reshape(-1, 1, 2), None,
+                                          cv2.INTER_LINEAR,
                                           borderMode=cv2.BORDER_REPLICATE).ravel()
                     total += _ncc(predicted.astype(np.float64), pixels[frags.pixel])
                 seen[value] = total / len(windows)
@@ -397,6 +441,10 @@ class DirectFlow:
                 theta[column] = prior[column]
             theta[column] = lo[column] = hi[column] = self._search(images[0], theta, column,
                                                                    eyes, near)
+        if min(theta[eye.column] for eye in self.eyes) >= GAZE_HIDDEN:
+            # both lids cover the irises: the frame does not show the gaze, which keeps the
+            # start's (the frame before's, along a video)
+            theta[gaze] = lo[gaze] = hi[gaze] = prior[gaze]
         theta, last = self._level(0, images[0], theta, lo, hi, FINAL_STEPS)
         return Fit(params=Params.of_vector(theta, self.k), residual=last[0], score=last[1])
 

@@ -47,6 +47,23 @@ def test_stills_of_known_activations_are_measured(analysis: _Analysis) -> None:
     assert np.abs(neutral).max() < 1e-3  # the neutral frame against itself
 
 
+def test_both_lids_shut_keep_the_gaze_of_the_start(analysis: _Analysis) -> None:
+    """With both lids shut the frame does not show the irises: the gaze is the start's (the
+    frame before's, along a video), not whatever the lids' skin correlates best with."""
+    flow = analysis.flow
+    gaze, lids = (MUSCLE_NAMES.index(m) for m in ("gaze_x", "orbicularis_oculi_l"))
+    for start_gaze in (0.0, 0.3):
+        start = flow.start()
+        start.a[gaze] = start_gaze
+        a = flow.fit(_grey("eyes_closed_00.png"), start).params.a
+        assert a[lids] >= 0.9 and a[lids + 1] >= 0.9
+        assert a[gaze] == start_gaze
+    # an open eye's gaze is measured, whatever the start
+    start = flow.start()
+    start.a[gaze] = 0.3
+    assert flow.fit(_grey("gaze_left_00.png"), start).params.a[gaze] >= 0.8
+
+
 def test_a_warped_neutral_frame_is_its_similarity(analysis: _Analysis) -> None:
     """cv2.warpAffine moves the neutral frame by a known similarity and light: the fit
     recovers both and no activation."""
