@@ -37,6 +37,7 @@ any video of one face:
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import csv
 import io
@@ -46,6 +47,7 @@ import multiprocessing
 import multiprocessing.pool
 import os
 import signal
+import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,7 +59,7 @@ from threadpoolctl import threadpool_limits
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.fem.expressions import LIBRARY, activation_vector
-from facetrack_cli.fem.model import build_face_model
+from facetrack_cli.fem.model import FaceModel, build_face_model
 from facetrack_cli.fem.muscles import GAZE_NAME, MUSCLE_NAMES, activation_bounds
 from facetrack_cli.flow.direct import DirectFlow, Fit, Params, pyramid
 from facetrack_cli.flow.motion import mesh_motion
@@ -124,13 +126,14 @@ def _find_eyes(finder: FaceFinder, grey: np.ndarray) -> Eyes | None:
 
 
 class _Analysis:
-    """The registered neutral frame and the flow model measured against it."""
+    """The registered neutral frame and the flow model measured against it (``model``: the
+    face model, :func:`build_face_model`'s, which does not depend on the frame)."""
 
     def __init__(self, neutral: np.ndarray, eyes: Eyes, place: str,
-                 mouth: np.ndarray | None = None) -> None:
+                 mouth: np.ndarray | None = None, model: FaceModel | None = None) -> None:
         size = (neutral.shape[1], neutral.shape[0])
         mouth = find_mouth(neutral, eyes) if mouth is None else np.asarray(mouth, np.float64)
-        model = build_face_model()
+        model = build_face_model() if model is None else model
         try:
             self.registration: Registration = register(model.mesh, size, eyes.left,
                                                        eyes.right, mouth)
@@ -166,7 +169,7 @@ def _strength(a: np.ndarray, action: np.ndarray) -> float:
     return (along - off) / norm
 
 
-def _choose_neutral(source: VideoSource, finder: FaceFinder,
+def _choose_neutral(source: VideoSource, finder: FaceFinder, model: FaceModel,
                     quiet: bool) -> tuple[int, np.ndarray]:
     """The frame (number and grey image), of :data:`NEUTRAL_CANDIDATES` spread over the
     video, against which the others' measurements leave the least residual."""
@@ -188,7 +191,7 @@ def _choose_neutral(source: VideoSource, finder: FaceFinder,
     costs = []
     for index, grey, eyes in progress(candidates, desc="neutral", quiet=quiet, unit="frame"):
         try:
-            analysis = _Analysis(grey, eyes, f"{source.path}: frame {index}")
+            analysis = _Analysis(grey, eyes, f"{source.path}: frame {index}", model=model)
         except FacetrackError:
             costs.append(math.inf)
             continue
@@ -347,16 +350,36 @@ def _measure_unit(source: VideoSource, analysis: _Analysis, finder: FaceFinder, 
     return out
 
 
-def _measure_block(video: Path, landmarks: tuple, every: int,
-                   units: list[Unit]) -> list[_Measured]:
-    """A worker's units, in order, from the neutral frame and its landmarks
-    ``(frame, left eye, right eye, mouth, place)`` (the parent's :class:`_Analysis`, built
-    again: it is deterministic)."""
-    neutral, left, right, mouth, place = landmarks
-    with threadpool_limits(limits=1, user_api="blas"):
-        analysis = _Analysis(neutral, Eyes(left=left, right=right), place, mouth)
-        source, finder = open_video(video), FaceFinder()
-        return [_measure_unit(source, analysis, finder, every, unit) for unit in units]
+@contextlib.contextmanager
+def _one_thread() -> Iterator[None]:
+    """BLAS and OpenCV on the calling thread alone while the block runs.
+
+    A fit's products are small (thousands × 27) and its images a few hundred pixels wide:
+    threads that wait for each other cost more than they share, and on a busy machine a
+    call waits for its slowest thread's turn on a core. The units' processes are the
+    parallelism; one BLAS thread's sums do not depend on the machine's cores.
+    """
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _start_worker() -> None:
+    """A worker process's set-up: SIGINT ignored (Ctrl-C is the parent's to handle), and one
+    thread for BLAS and OpenCV for its life (:func:`_one_thread`)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    cv2.setNumThreads(1)
+    threadpool_limits(limits=1, user_api="blas")
+
+
+def _measure_in_worker(video: Path, analysis: _Analysis, every: int, unit: Unit) -> _Measured:
+    """One unit measured in a worker process, against the parent's own :class:`_Analysis`
+    (sent whole: building it again would cost the face model's assembly)."""
+    return _measure_unit(open_video(video), analysis, FaceFinder(), every, unit)
 
 
 def _cores() -> int:
@@ -368,15 +391,13 @@ def _cores() -> int:
 
 @contextlib.contextmanager
 def _spawned(n: int) -> Iterator[multiprocessing.pool.Pool | None]:
-    """A pool of ``n`` spawned worker processes (None for none) that ignore SIGINT, so that
-    Ctrl-C is the parent's to handle; an error or Ctrl-C in the block ends them at once, as
-    their work is then not needed. Spawned, not forked: torch's thread pools do not survive
-    a fork."""
+    """A pool of ``n`` spawned worker processes (None for none, :func:`_start_worker`); an
+    error or Ctrl-C in the block ends them at once, as their work is then not needed.
+    Spawned, not forked: torch's thread pools do not survive a fork."""
     if n < 1:
         yield None
         return
-    pool = multiprocessing.get_context("spawn").Pool(
-        n, initializer=signal.signal, initargs=(signal.SIGINT, signal.SIG_IGN))
+    pool = multiprocessing.get_context("spawn").Pool(n, initializer=_start_worker)
     try:
         yield pool
         pool.close()
@@ -387,12 +408,25 @@ def _spawned(n: int) -> Iterator[multiprocessing.pool.Pool | None]:
         pool.join()
 
 
+def _frames(unit: Unit, frame_count: int | None) -> int:
+    """Video frames a unit passes over (its warm-up included); a unit to the end of a video
+    of unknown length counts as the longest."""
+    stop = unit.stop if unit.stop is not None else frame_count
+    return sys.maxsize if stop is None else stop - unit.begin
+
+
 def _measure_units(source: VideoSource, analysis: _Analysis, finder: FaceFinder, every: int,
-                   units: list[Unit], jobs: int | None, quiet: bool,
-                   landmarks: tuple) -> tuple[list[_Measured], tuple[Any, ...] | None]:
+                   units: list[Unit], pool: multiprocessing.pool.Pool | None, workers: int,
+                   quiet: bool) -> tuple[list[_Measured], tuple[Any, ...] | None]:
     """Every unit's measurement, in order, and the last unit's pass's shortfall (the
-    arguments of :class:`TruncatedVideo`, or None): the first block of units here, the
-    others' in worker processes (:func:`_spawned`), at most ``jobs`` processes in all.
+    arguments of :class:`TruncatedVideo`, or None): measured here and in the ``workers``
+    processes of ``pool``.
+
+    The units are handed out longest first to whichever process is free: a worker is handed
+    its next unit as soon as it returns one (looked at between the frames measured here),
+    and this process measures the next one as it finishes its own. Longest first, because
+    the last unit holds up to twice :data:`UNIT` frames: taken last, it would leave the other
+    processes idle while it ends alone.
 
     A worker reaches its first frame by passing over the packets before a keyframe
     undecoded, which numbers the frames as one pass does unless a damaged packet lies there:
@@ -400,30 +434,44 @@ def _measure_units(source: VideoSource, analysis: _Analysis, finder: FaceFinder,
     frames is measured again here, decoding every frame before it. Of the units the stream
     ends before, none is returned.
     """
-    processes = max(1, min(jobs or _cores(), len(units)))
-    blocks = [units[i * len(units) // processes:(i + 1) * len(units) // processes]
-              for i in range(processes)]
+    waiting = collections.deque(sorted(range(len(units)), reverse=True,
+                                       key=lambda i: _frames(units[i], source.frame_count)))
+    parts: dict[int, _Measured] = {}
+    running: dict[int, multiprocessing.pool.AsyncResult] = {}
     total = source.frame_count and -(-source.frame_count // every)
-    with progress(total=total or None, desc="analyze", quiet=quiet) as bar, \
-            threadpool_limits(limits=1, user_api="blas"):
-        # One BLAS thread: a fit's products are small (thousands × 27), threads that wait
-        # for each other cost more than they share, and one thread's sums do not depend
-        # on the machine's cores.
-        with _spawned(processes - 1) as pool:
-            later = [pool.apply_async(_measure_block, (source.path, landmarks, every, block))
-                     for block in blocks[1:]] if pool is not None else []
-            parts = [_measure_unit(source, analysis, finder, every, unit,
-                                   on_frame=lambda: bar.update(1)) for unit in blocks[0]]
-            for result in later:
-                block_parts = result.get()
-                parts += block_parts
-                bar.update(sum(len(p.rows) for p in block_parts))
-        shortfall = parts[-1].shortfall
+    with progress(total=total or None, desc="analyze", quiet=quiet) as bar, _one_thread():
+
+        def hand_out() -> None:
+            for i, result in list(running.items()):
+                if result.ready():
+                    parts[i] = result.get()
+                    del running[i]
+                    bar.update(len(parts[i].rows))
+            while pool is not None and waiting and len(running) < workers:
+                i = waiting.popleft()
+                running[i] = pool.apply_async(_measure_in_worker,
+                                              (source.path, analysis, every, units[i]))
+
+        def on_frame() -> None:
+            bar.update(1)
+            hand_out()
+
+        hand_out()
+        while waiting:
+            i = waiting.popleft()
+            parts[i] = _measure_unit(source, analysis, finder, every, units[i],
+                                     on_frame=on_frame)
+            hand_out()
+        for i, result in running.items():
+            parts[i] = result.get()
+            bar.update(len(parts[i].rows))
+        shortfall = parts[len(units) - 1].shortfall
         kept = [parts[0]]
-        for unit, part in zip(units[1:], parts[1:], strict=True):
+        for i, unit in enumerate(units[1:], start=1):
             rows = kept[-1].rows
             if not rows or int(rows[-1][0]) + every < unit.seam:  # the stream ended before
                 break
+            part = parts[i]
             if part.warmup != [row[1] for row in rows if int(row[0]) >= unit.begin]:
                 part = _measure_unit(source, analysis, finder, every, unit, pass_over=False)
                 shortfall = part.shortfall if unit.stop is None else shortfall
@@ -467,6 +515,38 @@ def _given_landmarks(grey: np.ndarray, finder: FaceFinder,
                                  "--roi eye_l=... --roi eye_r=...")
         return eyes, mouth
     return _find_eyes(finder, grey), mouth
+
+
+def _registered(source: VideoSource, finder: FaceFinder, neutral: int | str,
+                rois: dict[str, tuple[float, float, float, float]],
+                quiet: bool) -> tuple[int, np.ndarray, _Analysis]:
+    """The neutral frame (``neutral``: its number, or ``auto``), its grey image and its
+    :class:`_Analysis`."""
+    neutral_frame: np.ndarray | None
+    model: FaceModel | None = None  # built once, for the candidates and the chosen frame
+    if neutral == "auto":
+        model = build_face_model()
+        neutral_index, neutral_frame = _choose_neutral(source, finder, model, quiet)
+    else:
+        neutral_index = int(neutral)
+        if neutral_index < 0:
+            raise UsageProblem(f"--neutral: expected a frame number >= 0 or 'auto', got {neutral}")
+        neutral_frame = next((g for _, _, g in _grey_frames(
+            source, neutral_index.__eq__, neutral_index)), None)
+    if neutral_frame is None:
+        raise UsageProblem(f"{source.path}: --neutral {neutral_index} is past the video's "
+                           f"last frame ({source.frames_read - 1})")
+    place = f"{source.path}: frame {neutral_index}"
+    for region, (x, y, w, h) in rois.items():
+        if x + w > neutral_frame.shape[1] or y + h > neutral_frame.shape[0]:
+            raise UsageProblem(f"--roi {region}: the box runs past the "
+                               f"{neutral_frame.shape[1]}x{neutral_frame.shape[0]} frame")
+    eyes, mouth = _given_landmarks(neutral_frame, finder, rois, place)
+    if eyes is None:
+        raise FacetrackError(f"{place}: no face with both eyes found in the neutral frame; "
+                             "pass --neutral with a frame showing a frontal, neutral face "
+                             "(or give its eyes with --roi)")
+    return neutral_index, neutral_frame, _Analysis(neutral_frame, eyes, place, mouth, model)
 
 
 def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
@@ -518,37 +598,17 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
     if target.exists() and any(target.iterdir()) and not force:
         raise UsageProblem(f"{target}: exists and is not empty (use --force to replace it)")
     source = open_video(video)
-    finder = FaceFinder()
-    neutral_frame: np.ndarray | None
-    if neutral == "auto":
-        neutral_index, neutral_frame = _choose_neutral(source, finder, quiet)
-    else:
-        neutral_index = int(neutral)
-        if neutral_index < 0:
-            raise UsageProblem(f"--neutral: expected a frame number >= 0 or 'auto', got {neutral}")
-        neutral_frame = next((g for _, _, g in _grey_frames(
-            source, neutral_index.__eq__, neutral_index)), None)
-    if neutral_frame is None:
-        raise UsageProblem(f"{source.path}: --neutral {neutral_index} is past the video's "
-                           f"last frame ({source.frames_read - 1})")
-    place = f"{source.path}: frame {neutral_index}"
-    for region, (x, y, w, h) in rois.items():
-        if x + w > neutral_frame.shape[1] or y + h > neutral_frame.shape[0]:
-            raise UsageProblem(f"--roi {region}: the box runs past the "
-                               f"{neutral_frame.shape[1]}x{neutral_frame.shape[0]} frame")
-    eyes, mouth = _given_landmarks(neutral_frame, finder, rois, place)
-    if eyes is None:
-        raise FacetrackError(f"{place}: no face with both eyes found in the neutral frame; "
-                             "pass --neutral with a frame showing a frontal, neutral face "
-                             "(or give its eyes with --roi)")
-    analysis = _Analysis(neutral_frame, eyes, place, mouth)
-    flow = analysis.flow
-
-    neutral_boxes = [analysis.boxes[r] for r in REGIONS]
     units = plan_units(source.frame_count, every)
-    landmarks = (neutral_frame, eyes.left, eyes.right, analysis.mouth, place)
-    parts, shortfall = _measure_units(source, analysis, finder, every, units, jobs, quiet,
-                                      landmarks)
+    processes = max(1, min(jobs or _cores(), len(units)))
+    # the workers start first: their imports overlap the neutral frame's registration here
+    with _spawned(processes - 1) as pool:
+        finder = FaceFinder()
+        neutral_index, neutral_frame, analysis = _registered(source, finder, neutral, rois,
+                                                             quiet)
+        parts, shortfall = _measure_units(source, analysis, finder, every, units, pool,
+                                          processes - 1, quiet)
+    flow = analysis.flow
+    neutral_boxes = [analysis.boxes[r] for r in REGIONS]
     rows = [row for part in parts for row in part.rows]
     if not rows:
         raise FacetrackError(f"{source.path}: no frames")
