@@ -182,6 +182,13 @@ def pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
     return out
 
 
+def _with_gradients(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float32: a pyramid level's grey, then its x and y gradients (Sobel / 8)."""
+    gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / 8.0)
+    gy = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3, scale=1.0 / 8.0)
+    return np.dstack([image, gx, gy])
+
+
 @dataclass(frozen=True)
 class _Eye:
     column: int  # the orbicularis oculi activation that closes this lid
@@ -384,8 +391,10 @@ class DirectFlow:
         # from the frame before, the face has moved little: the coarsest levels, which
         # catch motion of several pixels, are left out
         top = min(LOCAL_LEVELS, self.n_levels) - 1 if local else self.n_levels - 1
+        # each level's image and gradients, made once: the finest level is descended twice
+        stacks = [_with_gradients(image) for image in images[:top + 1]]
         for L in range(top, -1, -1):
-            theta, last = self._level(L, images[L], theta, self.lo, self.hi)
+            theta, last = self._level(L, stacks[L], theta, self.lo, self.hi)
         lo, hi = self.lo.copy(), self.hi.copy()
         # the gaze first: a wrong gaze moves the iris where a closing lid would cover it
         gaze = self.gaze
@@ -397,17 +406,14 @@ class DirectFlow:
                 theta[column] = prior[column]
             theta[column] = lo[column] = hi[column] = self._search(images[0], theta, column,
                                                                    eyes, near)
-        theta, last = self._level(0, images[0], theta, lo, hi, FINAL_STEPS)
+        theta, last = self._level(0, stacks[0], theta, lo, hi, FINAL_STEPS)
         return Fit(params=Params.of_vector(theta, self.k), residual=last[0], score=last[1])
 
-    def _level(self, L: int, image: np.ndarray, theta: np.ndarray, lower: np.ndarray,
+    def _level(self, L: int, stack: np.ndarray, theta: np.ndarray, lower: np.ndarray,
                upper: np.ndarray, steps: int = 0) -> tuple[np.ndarray, tuple[float, float]]:
         lev = self.levels[L]
         k = self.k
-        gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / 8.0)
-        gy = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3, scale=1.0 / 8.0)
-        stack = np.dstack([image, gx, gy])
-        h, w = image.shape
+        h, w = stack.shape[:2]
         n = len(theta)
         px, py = lev.points[:, 0], lev.points[:, 1]
         cx, cy = lev.centre
