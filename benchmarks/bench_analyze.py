@@ -28,6 +28,7 @@ the direct model-based flow of ``facetrack_cli.flow.direct``. Measured here, sid
    ``--jobs`` (the cores) on the whole video and with ``--jobs 1`` on its first frames.
 
     .venv/bin/python benchmarks/bench_analyze.py [--quick]   # --quick: shorter takes
+    .venv/bin/python benchmarks/bench_analyze.py --only speed  # one part, printed, not written
 """
 
 from __future__ import annotations
@@ -274,24 +275,36 @@ def speed(tmp: Path, frames: int) -> list[dict[str, Any]]:
     return rows
 
 
+PARTS = ("stills", "videos", "franck", "speed")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter takes, fewer stills")
+    parser.add_argument("--only", choices=PARTS, action="append",
+                        help="run this part alone (repeatable; videos includes trained); the "
+                        "results are printed, results/ is left as it is")
     args = parser.parse_args()
+    parts = args.only or PARTS
     duration = 8.0 if args.quick else 20.0
+    rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="bench-analyze-") as name:
         tmp = Path(name)
-        print("stills ...", flush=True)
-        rows = stills(5, 20 if args.quick else 60)
-        print("videos ...", flush=True)
-        video_rows, analysed = videos(tmp, duration)
-        rows += video_rows
-        print("trained ...", flush=True)
-        rows += trained(tmp, duration, analysed)
-        print("franck ...", flush=True)
-        rows += franck(tmp, 1200 if args.quick else 4800)
-        print("speed ...", flush=True)
-        rows += speed(tmp, 1200)
+        if "stills" in parts:
+            print("stills ...", flush=True)
+            rows += stills(5, 20 if args.quick else 60)
+        if "videos" in parts:
+            print("videos ...", flush=True)
+            video_rows, analysed = videos(tmp, duration)
+            rows += video_rows
+            print("trained ...", flush=True)
+            rows += trained(tmp, duration, analysed)
+        if "franck" in parts:
+            print("franck ...", flush=True)
+            rows += franck(tmp, 1200 if args.quick else 4800)
+        if "speed" in parts:
+            print("speed ...", flush=True)
+            rows += speed(tmp, 1200)
     columns = ["part", "case", "method", "mean r", "min r", "weakest", "rmse", "success", "fps",
                "cpu ms per frame", "ms per frame"]
     peers = list(dict.fromkeys(c for r in rows if r["part"] == "franck" for c in r if "~" in c))
@@ -300,7 +313,8 @@ def main() -> None:
              "(sign so that agreement is positive), where facetrack succeeds.")
     write_results("analyze", "analyze: measured states against truth and MediaPipe",
                   [{k: v for k, v in r.items() if k != "per muscle"} for r in rows],
-                  columns + peers, notes=notes, extra={"goals": GOALS, "detail": rows})
+                  columns + peers, notes=notes, extra={"goals": GOALS, "detail": rows},
+                  write=args.only is None)
 
 
 if __name__ == "__main__":

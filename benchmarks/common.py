@@ -113,18 +113,23 @@ def markdown_table(rows: list[dict[str, Any]], columns: list[str]) -> str:
 
 
 def write_results(name: str, title: str, rows: list[dict[str, Any]], columns: list[str],
-                  notes: str = "", extra: dict[str, Any] | None = None) -> Path:
-    """Write ``results/<name>.json`` and ``results/<name>.md``; return the JSON path."""
-    RESULTS.mkdir(parents=True, exist_ok=True)
+                  notes: str = "", extra: dict[str, Any] | None = None,
+                  write: bool = True) -> Path:
+    """Write ``results/<name>.json`` and ``results/<name>.md``; return the JSON path. Not
+    ``write`` (a run of some of a benchmark's parts): print both, write neither."""
     meta = machine_metadata()
     payload = {"name": name, "title": title, "machine": meta, "rows": rows, **(extra or {})}
     json_path = RESULTS / f"{name}.json"
-    json_path.write_text(json.dumps(payload, indent=2, default=float) + "\n")
     md = [f"## {title}", "", markdown_table(rows, columns), ""]
     if notes:
         md += [notes, ""]
     md += [f"_{meta['cpu']}, {meta['cores']} cores, Python {meta['python']}, {meta['date']}_", ""]
-    (RESULTS / f"{name}.md").write_text("\n".join(md))
+    if write:
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(payload, indent=2, default=float) + "\n")
+        (RESULTS / f"{name}.md").write_text("\n".join(md))
+    else:
+        print(json.dumps(payload, indent=2, default=float))
     print("\n".join(md))
     return json_path
 
