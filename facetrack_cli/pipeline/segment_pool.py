@@ -107,7 +107,8 @@ def started_early(video: Path, model_path: Path, jobs: int | None) -> Iterator[N
 
     count = 1
     if jobs != 1:
-        with contextlib.suppress(FacetrackError):
+        # a video that does not open starts no workers: the tracking then says why
+        with contextlib.suppress(FacetrackError, OSError, ValueError):
             count = segment_count(open_video(video).frame_count, jobs)
     if count > 1:
         with interrupt_deferred():  # a Ctrl-C while the pool starts, once it has started
