@@ -358,12 +358,17 @@ def _spill_exr(source: Path, directory: Path, keep: Callable[[str], bool] | None
     return table
 
 
+def _not_whole(values: np.ndarray) -> np.ndarray:
+    """(N,) bool: which float ``values`` are no whole number an int64 holds (beyond ±2**63 a
+    whole float is none: the cast would wrap)."""
+    return ~np.isfinite(values) | (values != np.round(values)) | (np.abs(values) >= 2.0**63)
+
+
 def _whole(values: np.ndarray) -> np.ndarray | None:
     """``values`` as int64 when every one is a whole number int64 holds, else None."""
     if values.dtype.kind == "i":
         return values.astype(np.int64)
-    ok = np.isfinite(values) & (values == np.round(values)) & (np.abs(values) < 2.0**63)
-    return values.astype(np.int64) if ok.all() else None
+    return None if _not_whole(values).any() else values.astype(np.int64)
 
 
 def _overflow_to_inf(df: pd.DataFrame) -> None:
@@ -384,8 +389,7 @@ def _overflow_to_inf(df: pd.DataFrame) -> None:
 
 def _as_int(source: Path, df: pd.DataFrame, name: str) -> pd.Series:
     values = pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
-    # beyond ±2**63 a whole float is no int64 (the cast would wrap)
-    bad = ~np.isfinite(values) | (values != np.round(values)) | (np.abs(values) >= 2.0**63)
+    bad = _not_whole(values)
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
         raise FacetrackError(
