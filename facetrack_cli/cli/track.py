@@ -148,10 +148,10 @@ def track(
                         raise UsageProblem(f"{path} exists (use --force to overwrite)")
                 check_target(target, suffixes)
             if not several:
-                table = track_one(videos[0], model_paths[0], options, csv=output, exr=exr,
+                attrs = track_one(videos[0], model_paths[0], options, csv=output, exr=exr,
                                   overlay=overlay)
-                if table.attrs.get("truncated"):
-                    click.echo(f"facetrack: warning: {table.attrs['truncated']}", err=True)
+                if attrs.get("truncated"):  # written as asked (--allow-truncated)
+                    click.echo(f"facetrack: warning: {attrs['truncated']}", err=True)
                 for target in (output, exr, overlay):
                     if target is not None:
                         click.echo(f"wrote {target}")

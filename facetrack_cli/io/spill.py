@@ -78,8 +78,19 @@ class SpilledTable:
         values.tofile(self._file(name))
         self._rows = values.size
 
-    def values(self, column: str) -> np.ndarray:
-        """All rows of ``column``, shape (len(self),), in the dtype first appended."""
+    def dtype(self, column: str) -> np.dtype[Any]:
+        """The dtype ``column`` was first appended in."""
         if column not in self.columns:
             raise KeyError(column)
-        return np.fromfile(self._file(column), dtype=self._dtypes[column])
+        return self._dtypes[column]
+
+    def values(self, column: str, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Rows ``start`` to ``stop`` (None: the last) of ``column``, in the dtype first
+        appended; all of them by default, shape (len(self),)."""
+        dtype = self.dtype(column)
+        stop = self._rows if stop is None else min(stop, self._rows)
+        if not 0 <= start <= stop:
+            raise ValueError(f"rows {start} to {stop} of a table of {self._rows}")
+        with self._file(column).open("rb") as f:
+            f.seek(start * dtype.itemsize)
+            return np.fromfile(f, dtype=dtype, count=stop - start)

@@ -28,7 +28,7 @@ import tempfile
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from numbers import Real
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 import pandas as pd
@@ -36,8 +36,8 @@ import pandas as pd
 from facetrack_cli import __version__
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io.atomic import atomic_path
-from facetrack_cli.io.csvtext import write_csv
-from facetrack_cli.io.exrchunk import read_channels
+from facetrack_cli.io.csvtext import csv_lines, write_csv
+from facetrack_cli.io.exrchunk import attribute, read_channels, write_row_image
 from facetrack_cli.io.spill import SpilledTable
 from facetrack_cli.limits import reason, shown
 
@@ -88,6 +88,54 @@ def _format(path: Path) -> str:
     return suffix[1:]
 
 
+class StateColumns(Protocol):
+    """A state table that need not be held whole: what :func:`write_state_files` reads of
+    one besides a DataFrame (:class:`FrameColumns` wraps one)."""
+
+    #: Names in the table's order, ``frame`` among them.
+    columns: list[str]
+
+    def __len__(self) -> int: ...
+
+    def dtype(self, name: str) -> Any:
+        """The dtype of column ``name``: numpy's, or a pandas extension dtype."""
+        ...
+
+    def values(self, name: str) -> np.ndarray:
+        """Every row of column ``name``, shape (len(self),)."""
+        ...
+
+    def block(self, start: int, stop: int) -> pd.DataFrame:
+        """Rows ``start`` to ``stop``, every column, in order and in its dtype."""
+        ...
+
+
+class FrameColumns:
+    """A DataFrame as :class:`StateColumns` (its columns as held, no copy)."""
+
+    def __init__(self, df: pd.DataFrame) -> None:
+        self.df = df
+        self.columns = list(df.columns)
+
+    def __len__(self) -> int:
+        return len(self.df)
+
+    def dtype(self, name: str) -> Any:
+        return self.df[name].dtype
+
+    def values(self, name: str) -> np.ndarray:
+        return self.df[name].to_numpy()
+
+    def block(self, start: int, stop: int) -> pd.DataFrame:
+        return self.df.iloc[start:stop]
+
+
+#: Rows of a :class:`StateColumns` table written to CSV at a time, each block read from
+#: the table then formatted (:func:`~facetrack_cli.io.csvtext.csv_lines`): 5 MB of a
+#: views model's 307 float32 columns.
+CSV_BLOCK_ROWS = 4096
+
+
 def write_states(
     path: str | os.PathLike[str], df: pd.DataFrame, attrs: Mapping[str, Any] | None = None
 ) -> None:
@@ -102,8 +150,9 @@ def write_states(
     attrs : mapping, optional
         EXR header attributes (ignored for CSV): ``fps`` (number, stored as a double),
         ``source``, ``model_hash`` (str), ``muscles`` (list of str), others as str, list of
-        str, number (stored as a double) or float array. ``facetrack_version`` defaults to
-        this version.
+        str, number (stored as a double) or float array (as
+        :func:`~facetrack_cli.io.exrchunk.attribute` stores it). ``facetrack_version``
+        defaults to this version.
 
     Raises
     ------
@@ -116,10 +165,13 @@ def write_states(
 
 
 def write_state_files(
-    files: Iterable[tuple[str | os.PathLike[str], pd.DataFrame, Mapping[str, Any] | None]],
+    files: Iterable[tuple[str | os.PathLike[str], pd.DataFrame | StateColumns,
+                          Mapping[str, Any] | None]],
 ) -> None:
     """Write several state files, each (path, table, attributes) as :func:`write_states`
-    takes them: all land, or none does.
+    takes them: all land, or none does. A table is a DataFrame or any
+    :class:`StateColumns` (one kept on disk, say): either is read a block of rows or a
+    column at a time, so writing holds no copy of it.
 
     Every table is checked before any file is written. Each is written straight into its
     own temporary file (:func:`~facetrack_cli.io.atomic.atomic_path`, one level: a
@@ -131,79 +183,87 @@ def write_state_files(
     FacetrackError, ValueError
         As :func:`write_states`; no file is written then.
     """
-    checked = [(Path(path), _format(Path(path)), df, dict(attrs or {}))
-               for path, df, attrs in files]
-    for _, _, df, _ in checked:
-        _check_table(df)
+    checked = [(Path(path), _format(Path(path)),
+                FrameColumns(table) if isinstance(table, pd.DataFrame) else table,
+                dict(attrs or {}))
+               for path, table, attrs in files]
+    for _, _, table, _ in checked:
+        _check_table(table)
     with contextlib.ExitStack() as stack:
-        for target, kind, df, attrs in checked:
-            tmp = stack.enter_context(atomic_path(target))
-            try:
-                if kind == "csv":
-                    write_csv(tmp, df)
-                else:
-                    _write_exr(tmp, df, attrs)
-            except RuntimeError as e:  # OpenEXR reports I/O failures as RuntimeError
-                raise FacetrackError(f"{target}: cannot write EXR ({reason(e)})") from e
+        for target, kind, table, attrs in checked:
+            tmp = stack.enter_context(atomic_path(target))  # an OSError names the target
+            if kind == "csv":
+                _write_csv(tmp, table)
+            else:
+                _write_exr(tmp, table, attrs)
 
 
-def _check_table(df: pd.DataFrame) -> None:
-    if "frame" not in df.columns:
+def _check_table(table: StateColumns) -> None:
+    if "frame" not in table.columns:
         raise ValueError("a state table needs a 'frame' column")
-    if not df.columns.is_unique:
+    if len(set(table.columns)) != len(table.columns):
         raise ValueError("state table column names must be unique")
-    for name in df.columns:
-        if not (pd.api.types.is_numeric_dtype(df[name]) or pd.api.types.is_bool_dtype(df[name])):
-            raise ValueError(f"state column {name!r} is not numeric ({df[name].dtype})")
+    for name in table.columns:
+        dtype = table.dtype(name)
+        if not (pd.api.types.is_numeric_dtype(dtype) or pd.api.types.is_bool_dtype(dtype)):
+            raise ValueError(f"state column {name!r} is not numeric ({table.dtype(name)})")
 
 
-def _header_value(name: str, value: Any) -> Any:
-    """An attribute value in a form OpenEXR 3.5 stores faithfully (REFERENCE §5)."""
-    if isinstance(value, str):
-        return value
-    if isinstance(value, list | tuple) and value and all(isinstance(v, str) for v in value):
-        return list(value)
+def _write_csv(tmp: Path, table: StateColumns) -> None:
+    """The CSV of ``table``: one DataFrame as it is, another a block of rows at a time
+    (the same text: each cell is formatted on its own)."""
+    if isinstance(table, FrameColumns):
+        write_csv(tmp, table.df)
+        return
+    with open(tmp, "w", encoding="utf-8", newline="") as out:
+        for start in range(0, max(len(table), 1), CSV_BLOCK_ROWS):
+            lines = csv_lines(table.block(start, min(start + CSV_BLOCK_ROWS, len(table))))
+            header = next(lines)
+            if start == 0:
+                out.write(header)
+            out.writelines(lines)
+
+
+def _header_value(name: str, value: Any) -> tuple[str, bytes]:
+    """An attribute's EXR type and bytes: a number as a double (REFERENCE §5)."""
     if isinstance(value, Real) and not isinstance(value, bool):
-        return np.array([float(value)], dtype=np.float64)  # a bare float would become float32
-    if isinstance(value, np.ndarray) and value.dtype.kind == "f" and value.ndim == 1:
-        return value
-    raise ValueError(
-        f"EXR attribute {name!r}: cannot store {type(value).__name__} "
-        "(use str, a non-empty list of str, a number or a float array)"
-    )
+        value = np.array([float(value)], dtype=np.float64)  # not a float32
+    elif isinstance(value, tuple):
+        value = list(value)
+    try:
+        if isinstance(value, list) and not value:
+            raise ValueError("an empty list")
+        return attribute(value)
+    except ValueError:
+        raise ValueError(
+            f"EXR attribute {name!r}: cannot store {type(value).__name__} "
+            "(use str, a non-empty list of str, a number or a float array)"
+        ) from None
 
 
-def _write_exr(tmp: Path, df: pd.DataFrame, attrs: dict[str, Any]) -> None:
-    import OpenEXR
-
-    if len(df) == 0:
+def _write_exr(tmp: Path, table: StateColumns, attrs: dict[str, Any]) -> None:
+    """The 1 × n EXR of ``table``, a column at a time
+    (:func:`~facetrack_cli.io.exrchunk.write_row_image`)."""
+    if len(table) == 0:
         raise ValueError("an EXR state file needs at least one row")
     reserved = _STRUCTURAL.intersection(attrs)
     if reserved:
         raise ValueError(f"EXR attributes {sorted(reserved)} are reserved")
     attrs.setdefault("facetrack_version", __version__)
-    integer = [
-        c
-        for c in df.columns
-        if pd.api.types.is_integer_dtype(df[c]) or pd.api.types.is_bool_dtype(df[c])
-    ]
+    integer = [c for c in table.columns if pd.api.types.is_integer_dtype(table.dtype(c))
+               or pd.api.types.is_bool_dtype(table.dtype(c))]
     for name in integer:
-        if np.abs(df[name].to_numpy()).max() > _FLOAT32_EXACT_INT:
+        if np.abs(table.values(name)).max() > _FLOAT32_EXACT_INT:
             raise ValueError(f"column {name!r} exceeds 2**24, which float32 cannot hold exactly")
-    header: dict[str, Any] = {
-        "compression": OpenEXR.ZIP_COMPRESSION,
-        "type": OpenEXR.scanlineimage,
-        "columns": [str(c) for c in df.columns],
-    }
+    header = {name: _header_value(name, value) for name, value in attrs.items()}
+    header["type"] = attribute("scanlineimage")
+    header["columns"] = attribute([str(c) for c in table.columns])
     if integer:
-        header["integer_columns"] = [str(c) for c in integer]
-    header.update({name: _header_value(name, value) for name, value in attrs.items()})
-    channels = {
-        str(c): np.ascontiguousarray(df[c].to_numpy(dtype=np.float32).reshape(1, -1))
-        for c in df.columns
-    }
-    with OpenEXR.File(header, channels) as exr:
-        exr.write(str(tmp))
+        header["integer_columns"] = attribute([str(c) for c in integer])
+    with open(tmp, "w+b") as f:
+        write_row_image(f, header, [str(c) for c in table.columns],
+                        lambda name: np.asarray(table.values(name), dtype=np.float32),
+                        len(table))
 
 
 def _check_readable(path: Path) -> str:

@@ -26,7 +26,7 @@ import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.io.atomic import remove_partials, write_text
-from facetrack_cli.io.states import read_exr_attributes
+from facetrack_cli.io.states import StateColumns, read_exr_attributes
 from facetrack_cli.pipeline.cluster import Interrupted, connect, run_tasks
 
 if TYPE_CHECKING:  # the tracker (torch, OpenCV) is imported where a video is tracked:
@@ -94,15 +94,17 @@ def outputs_for(video: Path, out_dir: Path, person: str = "") -> tuple[Path, Pat
     return out_dir / f"{stem}.csv", out_dir / f"{stem}.exr"
 
 
-def _summary(video: str, status: str, table: pd.DataFrame, frame_scale: float,
+def _summary(video: str, status: str, table: pd.DataFrame | StateColumns, frame_scale: float,
              seconds: float, person: str = "") -> VideoResult:
     n = len(table)
+    success, confidence = (table[c] if isinstance(table, pd.DataFrame)
+                           else pd.Series(table.values(c)) for c in ("success", "confidence"))
     return VideoResult(
         video,
         status,
         frames=n,
-        success_rate=float(table["success"].mean()) if n else 0.0,
-        mean_confidence=float(table["confidence"].mean()) if n else 0.0,
+        success_rate=float(success.mean()) if n else 0.0,
+        mean_confidence=float(confidence.mean()) if n else 0.0,
         frame_scale=frame_scale,
         seconds=seconds,
         person=person,
@@ -124,16 +126,17 @@ def track_task(
     ``bundle`` holds the model's bytes (sent once per worker); a FacetrackError (a video
     that does not decode, ...) becomes a failed row, not an exception.
     """
-    from facetrack_cli.pipeline.track import model_from_bytes, track_video, write_tracked
+    from facetrack_cli.pipeline.track import model_from_bytes, tracked, write_tracked
 
     start = time.perf_counter()
     try:
         model = model_from_bytes(bundle, Path(model_name))
-        table, attrs = track_video(Path(source), model, options)
-        write_tracked(table, attrs, options, Path(csv_path), Path(exr_path))
+        with tracked(Path(source), model, options) as (table, attrs):  # rows kept on disk
+            write_tracked(table, attrs, options, Path(csv_path), Path(exr_path))
+            return _summary(video, "ok", table, attrs["frame_scale"],
+                            time.perf_counter() - start)
     except FacetrackError as exc:
         return VideoResult(video, "failed", error=str(exc))
-    return _summary(video, "ok", table, attrs["frame_scale"], time.perf_counter() - start)
 
 
 def people_task(

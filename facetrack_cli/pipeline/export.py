@@ -9,7 +9,8 @@ and write a Live Link Face CSV or named curves atomically (:mod:`facetrack_cli.i
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+import tempfile
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,12 +20,15 @@ import pandas as pd
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.io.arkit import MAPPED_CONTROLS, angles, blendshapes
 from facetrack_cli.io.livelink import write_blendshapes, write_live_link
-from facetrack_cli.io.states import read_exr_attributes, read_states
+from facetrack_cli.io.spill import SpilledTable
+from facetrack_cli.io.states import read_exr_attributes, read_states, spill_states
 
 FORMATS = ("live-link", "blendshapes")
 LOST = ("hold", "neutral")
 #: Rows of curves computed and written at a time: memory flat in the take's length.
 BLOCK = 1024
+#: Rows of a table on disk checked for lost frames at a time.
+SPILL_BLOCK = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -147,27 +151,102 @@ def _shown_rows(lost: np.ndarray, policy: str) -> np.ndarray:
     return np.maximum.accumulate(rows) if policy == "hold" else rows
 
 
-def _curves_and_angles(
-    controls: dict[str, np.ndarray], pose: dict[str, np.ndarray], shown: np.ndarray
-) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+@dataclass
+class _Inputs:
+    """What an export reads of a state file: the times, frame numbers and lost rows of
+    the whole take, and the controls' and pose angles' values by rows, from a column
+    ``values(name, start, stop)`` reads."""
+
+    frames: np.ndarray
+    t: np.ndarray
+    lost: np.ndarray
+    controls: list[str]
+    pose: list[str]
+    values: Callable[[str, int, int], np.ndarray]
+
+
+def _whole(table: pd.DataFrame, name: str) -> _Inputs:
+    """The inputs of a table read whole, each column checked (the one-line errors)."""
+    controls = _controls(table, name)
+    if len(table) == 0:
+        raise FacetrackError(f"{name}: no frames")
+    t = _timestamps(table, name)
+    pose = {
+        axis: _numeric(table, f"pose.{axis}", name)
+        for axis in ("yaw", "pitch", "roll")
+        if f"pose.{axis}" in table.columns
+    }
+    lost = _lost_rows(table, [*controls.values(), *pose.values()])
+    columns = {**{f"x.{m}": v for m, v in controls.items()},
+               **{f"pose.{a}": v for a, v in pose.items()}}
+    return _Inputs(table["frame"].to_numpy(), t, lost, list(controls), list(pose),
+                   lambda column, start, stop: columns[column][start:stop])
+
+
+def _spilled(table: SpilledTable) -> _Inputs | None:
+    """The inputs of a table on disk, read a block of rows at a time; None where a check
+    fails (the whole table, read again, says how)."""
+    estimated = [c[2:] for c in table.columns if c.startswith("x.")]
+    controls = [m for m in estimated if m in MAPPED_CONTROLS]
+    if not controls or len(table) == 0 or "timestamp" not in table.columns:
+        return None
+    t = table.values("timestamp").astype(np.float64)
+    if not (np.isfinite(t).all() and (t >= 0).all() and (np.diff(t) > 0).all()):
+        return None
+    pose = [a for a in ("yaw", "pitch", "roll") if f"pose.{a}" in table.columns]
+    inputs = [f"x.{m}" for m in controls] + [f"pose.{a}" for a in pose]
+    lost = np.zeros(len(table), bool)
+    for start in range(0, len(table), SPILL_BLOCK):
+        stop = start + SPILL_BLOCK
+        if "success" in table.columns:
+            lost[start:stop] |= table.values("success", start, stop) == 0
+        for column in inputs:
+            lost[start:stop] |= ~np.isfinite(table.values(column, start, stop))
+    return _Inputs(table.values("frame"), t, lost, controls, pose, table.values)
+
+
+def _curves_and_angles(inputs: _Inputs, shown: np.ndarray
+                       ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Blocks of :data:`BLOCK` rows: each row's curves and head and eye angles from the
     inputs of the row it shows (:func:`_shown_rows`), 0 where neutral. Both are functions
-    of one row's inputs, so a block's are those of the whole take."""
+    of one row's inputs, so a block's are those of the whole take.
+
+    A block reads its own rows, and the one row before it that a held row shows (holding
+    makes the rows shown increase, so all rows shown from before the block are one)."""
     for start in range(0, shown.size, BLOCK):
         rows = shown[start:start + BLOCK]
+        stop = start + rows.size
         neutral = rows < 0
-        at = np.maximum(rows, 0)
-        block = {m: v[at].astype(np.float64) for m, v in controls.items()}
+        at = np.where(neutral, start, rows)
+        block = {m: _at(inputs, f"x.{m}", at, start, stop) for m in inputs.controls}
         curves = blendshapes(block, rows.size)
-        turns = angles({a: v[at].astype(np.float64) for a, v in pose.items()},
+        turns = angles({a: _at(inputs, f"pose.{a}", at, start, stop) for a in inputs.pose},
                        block.get("gaze_x"), rows.size)
         curves[neutral] = 0.0
         turns[neutral] = 0.0
         yield curves, turns
 
 
+def _at(inputs: _Inputs, column: str, at: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """``column``'s values at rows ``at`` (float64): rows ``start`` to ``stop``, and before
+    ``start`` at most one (:func:`_curves_and_angles`)."""
+    block = inputs.values(column, start, stop)
+    earlier = at[at < start]
+    if earlier.size:
+        before = inputs.values(column, int(earlier[0]), int(earlier[0]) + 1)
+        block, at = np.concatenate([before, block]), np.maximum(at - start + 1, 0)
+    else:
+        at = at - start
+    return block[at].astype(np.float64)
+
+
 def export_states(states: Path, output: Path, options: ExportOptions) -> ExportSummary:
     """Read ``states``, map it to ARKit curves and write ``output`` atomically.
+
+    The columns an export reads go to a temporary folder a piece at a time
+    (:func:`~facetrack_cli.io.states.spill_states`) and are read back a block of rows at
+    a time, so an hour's take holds its times and lost rows, not its columns. A file that
+    reader passes over, or whose checks fail, is read whole, and refused with the reason.
 
     Parameters
     ----------
@@ -188,32 +267,28 @@ def export_states(states: Path, output: Path, options: ExportOptions) -> ExportS
         raise ValueError(f"format must be one of {FORMATS}, got {options.format!r}")
     if options.lost not in LOST:
         raise ValueError(f"lost must be one of {LOST}, got {options.lost!r}")
-    name = str(states)
-    table = read_states(states, columns=_read)
-    controls = _controls(table, name)
-    if len(table) == 0:
-        raise FacetrackError(f"{name}: no frames")
-    t = _timestamps(table, name)
-    n = len(table)
-    pose = {
-        axis: _numeric(table, f"pose.{axis}", name)
-        for axis in ("yaw", "pitch", "roll")
-        if f"pose.{axis}" in table.columns
-    }
-    lost = _lost_rows(table, [*controls.values(), *pose.values()])
-    shown = _shown_rows(lost, options.lost)
-    frames = table["frame"].to_numpy()
-    del table  # the inputs are in controls and pose
+    with tempfile.TemporaryDirectory(prefix="facetrack-export-") as tmp:
+        spilled = spill_states(states, Path(tmp), columns=_read)
+        inputs = _spilled(spilled) if spilled is not None else None
+        if inputs is not None:
+            return _write(inputs, states, output, options)
+    return _write(_whole(read_states(states, columns=_read), str(states)), states, output,
+                  options)
+
+
+def _write(inputs: _Inputs, states: Path, output: Path,
+           options: ExportOptions) -> ExportSummary:
+    shown = _shown_rows(inputs.lost, options.lost)
     fps = None
     if options.format == "live-link":
-        fps = _fps(states, t, options.fps)
-        write_live_link(output, t, fps, _curves_and_angles(controls, pose, shown),
+        fps = _fps(states, inputs.t, options.fps)
+        write_live_link(output, inputs.t, fps, _curves_and_angles(inputs, shown),
                         quiet=options.quiet)
     else:
-        write_blendshapes(output, frames, t,
-                          (c for c, _ in _curves_and_angles(controls, pose, shown)),
+        write_blendshapes(output, inputs.frames, inputs.t,
+                          (c for c, _ in _curves_and_angles(inputs, shown)),
                           quiet=options.quiet)
-    return ExportSummary(frames=n, lost=int(lost.sum()), fps=fps)
+    return ExportSummary(frames=inputs.t.size, lost=int(inputs.lost.sum()), fps=fps)
 
 
 def _read(column: str) -> bool:

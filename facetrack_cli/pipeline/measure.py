@@ -2,19 +2,19 @@
 
 The rows of a state table before any filter (paper §3): decoded in a background thread,
 regrouped into the tracker's fixed groups, measured group by group. Memory stays flat in
-video length: frames are read and dropped batch by batch, and only the per-frame rows
-(a few hundred float32 values) are kept.
+video length: frames are read and dropped batch by batch, and the per-frame rows (a few
+hundred float32 values) go to disk (:mod:`~facetrack_cli.pipeline.rowstore`).
 """
 
 from __future__ import annotations
 
+import tempfile
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from queue import Empty, Queue
-from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -25,6 +25,7 @@ from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.match import align
 from facetrack_cli.match.tracker import GROUP, ROI_REGIONS, Measurement, one_thread
 from facetrack_cli.match.views import Readings, ViewTracker
+from facetrack_cli.pipeline.rowstore import Rows, RowStore, StoredTable
 from facetrack_cli.pipeline.scaling import FrameScale
 from facetrack_cli.pipeline.trackmodel import TrackModel, video_scale
 from facetrack_cli.progress import progress
@@ -119,20 +120,32 @@ def measure_video(
 ) -> tuple[pd.DataFrame, float, TruncatedVideo | None]:
     """Scores V, peaks, ROIs, pose and observations Y for every frame decoded; the fps; and
     whether decoding stopped before the container's frame count (a truncated file).
-    ``scale``: how the frames are resized (None: :func:`video_scale`)."""
+    ``scale``: how the frames are resized (None: :func:`video_scale`). The table in
+    memory, as :func:`measure_stored` keeps it on disk."""
+    with tempfile.TemporaryDirectory(prefix="facetrack-rows-") as tmp:
+        table, fps, shortfall = measure_stored(video_path, model, options, Path(tmp), scale)
+        return table.frame(), fps, shortfall
+
+
+def measure_stored(
+    video_path: Path, model: TrackModel, options: TrackOptions, directory: Path,
+    scale: FrameScale | None = None,
+) -> tuple[StoredTable, float, TruncatedVideo | None]:
+    """:func:`measure_video`'s table kept in ``directory`` (an existing folder the caller
+    removes), as a :class:`~facetrack_cli.pipeline.rowstore.StoredTable`."""
     video = open_video(video_path)
     if scale is None:
         scale = video_scale(video, model, options.engine)
+    store = RowStore(directory / "rows", value_columns(
+        model.muscles, model.manifest["templates"], model.pose is not None))
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
     try:
-        chunks = measure_rows(video, model, options, scale, on_group=bar.update)
+        measure_rows(video, model, options, scale, store.append, on_group=bar.update)
     finally:
         bar.close()
-    if not chunks:
+    if not len(store):
         raise FacetrackError(f"{video_path}: no frames decoded")
-    table = rows_table(chunks, model.muscles, model.manifest["templates"],
-                       model.pose is not None)
-    return table, float(video.fps), video.shortfall()
+    return StoredTable([store]), float(video.fps), video.shortfall()
 
 
 def measure_rows(
@@ -140,20 +153,21 @@ def measure_rows(
     model: TrackModel,
     options: TrackOptions,
     scale: FrameScale,
+    into: Callable[[Rows], object],
     start: int = 0,
     stop: int | None = None,
     on_group: Callable[[int], object] = lambda n: None,
     pass_over: bool = True,
-) -> list[Rows]:
-    """The rows of frames ``start`` to ``stop`` (None: the end) of ``video``, resized as
-    ``scale`` says and tracked from a fresh tracker at ``start``; ``on_group(n)`` after
-    each group of n frames.
+) -> None:
+    """Measure frames ``start`` to ``stop`` (None: the end) of ``video``, resized as
+    ``scale`` says and tracked from a fresh tracker at ``start``, handing each group's rows
+    to ``into`` (a :class:`~facetrack_cli.pipeline.rowstore.RowStore`'s ``append``, or a
+    list's); ``on_group(n)`` after each group of n frames.
     ``start`` and ``stop`` should be multiples of :data:`GROUP`, so that the groups are
     those of a whole pass. ``pass_over``: as :meth:`~facetrack_cli.io.video.VideoSource.
     batches` reaches ``start`` (False: decoding every frame before it)."""
     tracker = model.tracker(scale.face_scale, options.engine)
     bounds = activation_bounds(model.muscles)
-    chunks: list[Rows] = []
     left = None if stop is None else stop - start
     # one torch and OpenCV thread for matching; the second core decodes ahead (prefetch)
     with one_thread():
@@ -165,12 +179,10 @@ def measure_rows(
                 frames, stamps = frames[:left], stamps[:left]
                 left -= len(frames)
             if len(frames):
-                chunks.append(_measure_group(tracker, model, frames, stamps, scale.factor,
-                                             bounds))
+                into(_measure_group(tracker, model, frames, stamps, scale.factor, bounds))
                 on_group(len(frames))
             if left == 0:
                 break
-    return chunks
 
 
 def _measure_group(
@@ -220,14 +232,6 @@ def group_rows(
         dtype=np.float32,
     )
     return Rows(np.asarray(stamps, dtype=np.float64), m.success.astype(np.int64), values)
-
-
-class Rows(NamedTuple):
-    """Rows of the state table for a run of frames (see :func:`rows_table`)."""
-
-    timestamp: np.ndarray  # (B,) float64
-    success: np.ndarray  # (B,) int64
-    values: np.ndarray  # (B, len(value_columns(...))) float32
 
 
 def value_columns(muscles: list[str], templates: list[str], turns: bool = False) -> list[str]:

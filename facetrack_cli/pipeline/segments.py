@@ -21,13 +21,13 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.match.tracker import GROUP
 from facetrack_cli.pipeline import segment_pool
-from facetrack_cli.pipeline.measure import Rows, TrackOptions, measure_rows, rows_table
+from facetrack_cli.pipeline.measure import TrackOptions, measure_rows, value_columns
+from facetrack_cli.pipeline.rowstore import RowStore, StoredTable
 from facetrack_cli.pipeline.scaling import FrameScale
 from facetrack_cli.pipeline.segment_pool import (
     MIN_FRAMES,
@@ -64,12 +64,13 @@ def plan(frame_count: int, segments: int, overlap: int = OVERLAP) -> list[Segmen
 
 def measure_segments(
     video_path: Path, model: TrackModel, options: TrackOptions, segments: list[Segment],
-    scale: FrameScale,
-) -> tuple[pd.DataFrame, float, TruncatedVideo | None]:
-    """:func:`~facetrack_cli.pipeline.track.measure_video` by segments, the later ones in
-    worker processes, every one resized by ``scale`` (chosen once, for the whole video). A
-    segment that ends before its stop (a truncated file) ends the table there, as a whole
-    pass would.
+    scale: FrameScale, directory: Path,
+) -> tuple[StoredTable, float, TruncatedVideo | None]:
+    """:func:`~facetrack_cli.pipeline.measure.measure_stored` by segments, the later ones in
+    worker processes, every one resized by ``scale`` (chosen once, for the whole video),
+    each one's rows kept in a folder of ``directory`` (an existing folder the caller
+    removes). A segment that ends before its stop (a truncated file) ends the table there,
+    as a whole pass would.
 
     A worker reaches its segment by passing over the packets before a keyframe undecoded
     (:meth:`~facetrack_cli.io.video.VideoSource.batches`), which numbers the frames as a
@@ -78,6 +79,7 @@ def measure_segments(
     tracked again here, decoding every frame before it, so that its rows, and the last
     pass's count of damaged packets, are those of a whole pass."""
     video = open_video(video_path)
+    columns = value_columns(model.muscles, model.manifest["templates"], model.pose is not None)
     bar = progress(total=video.frame_count, desc=Path(video_path).name, quiet=options.quiet)
     quiet = TrackOptions(filter=options.filter, batch=options.batch, quiet=True,
                          engine=options.engine)
@@ -85,15 +87,17 @@ def measure_segments(
     try:
         with interrupt_deferred():  # a Ctrl-C while the pool starts, once it has started
             pool = _workers(len(segments) - 1, model.path)
-        later = [pool.apply_async(_measure, (video_path, model.path, quiet, scale, s))
-                 for s in segments[1:]]
-        first = segments[0]
-        parts = [_kept(measure_rows(video, model, options, scale, first.begin, first.stop,
-                                    on_group=bar.update), first)]
+        later = [pool.apply_async(_measure, (video_path, model.path, quiet, scale, s,
+                                             directory / f"segment{i}", columns))
+                 for i, s in enumerate(segments[1:], 1)]
+        first = RowStore(directory / "segment0", columns)
+        measure_rows(video, model, options, scale, first.append, segments[0].begin,
+                     segments[0].stop, on_group=bar.update)
+        parts = [first]
         results = []
         for result in later:
             results.append(result.get())
-            bar.update(len(results[-1][0].timestamp))
+            bar.update(len(results[-1][0]))
         pool.close()
     except BaseException:  # an error or Ctrl-C here: the workers' segments are not needed
         if pool is not None:
@@ -104,34 +108,34 @@ def measure_segments(
             pool.join()
         bar.close()
     shortfall = None
-    for before, segment, (rows, overlap, shortfall) in zip(segments, segments[1:], results,
-                                                           strict=False):
-        if not _continues(parts[-1], before, segment, overlap):
-            chunks = measure_rows(video, model, quiet, scale, segment.begin, segment.stop,
-                                  pass_over=False)
-            rows, shortfall = _kept(chunks, segment), _shortfall(video, segment)
-        parts.append(rows)
-    chunks = []
-    for rows, segment in zip(parts, segments, strict=True):
-        if len(rows.timestamp):
-            chunks.append(rows)
-        if segment.stop is not None and segment.seam + len(rows.timestamp) < segment.stop:
+    for i, (before, segment, (store, shortfall)) in enumerate(
+            zip(segments, segments[1:], results, strict=False), 1):
+        if not _continues(parts[-1], before, segment, store.skipped):
+            store = RowStore(directory / f"segment{i}-again", columns, segment.seam - segment.begin)
+            measure_rows(video, model, quiet, scale, store.append, segment.begin, segment.stop,
+                         pass_over=False)
+            shortfall = _shortfall(video, segment)
+        parts.append(store)
+    stores = []
+    for store, segment in zip(parts, segments, strict=True):
+        if len(store):
+            stores.append(store)
+        if segment.stop is not None and segment.seam + len(store) < segment.stop:
             break  # the stream ended inside this segment
-    if not chunks:
+    if not stores:
         raise FacetrackError(f"{video_path}: no frames decoded")
-    table = rows_table(chunks, model.muscles, model.manifest["templates"],
-                       model.pose is not None)
-    return table, float(video.fps), None if shortfall is None else TruncatedVideo(*shortfall)
+    return StoredTable(stores), float(video.fps), \
+        None if shortfall is None else TruncatedVideo(*shortfall)
 
 
-def _continues(rows: Rows, before: Segment, segment: Segment, overlap: np.ndarray) -> bool:
+def _continues(rows: RowStore, before: Segment, segment: Segment, overlap: np.ndarray) -> bool:
     """Whether ``overlap``, the timestamps of the frames ``segment`` tracked before its
     seam, are those the segment ``before`` it (kept ``rows``) has for the same frames:
     the two passes number the frames alike. True where the segment before ended first."""
     a, b = segment.begin - before.seam, segment.seam - before.seam
-    if len(rows.timestamp) < b:
+    if len(rows) < b:
         return True  # the stream ended before this segment's seam: nothing of it is kept
-    return bool(np.array_equal(rows.timestamp[a:b], overlap))
+    return bool(np.array_equal(rows.values("timestamp", a, b), overlap))
 
 
 def _workers(n: int, model_path: Path | None = None) -> multiprocessing.pool.Pool:
@@ -142,17 +146,18 @@ def _workers(n: int, model_path: Path | None = None) -> multiprocessing.pool.Poo
 
 def _measure(
     video_path: Path, model_path: Path, options: TrackOptions, scale: FrameScale,
-    segment: Segment,
-) -> tuple[Rows, np.ndarray, tuple[Path, int, int | None, int] | None]:
-    """A worker's segment: its kept rows as one block, the timestamps of the overlap's
-    frames (before its seam), and its pass's shortfall as the arguments of
-    :class:`~facetrack_cli.io.video.TruncatedVideo` (which does not pickle)."""
+    segment: Segment, directory: Path, columns: list[str],
+) -> tuple[RowStore, tuple[Path, int, int | None, int] | None]:
+    """A worker's segment: its rows from its seam on, kept in ``directory`` (the store
+    also holds the timestamps of the overlap's frames, before the seam), and its pass's
+    shortfall as the arguments of :class:`~facetrack_cli.io.video.TruncatedVideo` (which
+    does not pickle)."""
     video = open_video(video_path)
     model = segment_pool.loaded(model_path) or load_model(model_path)
-    chunks = measure_rows(video, model, options, scale, segment.begin, segment.stop)
-    overlap = np.concatenate([c.timestamp for c in chunks])[:segment.seam - segment.begin] \
-        if chunks else np.empty(0)
-    return _kept(chunks, segment), overlap, _shortfall(video, segment)
+    store = RowStore(directory, columns, segment.seam - segment.begin)
+    measure_rows(video, model, options, scale, store.append, segment.begin, segment.stop)
+    store.flush()
+    return store, _shortfall(video, segment)
 
 
 def _shortfall(video: VideoSource,
@@ -163,11 +168,3 @@ def _shortfall(video: VideoSource,
     if short is None:
         return None
     return video.path, short.frames_read, short.frame_count, short.rejected
-
-
-def _kept(chunks: list[Rows], segment: Segment) -> Rows:
-    """The rows of a segment from its seam on, as one block."""
-    drop = segment.seam - segment.begin
-    if not chunks:
-        return Rows(np.empty(0), np.empty(0, np.int64), np.empty((0, 0), np.float32))
-    return Rows(*(np.concatenate(part)[drop:] for part in zip(*chunks, strict=True)))

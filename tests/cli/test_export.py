@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from facetrack_cli.io.states import write_states
+from facetrack_cli.io.states import read_states, write_states
 
 Facetrack = Callable[..., Any]  # the `facetrack` fixture of conftest.py
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
@@ -96,6 +96,35 @@ def test_lost_frames_neutral(facetrack: Facetrack, tmp_path: Path) -> None:
         assert {v for k, v in r.items() if k != "Timecode" and k != "BlendShapeCount"} == {
             "0.00000000"
         }
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".exr"])
+@pytest.mark.parametrize("lost", ["hold", "neutral"])
+def test_lost_stretches_across_blocks_show_the_last_good_row(
+        facetrack: Facetrack, tmp_path: Path, suffix: str, lost: str) -> None:
+    """A take of 3,000 rows, written and read a block at a time, whose lost stretches
+    cross the blocks' bounds, one of them longer than a block: each row shows what a
+    loop over the rows says (the last good row's value, or 0)."""
+    n = 3000
+    jaw = np.round(np.random.default_rng(3).random(n), 3).astype(np.float32)
+    success = np.ones(n, np.int64)
+    success[:5] = 0
+    success[1000:1100] = 0
+    success[2040:3000 - 7] = 0
+    jaw[2500] = np.nan  # lost too, inside a lost stretch
+    jaw[1500] = np.nan  # lost for want of an estimate
+    table = pd.DataFrame({"frame": np.arange(n), "timestamp": np.arange(n) / 30.0,
+                          "success": success, "x.jaw_open": jaw})
+    states = tmp_path / f"states{suffix}"
+    write_states(states, table, {"fps": 30.0})
+    rows = export(facetrack, states, tmp_path / "o.csv", "--format", "live-link", "--lost", lost)
+    expected, last = [], 0.0
+    as_read = read_states(states)["x.jaw_open"].to_numpy(np.float64)  # a CSV's text
+    for ok, value in zip(success, as_read, strict=True):
+        good = ok == 1 and np.isfinite(value)
+        last = value if good else (last if lost == "hold" else 0.0)
+        expected.append(float(f"{last:.8f}"))
+    assert column(rows, "JawOpen").tolist() == expected
 
 
 def test_blendshapes_format(facetrack: Facetrack, tmp_path: Path) -> None:

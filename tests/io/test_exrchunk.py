@@ -99,3 +99,73 @@ def test_a_damaged_chunk_is_left_to_openexr(tmp_path: Path) -> None:
     data[-40:] = bytes(40)
     path.write_bytes(bytes(data))
     assert exrchunk.read_channels(path, lambda name: True) is None
+
+
+def header_bytes(path: Path) -> bytes:
+    """A file's magic, version and attributes, up to the offset table."""
+    data = path.read_bytes()
+    at = 8
+    while data[at] != 0:
+        name_end = data.index(b"\0", at)
+        type_end = data.index(b"\0", name_end + 1)
+        size = int.from_bytes(data[type_end + 1:type_end + 5], "little")
+        at = type_end + 5 + size
+    return data[:at + 1]
+
+
+ATTRIBUTES = {"fps": np.array([29.97]), "source": "v.mp4", "muscles": ["a", "bb"],
+              "centre": np.array([0.5, 1.5]), "point": np.array([1.0, 2.0, 3.0]),
+              "f2": np.array([1, 2], np.float32), "f3": np.array([1, 2, 3], np.float32),
+              "weights": np.arange(5, dtype=np.float32), "type": "scanlineimage"}
+
+
+@pytest.mark.parametrize(("width", "count", "long"), [(1, 1, False), (7, 3, True),
+                                                      (2000, 40, False), (3000, 300, True)])
+def test_written_images_are_openexrs_header_and_pixels(
+        tmp_path: Path, width: int, count: int, long: bool) -> None:
+    """The header's bytes are those OpenEXR writes for the same attributes and channels
+    (with the long-names flag when a name has more than 31 bytes), and OpenEXR reads back
+    every value bit for bit: NaN, ±inf, -0.0 among them. One pixel of one channel is
+    stored as it is (deflate does not shrink it); the rest are deflated."""
+    rng = np.random.default_rng(width)
+    pixels = channels(rng, width, count)
+    if long:
+        pixels = {f"{name}.{'n' * 40}": v for name, v in pixels.items()}
+    theirs, ours = tmp_path / "theirs.exr", tmp_path / "ours.exr"
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, **ATTRIBUTES}
+    header["type"] = OpenEXR.scanlineimage
+    with OpenEXR.File(header, {k: v.reshape(1, -1) for k, v in pixels.items()}) as exr:
+        exr.write(str(theirs))
+    reads = {name: 0 for name in pixels}
+
+    def column(name: str) -> np.ndarray:
+        reads[name] += 1
+        return pixels[name]
+
+    with ours.open("w+b") as f:
+        exrchunk.write_row_image(
+            f, {k: exrchunk.attribute(v) for k, v in ATTRIBUTES.items()},
+            list(reversed(pixels)), column, width)
+    assert header_bytes(ours) == header_bytes(theirs)
+    assert header_bytes(ours)[5] == (0x04 if long else 0x00)
+    back = openexr(ours)
+    assert list(back) == sorted(pixels)
+    for name, values in pixels.items():
+        np.testing.assert_array_equal(bits(back[name]), bits(values))
+    raw = 4 * width * count
+    packed = int.from_bytes(ours.read_bytes()[len(header_bytes(ours)) + 12:][:4], "little")
+    assert (packed == raw) == (width * count == 1) and packed <= raw
+    assert set(reads.values()) == {3 if packed == raw else 2}  # twice, and once more raw
+    got = exrchunk.read_channels(ours, lambda name: True)
+    assert got is not None and got[1] == width
+
+
+def test_attributes_openexr_has_no_type_for_are_refused() -> None:
+    for value in (np.arange(4.0), 3, [1, "a"], np.zeros((2, 2), np.float32)):
+        with pytest.raises(ValueError, match="no attribute type"):
+            exrchunk.attribute(value)
+
+
+def test_a_column_of_the_wrong_length_is_refused(tmp_path: Path) -> None:
+    with (tmp_path / "a.exr").open("w+b") as f, pytest.raises(ValueError, match="3 values"):
+        exrchunk.write_row_image(f, {}, ["a"], lambda name: np.zeros(3, np.float32), 4)

@@ -17,6 +17,7 @@ import pytest
 
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.io.states import read_states
 from facetrack_cli.io.video import VideoSink
 from facetrack_cli.match.tracker import ROI_REGIONS
 from facetrack_cli.pipeline.overlay import (
@@ -43,7 +44,7 @@ class Tracked:
     video: Path
     model: TrackModel
     states: pd.DataFrame  # the CSV as written
-    table: pd.DataFrame  # track_one's return value
+    table: pd.DataFrame  # the EXR as written: the tracked float32 values
     preview: Path
 
 
@@ -68,11 +69,12 @@ def tracked(tmp_path_factory: pytest.TempPathFactory) -> Tracked:
     take = synthesize(root / "take", options, quiet=True)
     model_path = root / "model.ftm"
     save(train(take.labels, quiet=True), model_path)
-    table = track_one(
+    track_one(
         take.video,
         model_path,
         TrackOptions(quiet=True),
         csv=root / "states.csv",
+        exr=root / "states.exr",
         overlay=root / "preview.mp4",
     )
     return Tracked(
@@ -80,7 +82,7 @@ def tracked(tmp_path_factory: pytest.TempPathFactory) -> Tracked:
         video=take.video,
         model=load_model(model_path),
         states=pd.read_csv(root / "states.csv"),
-        table=table,
+        table=read_states(root / "states.exr"),
         preview=root / "preview.mp4",
     )
 

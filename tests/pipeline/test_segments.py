@@ -20,9 +20,11 @@ import pytest
 from facetrack_cli.io.video import VideoSink, open_video
 from facetrack_cli.match.tracker import GROUP
 from facetrack_cli.pipeline import segment_pool, segments
+from facetrack_cli.pipeline.rowstore import RowStore, StoredTable
 from facetrack_cli.pipeline.scaling import FrameScale
 from facetrack_cli.pipeline.track import (
     MIN_NOISE,
+    TrackModel,
     TrackOptions,
     load_model,
     measure_rows,
@@ -109,7 +111,7 @@ SEAM = 56  # where plan() cuts the 120-frame clip in two
 
 @pytest.mark.parametrize("overlap, converged", [(32, True), (0, False)])
 def test_a_segment_started_before_its_seam_measures_what_a_whole_pass_does(
-    clip_model: Path, overlap: int, converged: bool
+    clip_model: Path, overlap: int, converged: bool, tmp_path: Path
 ) -> None:
     """Tolerances: the pose within a quarter pixel in the first group after the seam, and
     the observations Y within the filters' noise floor (MIN_NOISE, RMS): a difference
@@ -118,36 +120,46 @@ def test_a_segment_started_before_its_seam_measures_what_a_whole_pass_does(
     model = load_model(clip_model)
     sequential, _, _ = measure_video(VIDEO, model, TrackOptions(quiet=True))
     (segment,) = [s for s in segments.plan(120, 2, overlap) if s.seam == SEAM]
-    rows = segments._kept(measure_rows(open_video(VIDEO), model, TrackOptions(quiet=True),
-                                       ITS_SIZE, segment.begin, segment.stop), segment)
-    tail = sequential.iloc[SEAM:]
-    pose, y = pose_and_y(tail)
-    columns = list(sequential.columns[3:])
-    part_pose = rows.values[:, [columns.index("pose.tx"), columns.index("pose.ty")]]
-    part_y = rows.values[:, [c.startswith("y.") for c in columns]]
+    store = RowStore(tmp_path / "rows", list(sequential.columns[3:]), SEAM - segment.begin)
+    measure_rows(open_video(VIDEO), model, TrackOptions(quiet=True), ITS_SIZE, store.append,
+                 segment.begin, segment.stop)
+    part = StoredTable([store]).frame()
+    pose, y = pose_and_y(sequential.iloc[SEAM:])
+    part_pose, part_y = pose_and_y(part)
     pose_error = np.abs(part_pose - pose)[:GROUP].max()
     y_rms = np.sqrt(np.nanmean((part_y - y) ** 2))
     assert (pose_error < 0.25 and y_rms < MIN_NOISE) == converged, (pose_error, y_rms)
 
 
+def joined(video: Path, model: TrackModel, options: TrackOptions,
+           plan: list[segments.Segment], directory: Path) -> pd.DataFrame:
+    """:func:`segments.measure_segments`'s table, in memory."""
+    directory.mkdir()
+    table, fps, shortfall = segments.measure_segments(video, model, options, plan, ITS_SIZE,
+                                                      directory)
+    frame = table.frame()
+    frame.attrs.update(fps=fps, shortfall=shortfall)
+    return frame
+
+
 def test_joined_segments_from_worker_processes_are_the_whole_table_and_repeat(
-    clip_model: Path,
+    clip_model: Path, tmp_path: Path,
 ) -> None:
     model = load_model(clip_model)
     options = TrackOptions(quiet=True)
     sequential, fps, _ = measure_video(VIDEO, model, options)
     plan = segments.plan(120, 2, overlap=32)
-    joined, joined_fps, shortfall = segments.measure_segments(VIDEO, model, options, plan, ITS_SIZE)
-    assert joined_fps == fps and shortfall is None
-    assert list(joined.columns) == list(sequential.columns)
-    np.testing.assert_array_equal(joined["frame"], np.arange(120))
-    np.testing.assert_array_equal(joined["timestamp"], sequential["timestamp"])
-    pd.testing.assert_frame_equal(joined.iloc[:SEAM], sequential.iloc[:SEAM], check_exact=True)
-    (pose, y), (joined_pose, joined_y) = (pose_and_y(t.iloc[SEAM:]) for t in (sequential, joined))
+    table = joined(VIDEO, model, options, plan, tmp_path / "a")
+    assert table.attrs == {"fps": fps, "shortfall": None}
+    assert list(table.columns) == list(sequential.columns)
+    np.testing.assert_array_equal(table["frame"], np.arange(120))
+    np.testing.assert_array_equal(table["timestamp"], sequential["timestamp"])
+    pd.testing.assert_frame_equal(table.iloc[:SEAM], sequential.iloc[:SEAM], check_exact=True)
+    (pose, y), (joined_pose, joined_y) = (pose_and_y(t.iloc[SEAM:]) for t in (sequential, table))
     assert np.abs(joined_pose - pose)[:GROUP].max() < 0.25  # the tolerances of the test above
     assert np.sqrt(np.nanmean((joined_y - y) ** 2)) < MIN_NOISE
-    again, _, _ = segments.measure_segments(VIDEO, model, options, plan, ITS_SIZE)
-    pd.testing.assert_frame_equal(again, joined, check_exact=True)  # deterministic
+    again = joined(VIDEO, model, options, plan, tmp_path / "b")
+    pd.testing.assert_frame_equal(again, table, check_exact=True)  # deterministic
 
 
 class OffByOnePool:
@@ -156,9 +168,9 @@ class OffByOnePool:
     pass): it tracks, in this process, the segment one frame later than asked."""
 
     def apply_async(self, function, args):  # type: ignore[no-untyped-def]
-        video, model, options, scale, segment = args
+        video, model, options, scale, segment, directory, columns = args
         later = segments.Segment(segment.begin + 1, segment.seam + 1, segment.stop)
-        result = function(video, model, options, scale, later)
+        result = function(video, model, options, scale, later, directory, columns)
         return type("Result", (), {"get": lambda self: result})()
 
     def close(self) -> None: ...
@@ -167,7 +179,7 @@ class OffByOnePool:
 
 
 def test_a_worker_numbering_its_frames_unlike_a_whole_pass_is_tracked_again(
-    clip_model: Path, monkeypatch: pytest.MonkeyPatch,
+    clip_model: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
 ) -> None:
     """The overlap's timestamps differ from those the first segment has for the same frames;
     the join tracks that segment again, decoding every frame before it, and the table is
@@ -175,16 +187,19 @@ def test_a_worker_numbering_its_frames_unlike_a_whole_pass_is_tracked_again(
     model = load_model(clip_model)
     options = TrackOptions(quiet=True)
     plan = segments.plan(120, 2, overlap=32)
-    clean, _, _ = segments.measure_segments(VIDEO, model, options, plan, ITS_SIZE)
+    clean = joined(VIDEO, model, options, plan, tmp_path / "clean")
     monkeypatch.setattr(segments, "_workers", lambda n, model_path=None: OffByOnePool())
-    rows, overlap, _ = segments._measure(VIDEO, model.path, options, ITS_SIZE, segments.Segment(
-        plan[1].begin + 1, plan[1].seam + 1, None))
-    assert not segments._continues(segments._kept(measure_rows(
-        open_video(VIDEO), model, options, ITS_SIZE, 0, plan[1].seam), plan[0]), plan[0], plan[1],
-        overlap)
-    joined, _, shortfall = segments.measure_segments(VIDEO, model, options, plan, ITS_SIZE)
-    assert shortfall is None
-    pd.testing.assert_frame_equal(joined, clean, check_exact=True)
+    columns = list(clean.columns[3:])
+    late, _ = segments._measure(VIDEO, model.path, options, ITS_SIZE, segments.Segment(
+        plan[1].begin + 1, plan[1].seam + 1, None), tmp_path / "late", columns)
+    first = RowStore(tmp_path / "first", columns)
+    measure_rows(open_video(VIDEO), model, options, ITS_SIZE, first.append, 0, plan[1].seam)
+    assert not segments._continues(first, plan[0], plan[1], late.skipped)
+    table = joined(VIDEO, model, options, plan, tmp_path / "off")
+    assert table.attrs["shortfall"] is None
+    table.attrs.clear()
+    clean.attrs.clear()
+    pd.testing.assert_frame_equal(table, clean, check_exact=True)
 
 
 def long_video(path: Path) -> Path:
