@@ -10,7 +10,10 @@ TORCH  := torch==2.13.0
 # `make test`: pytest-xdist workers, each test file on one of them (its module fixtures
 # built once) in the order collected (tests/conftest.py puts the longest first), and
 # OpenMP/BLAS threads per worker: together the two cores, no more (idle BLAS threads spin
-# on the core the other worker needs).
+# on the core the other worker needs). Bytecode is cached even where the environment says
+# not to (PYTHONDONTWRITEBYTECODE): every worker, and every process a test starts (segment
+# and Dask workers, synth's FEM process), would compile the package and the test modules
+# again.
 TEST_WORKERS ?= 2
 THREADS ?= 1
 
@@ -25,7 +28,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: setup
-	OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+	env -u PYTHONDONTWRITEBYTECODE OMP_NUM_THREADS=$(THREADS) \
+		$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 lint: setup
 	$(VENV)/bin/ruff check facetrack_cli tests benchmarks
