@@ -193,6 +193,25 @@ def atomic_dir(target: str | os.PathLike[str], replace: bool = False) -> Iterato
         raise named from error
 
 
+@contextlib.contextmanager
+def scratch_dir(kind: str) -> Iterator[Path]:
+    """A temporary folder for a run's working files, removed on leaving the block.
+
+    It lies in the system's temporary folder, named ``facetrack-<kind>-<host>-<pid>-...``
+    (:func:`_host`): the folders of ``kind`` that ended processes of this host left there
+    (killed before their clean-up ran, as a SIGKILL does) are removed first. Those of a
+    running process or of another host stay.
+    """
+    root = Path(tempfile.gettempdir())
+    prefix, host = f"facetrack-{kind}-", _host()
+    for old in root.glob(f"{glob.escape(prefix + host)}-*"):
+        owner = old.name[len(prefix):].split("-")
+        if len(owner) == 3 and owner[1].isdigit() and not _running(int(owner[1])):
+            shutil.rmtree(old, ignore_errors=True)
+    with tempfile.TemporaryDirectory(prefix=f"{prefix}{host}-{os.getpid()}-", dir=root) as tmp:
+        yield Path(tmp)
+
+
 def write_text(target: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` to ``target`` atomically (UTF-8)."""
     with atomic_path(target) as tmp:

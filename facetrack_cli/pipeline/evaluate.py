@@ -14,7 +14,6 @@ held beside the metrics' own arrays is two columns, whatever the number of muscl
 from __future__ import annotations
 
 import math
-import tempfile
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -22,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
+from facetrack_cli.io.atomic import scratch_dir
 from facetrack_cli.io.spill import SpilledTable
 from facetrack_cli.io.states import read_exr_attributes, read_states, spill_states
 from facetrack_cli.io.truth import muscle_columns, read_truth, spill_truth
@@ -578,8 +578,7 @@ def evaluate_files(
     options.update(series=series, states_name=str(states_path), truth_name=str(truth_path))
     state_columns = lambda c: _scored(c, ("timestamp", "success"), ESTIMATES)  # noqa: E731
     truth_columns = lambda c: _scored(c, (), REFERENCES)  # noqa: E731
-    with tempfile.TemporaryDirectory(prefix="facetrack-eval-") as tmp:
-        folder = Path(tmp)
+    with scratch_dir("eval") as folder:
         (folder / "states").mkdir()
         (folder / "truth").mkdir()
         states = spill_states(states_path, folder / "states", state_columns)

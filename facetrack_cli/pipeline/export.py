@@ -9,7 +9,6 @@ and write a Live Link Face CSV or named curves atomically (:mod:`facetrack_cli.i
 from __future__ import annotations
 
 import math
-import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.io.arkit import MAPPED_CONTROLS, angles, blendshapes
+from facetrack_cli.io.atomic import scratch_dir
 from facetrack_cli.io.livelink import write_blendshapes, write_live_link
 from facetrack_cli.io.spill import SpilledTable
 from facetrack_cli.io.states import read_exr_attributes, read_states, spill_states
@@ -267,8 +267,8 @@ def export_states(states: Path, output: Path, options: ExportOptions) -> ExportS
         raise ValueError(f"format must be one of {FORMATS}, got {options.format!r}")
     if options.lost not in LOST:
         raise ValueError(f"lost must be one of {LOST}, got {options.lost!r}")
-    with tempfile.TemporaryDirectory(prefix="facetrack-export-") as tmp:
-        spilled = spill_states(states, Path(tmp), columns=_read)
+    with scratch_dir("export") as tmp:
+        spilled = spill_states(states, tmp, columns=_read)
         inputs = _spilled(spilled) if spilled is not None else None
         if inputs is not None:
             return _write(inputs, states, output, options)

@@ -8,7 +8,6 @@ hundred float32 values) go to disk (:mod:`~facetrack_cli.pipeline.rowstore`).
 
 from __future__ import annotations
 
-import tempfile
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -21,6 +20,7 @@ import pandas as pd
 
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import activation_bounds
+from facetrack_cli.io.atomic import scratch_dir
 from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.match import align
 from facetrack_cli.match.tracker import GROUP, ROI_REGIONS, Measurement, one_thread
@@ -122,8 +122,8 @@ def measure_video(
     whether decoding stopped before the container's frame count (a truncated file).
     ``scale``: how the frames are resized (None: :func:`video_scale`). The table in
     memory, as :func:`measure_stored` keeps it on disk."""
-    with tempfile.TemporaryDirectory(prefix="facetrack-rows-") as tmp:
-        table, fps, shortfall = measure_stored(video_path, model, options, Path(tmp), scale)
+    with scratch_dir("rows") as tmp:
+        table, fps, shortfall = measure_stored(video_path, model, options, tmp, scale)
         return table.frame(), fps, shortfall
 
 

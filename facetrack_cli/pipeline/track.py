@@ -10,7 +10,6 @@ calls those; none of them calls back.
 from __future__ import annotations
 
 import contextlib
-import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ import pandas as pd
 from facetrack_cli import __version__, heap
 from facetrack_cli.errors import FacetrackError
 from facetrack_cli.fem.muscles import activation_bounds
+from facetrack_cli.io.atomic import scratch_dir
 from facetrack_cli.io.states import StateColumns, write_state_files
 from facetrack_cli.io.video import TruncatedVideo, open_video
 from facetrack_cli.kalman.filters import make_filter
@@ -186,8 +186,8 @@ def tracked(
     estimates X̂(t), not its rows."""
     _check_options(options)
     scale = video_scale(open_video(video_path), model, options.engine)
-    with tempfile.TemporaryDirectory(prefix="facetrack-rows-") as tmp:
-        table, fps, shortfall = _measure_all(video_path, model, options, scale, Path(tmp))
+    with scratch_dir("rows") as tmp:
+        table, fps, shortfall = _measure_all(video_path, model, options, scale, tmp)
         heap.trim()  # what measuring freed, before the filter and the state files
         yield _estimated(table, video_path, model, options, fps, scale, shortfall)
 

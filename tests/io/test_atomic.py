@@ -9,12 +9,13 @@ import errno
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
-from facetrack_cli.io.atomic import atomic_dir, atomic_path, remove_partials
+from facetrack_cli.io.atomic import atomic_dir, atomic_path, remove_partials, scratch_dir
 
 
 def test_an_error_in_a_temporary_folder_names_the_target_folder(tmp_path: Path) -> None:
@@ -124,3 +125,32 @@ def test_the_next_writer_removes_what_an_ended_writer_left_and_nothing_else(
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         [target.name, *(p.name for p in keep)])
     assert target.read_text() == "whole"
+
+
+def test_a_scratch_folder_a_killed_process_left_goes_with_the_next_and_nothing_else(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A process killed inside ``scratch_dir`` leaves its folder; the next one of that kind
+    removes it, and its own on leaving. A running process's (this one's), another host's
+    and another kind's stay."""
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # read TMPDIR again
+    script = ("import os; from facetrack_cli.io.atomic import scratch_dir\n"
+              "with scratch_dir('rows') as tmp:\n"
+              "    (tmp / 'a.raw').write_bytes(b'x'); os._exit(9)\n")  # fmt: skip
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, check=False)
+    assert done.returncode == 9
+    (left,) = tmp_path.iterdir()
+    assert left.name.startswith("facetrack-rows-") and (left / "a.raw").exists()
+    host, dead = left.name.split("-")[2:4]
+    other_host = "0" * 8 if host != "0" * 8 else "1" * 8
+    keep = [f"facetrack-rows-{host}-{os.getpid()}-running",
+            f"facetrack-rows-{other_host}-{dead}-elsewhere",
+            f"facetrack-eval-{host}-{dead}-another"]
+    for name in keep:
+        (tmp_path / name).mkdir()
+    with scratch_dir("rows") as tmp:
+        assert tmp.parent == tmp_path and tmp.name.startswith(f"facetrack-rows-{host}-")
+        assert not left.exists()
+        (tmp / "b.raw").write_bytes(b"y")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(keep)
