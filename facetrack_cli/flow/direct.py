@@ -77,11 +77,6 @@ EYE_STEP = 0.04
 #: Closure of both lids (orbicularis oculi activation) from which the irises are taken to be
 #: covered: the gaze is not measured there but kept from the fit's start.
 GAZE_HIDDEN = 0.8
-#: Pixels the lid's margin travels from its place at rest over which its skin's redrawing
-#: from beside the opening (:meth:`_Eye.lid_texture`) fades in: at rest the window is the
-#: neutral frame's own (``benchmarks/bench_analyze.py``: the default and conditions takes'
-#: lids).
-LID_MOVED = 1.0
 #: Window around each lid opening, as a share of the eye distance on each side.
 EYE_PAD = 0.12
 #: Depth added to the eyeball's points so that the skin of a closing lid is drawn over them.
@@ -366,9 +361,6 @@ class DirectFlow:
         if not windows:
             return float(theta[column])
         seen: dict[float, float] = {}
-        # pixels the lid's margin travels per unit of the control, the most of the eyes'
-        travel = max(float(np.hypot(*per_unit[eye.opening].T).max())
-                     for eye, _, per_unit, _, _, _ in windows)
 
         def score(value: float) -> float:
             value = float(np.clip(round(value, 4), low, high))
@@ -379,16 +371,12 @@ class DirectFlow:
                     if len(frags.pixel) < 8:
                         total -= 1.0
                         continue
-                    tex = frags.interpolate(eye.xy, eye.triangles)
-                    predicted = self._drawn(tex)
-                    # the lid's skin drawn from beside the opening, faded in as the lid
-                    # leaves its place at rest: at rest the window is the neutral frame's
-                    # own pixels, and matches it exactly
-                    fade = min(1.0, abs(value) * travel / LID_MOVED)
-                    if fade > 0:
-                        redrawn = self._drawn(eye.lid_texture(tex, eye.skin[frags.triangle]))
-                        predicted = predicted + fade * (redrawn - predicted)
-                    total += _ncc(predicted, pixels[frags.pixel])
+                    tex = eye.lid_texture(frags.interpolate(eye.xy, eye.triangles),
+                                          eye.skin[frags.triangle])
+                    predicted = cv2.remap(self.neutral, tex.reshape(-1, 1, 2), None,
+                                          cv2.INTER_LINEAR,
+                                          borderMode=cv2.BORDER_REPLICATE).ravel()
+                    total += _ncc(predicted.astype(np.float64), pixels[frags.pixel])
                 seen[value] = total / len(windows)
             return seen[value]
 
@@ -415,11 +403,6 @@ class DirectFlow:
             if denominator > 0:
                 x += 0.5 * (d0 * d0 * (s1 - s2) - d2 * d2 * (s1 - s0)) / denominator
         return float(np.clip(x, left, right))
-
-    def _drawn(self, tex: np.ndarray) -> np.ndarray:
-        """The neutral frame's grey levels at ``tex`` (K, 2) float32 pixels, bilinear."""
-        return cv2.remap(self.neutral, tex.reshape(-1, 1, 2), None, cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE).ravel().astype(np.float64)
 
     def start(self) -> Params:
         """The neutral frame's own parameters (no activation, no motion, no light change)."""

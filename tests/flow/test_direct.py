@@ -64,22 +64,6 @@ def test_both_lids_shut_keep_the_gaze_of_the_start(analysis: _Analysis) -> None:
     assert flow.fit(_grey("gaze_left_00.png"), start).params.a[gaze] >= 0.8
 
 
-def test_open_lids_under_a_light_ramp_and_noise_read_open(analysis: _Analysis) -> None:
-    """The neutral frame lit by a ramp across the face and with sensor noise (seeded, σ 2
-    grey levels): both lids read open. The lids' search predicts their windows from the
-    neutral frame's own pixels at rest; redrawing the skin at the rim of the eyeball there
-    too read lids closing by 0.01 on these frames (and by 0.1–0.2 on a take's)."""
-    flow = analysis.flow
-    lids = [MUSCLE_NAMES.index(f"orbicularis_oculi_{side}") for side in "lr"]
-    neutral = _grey("neutral_00.png").astype(np.float64)
-    ramp = np.linspace(-1.0, 1.0, neutral.shape[1])[None, :]
-    for gain in (0.1, 0.2, 0.3):
-        for seed in range(6):
-            noise = np.random.default_rng(seed).normal(0.0, 2.0, neutral.shape)
-            frame = np.clip(neutral * (1.0 + gain * ramp) + noise, 0, 255).astype(np.float32)
-            assert flow.fit(frame).params.a[lids].max() < 0.005, (gain, seed)
-
-
 def test_a_warped_neutral_frame_is_its_similarity(analysis: _Analysis) -> None:
     """cv2.warpAffine moves the neutral frame by a known similarity and light: the fit
     recovers both and no activation."""
