@@ -224,6 +224,20 @@ class _Eye:
         return out
 
 
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a non-empty 1-D array without NaN, by one partition (the same value:
+    the middle one, or the mean of the middle two).
+
+    >>> bool(_median(np.array([3.0, 1.0, 2.0, 10.0])) == np.median([3.0, 1.0, 2.0, 10.0]))
+    True
+    """
+    m = x.size // 2
+    if x.size % 2:
+        return float(np.partition(x, m)[m])
+    part = np.partition(x, [m - 1, m])
+    return float((part[m - 1] + part[m]) / 2.0)
+
+
 def _ncc(x: np.ndarray, y: np.ndarray) -> float:
     x = x - x.mean()
     y = y - y.mean()
@@ -467,6 +481,9 @@ class DirectFlow:
         cx, cy = lev.centre
         J = np.empty((n, len(px)), dtype=np.float32)  # float32 products, float64 solve
         J[k + 6:] = lev.constant
+        # the steps' temporaries, made once: each is as large as a block of J
+        product = np.empty((k + 2, len(px)), dtype=np.float32)
+        Jw = np.empty_like(J)
         steps = steps or STEPS
         for step in range(steps + 1):
             at = theta[:k + 2]
@@ -486,8 +503,7 @@ class DirectFlow:
             r = value - ((1.0 + c0) * lev.values + c1 + c2 * lev.uv[:, 0] + c3 * lev.uv[:, 1])
             base = lev.weight * inside
             trusted = base > 0.5  # the robust scale, from the pixels away from the margins
-            sigma = max(1.4826 * float(np.median(np.abs(r[trusted]))), 0.5) \
-                if trusted.any() else 1.0
+            sigma = max(1.4826 * _median(np.abs(r[trusted])), 0.5) if trusted.any() else 1.0
             huber = np.minimum(1.0, HUBER_K * sigma / np.maximum(np.abs(r), 1e-12))
             weight = base * huber
             if step == steps:
@@ -498,7 +514,8 @@ class DirectFlow:
             gmx = gx_ * np.float32(M[0, 0]) + gy_ * np.float32(M[1, 0])
             gmy = gx_ * np.float32(M[0, 1]) + gy_ * np.float32(M[1, 1])
             np.multiply(lev.mx_rows, gmx, out=J[:k + 2])
-            J[:k + 2] += lev.my_rows * gmy
+            np.multiply(lev.my_rows, gmy, out=product)
+            J[:k + 2] += product
             dx32, dy32 = dx.astype(np.float32), dy.astype(np.float32)
             # ∂(M d)/∂α = R d and ∂(M d)/∂β = M R(90°) d, seen through the gradient
             J[k + 2] = (gx_ * np.float32(R[0, 0]) + gy_ * np.float32(R[1, 0])) * dx32 \
@@ -509,7 +526,7 @@ class DirectFlow:
             # H = Jᵀ W J as (√W J)ᵀ(√W J): one matrix times its own transpose, which BLAS
             # forms as a symmetric rank-k update (half the products of a general one)
             root = np.sqrt(weight).astype(np.float32)
-            Jw = J * root
+            np.multiply(J, root, out=Jw)
             H = (Jw @ Jw.T).astype(np.float64)
             g = (Jw @ (root * r.astype(np.float32))).astype(np.float64)
             ridge = RIDGE * float(np.mean(np.diag(H)[:k])) + 1e-9

@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
+from facetrack_cli.flow.direct import _median
 from facetrack_cli.match.detect import FaceFinder
 from facetrack_cli.pipeline.analyze import _Analysis
 
@@ -93,3 +94,13 @@ def test_the_fit_is_deterministic(analysis: _Analysis) -> None:
     frame = _grey("smile_00.png")
     one, two = analysis.flow.fit(frame), analysis.flow.fit(frame)
     assert np.array_equal(one.params.vector(), two.params.vector())
+
+
+def test_the_robust_scale_is_numpys_median_exactly() -> None:
+    """The fit's median of |residuals| (one partition) is ``np.median``'s value bit for bit,
+    for odd and even counts, ties and a single value."""
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3, 10, 11, 1000, 1001):
+        for values in (rng.standard_normal(n) * 50.0, np.round(rng.random(n) * 4.0)):
+            x = np.abs(values)
+            assert _median(x) == float(np.median(x))
