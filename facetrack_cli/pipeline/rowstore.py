@@ -113,6 +113,14 @@ class RowStore:
         return self._table.values(name, start, stop)
 
 
+def block_of(table: Any, start: int, stop: int) -> pd.DataFrame:
+    """Rows ``start`` to ``stop`` of a table read a column at a time (its ``columns`` and
+    ``values(name, start, stop)``), every column, indexed from ``start``."""
+    stop = min(stop, len(table))
+    return pd.DataFrame({name: table.values(name, start, stop) for name in table.columns},
+                        index=pd.RangeIndex(start, stop))
+
+
 class StoredTable:
     """Passes' stores read as one state table (:class:`~facetrack_cli.io.states.
     StateColumns`): ``frame`` (0, 1, ...), ``timestamp``, ``success``, then the value
@@ -150,9 +158,7 @@ class StoredTable:
 
     def block(self, start: int, stop: int) -> pd.DataFrame:
         """Rows ``start`` to ``stop``, every column, indexed from ``start``."""
-        stop = min(stop, len(self))
-        return pd.DataFrame({name: self.values(name, start, stop) for name in self.columns},
-                            index=pd.RangeIndex(start, stop))
+        return block_of(self, start, stop)
 
     def frame(self) -> pd.DataFrame:
         """The whole table in memory, as :func:`~facetrack_cli.pipeline.measure.rows_table`

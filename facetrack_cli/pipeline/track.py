@@ -39,7 +39,7 @@ from facetrack_cli.pipeline.measure import (
     value_columns,
 )
 from facetrack_cli.pipeline.people import Person, measure_people, person_names, person_path
-from facetrack_cli.pipeline.rowstore import StoredTable
+from facetrack_cli.pipeline.rowstore import StoredTable, block_of
 from facetrack_cli.pipeline.scaling import FrameScale
 from facetrack_cli.pipeline.trackmodel import (
     TrackModel,
@@ -147,9 +147,7 @@ class EstimatedTable:
         return self.table.values(name, start, stop)
 
     def block(self, start: int, stop: int) -> pd.DataFrame:
-        stop = min(stop, len(self))
-        return pd.DataFrame({name: self.values(name, start, stop) for name in self.columns},
-                            index=pd.RangeIndex(start, stop))
+        return block_of(self, start, stop)
 
     def frame(self) -> pd.DataFrame:
         """The whole table in memory: :func:`with_estimates` of the stored one's."""
