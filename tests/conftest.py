@@ -10,6 +10,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests draw the same examples on every run and keep no example database: a run of
+# `make test` on CI is the run made here (a rare example found once would otherwise come back
+# only on some machines, and a flaky failure cannot be told from a regression).
+settings.register_profile("facetrack", derandomize=True, database=None)
+settings.load_profile("facetrack")
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 

@@ -57,8 +57,21 @@ def check_against_full_frame(f: np.ndarray, templates: np.ndarray, centres: np.n
                                        rtol=0)
             value, xy = subpixel_peak(crop)
             centre = xy[0, 0] + torch.tensor([x0 + (w - 1) / 2, y0 + (h - 1) / 2])
-            if abs(float(value[0, 0] - found.values[b, t])) < 1e-5:  # not a near-tie
+            # the same peak where it is one: the search's value agrees, and no score away from
+            # the best comes within the scores' accuracy of it (two near-equal maxima apart
+            # are a tie either engine may break its own way)
+            if abs(float(value[0, 0] - found.values[b, t])) < 1e-5 and clear_peak(crop[0, 0]):
                 torch.testing.assert_close(found.peaks[b, t], centre, atol=2e-3, rtol=0)
+
+
+def clear_peak(scores: torch.Tensor, margin: float = 1e-4) -> bool:
+    """Whether the maximum of (H, W) ``scores`` exceeds every score outside its 3×3
+    neighbourhood by more than ``margin``."""
+    rest = scores.clone()
+    r, c = divmod(int(torch.argmax(rest)), rest.shape[1])
+    best = float(rest[r, c])
+    rest[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2] = -torch.inf
+    return bool(best - float(rest.max()) > margin)
 
 
 @pytest.mark.parametrize("method", METHODS)
