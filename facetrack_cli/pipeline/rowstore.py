@@ -35,6 +35,12 @@ class Rows(NamedTuple):
 FLUSH_ROWS = 2048
 #: The columns every state table starts with, before the measured values.
 HEAD = ("frame", "timestamp", "success")
+#: Their dtypes; every measured value is float32.
+_HEAD_DTYPES = {"frame": np.int64, "timestamp": np.float64, "success": np.int64}
+
+
+def _dtype(name: str) -> np.dtype[Any]:
+    return np.dtype(_HEAD_DTYPES.get(name, np.float32))
 
 
 class RowStore:
@@ -59,6 +65,7 @@ class RowStore:
         self.columns = list(columns)
         self._table = SpilledTable(directory)
         self._pending: list[Rows] = []
+        self._held = 0  # rows in _pending
         self._skip = skip
         self._skipped: list[np.ndarray] = []
         self.rows = 0
@@ -82,7 +89,8 @@ class RowStore:
             return
         self._pending.append(rows)
         self.rows += len(rows.timestamp)
-        if sum(len(r.timestamp) for r in self._pending) >= FLUSH_ROWS:
+        self._held += len(rows.timestamp)
+        if self._held >= FLUSH_ROWS:
             self.flush()
 
     def flush(self) -> None:
@@ -96,6 +104,7 @@ class RowStore:
             **{name: values[:, j] for j, name in enumerate(self.columns)},
         }
         self._pending.clear()
+        self._held = 0
         self._table.append(chunk)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -108,8 +117,7 @@ class RowStore:
         value column), as measured."""
         self.flush()
         if not self._table.columns:
-            dtype = {"timestamp": np.float64, "success": np.int64}.get(name, np.float32)
-            return np.empty(0, dtype)
+            return np.empty(0, _dtype(name))
         return self._table.values(name, start, stop)
 
 
@@ -140,8 +148,7 @@ class StoredTable:
     def dtype(self, name: str) -> np.dtype[Any]:
         if name not in self.columns:
             raise KeyError(name)
-        return np.dtype({"frame": np.int64, "timestamp": np.float64,
-                         "success": np.int64}.get(name, np.float32))
+        return _dtype(name)
 
     def values(self, name: str, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Rows ``start`` to ``stop`` (None: the last) of column ``name``."""
