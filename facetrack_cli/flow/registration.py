@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -177,3 +178,93 @@ def register(mesh: FaceMesh, size: tuple[int, int], eye_left: np.ndarray,
                          f"would be (stretch {registration.stretch:.2f} outside "
                          f"{STRETCH_RANGE[0]}–{STRETCH_RANGE[1]})")
     return registration
+
+
+#: How far :func:`refine_eyes` moves each eye, as a share of the eye distance on each axis, and
+#: its step in pixels. An eye centre found to a pixel or two (the finder's precision) places
+#: the lid margins off the opening's edges by as much, and a lid search then reads a pixel of
+#: closing where there is none (``benchmarks/bench_analyze.py``: the lids' gain).
+EYE_REACH = 0.06
+EYE_REFINE_STEP = 0.25
+#: Most rounds of :func:`refine_eyes` (each a registration and a search of both eyes).
+REFINE_ROUNDS = 4
+
+
+def _margin_samples(xy: np.ndarray, spacing: float = 0.5) -> np.ndarray:
+    """Points every ``spacing`` pixels along the polyline through ``xy`` (M, 2), taken in order
+    of x (a lid margin is a curve over x)."""
+    xy = xy[np.argsort(xy[:, 0], kind="stable")]
+    out = [xy[:1]]
+    for a, b in zip(xy[:-1], xy[1:], strict=True):
+        n = max(1, int(math.ceil(float(np.hypot(*(b - a))) / spacing)))
+        t = (np.arange(1, n + 1) / n)[:, None]
+        out.append(a + t * (b - a))
+    return np.concatenate(out)
+
+
+def refine_eyes(mesh: FaceMesh, grey: np.ndarray, eye_left: np.ndarray, eye_right: np.ndarray,
+                mouth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The eye centres moved so that the registered mesh's lid margins lie on the frame's edges.
+
+    Each eye is moved by the shift (steps of :data:`EYE_REFINE_STEP` px) that maximizes the
+    mean gradient magnitude of the lightly smoothed frame along both margins of its opening,
+    as :func:`register` projects them; the landmarks are registered again and searched again
+    (at most :data:`REFINE_ROUNDS` times) until no shift is found. No eye moves farther than
+    :data:`EYE_REACH` × the eye distance on either axis from where it was given. What counts
+    is where the margins fall, the quantity the lids' measurement needs, not the centre
+    itself: a shift along a margin's own direction changes the mean little.
+
+    Parameters
+    ----------
+    mesh : FaceMesh
+    grey : (H, W) array
+        The neutral frame, grey 0–255.
+    eye_left, eye_right, mouth : (2,) arrays
+        Landmarks as :func:`register` takes them, pixels.
+
+    Returns
+    -------
+    (left, right) : (2,) arrays
+        The moved eye centres (pixels).
+
+    Raises
+    ------
+    ValueError
+        As :func:`register`, for landmarks that no view of a face explains.
+    """
+    h, w = grey.shape
+    smooth = cv2.GaussianBlur(np.asarray(grey, np.float32), (0, 0), 1.0)
+    gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / 8.0)
+    gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3, scale=1.0 / 8.0)
+    magnitude = cv2.magnitude(gx, gy)
+    eyes = {"eye_l": np.asarray(eye_left, np.float64), "eye_r": np.asarray(eye_right, np.float64)}
+    distance = float(np.hypot(*(eyes["eye_l"] - eyes["eye_r"])))
+    n = int(math.floor(EYE_REACH * distance / EYE_REFINE_STEP))
+    offsets = np.arange(-n, n + 1) * EYE_REFINE_STEP
+    dx, dy = (a.ravel() for a in np.meshgrid(offsets, offsets))
+    # the nearest shift among ties: a flat image leaves the centre where it was
+    order = np.argsort(np.hypot(dx, dy), kind="stable")
+    dx, dy = dx[order], dy[order]
+    moved = dict(eyes)
+    for _ in range(REFINE_ROUNDS):
+        # a landmark moved moves the whole view (a least-squares fit of five parameters to
+        # six coordinates), and its margins by not quite as much: shifts are found again
+        # on the new view until none is left
+        registration = register(mesh, (w, h), moved["eye_l"], moved["eye_r"], mouth)
+        still = True
+        for name in eyes:
+            samples = np.concatenate([_margin_samples(registration.project(mesh.nodes[m]))
+                                      for m in mesh.lid_margins[name]]).astype(np.float32)
+            mx = samples[None, :, 0] + dx[:, None].astype(np.float32)
+            my = samples[None, :, 1] + dy[:, None].astype(np.float32)
+            score = cv2.remap(magnitude, mx, my, cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_REPLICATE).mean(axis=1)
+            best = int(np.argmax(score))
+            if best:
+                still = False
+                moved[name] = np.clip(moved[name] + [dx[best], dy[best]],
+                                      eyes[name] - n * EYE_REFINE_STEP,
+                                      eyes[name] + n * EYE_REFINE_STEP)
+        if still:
+            break
+    return moved["eye_l"], moved["eye_r"]

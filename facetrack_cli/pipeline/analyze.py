@@ -9,7 +9,8 @@ any video of one face:
    showing an expression would need negative ones to explain a neutral face).
 2. **Registration**: the generic face mesh placed on the neutral frame from its eyes (the
    detector of :mod:`facetrack_cli.match.detect`) and its lip line
-   (:func:`~facetrack_cli.flow.registration.register`).
+   (:func:`~facetrack_cli.flow.registration.register`), the eyes then moved so that the
+   lid margins lie on the frame's edges (:func:`~facetrack_cli.flow.registration.refine_eyes`).
 3. **Measurement**: each frame against the neutral one by the direct model-based flow of
    :mod:`facetrack_cli.flow.direct`, warm-started from the frame before; a frame the fit
    does not explain (normalized correlation under :data:`MIN_SCORE`) is tried again from
@@ -63,7 +64,7 @@ from facetrack_cli.fem.model import FaceModel, build_face_model
 from facetrack_cli.fem.muscles import GAZE_NAME, MUSCLE_NAMES, activation_bounds
 from facetrack_cli.flow.direct import DirectFlow, Fit, Params, pyramid
 from facetrack_cli.flow.motion import mesh_motion
-from facetrack_cli.flow.registration import Registration, register
+from facetrack_cli.flow.registration import Registration, refine_eyes, register
 from facetrack_cli.io.atomic import atomic_dir, check_target
 from facetrack_cli.io.labels import REGIONS, ROI_FIELDS
 from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
@@ -135,8 +136,10 @@ class _Analysis:
         mouth = find_mouth(neutral, eyes) if mouth is None else np.asarray(mouth, np.float64)
         model = build_face_model() if model is None else model
         try:
-            self.registration: Registration = register(model.mesh, size, eyes.left,
-                                                       eyes.right, mouth)
+            # the eye centres as found place the lid margins a pixel or so off the opening's
+            # edges, which the lids' search would read as closing: moved onto the edges
+            left, right = refine_eyes(model.mesh, neutral, eyes.left, eyes.right, mouth)
+            self.registration: Registration = register(model.mesh, size, left, right, mouth)
         except ValueError as exc:
             raise FacetrackError(f"{place}: the face cannot be registered "
                                  f"({str(exc).removeprefix('register: ')})") from None

@@ -11,10 +11,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from facetrack_cli.fem.model import build_face_model, static_response
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
-from facetrack_cli.flow.direct import _median
+from facetrack_cli.flow.direct import EYE_STEP, _median
 from facetrack_cli.match.detect import FaceFinder
 from facetrack_cli.pipeline.analyze import _Analysis
+from facetrack_cli.pipeline.synth import load_texture
+from facetrack_cli.render.camera import Camera, Pose
+from facetrack_cli.render.scene import FaceScene, Light, render
 
 LABELS = Path(__file__).resolve().parents[2] / "fixtures" / "clip" / "labels"
 
@@ -45,7 +49,9 @@ def test_stills_of_known_activations_are_measured(analysis: _Analysis) -> None:
     assert min(r) >= 0.85, dict(zip(MUSCLE_NAMES, np.round(r, 3), strict=True))
     assert np.sqrt(np.mean((truth - measured) ** 2)) <= 0.08
     neutral = measured[list(table.image).index("neutral_00.png")]
-    assert np.abs(neutral).max() < 1e-3  # the neutral frame against itself
+    # the neutral frame against itself: the searched controls (gaze, lids) end at a
+    # parabola's vertex through steps of EYE_STEP, within a small share of one
+    assert np.abs(neutral).max() < EYE_STEP / 8
 
 
 def test_both_lids_shut_keep_the_gaze_of_the_start(analysis: _Analysis) -> None:
@@ -63,6 +69,32 @@ def test_both_lids_shut_keep_the_gaze_of_the_start(analysis: _Analysis) -> None:
     start = flow.start()
     start.a[gaze] = 0.3
     assert flow.fit(_grey("gaze_left_00.png"), start).params.a[gaze] >= 0.8
+
+
+def test_half_shut_lids_are_read_at_their_closure() -> None:
+    """Renders of both lids partly shut (nothing else moving), against a render of the
+    neutral face whose eyes the detector found: each lid reads its activation within 0.12.
+    Measured when set (2026-12-24): errors 0.00-0.08; with the eye centres as found (a pixel
+    high, the lid margins with them) 0.23-0.39, every lid read shut by a quarter more."""
+    model = build_face_model()
+    scene = FaceScene.from_mesh(model.mesh, load_texture(None, model, np.random.default_rng(0)),
+                                seed=0)
+    camera = Camera(320, 240)
+
+    def grey(lids: float) -> np.ndarray:
+        a = np.zeros(len(MUSCLE_NAMES))
+        a[[MUSCLE_NAMES.index(f"orbicularis_oculi_{s}") for s in "lr"]] = lids
+        image = render(scene, static_response(model, a), 0.0, Pose(), Light(), camera)
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+    neutral = grey(0.0)
+    found = FaceFinder().find(neutral)[1]
+    assert found is not None
+    flow = _Analysis(neutral, found[1], "neutral", model=model).flow
+    lids = [MUSCLE_NAMES.index(f"orbicularis_oculi_{s}") for s in "lr"]
+    for closure in (0.15, 0.3, 0.45):
+        measured = flow.fit(grey(closure).astype(np.float32)).params.a[lids]
+        assert np.abs(measured - closure).max() <= 0.12, (closure, measured)
 
 
 def test_a_warped_neutral_frame_is_its_similarity(analysis: _Analysis) -> None:

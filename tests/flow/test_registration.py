@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import cv2
 import numpy as np
 import pytest
 
 from facetrack_cli.fem.mesh import build_face_mesh
-from facetrack_cli.flow.registration import Registration, landmarks, register
+from facetrack_cli.flow.registration import Registration, landmarks, refine_eyes, register
 from facetrack_cli.render.camera import Camera, HeadGeometry, Pose
+
+NEUTRAL = Path(__file__).resolve().parents[2] / "fixtures" / "clip" / "labels" / "neutral_00.png"
 
 
 @pytest.fixture(scope="module")
@@ -57,3 +62,34 @@ def test_landmarks_that_are_no_face_are_refused(mesh) -> None:  # type: ignore[n
     with pytest.raises(ValueError, match="stretch"):
         register(mesh, (320, 240), np.array([150.0, 100.0]), np.array([100.0, 100.0]),
                  np.array([125.0, 104.0]))
+
+
+@pytest.mark.parametrize("shift", [(0.0, -1.5), (1.0, 1.0), (-1.0, 0.5), (1.5, 1.5)])
+def test_refined_eyes_put_the_lid_margins_on_the_renders_edges(mesh, shift) -> None:  # type: ignore[no-untyped-def]
+    """synth's neutral render (the fixture clip's, 320x240, frontal), its eyes given off by a
+    pixel or two in opposite directions: the refined registration projects the lid margins
+    where synth's camera does, within a third of a pixel (the search's step is a quarter)."""
+    grey = cv2.imread(str(NEUTRAL), cv2.IMREAD_GRAYSCALE)
+    h, w = grey.shape
+    camera = Camera(w, h)
+    head = HeadGeometry.of_points(mesh.nodes)
+    project = lambda P: camera.project(Pose().transform(P, camera, head))  # noqa: E731
+    right_eye, left_eye, mouth = project(landmarks(mesh))
+    margins = np.concatenate([np.concatenate(mesh.lid_margins[e]) for e in ("eye_l", "eye_r")])
+    truth = project(mesh.nodes[margins])
+    given_left, given_right = left_eye + shift, right_eye - np.array(shift)[::-1]
+
+    def error(left: np.ndarray, right: np.ndarray) -> float:
+        view = register(mesh, (w, h), left, right, mouth)
+        return float(np.abs(view.project(mesh.nodes[margins]) - truth).max())
+
+    assert error(given_left, given_right) > 1.0
+    assert error(*refine_eyes(mesh, grey, given_left, given_right, mouth)) < 0.35
+
+
+def test_a_frame_without_edges_leaves_the_eyes_where_they_were(mesh) -> None:  # type: ignore[no-untyped-def]
+    left, right = np.array([183.0, 101.0]), np.array([136.0, 101.0])
+    mouth = np.array([159.5, 157.0])
+    moved = refine_eyes(mesh, np.full((240, 320), 128, np.uint8), left, right, mouth)
+    np.testing.assert_array_equal(moved[0], left)
+    np.testing.assert_array_equal(moved[1], right)
