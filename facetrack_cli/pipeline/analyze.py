@@ -30,8 +30,8 @@ any video of one face:
      degrees counter-clockwise, pixels) and ``pose.yaw|pitch`` (degrees, against the
      neutral frame);
    - ``labels/`` — ``labels.csv`` and PNG frames: the neutral frame, and for each facial
-     action of the library the frame that shows it most strongly (with its measured
-     activations), which give ``train`` its templates;
+     action of the library the frame that shows it most strongly in the template regions it
+     moves (with its measured activations), which give ``train`` its templates;
    - ``video<suffix>`` — a link to the analysed video;
    - ``meta.json`` — the command, the registration and the options.
 """
@@ -65,6 +65,7 @@ from facetrack_cli.fem.muscles import GAZE_NAME, MUSCLE_NAMES, activation_bounds
 from facetrack_cli.flow.direct import DirectFlow, Fit, Params, pyramid
 from facetrack_cli.flow.motion import mesh_motion
 from facetrack_cli.flow.registration import Registration, refine_eyes, register
+from facetrack_cli.interp.regions import DEFAULT_REGION_MAP
 from facetrack_cli.io.atomic import atomic_dir, check_target
 from facetrack_cli.io.labels import REGIONS, ROI_FIELDS
 from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
@@ -163,9 +164,24 @@ class _Analysis:
         return start
 
 
-def _strength(a: np.ndarray, action: np.ndarray) -> float:
-    """How strongly ``a`` shows ``action``: its projection on the action's direction, less
-    what lies off that direction (both in units of the action's own activations)."""
+def _action_support(action: np.ndarray) -> np.ndarray:
+    """(k,) bool: the muscles of every template region (:data:`DEFAULT_REGION_MAP`) that
+    ``action`` moves, where its templates are cut."""
+    support = np.zeros(len(MUSCLE_NAMES), dtype=bool)
+    for muscles in DEFAULT_REGION_MAP.values():
+        index = [MUSCLE_NAMES.index(m) for m in muscles]
+        if np.any(action[index] != 0):
+            support[index] = True
+    return support
+
+
+def _strength(a: np.ndarray, action: np.ndarray, support: np.ndarray) -> float:
+    """How strongly ``a`` shows ``action`` in the regions it moves (``support``, a mask of
+    muscles): its projection on the action's direction, less what lies off that direction
+    there (both in units of the action's own activations). What other regions do is left
+    out: a smile's mouth and eyes are its templates whatever the brows do, and a video of
+    mixed actions rarely shows one alone."""
+    a, action = a[support], action[support]
     norm = float(np.linalg.norm(action))
     along = float(a @ action) / norm
     off = float(np.linalg.norm(a - along * action / norm))
@@ -310,8 +326,11 @@ def _measure_unit(source: VideoSource, analysis: _Analysis, finder: FaceFinder, 
     """Measure one unit's frames (``pass_over``: as :meth:`VideoSource.batches` reaches
     its first frame)."""
     flow = analysis.flow
-    library = {name: activation_vector(values) for name, values in LIBRARY.items()
-               if name != "neutral"}
+    library = {}  # each action's activations and the muscles its strength is taken over
+    for name, values in LIBRARY.items():
+        if name != "neutral":
+            vector = activation_vector(values)
+            library[name] = (vector, _action_support(vector))
     out = _Measured()
     params = flow.start()
     previous: Params | None = None
@@ -341,8 +360,8 @@ def _measure_unit(source: VideoSource, analysis: _Analysis, finder: FaceFinder, 
         out.oks.append(ok)
         if ok and _inside(boxes, flow.size) and abs(fit.params.turn).max() < 5.0:
             a = fit.params.a
-            for name, vector in library.items():
-                s = _strength(a, vector)
+            for name, (vector, support) in library.items():
+                s = _strength(a, vector, support)
                 if s >= MIN_LABEL_STRENGTH and s > out.best.get(name, (-1.0,))[0]:
                     out.best[name] = (s, index, a.copy(), grey, boxes)
         if on_frame is not None:

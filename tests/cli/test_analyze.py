@@ -11,10 +11,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from facetrack_cli.fem.expressions import LIBRARY
+from facetrack_cli.fem.expressions import LIBRARY, activation_vector
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.labels import REGIONS, read_labels
 from facetrack_cli.io.takes import read_take_frames
+from facetrack_cli.pipeline.analyze import _action_support, _strength
 from tests.cli.conftest import BAD, CLIP, Facetrack, run_facetrack
 
 VIDEO = CLIP / "video.mp4"
@@ -35,6 +36,19 @@ def take(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_the_neutral_frame_is_at_rest() -> None:
     truth = pd.read_csv(CLIP / "truth.csv")
     assert truth.loc[NEUTRAL, [f"q.{m}" for m in MUSCLE_NAMES]].abs().max() < 0.05
+
+
+def test_an_action_is_as_strong_whatever_other_regions_do() -> None:
+    """A frame labels an action by its strength in the template regions the action moves: a
+    smile with the brows raised is a smile, one with the mouth open is much less of one."""
+    smile, brows, jaw = (activation_vector(LIBRARY[name])
+                         for name in ("smile", "brow_raise", "mouth_open"))
+    support = _action_support(smile)
+    assert _strength(smile, smile, support) == pytest.approx(1.0)
+    assert _strength(0.5 * smile, smile, support) == pytest.approx(0.5)
+    assert _strength(smile + brows, smile, support) == pytest.approx(1.0)
+    norm = float(np.linalg.norm(smile))
+    assert _strength(smile + jaw, smile, support) == pytest.approx((norm - 1.0) / norm)
 
 
 def test_measured_states_follow_the_truth(take: Path) -> None:
