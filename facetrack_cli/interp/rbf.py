@@ -76,7 +76,16 @@ def _weak_tail(tail: np.ndarray, groups: Sequence[np.ndarray]) -> list[bool]:
     [True, False]
     """
     Q = np.linalg.qr(tail)[0]
-    return [bool(1.0 - np.linalg.norm(Q[idx], 2) ** 2 < WEAK_TAIL) for idx in groups]
+    # σ_max(Q_G)² is the largest eigenvalue of Q_G Q_Gᵀ, taken for all groups of a size at once
+    weak = [False] * len(groups)
+    sizes = np.array([len(idx) for idx in groups])
+    for size in np.unique(sizes):
+        which = np.flatnonzero(sizes == size)
+        rows = Q[np.stack([groups[i] for i in which])]  # (g, size, r)
+        largest = np.linalg.eigvalsh(rows @ rows.transpose(0, 2, 1))[:, -1]
+        for i, top in zip(which, largest, strict=True):
+            weak[i] = bool(1.0 - top < WEAK_TAIL)
+    return weak
 
 
 class RBFNetwork:
@@ -161,13 +170,20 @@ class RBFNetwork:
             return
         self.degree, why = _tail_degree(centres, self.requested_degree)
         self._set_notes(len(counts), why)
-        self._interpolator = RBFInterpolator(
-            centres,
-            targets,
-            kernel=KERNEL,
-            degree=self.degree,
-            smoothing=self.smoothing / counts,
-        )
+        # solved when first needed: of the candidates :func:`select_smoothing` weighs, only
+        # the one chosen predicts (their leave-one-out residuals are in closed form)
+        self._unsolved: tuple[np.ndarray, np.ndarray, np.ndarray] | None = \
+            (centres, targets, counts)
+
+    @property
+    def _interpolator(self) -> RBFInterpolator:
+        """scipy's interpolant of the distinct centres, solved on first use."""
+        if self._unsolved is not None:
+            centres, targets, counts = self._unsolved
+            self._solved = RBFInterpolator(centres, targets, kernel=KERNEL, degree=self.degree,
+                                           smoothing=self.smoothing / counts)
+            self._unsolved = None
+        return self._solved
 
     def _centres(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The distinct training points as the kernel sees them (P, d), their mean targets
@@ -375,7 +391,7 @@ class RBFNetwork:
             (centres, targets, targets.shape[1:], targets.dtype, None,
              self.smoothing / counts, KERNEL, 1.0, powers),
             (shift, domain, coeffs)))
-        self._interpolator = interpolator
+        self._solved, self._unsolved = interpolator, None
         return True
 
     def to_arrays(self) -> dict[str, np.ndarray]:
