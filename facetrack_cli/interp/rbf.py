@@ -80,11 +80,11 @@ def _weak_tail(tail: np.ndarray, groups: Sequence[np.ndarray]) -> list[bool]:
     weak = [False] * len(groups)
     sizes = np.array([len(idx) for idx in groups])
     for size in np.unique(sizes):
-        which = np.flatnonzero(sizes == size)
+        which = np.flatnonzero(sizes == size).tolist()
         rows = Q[np.stack([groups[i] for i in which])]  # (g, size, r)
         largest = np.linalg.eigvalsh(rows @ rows.transpose(0, 2, 1))[:, -1]
-        for i, top in zip(which, largest, strict=True):
-            weak[i] = bool(1.0 - top < WEAK_TAIL)
+        for i, top in zip(which, largest.tolist(), strict=True):
+            weak[i] = 1.0 - top < WEAK_TAIL
     return weak
 
 
