@@ -11,10 +11,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from facetrack_cli.fem.model import build_face_model, static_response
+from facetrack_cli.fem.model import static_response
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.flow.direct import EYE_STEP, _median
 from facetrack_cli.match.detect import FaceFinder
+from facetrack_cli.pipeline import analyze
 from facetrack_cli.pipeline.analyze import _Analysis
 from facetrack_cli.pipeline.synth import load_texture
 from facetrack_cli.render.camera import Camera, Pose
@@ -76,7 +77,7 @@ def test_half_shut_lids_are_read_at_their_closure() -> None:
     neutral face whose eyes the detector found: each lid reads its activation within 0.12.
     Measured when set (2026-12-24): errors 0.00-0.08; with the eye centres as found (a pixel
     high, the lid margins with them) 0.23-0.39, every lid read shut by a quarter more."""
-    model = build_face_model()
+    model = analyze.build_face_model()  # the session's one (tests/conftest.py)
     scene = FaceScene.from_mesh(model.mesh, load_texture(None, model, np.random.default_rng(0)),
                                 seed=0)
     camera = Camera(320, 240)
