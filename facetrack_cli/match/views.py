@@ -40,9 +40,11 @@ _TRACKING_STATE = ("_history", "_gap", "_last_good", "_frames", "_searched",
 #: Width of the band (a fraction of the spacing of two neighbouring views) around the border
 #: of their cells in which both measure a frame and their outputs are blended; 1 is
 #: bilinear interpolation over the whole cell, 0 the nearest view alone. Wider bands measure
-#: more frames twice; ``benchmarks/bench_generalize.py`` (the turning takes) measures the
-#: accuracy it buys.
-BLEND_BAND = 0.5
+#: more turned frames twice; at 1 a frame still at a view's own turn is too, as its estimated
+#: turn is never exactly the view's. Calibrated on the portrait panel
+#: (``benchmarks/bench_generalize.py --panel``, the turning takes and the moving ones, which
+#: turn by up to 8°): the widest band that leaves the frames of a still head to one view.
+BLEND_BAND = 0.75
 
 
 def grid_of(views: np.ndarray) -> np.ndarray | None:

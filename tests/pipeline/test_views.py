@@ -213,8 +213,8 @@ def test_a_frame_inside_a_cell_is_read_by_its_views_networks_alone(
     grid = grid_of(views)
     assert grid is not None
     pose = tracked[["pose.yaw", "pose.pitch"]].to_numpy(np.float64)
-    # well inside: one view even with a band 1.5 times as wide
-    W = blend_weights(pose, views, grid, 1.5 * BLEND_BAND)
+    # well inside: one view even with a band a tenth of the spacing wider
+    W = blend_weights(pose, views, grid, BLEND_BAND + 0.1)
     inside = W.max(axis=1) == 1.0
     assert 10 < inside.sum() < len(tracked) - 10, inside.sum()
     scores = tracked[[f"score.{n}" for n in model.manifest["templates"]]].to_numpy(np.float64)
@@ -254,10 +254,10 @@ def test_only_the_frames_turned_between_views_are_blended(
     half_band = 15.0 * BLEND_BAND / 2
     assert blended.sum() > 10 and (~blended).sum() > 10
     assert np.median(from_border[blended]) < half_band, np.median(from_border[blended])
-    assert np.mean(blended[from_border > half_band + 3.0]) < 0.1
     # the views are blended by the estimated turn, which is off the renderer's by up to
     # about 2° here (the frames 1–2.5° inside the band by the truth are blended or not by
-    # the CPU's rounding): inside the band by the estimate, nearly every frame is blended
+    # the CPU's rounding): inside the band by the estimate, nearly every frame is blended,
+    # and outside it (within a degree of a view's turn, the band being wide) nearly none
     estimated = np.abs(np.abs(tracked["pose.yaw"].to_numpy()) - 7.5)
     assert np.mean(blended[estimated < half_band - 1.0]) > 0.8
     assert np.mean(blended[estimated > half_band + 1.0]) < 0.1
