@@ -43,7 +43,8 @@ _TRACKING_STATE = ("_history", "_gap", "_last_good", "_frames", "_searched",
 #: more turned frames twice; at 1 a frame still at a view's own turn is too, as its estimated
 #: turn is never exactly the view's. Calibrated on the portrait panel
 #: (``benchmarks/bench_generalize.py --panel``, the turning takes and the moving ones, which
-#: turn by up to 8°): the widest band that leaves the frames of a still head to one view.
+#: turn by up to 8°): wider bands read turned frames better, and 0.75 leaves the first
+#: eighth of the spacing, where a still head's estimated turn lies, to the view alone.
 BLEND_BAND = 0.75
 
 
