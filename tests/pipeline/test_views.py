@@ -254,6 +254,8 @@ def test_only_the_frames_turned_between_views_are_blended(
     half_band = 15.0 * BLEND_BAND / 2
     assert blended.sum() > 10 and (~blended).sum() > 10
     assert np.median(from_border[blended]) < half_band, np.median(from_border[blended])
+    near_view = from_border > 7.5 - 1.5  # within 1.5° of a view's turn by the truth
+    assert near_view.sum() > 10 and np.mean(blended[near_view]) < 0.1
     # the views are blended by the estimated turn, which is off the renderer's by up to
     # about 2° here (the frames 1–2.5° inside the band by the truth are blended or not by
     # the CPU's rounding): inside the band by the estimate, nearly every frame is blended,
