@@ -23,7 +23,10 @@ the direct model-based flow of ``facetrack_cli.flow.direct``. Measured here, sid
    fetched into the git-ignored cache as ``bench_real.py`` does), analysed with its neutral
    frame 3000 → ``train`` → ``track``; agreement with MediaPipe FaceMesh's proxies (mouth
    opening, each eye's opening, mouth width, each inner brow's height), beside the model
-   ``bench_real.py`` trains from five hand-labeled frames.
+   ``bench_real.py`` trains from five hand-labeled frames. The proxies are ratios of image
+   distances, so they change with the head's turn too: FaceMesh's own turn
+   (``peers.proxies.head_pose``) is measured, with the share of each proxy it explains, and
+   agreement is also given less the turn (partial r, ``peers.proxies.pose_free``).
 5. **Speed**: the whole ``facetrack analyze`` process (decoding, the neutral frame's
    registration, the workers' start included) on the 360×288 ``franck.mp4``: frames/s by
    the wall clock, and CPU time per frame (the process and its workers), with the default
@@ -48,7 +51,7 @@ import cv2
 import numpy as np
 import pandas as pd
 from common import write_results
-from peers.proxies import BROW_PAIRS, PAIRS, landmark_proxies, pearson
+from peers.proxies import BROW_PAIRS, PAIRS, head_pose, landmark_proxies, pearson, pose_free
 from peers.runs import ROOT, _timed, check_peer_venv, facetrack_cli, run_mediapipe, synth_take
 
 GOALS = {"still mean r": 0.95, "conditions mean r": 0.90, "every muscle r": 0.80,
@@ -239,7 +242,16 @@ def franck(tmp: Path, frames: int) -> list[dict[str, Any]]:
         run_mediapipe(video, tmp / "franck.npz")
         marks = np.load(tmp / "franck.npz")
     proxies = landmark_proxies(marks["landmarks"])
-    rows = []
+    # FaceMesh's own head turn against the neutral frame: each proxy's share that it explains,
+    # and the agreement with each proxy's part that it does not (partial r: both curves less
+    # their fit by the turn)
+    meta = json.loads((tmp / "franck-take" / "meta.json").read_text())
+    turn = head_pose(marks["landmarks"], int(meta["neutral"]))
+    rows: list[dict[str, Any]] = [{
+        "part": "franck", "case": f"franck.mp4, {frames} frames",
+        "method": "R² of each proxy by FaceMesh's head turn",
+        **{f"{proxy}~{muscle}": 1.0 - np.nanvar(pose_free(proxies[proxy], turn))
+           / np.nanvar(proxies[proxy]) for proxy, muscle, _ in (*PAIRS, *BROW_PAIRS)}}]
     sources: dict[str, pd.DataFrame] = {"analyze itself (q.*)": analysis.rename(
         columns=lambda c: "x." + c[2:] if c.startswith("q.") else c)}
     for method, model in models.items():
@@ -247,16 +259,22 @@ def franck(tmp: Path, frames: int) -> list[dict[str, Any]]:
         facetrack_cli("track", str(video), "-m", str(model), "-o", str(states), "--force",
                       "--quiet")
         sources[method] = pd.read_csv(states)
-    for method, states in sources.items():
-        row: dict[str, Any] = {"part": "franck", "case": f"franck.mp4, {frames} frames",
-                               "method": method}
-        ok = states["success"].to_numpy() == 1
-        frame_index = states["frame"].to_numpy()
-        for proxy, muscle, sign in (*PAIRS, *BROW_PAIRS):
-            ours = np.where(ok, states[f"x.{muscle}"].to_numpy(), np.nan)
-            row[f"{proxy}~{muscle}"] = sign * pearson(ours, proxies[proxy][frame_index])
-        rows.append(row)
-    rows[0].update(fps=speed["fps"], **{"cpu ms per frame": speed["cpu ms per frame"]})
+    for pose_less in (False, True):
+        for method, states in sources.items():
+            row: dict[str, Any] = {"part": "franck", "case": f"franck.mp4, {frames} frames",
+                                   "method": method + (", less the head turn" if pose_less
+                                                       else "")}
+            ok = states["success"].to_numpy() == 1
+            frame_index = states["frame"].to_numpy()
+            for proxy, muscle, sign in (*PAIRS, *BROW_PAIRS):
+                ours = np.where(ok, states[f"x.{muscle}"].to_numpy(), np.nan)
+                theirs = proxies[proxy][frame_index]
+                if pose_less:
+                    ours = pose_free(ours, turn[frame_index])
+                    theirs = pose_free(theirs, turn[frame_index])
+                row[f"{proxy}~{muscle}"] = sign * pearson(ours, theirs)
+            rows.append(row)
+    rows[1].update(fps=speed["fps"], **{"cpu ms per frame": speed["cpu ms per frame"]})
     return rows
 
 
@@ -315,7 +333,10 @@ def main() -> None:
     peers = list(dict.fromkeys(c for r in rows if r["part"] == "franck" for c in r if "~" in c))
     notes = ("Goals: " + ", ".join(f"{k} {v:g}" for k, v in GOALS.items()) + ". Per-muscle r "
              "in the JSON. franck columns: agreement r with MediaPipe FaceMesh's proxies "
-             "(sign so that agreement is positive), where facetrack succeeds.")
+             "(sign so that agreement is positive), where facetrack succeeds; rows \"less the head "
+             "turn\": partial r, both curves less their least-squares fit by FaceMesh's own "
+             "head turn (yaw, pitch, roll, yaw², pitch², yaw·pitch; peers.proxies.pose_free); "
+             "the R² row: the share of each proxy's variance that this fit explains.")
     write_results("analyze", "analyze: measured states against truth and MediaPipe",
                   [{k: v for k, v in r.items() if k != "per muscle"} for r in rows],
                   columns + peers, notes=notes, extra={"goals": GOALS, "detail": rows},

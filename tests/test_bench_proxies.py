@@ -77,3 +77,37 @@ def test_the_calibrated_threshold_separates_best_with_a_margin() -> None:
     assert proxies.calibrated_threshold(confidence[:6], own[:6]) == pytest.approx(0.7)
     assert proxies.calibrated_threshold(np.array([0.2, 1.0, 1.0]),
                                         np.array([False, True, True])) == pytest.approx(0.6)
+
+
+def test_head_pose_recovers_the_turn_that_moved_the_landmarks() -> None:
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(11)
+    face = rng.normal(scale=40.0, size=(468, 3))
+    turns = np.array([[0.0, 0.0, 0.0], [12.0, -5.0, 3.0], [-20.0, 8.0, -7.0], [4.0, 15.0, 0.5]])
+    frames = [face @ Rotation.from_euler("YXZ", t, degrees=True).as_matrix().T
+              + rng.uniform(-50, 50, 3) for t in turns]
+    frames.append(np.full((468, 3), np.nan))
+    pose = proxies.head_pose(np.stack(frames), reference=0)
+    np.testing.assert_allclose(pose[:4], turns, atol=1e-9)
+    assert np.isnan(pose[4]).all()
+    # landmarks off the rigid set (lips, brows) do not move the estimate
+    moved = np.stack(frames[:4]).copy()
+    moved[:, [13, 14, 107, 336]] += 30.0
+    np.testing.assert_allclose(proxies.head_pose(moved, reference=0), turns, atol=1e-9)
+
+
+def test_pose_free_leaves_what_the_turn_does_not_explain() -> None:
+    rng = np.random.default_rng(12)
+    pose = rng.uniform(-15, 15, size=(300, 3))
+    own = rng.normal(size=300)
+    curve = 0.3 + 0.02 * pose[:, 0] - 0.001 * pose[:, 1] ** 2 + 0.01 * own
+    curve[[4, 9]] = np.nan
+    out = proxies.pose_free(curve, pose)
+    assert np.isnan(out[[4, 9]]).all()
+    keep = np.isfinite(out)
+    # the residual of an ordinary least-squares fit is orthogonal to each regressor
+    for column in (np.ones(300), pose[:, 0], pose[:, 2], pose[:, 0] * pose[:, 1]):
+        assert abs(np.dot(out[keep], column[keep])) < 1e-8 * len(out)
+    # and what is left is the curve's own part (less its chance projection on 7 columns)
+    assert stats.pearsonr(out[keep], own[keep])[0] > 0.97

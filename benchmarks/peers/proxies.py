@@ -13,6 +13,12 @@ Every proxy is a ratio of in-image distances, so it does not change with the fac
 place or roll: the lips' gap and the mouth's width over the outer eye corners' distance, and
 each eye's lid gap over its own corners' distance (an eye aspect ratio), and each inner
 brow's height above its eye's inner corner over the outer eye corners' distance.
+
+Such ratios still change with the head's turn out of the image plane (the brows lie in front
+of the eyes, so a pitch moves them against the eye corners). :func:`head_pose` measures
+FaceMesh's own turn from its 3-D landmarks, and :func:`pose_free` removes what that turn
+explains from a curve, so that agreement can be read on the part of a proxy the head's turn
+does not make.
 """
 
 from __future__ import annotations
@@ -23,6 +29,10 @@ UPPER_LIP, LOWER_LIP, MOUTH_R, MOUTH_L = 13, 14, 61, 291
 EYE_R = (33, 133, 159, 145)  # outer, inner, upper lid, lower lid
 EYE_L = (263, 362, 386, 374)
 BROW_R, BROW_L = 107, 336
+#: Landmarks that an expression hardly moves: the upper face oval (forehead, temples), the
+#: nose's ridge and the eye corners; the jaw line, lips, lids and brows are left out.
+RIGID = (10, 338, 297, 332, 284, 251, 389, 356, 454, 234, 127, 162, 21, 54, 103, 67, 109,
+         6, 168, 197, 195, 5, 4, 1, 33, 133, 263, 362)
 
 #: (proxy, facetrack muscle, expected sign of the correlation): an eye closes as
 #: orbicularis_oculi contracts, so its opening falls.
@@ -79,6 +89,43 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float:
     a, b = a[keep] - a[keep].mean(), b[keep] - b[keep].mean()
     denominator = np.sqrt((a * a).sum() * (b * b).sum())
     return float((a * b).sum() / denominator) if denominator > 0 else float("nan")
+
+
+def head_pose(landmarks: np.ndarray, reference: int) -> np.ndarray:
+    """(frames, 3) head turn of each frame against frame ``reference``: yaw, pitch and roll,
+    degrees (intrinsic y, x, z Euler angles of the rotation), from (frames, 468, 3) landmarks.
+
+    The rotation is the orthogonal Procrustes fit (Kabsch) of the :data:`RIGID` landmarks,
+    centred, of the reference frame to each frame's; a frame with a missing landmark is NaN.
+    """
+    from scipy.spatial.transform import Rotation
+
+    points = np.asarray(landmarks, np.float64)[:, RIGID, :3]
+    points = points - points.mean(axis=1, keepdims=True)
+    ref = points[reference]
+    out = np.full((len(points), 3), np.nan)
+    for t in np.flatnonzero(np.isfinite(points).all(axis=(1, 2))):
+        U, _, Vt = np.linalg.svd(points[t].T @ ref)
+        d = np.sign(np.linalg.det(U @ Vt))
+        R = U @ np.diag([1.0, 1.0, d]) @ Vt  # points[t] ≈ ref @ R.T
+        out[t] = Rotation.from_matrix(R).as_euler("YXZ", degrees=True)
+    return out
+
+
+def pose_free(curve: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """``curve`` (frames,) less its least-squares fit by the head turn ``pose`` (frames, 3):
+    a constant, each angle, the squares of yaw and pitch and their product (a ratio of image
+    distances changes with the turn's sign and with its cosine). NaN where either is."""
+    curve = np.asarray(curve, np.float64)
+    yaw, pitch, roll = np.asarray(pose, np.float64).T
+    design = np.column_stack([np.ones(len(curve)), yaw, pitch, roll, yaw * yaw, pitch * pitch,
+                              yaw * pitch])
+    keep = np.isfinite(curve) & np.isfinite(design).all(axis=1)
+    out = np.full(len(curve), np.nan)
+    if keep.sum() > design.shape[1]:
+        coef, *_ = np.linalg.lstsq(design[keep], curve[keep], rcond=None)
+        out[keep] = curve[keep] - design[keep] @ coef
+    return out
 
 
 def shots(labels: np.ndarray) -> list[tuple[int, int, object]]:
