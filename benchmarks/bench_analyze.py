@@ -269,12 +269,14 @@ def franck(tmp: Path, frames: int) -> list[dict[str, Any]]:
             for proxy, muscle, sign in (*PAIRS, *BROW_PAIRS):
                 ours = np.where(ok, states[f"x.{muscle}"].to_numpy(), np.nan)
                 theirs = proxies[proxy][frame_index]
-                if pose_less:
-                    ours = pose_free(ours, turn[frame_index])
-                    theirs = pose_free(theirs, turn[frame_index])
+                if pose_less:  # both fitted on the frames where both are known
+                    both = np.isfinite(ours) & np.isfinite(theirs)
+                    ours = pose_free(np.where(both, ours, np.nan), turn[frame_index])
+                    theirs = pose_free(np.where(both, theirs, np.nan), turn[frame_index])
                 row[f"{proxy}~{muscle}"] = sign * pearson(ours, theirs)
             rows.append(row)
-    rows[1].update(fps=speed["fps"], **{"cpu ms per frame": speed["cpu ms per frame"]})
+    next(r for r in rows if r["method"] == "analyze itself (q.*)").update(
+        fps=speed["fps"], **{"cpu ms per frame": speed["cpu ms per frame"]})
     return rows
 
 
