@@ -160,6 +160,16 @@ def written(frames: np.ndarray, path: Path, codec: str) -> float:
     return time.process_time() - start
 
 
+def decode_take(label: str, seconds: float) -> Path:
+    """The decode part's take of :data:`DECODE_TAKES` ``label``, ``seconds`` long (320×240,
+    the ``random`` timeline, synth's codec), rendered once into the cache."""
+    name = "-".join(label.replace(",", "").split())
+    return cached_synth(CACHE, f"decode-320x240-{seconds:g}s-{name}-seed0", SynthOptions(
+        seed=0, duration=seconds, size=(320, 240), timeline="random",
+        conditions=DECODE_TAKES[label], codec="huffyuv", labels_per_expression=1,
+        label_mixtures=0, label_views=()))
+
+
 def decode_targets(seconds: float, repeats: int, rows: list[dict[str, Any]],
                    ratios: dict[str, float]) -> dict[str, Any]:
     """The decode part (module docstring): a row per take and codec, and per take the
@@ -168,12 +178,8 @@ def decode_targets(seconds: float, repeats: int, rows: list[dict[str, Any]],
 
     Raises SystemExit when the lossless files do not hold the same frames (nothing is timed)."""
     checks: dict[str, Any] = {}
-    for label, conditions in DECODE_TAKES.items():
-        name = "-".join(label.replace(",", "").split())
-        take = cached_synth(CACHE, f"decode-320x240-{seconds:g}s-{name}-seed0", SynthOptions(
-            seed=0, duration=seconds, size=(320, 240), timeline="random",
-            conditions=conditions, codec="huffyuv", labels_per_expression=1,
-            label_mixtures=0, label_views=()))
+    for label in DECODE_TAKES:
+        take = decode_take(label, seconds)
         frames = np.concatenate([f.copy() for f, _ in open_video(take / "video.mkv").batches(64)])
         paths = {codec: CACHE / f"{take.name}-{codec}.{'mp4' if codec == 'mp4v' else 'mkv'}"
                  for codec in DECODE_CODECS}
