@@ -44,8 +44,16 @@ _TRACKING_STATE = ("_history", "_gap", "_last_good", "_frames", "_searched",
 #: turn is never exactly the view's. Calibrated on the portrait panel
 #: (``benchmarks/bench_generalize.py --panel``, the turning takes and the moving ones, which
 #: turn by up to 8°): wider bands read turned frames better, and 0.75 leaves the first
-#: eighth of the spacing, where a still head's estimated turn lies, to the view alone.
+#: eighth of the spacing, where a still head's estimated turn mostly lies, to the view alone.
 BLEND_BAND = 0.75
+#: Smallest weight of a view in a frame's blend: a view that would weigh less neither measures
+#: the frame nor enters its reading (the others share its weight). A still head's estimated
+#: turn wanders a degree or two into the band, where the neighbour would weigh a few percent
+#: and cost a whole view's matching. Calibrated on the portrait panel
+#: (``benchmarks/bench_generalize.py --panel``, every take; ``bench_targets.py --parts views``
+#: for the cost): at 0.05 no take of any face moves by more than 0.0017 of mean r; floors
+#: of 0.1 and 0.2 lost up to 0.003 and 0.01 (py-feat's woman, the still take).
+MIN_BLEND_WEIGHT = 0.05
 
 
 def grid_of(views: np.ndarray) -> np.ndarray | None:
@@ -80,19 +88,28 @@ def _axis_weights(x: np.ndarray, nodes: np.ndarray, band: float) -> np.ndarray:
 
 
 def blend_weights(pose: np.ndarray, views: np.ndarray, grid: np.ndarray,
-                  band: float = BLEND_BAND) -> np.ndarray:
+                  band: float = BLEND_BAND, floor: float = MIN_BLEND_WEIGHT) -> np.ndarray:
     """(B, V) weight of each view in the reading of frames turned by ``pose`` (B, 2) degrees.
 
     The product of a ramp along yaw and one along pitch (:func:`_axis_weights`) over the
     grid (:func:`grid_of`) of the views (V, 2): the weights of a frame sum to 1; within a
     view's cell, away from its borders, that view has weight 1; near a border two views
-    share the frame, near a corner four. ``band = 1`` is bilinear interpolation.
+    share the frame, near a corner four. Weights below ``floor`` (:data:`MIN_BLEND_WEIGHT`,
+    at most 0.25, the least of a frame's largest weight) are dropped and the frame's others
+    scaled back to a sum of 1. ``band = 1`` with ``floor = 0`` is bilinear interpolation.
     """
+    if not 0.0 <= floor <= 0.25:
+        raise ValueError(f"blend weight floor {floor} outside [0, 0.25]")
     yaws, pitches = np.unique(views[:, 0]), np.unique(views[:, 1])
     wy = _axis_weights(pose[:, 0], yaws, band)
     wp = _axis_weights(pose[:, 1], pitches, band)
     W = np.zeros((len(pose), len(views)))
     W[:, grid.ravel()] = (wy[:, :, None] * wp[:, None, :]).reshape(len(pose), -1)
+    dropped = (W > 0.0) & (floor > W)
+    if dropped.any():  # the other frames' weights stay as the ramps made them
+        rows = dropped.any(axis=1)
+        W[dropped] = 0.0
+        W[rows] /= W[rows].sum(axis=1, keepdims=True)
     return W
 
 
@@ -146,6 +163,9 @@ class ViewTracker:
     band : float
         Width of the blending band (:data:`BLEND_BAND`); views that form no complete grid
         are not blended (each frame is read by its nearest view).
+    floor : float
+        Smallest weight of a view in a frame's blend (:data:`MIN_BLEND_WEIGHT`): a view
+        below it does not measure the frame.
 
     Each group of frames is measured with the view chosen for the previous group; a frame
     whose estimated turn lies nearer another view is measured again with that one (from the
@@ -157,13 +177,14 @@ class ViewTracker:
 
     def __init__(self, trackers: Sequence[FaceTracker], views: np.ndarray,
                  estimate_pose: Callable[[np.ndarray], np.ndarray] | None = None,
-                 band: float = BLEND_BAND) -> None:
+                 band: float = BLEND_BAND, floor: float = MIN_BLEND_WEIGHT) -> None:
         self.trackers = list(trackers)
         self.views = np.asarray(views, dtype=np.float64).reshape(len(self.trackers), 2)
         if len(self.trackers) > 1 and estimate_pose is None:
             raise ValueError("ViewTracker: several views need a pose estimate")
         self.estimate_pose = estimate_pose
         self.band = band
+        self.floor = floor
         self.grid = grid_of(self.views) if len(self.trackers) > 1 else None
         self.current = 0
 
@@ -230,7 +251,7 @@ class ViewTracker:
         if self.grid is None or not blend.any():
             return tracked
         W = blend_weights(np.where(blend[:, None], pose, 0.0), self.views, self.grid,
-                          self.band)
+                          self.band, self.floor)
         W[~blend] = tracked[~blend]
         for v in range(len(self.trackers)):
             idx = np.flatnonzero((W[:, v] > 0) & blend & ~seen.tried[:, v])

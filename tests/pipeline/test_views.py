@@ -20,8 +20,8 @@ from facetrack_cli.fem.muscles import activation_bounds
 from facetrack_cli.io.bundle import load_bundle
 from facetrack_cli.io.video import open_video
 from facetrack_cli.match import views as views_module
-from facetrack_cli.match.tracker import GROUP, one_thread
-from facetrack_cli.match.views import BLEND_BAND, blend_weights, grid_of
+from facetrack_cli.match.tracker import GROUP, FaceTracker, one_thread
+from facetrack_cli.match.views import BLEND_BAND, MIN_BLEND_WEIGHT, blend_weights, grid_of
 from facetrack_cli.pipeline import trackmodel as trackmodel_module
 from facetrack_cli.pipeline.synth import SynthOptions, synthesize, view_name
 from facetrack_cli.pipeline.track import TrackOptions, load_model, measure_video
@@ -168,7 +168,7 @@ def test_blend_weights_are_a_partition_of_unity_and_one_view_inside_a_cell(band:
     assert grid is not None
     rng = np.random.default_rng(0)
     pose = rng.uniform([-25.0, -15.0], [25.0, 15.0], size=(2000, 2))
-    W = blend_weights(pose, GRID_VIEWS, grid, band)
+    W = blend_weights(pose, GRID_VIEWS, grid, band, floor=0.0)  # the ramps themselves
     assert np.all(W >= 0.0)
     np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-12)
     # only the views at the corners of the frame's grid cell share it
@@ -189,13 +189,35 @@ def test_blend_weights_are_a_partition_of_unity_and_one_view_inside_a_cell(band:
     assert np.all(np.sort(Wb, axis=1)[:, -2:] == 0.5)
 
 
+@pytest.mark.parametrize("floor", [MIN_BLEND_WEIGHT, 0.1, 0.25])
+def test_views_below_the_floor_leave_the_blend_to_the_others(floor: float) -> None:
+    """A view that the ramps would give less than the floor drops out of the frame's blend:
+    no weight lies between 0 and the floor, a frame's weights still sum to 1 and keep the
+    others' proportions, and a frame that loses none keeps its weights bit for bit."""
+    grid = grid_of(GRID_VIEWS)
+    assert grid is not None
+    pose = np.random.default_rng(2).uniform([-25.0, -15.0], [25.0, 15.0], size=(2000, 2))
+    ramps = blend_weights(pose, GRID_VIEWS, grid, BLEND_BAND, floor=0.0)
+    W = blend_weights(pose, GRID_VIEWS, grid, BLEND_BAND, floor=floor)
+    np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-12)
+    assert not np.any((W > 0.0) & (floor > W))
+    np.testing.assert_array_equal(W > 0.0, ramps >= floor)
+    lost = ((ramps > 0.0) & (ramps < floor)).any(axis=1)
+    assert 20 < lost.sum() < len(pose) - 20, lost.sum()
+    np.testing.assert_array_equal(W[~lost], ramps[~lost])
+    kept = np.where(ramps >= floor, ramps, 0.0)[lost]
+    np.testing.assert_allclose(W[lost], kept / kept.sum(axis=1, keepdims=True), rtol=1e-12)
+    with pytest.raises(ValueError, match="floor"):
+        blend_weights(pose, GRID_VIEWS, grid, BLEND_BAND, floor=0.3)
+
+
 def test_bilinear_band_interpolates_the_views_turns() -> None:
     """band 1 is bilinear interpolation: the weighted turns of the views are the frame's
     turn, and so is the weighted product yaw·pitch (exact for a bilinear function)."""
     grid = grid_of(GRID_VIEWS)
     assert grid is not None
     pose = np.random.default_rng(1).uniform([-20.0, -10.0], [20.0, 10.0], size=(500, 2))
-    W = blend_weights(pose, GRID_VIEWS, grid, 1.0)
+    W = blend_weights(pose, GRID_VIEWS, grid, 1.0, floor=0.0)
     np.testing.assert_allclose(W @ GRID_VIEWS, pose, atol=1e-9)
     np.testing.assert_allclose(W @ (GRID_VIEWS[:, 0] * GRID_VIEWS[:, 1]), pose[:, 0] * pose[:, 1],
                                atol=1e-9)
@@ -265,6 +287,45 @@ def test_only_the_frames_turned_between_views_are_blended(
     assert np.mean(blended[estimated > half_band + 1.0]) < 0.1
     # a blended frame's confidence is its views' (weighted as their outputs are)
     assert np.all(tracked["confidence"][~blended] == nearest["confidence"][~blended])
+
+
+def test_a_view_below_the_floor_neither_measures_nor_reads_a_frame(
+        takes: Path, tracked: pd.DataFrame, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Against no floor: the tracking, and so every exported score and turn, is the same;
+    Y(t) differs only on frames where a view's weight falls below the floor (by the ramps
+    of the exported turn), and each of those is measured once fewer. (Here the views that
+    drop out are those of the other side of the frame's border, which fail it when they
+    measure it and leave its blend anyway, so its Y(t) stays as it was.)"""
+    model = load_model(takes / "views.ftm")
+    video = next((takes / "test").glob("video.*"))
+    measured: list[int] = []
+    measure = FaceTracker.measure
+
+    def counted(self: FaceTracker, frames: np.ndarray, S: np.ndarray) -> object:
+        measured.append(len(frames))
+        return measure(self, frames, S)
+
+    monkeypatch.setattr(FaceTracker, "measure", counted)
+    again, _, _ = measure_video(video, model, TrackOptions(quiet=True))
+    with_floor = sum(measured)
+    measured.clear()
+    monkeypatch.setattr(trackmodel_module, "ViewTracker",
+                        functools.partial(views_module.ViewTracker, floor=0.0))
+    nofloor, _, _ = measure_video(video, model, TrackOptions(quiet=True))
+    kept = [c for c in tracked.columns if c.startswith(("score.", "peak.", "roi.", "pose."))]
+    np.testing.assert_array_equal(again[kept].to_numpy(), tracked[kept].to_numpy())
+    np.testing.assert_array_equal(nofloor[kept].to_numpy(), tracked[kept].to_numpy())
+    views = np.array([[v.yaw, v.pitch] for v in model.views])
+    grid = grid_of(views)
+    assert grid is not None
+    ramps = blend_weights(np.nan_to_num(tracked[["pose.yaw", "pose.pitch"]].to_numpy()),
+                          views, grid, floor=0.0)
+    lost = ((ramps > 0.0) & (ramps < MIN_BLEND_WEIGHT)).any(axis=1) & tracked["success"].eq(1)
+    y = [f"y.{m}" for m in model.muscles]
+    differs = (tracked[y].to_numpy() != nofloor[y].to_numpy()).any(axis=1)
+    assert lost.sum() > 3, lost.sum()
+    assert not np.any(differs & ~lost.to_numpy())
+    assert sum(measured) - with_floor >= lost.sum()
 
 
 def test_every_view_measures_a_frame_alone_as_in_its_group(takes: Path) -> None:
