@@ -51,9 +51,10 @@ BLEND_BAND = 0.75
 #: turn wanders a degree or two into the band, where the neighbour would weigh a few percent
 #: and cost a whole view's matching. Calibrated on the portrait panel
 #: (``benchmarks/bench_generalize.py --panel``, every take; ``bench_targets.py --parts views``
-#: for the cost): at 0.05 no take of any face moves by more than 0.0017 of mean r; floors
-#: of 0.1 and 0.2 lost up to 0.003 and 0.01 (py-feat's woman, the still take).
-MIN_BLEND_WEIGHT = 0.05
+#: for the cost): at 0.03 no take of any face moves by more than 0.0004 of mean r; at 0.05
+#: Connery's turning take loses 0.0009 and falls under its goal (0.93), at 0.1 py-feat's
+#: woman's still take loses 0.003.
+MIN_BLEND_WEIGHT = 0.03
 
 
 def grid_of(views: np.ndarray) -> np.ndarray | None:

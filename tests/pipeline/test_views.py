@@ -291,11 +291,14 @@ def test_only_the_frames_turned_between_views_are_blended(
 
 def test_a_view_below_the_floor_neither_measures_nor_reads_a_frame(
         takes: Path, tracked: pd.DataFrame, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Against no floor: the tracking, and so every exported score and turn, is the same;
-    Y(t) differs only on frames where a view's weight falls below the floor (by the ramps
-    of the exported turn), and each of those is measured once fewer. (Here the views that
-    drop out are those of the other side of the frame's border, which fail it when they
-    measure it and leave its blend anyway, so its Y(t) stays as it was.)"""
+    """A floor of 0.2 against none (and the default's tracking): the tracking, and so every
+    exported score and turn, is the same; Y(t) differs only on frames where a view's weight
+    falls below the floor (by the ramps of the exported turn), and those frames are measured
+    fewer times: once fewer for each view that drops out, but for a view that measured the
+    frame before the blend (it tracked the frame, which then went to its nearest view).
+    (Most views that drop out here are those of the other side of the frame's border, which
+    fail it when they measure it and leave its blend anyway.)"""
+    floor = 0.2
     model = load_model(takes / "views.ftm")
     video = next((takes / "test").glob("video.*"))
     measured: list[int] = []
@@ -306,6 +309,8 @@ def test_a_view_below_the_floor_neither_measures_nor_reads_a_frame(
         return measure(self, frames, S)
 
     monkeypatch.setattr(FaceTracker, "measure", counted)
+    monkeypatch.setattr(trackmodel_module, "ViewTracker",
+                        functools.partial(views_module.ViewTracker, floor=floor))
     again, _, _ = measure_video(video, model, TrackOptions(quiet=True))
     with_floor = sum(measured)
     measured.clear()
@@ -320,12 +325,14 @@ def test_a_view_below_the_floor_neither_measures_nor_reads_a_frame(
     assert grid is not None
     ramps = blend_weights(np.nan_to_num(tracked[["pose.yaw", "pose.pitch"]].to_numpy()),
                           views, grid, floor=0.0)
-    lost = ((ramps > 0.0) & (ramps < MIN_BLEND_WEIGHT)).any(axis=1) & tracked["success"].eq(1)
+    below = (ramps > 0.0) & (floor > ramps) & tracked["success"].eq(1).to_numpy()[:, None]
+    lost = below.any(axis=1)
     y = [f"y.{m}" for m in model.muscles]
-    differs = (tracked[y].to_numpy() != nofloor[y].to_numpy()).any(axis=1)
+    differs = (again[y].to_numpy() != nofloor[y].to_numpy()).any(axis=1)
     assert lost.sum() > 3, lost.sum()
-    assert not np.any(differs & ~lost.to_numpy())
-    assert sum(measured) - with_floor >= lost.sum()
+    assert not np.any(differs & ~lost)
+    saved = sum(measured) - with_floor
+    assert lost.sum() / 2 <= saved <= below.sum(), (saved, lost.sum(), below.sum())
 
 
 def test_every_view_measures_a_frame_alone_as_in_its_group(takes: Path) -> None:
