@@ -296,8 +296,8 @@ def test_a_view_below_the_floor_neither_measures_nor_reads_a_frame(
     falls below the floor (by the ramps of the exported turn), and those frames are measured
     fewer times: once fewer for each view that drops out, but for a view that measured the
     frame before the blend (it tracked the frame, which then went to its nearest view).
-    (Most views that drop out here are those of the other side of the frame's border, which
-    fail it when they measure it and leave its blend anyway.)"""
+    (Where the view that drops out would have failed the frame, and so left its blend
+    anyway, Y(t) stays as it was.)"""
     floor = 0.2
     model = load_model(takes / "views.ftm")
     video = next((takes / "test").glob("video.*"))
@@ -330,7 +330,7 @@ def test_a_view_below_the_floor_neither_measures_nor_reads_a_frame(
     y = [f"y.{m}" for m in model.muscles]
     differs = (again[y].to_numpy() != nofloor[y].to_numpy()).any(axis=1)
     assert lost.sum() > 3, lost.sum()
-    assert not np.any(differs & ~lost)
+    assert differs.any() and not np.any(differs & ~lost), (differs.sum(), lost.sum())
     saved = sum(measured) - with_floor
     assert lost.sum() / 2 <= saved <= below.sum(), (saved, lost.sum(), below.sum())
 
