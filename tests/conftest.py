@@ -6,9 +6,10 @@ import functools
 import os
 import signal
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import settings
 
@@ -44,19 +45,41 @@ def unwritable_dir(tmp_path: Path) -> Path:
     pytest.skip("no unwritable directory available to root here")
 
 
+def painted_once(paint: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
+    """``paint`` (:func:`~facetrack_cli.render.textures.procedural_texture`), each distinct
+    call painted once: the same texture (a copy, for the caller to own) for the same mesh,
+    generator state and size, and the generator left where the painting leaves it."""
+    painted: dict[tuple[int, str, int], tuple[object, np.ndarray, dict[str, object]]] = {}
+
+    def texture(mesh: object, rng: np.random.Generator, size: int = 1024) -> np.ndarray:
+        key = (id(mesh), repr(rng.bit_generator.state), size)
+        if key not in painted:  # the mesh is held too, so that its id is never reused
+            painted[key] = (mesh, paint(mesh, rng, size), rng.bit_generator.state)
+        _, image, after = painted[key]
+        rng.bit_generator.state = after
+        return image.copy()
+
+    return texture
+
+
 @pytest.fixture(scope="session", autouse=True)
 def one_face_model_per_resolution() -> Iterator[None]:
     """The pipelines (synth, train, analyze, the overlay, ``model info``) build the face
-    model each run, a pure function of its arguments: in the tests' process each
-    distinct call builds it once for the session (the FEM's own tests call it as it is)."""
+    model, and synth and the overlay paint its procedural texture, each run, pure functions
+    of their arguments: in the tests' process each distinct call is made once for the
+    session (the FEM's and the renderer's own tests call them as they are)."""
     from facetrack_cli.fem.model import build_face_model
     from facetrack_cli.pipeline import analyze, overlay, synth, train
     from facetrack_cli.pipeline import model as model_info
+    from facetrack_cli.render.textures import procedural_texture
 
     built = functools.cache(build_face_model)
+    texture = painted_once(procedural_texture)
     with pytest.MonkeyPatch.context() as patch:
         for module in (analyze, model_info, overlay, synth, train):
             patch.setattr(module, "build_face_model", built)
+        for module in (overlay, synth):
+            patch.setattr(module, "procedural_texture", texture)
         yield
 
 
