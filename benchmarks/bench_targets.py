@@ -3,7 +3,8 @@ process included.
 
 Run from the repository root: ``.venv/bin/python benchmarks/bench_targets.py [--quick]``.
 Writes ``benchmarks/results/bench_targets.{json,md}``; ``summary.py`` puts its table at the
-top of ``SUMMARY.md`` (with the MediaPipe row when ``results/peers.json`` exists).
+top of ``SUMMARY.md`` (with the MediaPipe rows when ``results/peers-600s.json`` exists:
+``bench_peers.py --seconds 600``).
 
 - track / decode, per input (10-minute videos; ``--quick``: 20 s): the frames per second of
   the whole ``facetrack track VIDEO -m MODEL -o CSV`` process (interpreter start, imports,

@@ -1,7 +1,8 @@
 """Collect every ``results/<name>.md`` into ``results/SUMMARY.md`` with the machine metadata,
-the issue 14 targets first (``bench_targets.json``, and the MediaPipe comparison when
-``results/peers.json`` exists: ``{"mediapipe_fps_640x480": float,
-"facetrack_fps_640x480": float}``, frames per second on the same 640×480 video)."""
+the speed targets first: ``bench_targets.json``'s, and the MediaPipe comparison over ten
+minutes when ``results/peers-600s.json`` exists (``bench_peers.py --seconds 600``: the
+ratios ``ratio_marginal_per_frame`` and ``ratio_facetrack_over_mediapipe`` with their goals
+``goal_ratio_marginal`` and ``goal_ratio_whole_process_10min``, issue 29's)."""
 
 from __future__ import annotations
 
@@ -10,8 +11,13 @@ from typing import Any
 
 from common import RESULTS, machine_metadata
 
-#: facetrack's frames per second over MediaPipe FaceMesh's, on the same video (issue 14).
-PEERS_GOAL = 10.0
+#: The MediaPipe rows: (target, ratio key, goal key) of ``peers-600s.json``.
+PEER_TARGETS = (
+    ("facetrack / MediaPipe FaceMesh, 640x480, per frame", "ratio_marginal_per_frame",
+     "goal_ratio_marginal"),
+    ("facetrack / MediaPipe FaceMesh, 640x480, 10-minute video, whole process",
+     "ratio_facetrack_over_mediapipe", "goal_ratio_whole_process_10min"),
+)
 
 
 def targets() -> list[str]:
@@ -21,21 +27,23 @@ def targets() -> list[str]:
         return []
     data = json.loads(path.read_text())
     rows: list[dict[str, Any]] = list(data["targets"])
-    peers = RESULTS / "peers.json"
+    peers = RESULTS / "peers-600s.json"
     if peers.exists():
-        fps = json.loads(peers.read_text())
-        ratio = fps["facetrack_fps_640x480"] / fps["mediapipe_fps_640x480"]
-        rows.append({"target": "facetrack / MediaPipe FaceMesh frames/s, 640x480",
-                     "value": ratio, "goal": f">= {PEERS_GOAL:g}",
-                     "met": "yes" if ratio >= PEERS_GOAL else "NO"})
+        runs = json.loads(peers.read_text())
+        for target, key, goal in PEER_TARGETS:
+            rows.append({"target": target, "value": runs[key], "goal": f">= {runs[goal]:g}",
+                         "met": "yes" if runs[key] >= runs[goal] else "NO"})
     load = data["load_average"]
-    return ["## Targets (issue 14)", "", "| target | value | goal | met |", "|---|---|---|---|",
+    return ["## Speed targets (issues 14 and 29, issue 29's goals)", "",
+            "| target | value | goal | met |", "|---|---|---|---|",
             *(f"| {r['target']} | {r['value']:.3g} | {r['goal']} | {r['met']} |" for r in rows),
             "", f"Measured {data['machine']['date']}, load average (1, 5, 15 min) "
             f"{', '.join(f'{v:.2f}' for v in load['before'])} before and "
             f"{', '.join(f'{v:.2f}' for v in load['after'])} after "
             f"({'--quick, ' if data['settings']['quick'] else ''}"
-            f"{data['settings']['seconds']} s inputs).", ""]
+            f"{data['settings']['seconds']} s inputs)"
+            + (f"; MediaPipe's rows {json.loads(peers.read_text())['machine']['date']}"
+               if peers.exists() else "") + ".", ""]
 
 
 def main() -> None:
