@@ -28,11 +28,10 @@ def targets() -> list[str]:
     data = json.loads(path.read_text())
     rows: list[dict[str, Any]] = list(data["targets"])
     peers = RESULTS / "peers-600s.json"
-    if peers.exists():
-        runs = json.loads(peers.read_text())
-        for target, key, goal in PEER_TARGETS:
-            rows.append({"target": target, "value": runs[key], "goal": f">= {runs[goal]:g}",
-                         "met": "yes" if runs[key] >= runs[goal] else "NO"})
+    runs = json.loads(peers.read_text()) if peers.exists() else None
+    for target, key, goal in PEER_TARGETS if runs else ():
+        rows.append({"target": target, "value": runs[key], "goal": f">= {runs[goal]:g}",
+                     "met": "yes" if runs[key] >= runs[goal] else "NO"})
     load = data["load_average"]
     return ["## Speed targets (issues 14 and 29, issue 29's goals)", "",
             "| target | value | goal | met |", "|---|---|---|---|",
@@ -42,8 +41,7 @@ def targets() -> list[str]:
             f"{', '.join(f'{v:.2f}' for v in load['after'])} after "
             f"({'--quick, ' if data['settings']['quick'] else ''}"
             f"{data['settings']['seconds']} s inputs)"
-            + (f"; MediaPipe's rows {json.loads(peers.read_text())['machine']['date']}"
-               if peers.exists() else "") + ".", ""]
+            + (f"; MediaPipe's rows {runs['machine']['date']}" if runs else "") + ".", ""]
 
 
 def main() -> None:
