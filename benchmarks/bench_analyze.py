@@ -30,9 +30,10 @@ the direct model-based flow of ``facetrack_cli.flow.direct``. Measured here, sid
 5. **Small blinks**: a staircase of lid closures (the left lid at :data:`LID_LEVELS`, the
    right at half of each, every level held 0.3 s), rendered on procedural face 0 and on
    ``franck.mp4``'s neutral frame as the texture (his lids, lashes and crease), analysed with
-   ``--neutral 0``: the error of each plateau's median measured closure against the truth's.
-   It measures the lid search of ``flow.direct.DirectFlow`` on a person's own lids (lashes,
-   crease) and on the renderer's painted ones, with the geometry exact.
+   ``--neutral 0``: the error of each plateau's median measured closure against the truth's,
+   and each lid's r over the take (``mean r``, ``min r``). It measures the lid search of
+   ``flow.direct.DirectFlow`` on a person's own lids (lashes, crease) and on the renderer's
+   painted ones, with the geometry exact.
 6. **Speed**: the whole ``facetrack analyze`` process (decoding, the neutral frame's
    registration, the workers' start included) on the 360×288 ``franck.mp4``: frames/s by
    the wall clock, and CPU time per frame (the process and its workers), with the default
