@@ -271,8 +271,8 @@ def analyze(video: PathLike, out: PathLike, *, neutral: int | str = "auto", ever
     ``train(out, ...)`` then learns from the measured frames as from a synthetic take. The
     options are the command's (see :func:`facetrack_cli.pipeline.analyze.analyze`).
     ``jobs``: processes (None: the cores, as the command's default). Here one by default:
-    more are spawned, which a script must allow by calling under
-    ``if __name__ == "__main__":``; the bytes are the same for any number.
+    more are worker processes, which import the calling script as spawned ones do, so a
+    script must call under ``if __name__ == "__main__":``; the bytes are the same for any number.
 
     Raises
     ------

@@ -72,6 +72,7 @@ from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.kalman.filters import make_filter
 from facetrack_cli.kalman.model import MIN_NOISE, rate_intensity
 from facetrack_cli.match.detect import Eyes, FaceFinder, find_mouth, region_boxes
+from facetrack_cli.pipeline import segment_pool
 from facetrack_cli.progress import progress
 
 ANALYSIS_FILE = "analysis.csv"
@@ -412,14 +413,14 @@ def _cores() -> int:
 
 
 @contextlib.contextmanager
-def _spawned(n: int) -> Iterator[multiprocessing.pool.Pool | None]:
-    """A pool of ``n`` spawned worker processes (None for none, :func:`_start_worker`); an
-    error or Ctrl-C in the block ends them at once, as their work is then not needed.
-    Spawned, not forked: torch's thread pools do not survive a fork."""
+def _worker_pool(n: int) -> Iterator[multiprocessing.pool.Pool | None]:
+    """A pool of ``n`` worker processes (None for none, :func:`_start_worker`), forked from
+    facetrack's worker server (:func:`~facetrack_cli.pipeline.segment_pool.worker_context`);
+    an error or Ctrl-C in the block ends them at once, as their work is then not needed."""
     if n < 1:
         yield None
         return
-    pool = multiprocessing.get_context("spawn").Pool(n, initializer=_start_worker)
+    pool = segment_pool.worker_context().Pool(n, initializer=_start_worker)
     try:
         yield pool
         pool.close()
@@ -623,7 +624,7 @@ def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,
     units = plan_units(source.frame_count, every)
     processes = max(1, min(jobs or _cores(), len(units)))
     # the workers start first: their imports overlap the neutral frame's registration here
-    with _spawned(processes - 1) as pool:
+    with _worker_pool(processes - 1) as pool:
         finder = FaceFinder()
         neutral_index, neutral_frame, analysis = _registered(source, finder, neutral, rois,
                                                              quiet)

@@ -1,10 +1,13 @@
 """The worker processes of one long video's segments (:mod:`~facetrack_cli.pipeline.segments`),
-and their start before this process has imported the tracker.
+their start before this process has imported the tracker, and the start method of every
+worker pool of facetrack (:func:`worker_context`).
 
-A spawned worker pays its start-up before it can track: an interpreter, the tracker's
-libraries (torch among them) and the model bundle. Started where the segments are measured,
-after this process has paid the same start-up, a worker begins its segment that much later
-than this process begins the first one, and this process then waits for it at the end.
+A worker pays its start-up before it can track: the tracker's libraries (torch among them)
+and the model bundle. The workers are forked from a server process that imports those
+libraries once (:func:`worker_context`), so a pool of n workers pays the imports once, and
+later pools of the same process not at all. Started where the segments are measured, after
+this process has paid the same start-up, the workers begin their segments that much later
+than this process begins the first one, and this process then waits for them at the end.
 :func:`started_early` starts the workers as soon as the video's length says that it will be
 cut into segments, before the tracker's imports here, so that both start-ups run side by
 side; each worker loads the model in its initializer, while it waits for its segment.
@@ -36,6 +39,10 @@ MIN_FRAMES = 3000
 #: The tracker's group of frames (:data:`facetrack_cli.match.tracker.GROUP`, which
 #: tests/pipeline/test_segments.py holds equal): seams fall on its multiples.
 GROUP = 8
+
+#: What facetrack's worker processes run (segments, and ``analyze``'s units), imported once
+#: by the server they are forked from.
+WORKER_MODULES = ("facetrack_cli.pipeline.segments", "facetrack_cli.pipeline.analyze")
 
 #: Models the initializer of this worker process loaded, by bundle path.
 _loaded: dict[str, Any] = {}
@@ -83,15 +90,33 @@ def loaded(model_path: Path) -> Any:
     return _loaded.get(str(model_path))
 
 
+def worker_context() -> multiprocessing.context.BaseContext:
+    """The start method of facetrack's worker pools: ``forkserver``, the server preloaded
+    with :data:`WORKER_MODULES` (``spawn`` where there is no fork server).
+
+    A worker is forked from the server, which has imported the modules and run nothing
+    else: it starts without importing torch and the tracker again, from a process with one
+    thread (the current process is not forked: torch's thread pools do not survive a
+    fork; a worker starts its own at its first operation). The server starts with the first
+    pool of the process and keeps the environment variables of that moment; the working
+    directory and ``sys.path`` are each worker's parent's.
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(WORKER_MODULES))
+    return context
+
+
 def start(n: int, model_path: Path | None = None) -> multiprocessing.pool.Pool:
-    """``n`` spawned worker processes (not forked: torch's thread pools do not survive a
-    fork), each with the model at ``model_path`` loaded: the one :func:`started_early`
-    started for this many, or new ones."""
+    """``n`` worker processes (:func:`worker_context`), each with the model at
+    ``model_path`` loaded: the one :func:`started_early` started for this many, or new
+    ones."""
     global _early
     if _early is not None and _early[0] == n:
         pool, _early = _early[1], None
         return pool
-    return multiprocessing.get_context("spawn").Pool(
+    return worker_context().Pool(
         n, initializer=_ready, initargs=(None if model_path is None else str(model_path),))
 
 

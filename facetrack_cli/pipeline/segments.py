@@ -8,7 +8,7 @@ over the joined observations Y(t) in the parent (:func:`~facetrack_cli.pipeline.
 estimate`), so X̂(t) carries across the seams exactly; what differs from a whole pass is
 only what the tracker measured just after a seam (tests/pipeline/test_segments.py).
 
-The first segment is tracked in the calling process while spawned workers track the others
+The first segment is tracked in the calling process while worker processes track the others
 (:mod:`~facetrack_cli.pipeline.segment_pool`, which can start them before this process has
 imported the tracker).
 """
@@ -139,7 +139,7 @@ def _continues(rows: RowStore, before: Segment, segment: Segment, overlap: np.nd
 
 
 def _workers(n: int, model_path: Path | None = None) -> multiprocessing.pool.Pool:
-    """``n`` spawned worker processes, each with the model at ``model_path`` loaded
+    """``n`` worker processes, each with the model at ``model_path`` loaded
     (:func:`~facetrack_cli.pipeline.segment_pool.start`: those started early, if any)."""
     return segment_pool.start(n, model_path)
 

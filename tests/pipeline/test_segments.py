@@ -243,6 +243,17 @@ def test_segment_pool_imports_no_torch() -> None:
     assert out.strip() == "[]"
 
 
+def test_workers_start_with_the_tracker_imported_by_their_server() -> None:
+    """A worker is forked from the server that imported :data:`WORKER_MODULES` once, not
+    started as an interpreter that imports them again; it is not this process's fork."""
+    loaded = "{m for m in __import__('sys').modules if m.startswith('facetrack_cli.')}"
+    with segment_pool.worker_context().Pool(2) as pool:
+        modules = pool.map(eval, [loaded] * 2)
+        parents = set(pool.map(eval, ["__import__('os').getppid()"] * 2))
+    assert all(set(segment_pool.WORKER_MODULES) <= m for m in modules)
+    assert os.getpid() not in parents
+
+
 def test_ctrl_c_ends_the_workers_and_exits_in_one_line(tmp_path: Path, clip_model: Path) -> None:
     """Provably mid-run: the process is stopped (SIGSTOP) once it has a worker, sent SIGINT
     and continued; then it and every worker it had are gone, with the one-line message."""
