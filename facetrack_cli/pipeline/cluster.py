@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from facetrack_cli.errors import FacetrackError
+from facetrack_cli.pipeline import segment_pool
 from facetrack_cli.progress import progress
 
 if TYPE_CHECKING:
@@ -71,9 +72,18 @@ def connect(jobs: int = 1, scheduler: str | None = None) -> Iterator[distributed
 
     with contextlib.ExitStack() as stack:
         if scheduler is None:
-            stack.enter_context(
-                dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES})
-            )
+            # the workers fork from facetrack's server, which imported their tasks' modules
+            method = segment_pool.worker_context().get_start_method()
+            stack.enter_context(dask.config.set({
+                "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+                "distributed.worker.multiprocessing-method": method,
+            }))
+            if method == "forkserver":
+                # Dask sets the server's preload (itself and its dependencies) the first
+                # time it asks for the context: asked here first, facetrack's then
+                # replaces it
+                distributed.utils.get_mp_context()
+                segment_pool.worker_context()
             cluster = stack.enter_context(
                 distributed.LocalCluster(
                     n_workers=jobs,

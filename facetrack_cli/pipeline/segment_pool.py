@@ -40,9 +40,13 @@ MIN_FRAMES = 3000
 #: tests/pipeline/test_segments.py holds equal): seams fall on its multiples.
 GROUP = 8
 
-#: What facetrack's worker processes run (segments, and ``analyze``'s units), imported once
-#: by the server they are forked from.
-WORKER_MODULES = ("facetrack_cli.pipeline.segments", "facetrack_cli.pipeline.analyze")
+#: What facetrack's worker processes run, imported once by the server they are forked from:
+#: a long video's segments, ``analyze``'s units, and a local Dask cluster's tasks (videos
+#: of a batch, takes of a corpus). One list for every pool, as a process has one server.
+WORKER_MODULES = ("facetrack_cli.pipeline.segments", "facetrack_cli.pipeline.analyze",
+                  "distributed", "facetrack_cli.pipeline.workers",
+                  "facetrack_cli.pipeline.batch", "facetrack_cli.pipeline.people",
+                  "facetrack_cli.pipeline.corpus")
 
 #: Models the initializer of this worker process loaded, by bundle path.
 _loaded: dict[str, Any] = {}
@@ -91,8 +95,9 @@ def loaded(model_path: Path) -> Any:
 
 
 def worker_context() -> multiprocessing.context.BaseContext:
-    """The start method of facetrack's worker pools: ``forkserver``, the server preloaded
-    with :data:`WORKER_MODULES` (``spawn`` where there is no fork server).
+    """The start method of facetrack's worker processes (pools and Dask's local workers):
+    ``forkserver``, the server preloaded with :data:`WORKER_MODULES` (``spawn`` where there
+    is no fork server).
 
     A worker is forked from the server, which has imported the modules and run nothing
     else: it starts without importing torch and the tracker again, from a process with one

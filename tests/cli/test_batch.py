@@ -319,6 +319,21 @@ def test_a_worker_killed_mid_task_is_replaced_and_outputs_are_complete(
     assert killed in stems
 
 
+def test_local_workers_start_with_their_tasks_modules_imported() -> None:
+    """A local cluster's workers are forked from facetrack's server, which imported what
+    the tasks run, torch among it, not spawned to import it each."""
+    from facetrack_cli.pipeline.cluster import connect
+    from facetrack_cli.pipeline.segment_pool import WORKER_MODULES
+
+    code = "{m for m in __import__('sys').modules}"
+    with connect(2) as client:
+        assert client is not None
+        loaded = client.run(eval, code)
+    assert len(loaded) == 2
+    for modules in loaded.values():
+        assert {*WORKER_MODULES, "torch"} <= modules
+
+
 def test_a_run_in_one_process_does_not_import_dask() -> None:
     """The batch and corpus runners import Dask only when a cluster is used (one job and no
     scheduler run in this process): checked in a fresh interpreter's ``sys.modules``."""

@@ -246,11 +246,11 @@ def test_segment_pool_imports_no_torch() -> None:
 def test_workers_start_with_the_tracker_imported_by_their_server() -> None:
     """A worker is forked from the server that imported :data:`WORKER_MODULES` once, not
     started as an interpreter that imports them again; it is not this process's fork."""
-    loaded = "{m for m in __import__('sys').modules if m.startswith('facetrack_cli.')}"
+    loaded = "set(__import__('sys').modules)"
     with segment_pool.worker_context().Pool(2) as pool:
         modules = pool.map(eval, [loaded] * 2)
         parents = set(pool.map(eval, ["__import__('os').getppid()"] * 2))
-    assert all(set(segment_pool.WORKER_MODULES) <= m for m in modules)
+    assert all({*segment_pool.WORKER_MODULES, "torch"} <= m for m in modules)
     assert os.getpid() not in parents
 
 
