@@ -109,7 +109,7 @@ def _flow_then_lstsq(flow: Any, neutral: np.ndarray, frame: np.ndarray) -> np.nd
 
 def stills(seed: int, mixtures: int) -> list[dict[str, Any]]:
     from facetrack_cli.match.detect import FaceFinder
-    from facetrack_cli.pipeline.analyze import _Analysis
+    from facetrack_cli.pipeline.analyze import Analysis
 
     take = synth_take(f"analyze-stills-{seed}-{mixtures}", duration=1.0, seed=seed,
                       labels_per_expression=1, label_mixtures=mixtures, label_views="none")
@@ -120,7 +120,7 @@ def stills(seed: int, mixtures: int) -> list[dict[str, Any]]:
     found = finder.find(neutral)[1]
     if found is None:
         sys.exit("bench_analyze: no eyes found in the neutral still")
-    analysis = _Analysis(neutral, found[1], "neutral")
+    analysis = Analysis(neutral, found[1], "neutral")
     flow = analysis.flow
     truth = table[[f"a.{m}" for m in _muscles()]].to_numpy()
     direct, baseline, times = [], [], []

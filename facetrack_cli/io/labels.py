@@ -34,6 +34,7 @@ import io
 import math
 import os
 import posixpath
+import re
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -146,6 +147,28 @@ class LabelSet:
         if image is None:
             raise FacetrackError(f"{path}: not an image OpenCV can read")
         return image
+
+
+def parse_box(text: str, origin: str) -> tuple[str, tuple[float, float, float, float]]:
+    """A region's box ``REGION=x,y,w,h`` in pixels, as ``label --roi`` and ``analyze --roi``
+    give it; ``origin`` (the option as typed) names it in a UsageProblem.
+
+    >>> parse_box("mouth=120,140,60,30", "--roi")
+    ('mouth', (120.0, 140.0, 60.0, 30.0))
+    """
+    match = re.fullmatch(r"([a-z_]+)=(.+)", text.strip())
+    if match is None:
+        raise UsageProblem(f"{origin}: expected REGION=x,y,w,h")
+    region, numbers = match.groups()
+    if region not in REGIONS:
+        raise UsageProblem(f"{origin}: unknown region '{region}' (regions: {', '.join(REGIONS)})")
+    try:
+        x, y, w, h = (float(v) for v in numbers.split(","))
+    except ValueError:
+        raise UsageProblem(f"{origin}: expected four numbers x,y,w,h") from None
+    if not all(math.isfinite(v) for v in (x, y, w, h)) or w <= 0 or h <= 0 or x < 0 or y < 0:
+        raise UsageProblem(f"{origin}: the box needs x, y ≥ 0 and w, h > 0")
+    return region, (x, y, w, h)
 
 
 def image_size(path: Path) -> tuple[int, int] | None:

@@ -67,7 +67,7 @@ from facetrack_cli.flow.motion import mesh_motion
 from facetrack_cli.flow.registration import Registration, refine_eyes, register
 from facetrack_cli.interp.regions import DEFAULT_REGION_MAP
 from facetrack_cli.io.atomic import atomic_dir, check_target
-from facetrack_cli.io.labels import REGIONS, ROI_FIELDS
+from facetrack_cli.io.labels import REGIONS, ROI_FIELDS, parse_box
 from facetrack_cli.io.video import TruncatedVideo, VideoSource, open_video
 from facetrack_cli.kalman.filters import make_filter
 from facetrack_cli.kalman.model import MIN_NOISE, rate_intensity
@@ -128,9 +128,38 @@ def _find_eyes(finder: FaceFinder, grey: np.ndarray) -> Eyes | None:
     return None if found is None else found[1]
 
 
-class _Analysis:
-    """The registered neutral frame and the flow model measured against it (``model``: the
-    face model, :func:`build_face_model`'s, which does not depend on the frame)."""
+class Analysis:
+    """The registered neutral frame and the flow model that measures other frames against
+    it (``analyze``'s frames, ``label``'s frames without an expression).
+
+    Parameters
+    ----------
+    neutral : (H, W) uint8
+        The neutral frame, grey.
+    eyes : Eyes
+        Its eyes, as :class:`~facetrack_cli.match.detect.FaceFinder` finds them (or given).
+    place : str
+        The frame as an error names it (``VIDEO: frame N``).
+    mouth : (2,) float, optional
+        The mouth centre in pixels; found from the eyes when not given.
+    model : FaceModel, optional
+        The face model (:func:`build_face_model`'s by default; it does not depend on the
+        frame, so callers that analyse several frames pass one).
+
+    Attributes
+    ----------
+    registration : Registration
+        The mesh fitted to the neutral face (:func:`~facetrack_cli.flow.registration.register`).
+    flow : DirectFlow
+        The fit of a frame's activations, pose and lids (``flow.fit(grey, start)``).
+    boxes : dict
+        Template region boxes of the neutral frame, by region.
+
+    Raises
+    ------
+    FacetrackError
+        The face cannot be registered (eyes and mouth that no mesh fit places).
+    """
 
     def __init__(self, neutral: np.ndarray, eyes: Eyes, place: str,
                  mouth: np.ndarray | None = None, model: FaceModel | None = None) -> None:
@@ -211,7 +240,7 @@ def _choose_neutral(source: VideoSource, finder: FaceFinder, model: FaceModel,
     costs = []
     for index, grey, eyes in progress(candidates, desc="neutral", quiet=quiet, unit="frame"):
         try:
-            analysis = _Analysis(grey, eyes, f"{source.path}: frame {index}", model=model)
+            analysis = Analysis(grey, eyes, f"{source.path}: frame {index}", model=model)
         except FacetrackError:
             costs.append(math.inf)
             continue
@@ -321,7 +350,7 @@ class _Measured:
     shortfall: tuple[Any, ...] | None = None
 
 
-def _measure_unit(source: VideoSource, analysis: _Analysis, finder: FaceFinder, every: int,
+def _measure_unit(source: VideoSource, analysis: Analysis, finder: FaceFinder, every: int,
                   unit: Unit, pass_over: bool = True,
                   on_frame: Callable[[], None] | None = None) -> _Measured:
     """Measure one unit's frames (``pass_over``: as :meth:`VideoSource.batches` reaches
@@ -399,8 +428,8 @@ def _start_worker() -> None:
     threadpool_limits(limits=1, user_api="blas")
 
 
-def _measure_in_worker(video: Path, analysis: _Analysis, every: int, unit: Unit) -> _Measured:
-    """One unit measured in a worker process, against the parent's own :class:`_Analysis`
+def _measure_in_worker(video: Path, analysis: Analysis, every: int, unit: Unit) -> _Measured:
+    """One unit measured in a worker process, against the parent's own :class:`Analysis`
     (sent whole: building it again would cost the face model's assembly)."""
     return _measure_unit(open_video(video), analysis, FaceFinder(), every, unit)
 
@@ -438,7 +467,7 @@ def _frames(unit: Unit, frame_count: int | None) -> int:
     return sys.maxsize if stop is None else stop - unit.begin
 
 
-def _measure_units(source: VideoSource, analysis: _Analysis, finder: FaceFinder, every: int,
+def _measure_units(source: VideoSource, analysis: Analysis, finder: FaceFinder, every: int,
                    units: list[Unit], pool: multiprocessing.pool.Pool | None, workers: int,
                    quiet: bool) -> tuple[list[_Measured], tuple[Any, ...] | None]:
     """Every unit's measurement, in order, and the last unit's pass's shortfall (the
@@ -509,14 +538,12 @@ def parse_roi(text: str) -> tuple[str, tuple[float, float, float, float]]:
     >>> parse_roi("eye_l=170,90,20,14")
     ('eye_l', (170.0, 90.0, 20.0, 14.0))
     """
-    from facetrack_cli.pipeline.label import parse_roi as parse_label_roi
-
     if "@" in text:
         raise UsageProblem(f"--roi {text}: expected REGION=x,y,w,h (boxes of the neutral frame)")
-    roi = parse_label_roi(f"{text}@0")
-    if roi.region not in ROI_REGIONS:
+    region, box = parse_box(text, f"--roi {text}")
+    if region not in ROI_REGIONS:
         raise UsageProblem(f"--roi {text}: analyze takes the boxes of {', '.join(ROI_REGIONS)}")
-    return roi.region, roi.box
+    return region, box
 
 
 def _given_landmarks(grey: np.ndarray, finder: FaceFinder,
@@ -542,9 +569,9 @@ def _given_landmarks(grey: np.ndarray, finder: FaceFinder,
 
 def _registered(source: VideoSource, finder: FaceFinder, neutral: int | str,
                 rois: dict[str, tuple[float, float, float, float]],
-                quiet: bool) -> tuple[int, np.ndarray, _Analysis]:
+                quiet: bool) -> tuple[int, np.ndarray, Analysis]:
     """The neutral frame (``neutral``: its number, or ``auto``), its grey image and its
-    :class:`_Analysis`."""
+    :class:`Analysis`."""
     neutral_frame: np.ndarray | None
     model: FaceModel | None = None  # built once, for the candidates and the chosen frame
     if neutral == "auto":
@@ -569,7 +596,7 @@ def _registered(source: VideoSource, finder: FaceFinder, neutral: int | str,
         raise FacetrackError(f"{place}: no face with both eyes found in the neutral frame; "
                              "pass --neutral with a frame showing a frontal, neutral face "
                              "(or give its eyes with --roi)")
-    return neutral_index, neutral_frame, _Analysis(neutral_frame, eyes, place, mouth, model)
+    return neutral_index, neutral_frame, Analysis(neutral_frame, eyes, place, mouth, model)
 
 
 def analyze(video: str | os.PathLike[str], out: str | os.PathLike[str], *,

@@ -28,7 +28,7 @@ from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.fem.expressions import LIBRARY
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.atomic import atomic_dir, atomic_path
-from facetrack_cli.io.labels import LABELS_FILE, MAX_LABEL_ROWS, REGIONS, ROI_FIELDS
+from facetrack_cli.io.labels import LABELS_FILE, MAX_LABEL_ROWS, REGIONS, ROI_FIELDS, parse_box
 from facetrack_cli.io.video import IMAGE_SUFFIXES, open_video
 from facetrack_cli.limits import read_text, shown
 from facetrack_cli.match.detect import (
@@ -223,18 +223,11 @@ def parse_roi(text: str) -> RoiOverride:
     (120.0, 140.0, 60.0, 30.0)
     """
     origin = f"--roi {text}"
-    match = re.fullmatch(r"([a-z_]+)=([^@]+)@(.+)", text.strip())
-    if match is None:
+    match = re.fullmatch(r"([^@]+)@(.+)", text.strip())
+    if match is None or "=" not in match.group(1):
         raise UsageProblem(f"{origin}: expected REGION=x,y,w,h@FRAME")
-    region, numbers, key = match.groups()
-    if region not in REGIONS:
-        raise UsageProblem(f"{origin}: unknown region '{region}' (regions: {', '.join(REGIONS)})")
-    try:
-        x, y, w, h = (float(v) for v in numbers.split(","))
-    except ValueError:
-        raise UsageProblem(f"{origin}: expected four numbers x,y,w,h") from None
-    if not all(math.isfinite(v) for v in (x, y, w, h)) or w <= 0 or h <= 0 or x < 0 or y < 0:
-        raise UsageProblem(f"{origin}: the box needs x, y ≥ 0 and w, h > 0")
+    box, key = match.groups()
+    region, (x, y, w, h) = parse_box(box, origin)
     return RoiOverride(region, (x, y, w, h), int(key) if key.isdigit() else key, origin)
 
 
@@ -442,7 +435,7 @@ def _measure(source: Path, frames: Sequence[LabeledFrame]) -> None:
     """Each label that names no expression gets the activations the analysis of ``facetrack
     analyze`` measures against the neutral frame (:class:`~facetrack_cli.flow.direct.DirectFlow`,
     from the neutral frame and from the eyes found in the frame, the better fit kept)."""
-    from facetrack_cli.pipeline.analyze import MIN_SCORE, _Analysis
+    from facetrack_cli.pipeline.analyze import MIN_SCORE, Analysis
 
     neutral = next(f for f in frames if f.spec.expression == "neutral")
     grey = cv2.cvtColor(neutral.image, cv2.COLOR_BGR2GRAY)
@@ -450,7 +443,7 @@ def _measure(source: Path, frames: Sequence[LabeledFrame]) -> None:
         raise FacetrackError(f"{source}: {neutral.place} (neutral): no face with both eyes "
                              "found, which the frames labeled without an expression are "
                              "measured against")
-    analysis = _Analysis(grey, neutral.eyes, f"{source}: {neutral.place}")
+    analysis = Analysis(grey, neutral.eyes, f"{source}: {neutral.place}")
     for f in frames:
         if f.spec.expression != MEASURED:
             continue

@@ -16,7 +16,7 @@ from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.flow.direct import EYE_STEP, _median
 from facetrack_cli.match.detect import FaceFinder
 from facetrack_cli.pipeline import analyze
-from facetrack_cli.pipeline.analyze import _Analysis
+from facetrack_cli.pipeline.analyze import Analysis
 from facetrack_cli.pipeline.synth import load_texture
 from facetrack_cli.render.camera import Camera, Pose
 from facetrack_cli.render.scene import FaceScene, Light, render
@@ -31,14 +31,14 @@ def _grey(name: str) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def analysis() -> _Analysis:
+def analysis() -> Analysis:
     neutral = _grey("neutral_00.png")
     found = FaceFinder().find(neutral)[1]
     assert found is not None
-    return _Analysis(neutral, found[1], "neutral_00.png")
+    return Analysis(neutral, found[1], "neutral_00.png")
 
 
-def test_stills_of_known_activations_are_measured(analysis: _Analysis) -> None:
+def test_stills_of_known_activations_are_measured(analysis: Analysis) -> None:
     """synth's still renders of every facial action (exact activations in labels.csv)."""
     table = pd.read_csv(LABELS / "labels.csv")
     table = table[table.image.str.endswith("_00.png")]
@@ -55,7 +55,7 @@ def test_stills_of_known_activations_are_measured(analysis: _Analysis) -> None:
     assert np.abs(neutral).max() < EYE_STEP / 8
 
 
-def test_both_lids_shut_keep_the_gaze_of_the_start(analysis: _Analysis) -> None:
+def test_both_lids_shut_keep_the_gaze_of_the_start(analysis: Analysis) -> None:
     """With both lids shut the frame does not show the irises: the gaze is the start's (the
     frame before's, along a video), not whatever the lids' skin correlates best with."""
     flow = analysis.flow
@@ -91,14 +91,14 @@ def test_half_shut_lids_are_read_at_their_closure() -> None:
     neutral = grey(0.0)
     found = FaceFinder().find(neutral)[1]
     assert found is not None
-    flow = _Analysis(neutral, found[1], "neutral", model=model).flow
+    flow = Analysis(neutral, found[1], "neutral", model=model).flow
     lids = [MUSCLE_NAMES.index(f"orbicularis_oculi_{s}") for s in "lr"]
     for closure in (0.15, 0.3, 0.45):
         measured = flow.fit(grey(closure).astype(np.float32)).params.a[lids]
         assert np.abs(measured - closure).max() <= 0.12, (closure, measured)
 
 
-def test_a_warped_neutral_frame_is_its_similarity(analysis: _Analysis) -> None:
+def test_a_warped_neutral_frame_is_its_similarity(analysis: Analysis) -> None:
     """cv2.warpAffine moves the neutral frame by a known similarity and light: the fit
     recovers both and no activation."""
     flow = analysis.flow
@@ -123,7 +123,7 @@ def test_a_warped_neutral_frame_is_its_similarity(analysis: _Analysis) -> None:
     assert fit.score > 0.99
 
 
-def test_the_fit_is_deterministic(analysis: _Analysis) -> None:
+def test_the_fit_is_deterministic(analysis: Analysis) -> None:
     frame = _grey("smile_00.png")
     one, two = analysis.flow.fit(frame), analysis.flow.fit(frame)
     assert np.array_equal(one.params.vector(), two.params.vector())

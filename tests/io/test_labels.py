@@ -11,7 +11,7 @@ import pytest
 
 from facetrack_cli.errors import FacetrackError, UsageProblem
 from facetrack_cli.io import labels as labels_module
-from facetrack_cli.io.labels import MAX_IMAGE_SIDE, REGIONS, image_problem, read_labels
+from facetrack_cli.io.labels import MAX_IMAGE_SIDE, REGIONS, image_problem, parse_box, read_labels
 
 MUSCLES = ["jaw_open", "gaze_x", "orbicularis_oris"]
 LIBRARY = {"neutral": {}, "smile": {"jaw_open": 0.1, "orbicularis_oris": 0.4}}
@@ -296,3 +296,15 @@ def test_an_image_name_too_long_for_the_file_system_is_refused(folder: Path) -> 
     with pytest.raises(FacetrackError, match="line 2: image file '9999\\d*… cannot be looked up "
                        r"\(File name too long\)"):
         read_labels(folder, MUSCLES, require_rois=False)
+
+
+def test_a_box_is_a_known_region_and_four_numbers() -> None:
+    assert parse_box(" eye_r=1,2.5,3,4 ", "--roi x") == ("eye_r", (1.0, 2.5, 3.0, 4.0))
+    for text, words in [("mouth", "REGION=x,y,w,h"), ("Mouth=1,2,3,4", "REGION=x,y,w,h"),
+                        ("nose=1,2,3,4", "unknown region 'nose'"),
+                        ("mouth=1,2,3", "four numbers"), ("mouth=1,2,3,x", "four numbers"),
+                        ("mouth=-1,2,3,4", "x, y ≥ 0"), ("mouth=1,2,0,4", "w, h > 0"),
+                        ("mouth=1,2,nan,4", "w, h > 0")]:
+        with pytest.raises(UsageProblem, match=words) as caught:
+            parse_box(text, "--roi given")
+        assert str(caught.value).startswith("--roi given: ")
