@@ -72,18 +72,14 @@ def connect(jobs: int = 1, scheduler: str | None = None) -> Iterator[distributed
 
     with contextlib.ExitStack() as stack:
         if scheduler is None:
-            # the workers fork from facetrack's server, which imported their tasks' modules
+            # the workers fork from facetrack's server, started here with its tasks'
+            # modules imported (Dask's own preload list, set when it first asks for the
+            # context, does not apply to a server already running)
             method = segment_pool.worker_context().get_start_method()
             stack.enter_context(dask.config.set({
                 "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
                 "distributed.worker.multiprocessing-method": method,
             }))
-            if method == "forkserver":
-                # Dask sets the server's preload (itself and its dependencies) the first
-                # time it asks for the context: asked here first, facetrack's then
-                # replaces it
-                distributed.utils.get_mp_context()
-                segment_pool.worker_context()
             cluster = stack.enter_context(
                 distributed.LocalCluster(
                     n_workers=jobs,

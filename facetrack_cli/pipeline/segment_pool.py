@@ -28,6 +28,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from facetrack_cli.pipeline.worker_server import SERVER_VARIABLE
+
 #: Frames tracked before each seam and dropped (about 2 s at 30 fps): a fresh tracker's
 #: pose settles on a whole pass's within a few groups of acquiring the face
 #: (tests/pipeline/test_segments.py holds the joined rows to a whole pass).
@@ -47,6 +49,10 @@ WORKER_MODULES = ("facetrack_cli.pipeline.segments", "facetrack_cli.pipeline.ana
                   "distributed", "facetrack_cli.pipeline.workers",
                   "facetrack_cli.pipeline.batch", "facetrack_cli.pipeline.people",
                   "facetrack_cli.pipeline.corpus")
+
+#: Imported by the server before :data:`WORKER_MODULES`: SIGINT ignored there, and in the
+#: workers (its SERVER_VARIABLE marks the server's start).
+SERVER_MODULE = "facetrack_cli.pipeline.worker_server"
 
 #: Models the initializer of this worker process loaded, by bundle path.
 _loaded: dict[str, Any] = {}
@@ -102,14 +108,28 @@ def worker_context() -> multiprocessing.context.BaseContext:
     A worker is forked from the server, which has imported the modules and run nothing
     else: it starts without importing torch and the tracker again, from a process with one
     thread (the current process is not forked: torch's thread pools do not survive a
-    fork; a worker starts its own at its first operation). The server starts with the first
-    pool of the process and keeps the environment variables of that moment; the working
-    directory and ``sys.path`` are each worker's parent's.
+    fork; a worker starts its own at its first operation). The server is started here, the
+    first time, and keeps the environment variables of that moment; the working directory
+    and ``sys.path`` are each worker's parent's.
+
+    The server ignores SIGINT from before its imports, and so do its workers
+    (:mod:`~facetrack_cli.pipeline.worker_server`): a Ctrl-C is this process's to handle.
     """
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
+    from multiprocessing import forkserver
+
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(list(WORKER_MODULES))
+    context.set_forkserver_preload([SERVER_MODULE, *WORKER_MODULES])
+    saved = os.environ.get(SERVER_VARIABLE)
+    os.environ[SERVER_VARIABLE] = "1"  # inherited by the server if it starts now, not later
+    try:
+        forkserver.ensure_running()
+    finally:
+        if saved is None:
+            del os.environ[SERVER_VARIABLE]
+        else:
+            os.environ[SERVER_VARIABLE] = saved
     return context
 
 

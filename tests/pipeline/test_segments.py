@@ -254,6 +254,38 @@ def test_workers_start_with_the_tracker_imported_by_their_server() -> None:
     assert os.getpid() not in parents
 
 
+def test_the_workers_server_ignores_ctrl_c_from_its_start() -> None:
+    """The server starts with SIGINT ignored (a terminal's Ctrl-C reaches the whole group,
+    and would print a traceback from the server's imports), and so do its workers before
+    any initializer of theirs runs."""
+    with segment_pool.worker_context().Pool(1) as pool:
+        handler = pool.apply(eval, ("__import__('signal').getsignal(2)",))
+    assert handler == signal.SIG_IGN
+    assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # this process's is back
+
+
+def test_a_ctrl_c_while_the_server_starts_is_this_processs(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from multiprocessing import forkserver
+
+    start = forkserver.ensure_running
+    seen: list[int] = []
+
+    def interrupted_start() -> None:
+        start()
+        os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(forkserver, "ensure_running", interrupted_start)
+    previous = signal.signal(signal.SIGINT, lambda number, frame: seen.append(number))
+    try:
+        segment_pool.worker_context()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert seen == [signal.SIGINT]
+    assert segment_pool.SERVER_VARIABLE not in os.environ  # only the server's start had it
+
+
 def test_ctrl_c_ends_the_workers_and_exits_in_one_line(tmp_path: Path, clip_model: Path) -> None:
     """Provably mid-run: the process is stopped (SIGSTOP) once it has a worker, sent SIGINT
     and continued; then it and every worker it had are gone, with the one-line message."""
