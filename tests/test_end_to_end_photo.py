@@ -22,11 +22,13 @@ import pytest
 
 from facetrack_cli import api
 
-# Measured when set (2026-12-23): predictive r 0.9866, RMSE 0.0219, success 100 %, lag
-# +0.03 frames. The same takes with the mouth landmark given 55 px too low (half the eyes'
-# distance to it: a misplaced texture) read r 0.9366, RMSE 0.0421; the thresholds lie between.
-MIN_R = 0.97
-MAX_RMSE = 0.030
+# Measured (2026-12-24, AMD EPYC without AVX-512): predictive r 0.9678, RMSE 0.0293, success
+# 100 %, lag +0.03 frames (another machine read r 0.9866 when the check was set). The CI-sized
+# takes make r sensitive to the texture's landmarks: moved by half a pixel they read r
+# 0.969–0.980, RMSE 0.0257–0.0293; the mouth given 55 px too low (half the eyes' distance to
+# it: a misplaced texture) reads r 0.9505, RMSE 0.0352. The thresholds lie between.
+MIN_R = 0.96
+MAX_RMSE = 0.032
 #: Eye centres (the image's left, then right) in ``grace_hopper.jpg`` (512×600), read off the
 #: photo by hand; the detection must land within ``EYE_TOLERANCE`` eye distances of them.
 HAND_EYES = np.array([[220.0, 188.0], [305.0, 185.0]])

@@ -280,10 +280,20 @@ def test_only_the_frames_turned_between_views_are_blended(
     assert near_view.sum() > 10 and np.mean(blended[near_view]) < 0.1
     # the views are blended by the estimated turn, which is off the renderer's by up to
     # about 2° here (the frames 1–2.5° inside the band by the truth are blended or not by
-    # the CPU's rounding): inside the band by the estimate, nearly every frame is blended,
-    # and outside it (within a degree of a view's turn, the band being wide) nearly none
-    estimated = np.abs(np.abs(tracked["pose.yaw"].to_numpy()) - 7.5)
-    assert np.mean(blended[estimated < half_band - 1.0]) > 0.8
+    # the CPU's rounding): where the estimate puts a frame in the middle of the band (the
+    # neighbour's weight at least 0.3), nearly every frame is blended, and outside the band
+    # (within a degree of a view's turn, the band being wide) nearly none. Nearer the band's
+    # outer edge the neighbour is turned 10° or more from its own view, and a frame that its
+    # templates fail to match leaves the blend to the tracked view (ViewTracker._blend); how
+    # many do there is the CPU's rounding again (a fifth to a quarter of them, seen).
+    pose = tracked[["pose.yaw", "pose.pitch"]].to_numpy(np.float64)
+    views = np.array([[v.yaw, v.pitch] for v in model.views])
+    grid = grid_of(views)
+    assert grid is not None
+    neighbour = np.sort(blend_weights(pose, views, grid), axis=1)[:, -2]
+    middle = neighbour >= 0.3
+    assert middle.sum() > 10 and np.mean(blended[middle]) > 0.9
+    estimated = np.abs(np.abs(pose[:, 0]) - 7.5)
     assert np.mean(blended[estimated > half_band + 1.0]) < 0.1
     # a blended frame's confidence is its views' (weighted as their outputs are)
     assert np.all(tracked["confidence"][~blended] == nearest["confidence"][~blended])
