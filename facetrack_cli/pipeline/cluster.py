@@ -11,6 +11,7 @@ local cluster (on the user's, as its ``distributed.scheduler.allowed-failures`` 
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import logging
 import uuid
@@ -36,6 +37,10 @@ CONNECT_TIMEOUT = 3
 #: Seconds to wait, once connected, for the scheduler's first worker to join (workers
 #: may still be starting on their hosts).
 WORKER_TIMEOUT = 60
+#: Seconds a local worker is given to stop, its task cancelled by Ctrl-C (or a failure),
+#: before its nanny kills it: a task does not stop mid-video, so waiting longer only delays
+#: the command's exit.
+STOP_TIMEOUT = 0.5
 #: Workers that may die running one task before it counts as failed (``KilledWorker``):
 #: a video that crashes every worker it meets must not take the whole run with it.
 ALLOWED_FAILURES = 3
@@ -80,22 +85,26 @@ def connect(jobs: int = 1, scheduler: str | None = None) -> Iterator[distributed
                 "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
                 "distributed.worker.multiprocessing-method": method,
             }))
-            cluster = stack.enter_context(
-                distributed.LocalCluster(
-                    n_workers=jobs,
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    # its small HTTP server (health checks) on a free port: by default it
-                    # tries 8787 and warns when another cluster holds it
-                    scheduler_kwargs={"dashboard_address": ":0"},
-                    # facetrack reports a task's failure itself, in one line; the workers'
-                    # own errors while the cluster shuts down (a heartbeat to a scheduler
-                    # already gone, after Ctrl-C) are noise on the user's terminal
-                    silence_logs=logging.CRITICAL,
+            # a Ctrl-C while the cluster starts is held until it has started, and then
+            # ends it: interrupted half made, the cluster could not be closed, and Dask's
+            # exit hook and the workers then starting printed their tracebacks
+            with segment_pool.interrupt_deferred():
+                cluster = stack.enter_context(
+                    distributed.LocalCluster(
+                        n_workers=jobs,
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=None,
+                        # its small HTTP server (health checks) on a free port: by default it
+                        # tries 8787 and warns when another cluster holds it
+                        scheduler_kwargs={"dashboard_address": ":0"},
+                        # facetrack reports a task's failure itself, in one line; the workers'
+                        # own errors while the cluster shuts down (a heartbeat to a scheduler
+                        # already gone, after Ctrl-C) are noise on the user's terminal
+                        silence_logs=logging.CRITICAL,
+                    )
                 )
-            )
-            client = stack.enter_context(distributed.Client(cluster))
+                client = stack.enter_context(distributed.Client(cluster))
         else:
             try:
                 client = stack.enter_context(
@@ -113,7 +122,30 @@ def connect(jobs: int = 1, scheduler: str | None = None) -> Iterator[distributed
                 raise FacetrackError(
                     f"--scheduler {scheduler}: no worker joined within {WORKER_TIMEOUT} s"
                 ) from None
-        yield client
+        try:
+            yield client
+        except BaseException:
+            # Ctrl-C, or a failure: the tasks are cancelled, but a local worker closes only
+            # once the task it runs returns (the cluster's close waits 4 s for each, then
+            # kills it): this run's own workers are stopped at once instead. Their temporary
+            # files are the caller's to remove (io.atomic.remove_partials).
+            if scheduler is None:
+                _stop_workers(cluster)
+            raise
+
+
+def _stop_workers(cluster: distributed.LocalCluster) -> None:
+    """Close the workers of a ``LocalCluster`` this process started, each given
+    :data:`STOP_TIMEOUT` seconds to stop before its nanny kills it. A closed nanny starts no
+    other worker, so the cluster's own close then finds nothing left to wait for."""
+
+    async def close_all() -> None:
+        await asyncio.gather(*(nanny.close(timeout=STOP_TIMEOUT)
+                               for nanny in list(cluster.workers.values())),
+                             return_exceptions=True)
+
+    with contextlib.suppress(Exception):  # the cluster's own close is there to fall back on
+        cluster.sync(close_all)
 
 
 def run_tasks(

@@ -147,14 +147,22 @@ def long_videos(folder: Path, names: list[str]) -> list[Path]:
     return [folder / n for n in names]
 
 
-def test_ctrl_c_cancels_the_tasks_and_leaves_no_partial_output(
-    tmp_path: Path, clip_model: Path
-) -> None:
+def two_long_videos_tracked(tmp_path: Path, clip_model: Path
+                            ) -> tuple[list[Path], Path, subprocess.Popen[str]]:
+    """Two :func:`long_videos`, the output folder, and ``facetrack track A B --out-dir OUT
+    --jobs 2`` started on them (a local cluster of two workers)."""
     videos = long_videos(tmp_path / "in", ["a.mp4", "b.mp4"])
     out = tmp_path / "states"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     run = start("-m", "facetrack_cli", "track", *map(str, videos), "-m", str(clip_model),
                 "--out-dir", str(out), "--jobs", "2", env=env, cwd=tmp_path)  # fmt: skip
+    return videos, out, run
+
+
+def test_ctrl_c_cancels_the_tasks_and_leaves_no_partial_output(
+    tmp_path: Path, clip_model: Path
+) -> None:
+    videos, out, run = two_long_videos_tracked(tmp_path, clip_model)
     family: list[psutil.Process] = []
     try:
         client = psutil.Process(run.pid)
@@ -190,6 +198,48 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_no_partial_output(
     assert partials(out) == [] and not (out / "batch.csv").exists()
     for csv_path in out.glob("*.csv"):  # a task that ran on after the interrupt is whole
         assert len(read_states(csv_path)) == len(read_states(csv_path.with_suffix(".exr")))
+
+
+def test_ctrl_c_while_the_cluster_starts_gives_one_line(
+    tmp_path: Path, clip_model: Path
+) -> None:
+    """A Ctrl-C as the first worker process appears (the local cluster half started): one
+    line, exit 1, no traceback from Dask or from the workers then starting, no process left
+    behind, nothing written."""
+    videos, out, run = two_long_videos_tracked(tmp_path, clip_model)
+    family: list[psutil.Process] = []
+    try:
+        client = psutil.Process(run.pid)
+        deadline = time.monotonic() + WAIT
+        # the workers fork from the server the command starts first: the server's child
+        while not any(p.ppid() != run.pid for p in _children(client)):
+            assert run.poll() is None, run.communicate()
+            assert time.monotonic() < deadline, "no worker process ever started"
+            time.sleep(0.01)
+        family = _children(client)
+        run.send_signal(signal.SIGINT)
+        _, stderr = run.communicate(timeout=WAIT)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 1, stderr
+    lines = stderr.strip().splitlines()
+    # held until the cluster has started, the interrupt ends it before any task, or it
+    # lands as the tasks begin
+    assert len(lines) == 1 and lines[0] in (
+        "facetrack: interrupted; nothing was written",
+        "facetrack: error: interrupted; 0 of 2 videos had finished, the others were "
+        f"cancelled; finished videos keep their outputs in {out}"), stderr
+    _, alive = psutil.wait_procs(family, timeout=WAIT)
+    assert alive == [], "a process of the cluster outlived the command"
+    assert not out.exists() or (partials(out) == [] and not any(out.glob("*.csv")))
+
+
+def _children(process: psutil.Process) -> list[psutil.Process]:
+    with contextlib.suppress(psutil.NoSuchProcess):
+        return process.children(recursive=True)
+    return []
 
 
 def _open_files(process: psutil.Process) -> list[Any]:
