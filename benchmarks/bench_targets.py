@@ -31,8 +31,9 @@ top of ``SUMMARY.md`` (with the MediaPipe rows when ``results/peers-600s.json`` 
 - views (issue 29): the tracking CPU per frame of ``facetrack track --jobs 1`` with the
   still take's views model against a front-only model of the same labels, and with the views
   model on a take turning yaw ±20° and pitch ±10° against the still take; each the CPU of a
-  2 s loop's process taken from a 60 s loop's (start-up removed), the least of three runs
-  (``--quick``: one), round-robin.
+  2 s loop's process taken from a 60 s loop's (start-up removed), the least of
+  ``VIEWS_REPEATS`` runs (``--quick``: one), round-robin; each run's own difference beside
+  it (``cpu_ms_per_frame_runs``), so that a reader sees how far the machine's noise goes.
 
 ``--parts`` runs some of these (``track`` for the track / decode ratios and the ``--jobs 1``
 run, ``startup``, ``memory``, ``matching``, ``decode``, ``views``); a run of only some writes
@@ -219,6 +220,11 @@ def decode_targets(seconds: float, repeats: int, rows: list[dict[str, Any]],
 #: The views part's loops, seconds: the CPU of the short one's process, start-up and all,
 #: is taken from the long one's, leaving the cost of the frames between.
 VIEWS_SECONDS = (2, 60)
+#: Runs of each (model, take, loop) of the views targets, round-robin; the least CPU of each
+#: is taken. Five, not three: on a shared 2-core machine one command's CPU time was seen to
+#: swing from 6.9 s to 10.4 s between runs, and three runs left a 1.8× views/front ratio
+#: that profiles of the same processes (equal busy samples) did not show.
+VIEWS_REPEATS = 5
 
 
 def cached_front_model(take: Path) -> Path:
@@ -292,10 +298,15 @@ def views_targets(take_s: float, repeats: int, folder: Path, rows: list[dict[str
     for name in cases:
         short, long = (min(cpu[(name, n)]) for n in frames)
         per_frame[name] = (long - short) / (frames[1] - frames[0])
+        # each repeat's own pair too: how far one run strays from the least (a loaded or
+        # shared machine's CPU time swings by tens of percent between runs of one command)
+        paired = 1e3 * (np.array(cpu[(name, frames[1])]) - np.array(cpu[(name, frames[0])])) \
+            / (frames[1] - frames[0])
         rows.append({"case": f"track --jobs 1, {name}, 320x240 mp4v (the {VIEWS_SECONDS[1]} s "
                              f"loop's CPU less the {VIEWS_SECONDS[0]} s loop's)",
                      "frames": frames[1] - frames[0],
-                     "cpu_ms_per_frame": 1e3 * per_frame[name]})
+                     "cpu_ms_per_frame": 1e3 * per_frame[name],
+                     "cpu_ms_per_frame_runs": ", ".join(f"{v:.2f}" for v in paired)})
     ratios["views model / front-only model, CPU per frame, still take"] = (
         per_frame["views model, still take"] / per_frame["front-only model, still take"])
     ratios["views model, turning take / still take, CPU per frame"] = (
@@ -381,7 +392,7 @@ def main() -> None:
                      "fps": len(grey) / t["median"]})
     if "views" in parts:
         with tempfile.TemporaryDirectory() as tmp:
-            views_targets(take_s, 1 if args.quick else 3, Path(tmp), rows, ratios)
+            views_targets(take_s, 1 if args.quick else VIEWS_REPEATS, Path(tmp), rows, ratios)
     if "decode" in parts:
         extra["decode_checks"] = decode_targets(2.0 if args.quick else 10.0,
                                                 1 if args.quick else 5, rows, ratios)
@@ -409,7 +420,8 @@ def main() -> None:
     name = "bench_targets" if parts == list(PARTS) else "-".join(["bench_targets", *parts])
     write_results(name, "Issue 14 and 29 targets: track / decode, matching, memory, decoding",
                   rows, ["case", "frames", "wall_s", "fps", "cpu_ms_per_frame",
-                         "write_cpu_ms_per_frame", "kb_per_frame", "peak_rss_mib"],
+                         "cpu_ms_per_frame_runs", "write_cpu_ms_per_frame", "kb_per_frame",
+                         "peak_rss_mib"],
                   notes="\n".join(notes),
                   extra={"ratios": ratios, "targets": summary, **extra,
                          "load_average": {"before": load_before, "after": load_after},
