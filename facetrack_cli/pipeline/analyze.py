@@ -449,15 +449,22 @@ def _worker_pool(n: int) -> Iterator[multiprocessing.pool.Pool | None]:
     if n < 1:
         yield None
         return
-    pool = segment_pool.worker_context().Pool(n, initializer=_start_worker)
+    pool = None
     try:
+        # a Ctrl-C while the pool starts (its first start waits for the server's imports),
+        # once it has started: interrupted half made, the pool could not be ended, and the
+        # workers the server then forked printed tracebacks
+        with segment_pool.interrupt_deferred():
+            pool = segment_pool.worker_context().Pool(n, initializer=_start_worker)
         yield pool
         pool.close()
     except BaseException:
-        pool.terminate()
+        if pool is not None:
+            pool.terminate()
         raise
     finally:
-        pool.join()
+        if pool is not None:
+            pool.join()
 
 
 def _frames(unit: Unit, frame_count: int | None) -> int:

@@ -4,17 +4,26 @@ that train reads, determinism, and one-line refusals."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import psutil
 import pytest
+from support.processes import interrupt_stopped, killed_on_exit
+from support.video import first_frames
 
 from facetrack_cli.fem.expressions import LIBRARY, activation_vector
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
 from facetrack_cli.io.labels import REGIONS, read_labels
 from facetrack_cli.io.takes import read_take_frames
+from facetrack_cli.io.video import VideoSink
 from facetrack_cli.pipeline.analyze import _action_support, _strength
 from tests.cli.conftest import BAD, CLIP, Facetrack, run_facetrack
 
@@ -182,6 +191,40 @@ def test_units_in_two_processes_give_the_bytes_of_one(take: Path, tmp_path: Path
     difference = (units - one_pass)[[f"q.{m}" for m in MUSCLE_NAMES]].abs().max()
     assert difference.drop("q.gaze_x").max() < 0.03, difference.round(4).to_dict()
     assert difference["q.gaze_x"] < 0.12  # 0.111 measured
+
+
+def test_ctrl_c_while_the_workers_start_gives_one_line(tmp_path: Path) -> None:
+    """A Ctrl-C while the workers' server imports (the pool's first start waits for it):
+    one line, exit 1, no traceback from the workers it forks afterwards, no process left
+    behind, nothing written. The process is stopped (SIGSTOP) in that window, sent SIGINT
+    and continued, so that a loaded machine cannot move the signal past it."""
+    video = tmp_path / "long.mp4"  # two units of analysed frames: one for a worker
+    with VideoSink(video, 30.0, (320, 240), codec="mp4v") as sink:
+        for frame in first_frames(VIDEO, 120) * 9:
+            sink.write(frame)
+    out = tmp_path / "take"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "facetrack_cli", "analyze", str(video), "-o", str(out),
+         "--neutral", str(NEUTRAL), "--every", "1", "--jobs", "2"],
+        cwd=tmp_path, env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    with killed_on_exit(process):
+        watched = psutil.Process(process.pid)
+        deadline = time.monotonic() + 120
+        while not watched.children():  # the server, importing
+            assert process.poll() is None, process.communicate()
+            assert time.monotonic() < deadline, "the workers' server never started"
+            time.sleep(0.01)
+        time.sleep(0.3)  # into the pool's start, which waits for the server's imports
+        process.send_signal(signal.SIGSTOP)
+        family = watched.children(recursive=True)
+        _, stderr = interrupt_stopped(process)
+    assert process.returncode == 1, stderr
+    assert stderr.strip().splitlines() == ["facetrack: interrupted; nothing was written"], stderr
+    _, alive = psutil.wait_procs(family, timeout=30)
+    assert alive == [], "a worker or the server outlived the command"
+    assert not out.exists()
 
 
 @pytest.mark.parametrize(("frames", "every"), [(1, 1), (511, 1), (1024, 1), (5000, 1),

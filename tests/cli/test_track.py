@@ -22,6 +22,7 @@ import pandas as pd
 import psutil
 import pytest
 from support.accuracy import mean_r
+from support.processes import interrupt_stopped
 from support.video import first_frames
 
 from facetrack_cli.fem.muscles import MUSCLE_NAMES
@@ -445,9 +446,7 @@ def test_sigint_exits_1_in_one_line_and_writes_nothing(tmp_path: Path, clip_mode
         # stopped: nothing it does can overtake the checks below
         assert process.poll() is None, "tracking finished before the interrupt"
         assert sorted(p.name for p in tmp_path.iterdir()) == ["long.mp4"]
-        process.send_signal(signal.SIGINT)  # pending until it runs again
-        process.send_signal(signal.SIGCONT)
-        stdout, stderr = process.communicate(timeout=120)
+        stdout, stderr = interrupt_stopped(process)
     finally:
         if process.poll() is None:
             process.kill()

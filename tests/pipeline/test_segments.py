@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import psutil
 import pytest
+from support.processes import interrupt_stopped
 
 from facetrack_cli.io.video import VideoSink, open_video
 from facetrack_cli.match.tracker import GROUP
@@ -306,9 +307,7 @@ def test_ctrl_c_ends_the_workers_and_exits_in_one_line(tmp_path: Path, clip_mode
             time.sleep(0.01)
         process.send_signal(signal.SIGSTOP)
         assert process.poll() is None and not csv.exists()
-        process.send_signal(signal.SIGINT)  # pending until it runs again
-        process.send_signal(signal.SIGCONT)
-        stdout, stderr = process.communicate(timeout=120)
+        stdout, stderr = interrupt_stopped(process)
     finally:
         if process.poll() is None:
             process.kill()
