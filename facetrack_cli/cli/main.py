@@ -110,6 +110,25 @@ def main() -> None:
         # outputs are only renamed into place on success, so none is half-written
         click.echo("facetrack: interrupted; nothing was written", err=True)
         sys.exit(1)
+    except Exception as exc:
+        if not _interrupted(exc):
+            raise
+        click.echo("facetrack: interrupted; nothing was written", err=True)
+        sys.exit(1)
+
+
+def _interrupted(error: BaseException) -> bool:
+    """Whether ``error`` is a Ctrl-C in disguise: raised because of a KeyboardInterrupt (its
+    cause or context, at any depth). A Ctrl-C while a compiled module initialises, say,
+    reaches the command as the ImportError "initialization failed" of that import."""
+    seen: set[int] = set()
+    link: BaseException | None = error
+    while link is not None and id(link) not in seen:
+        if isinstance(link, KeyboardInterrupt):
+            return True
+        seen.add(id(link))
+        link = link.__cause__ or link.__context__
+    return False
 
 
 if __name__ == "__main__":

@@ -1,10 +1,14 @@
 import subprocess
 import sys
+from collections.abc import Callable
 
+import pytest
 from click.testing import CliRunner
 
 from facetrack_cli import __version__
+from facetrack_cli.cli import main as main_module
 from facetrack_cli.cli.main import cli
+from tests.cli.conftest import run_facetrack
 
 
 def test_version() -> None:
@@ -24,3 +28,45 @@ def test_help_imports_no_heavy_library() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def _raising(error: BaseException) -> Callable[..., None]:
+    def command(*args: object, **kwargs: object) -> None:
+        raise error
+
+    return command
+
+
+def _import_interrupted() -> ImportError:
+    """The ImportError that a Ctrl-C while a compiled module initialises leaves."""
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as interrupt:
+            raise ImportError("initialization failed") from interrupt
+    except ImportError as error:
+        return error
+
+
+def test_a_ctrl_c_that_surfaces_as_another_error_is_an_interruption(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(main_module.cli, "main", _raising(_import_interrupted()))
+    outcome = run_facetrack("track", "video.mp4")
+    assert outcome.code == 1
+    assert outcome.stderr.splitlines() == ["facetrack: interrupted; nothing was written"]
+
+
+def test_an_error_of_facetracks_own_is_not_hidden_as_an_interruption(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A genuine failure (no Ctrl-C in its chain) still escapes with its traceback."""
+    try:
+        try:
+            raise ValueError("a cause")
+        except ValueError as cause:
+            raise ImportError("initialization failed") from cause
+    except ImportError as error:
+        genuine = error
+    monkeypatch.setattr(main_module.cli, "main", _raising(genuine))
+    outcome = run_facetrack("track", "video.mp4")
+    assert outcome.code == 1
+    assert "Traceback" in outcome.stderr and "ImportError: initialization failed" in outcome.stderr
