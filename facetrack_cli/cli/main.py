@@ -92,10 +92,21 @@ def cli() -> None:
 
 
 def main() -> None:
-    """Entry point: run the group, turning FacetrackError into a one-line message."""
+    """Entry point: run the group, turning FacetrackError, and the command line's own errors
+    (a missing argument, an unknown option, a path that does not exist), into a one-line
+    message."""
     try:
         cli.main(standalone_mode=False, prog_name="facetrack")
     except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except click.exceptions.NoArgsIsHelpError as exc:  # ``facetrack`` alone: the help
+        exc.show()
+        sys.exit(exc.exit_code)
+    except click.UsageError as exc:
+        # Click's own block (usage, a hint, a blank line, the error) as one line, the hint kept
+        message = " ".join(exc.format_message().split())
+        hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
+        click.echo(f"facetrack: error: {message}{hint}", err=True)
         sys.exit(exc.exit_code)
     except click.ClickException as exc:
         exc.show()

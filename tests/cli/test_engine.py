@@ -128,7 +128,6 @@ def test_an_unknown_engine_is_a_usage_error(command: str, facetrack: Facetrack,
     args = ([VIDEO, "-m", clip_model, "-o", tmp_path / "s.csv"] if command == "track"
             else [CLIP / "labels", "-o", tmp_path / "m.ftm"])
     outcome = facetrack(command, *args, "--engine", "direct", "--quiet")
-    assert outcome.code == 2 and "Traceback" not in outcome.stderr, outcome.stderr
-    errors = [line for line in outcome.stderr.splitlines() if line.startswith("Error:")]
-    assert len(errors) == 1 and "--engine" in errors[0], outcome.stderr
+    assert outcome.code == 2, outcome.stderr
+    outcome.assert_refused("facetrack: error:", "--engine", "'direct'")
     assert list(tmp_path.iterdir()) == []

@@ -233,9 +233,7 @@ def test_bad_states_are_refused(
 def test_unknown_format_is_refused(facetrack: Facetrack, tmp_path: Path) -> None:
     outcome = facetrack("export", STATES, "--format", "fbx", "-o", tmp_path / "o.csv")
     assert outcome.code == 2
-    assert "Traceback" not in outcome.stderr
-    errors = [line for line in outcome.stderr.splitlines() if line.startswith("Error:")]
-    assert len(errors) == 1 and "--format" in errors[0] and "'fbx'" in errors[0]
+    outcome.assert_refused("facetrack: error:", "--format", "'fbx'")
     assert list(tmp_path.iterdir()) == []
 
 

@@ -1,6 +1,7 @@
 import subprocess
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
@@ -70,3 +71,27 @@ def test_an_error_of_facetracks_own_is_not_hidden_as_an_interruption(
     outcome = run_facetrack("track", "video.mp4")
     assert outcome.code == 1
     assert "Traceback" in outcome.stderr and "ImportError: initialization failed" in outcome.stderr
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["track"], ["Missing argument 'VIDEOS...'", "'facetrack track --help'"]),
+    (["track", "v.mp4", "-m", "missing.ftm", "-o", "s.csv"],
+     ["'--model'", "missing.ftm", "does not exist"]),
+    (["export", "s.csv", "-o", "a.csv", "--bogus"], ["No such option '--bogus'"]),
+    (["bogus"], ["No such command 'bogus'", "'facetrack --help'"]),
+])
+def test_the_command_lines_own_errors_are_one_line(args: list[str], words: list[str],
+                                                   tmp_path: Path) -> None:
+    """A missing argument, a path that does not exist, an unknown option or command: exit 2
+    and one line that says so and where the help is."""
+    outcome = run_facetrack(*[str(tmp_path / a) if a.endswith((".ftm", ".mp4", ".csv")) else a
+                              for a in args])
+    outcome.assert_refused(*words)
+    assert outcome.code == 2
+
+
+def test_facetrack_alone_shows_the_help() -> None:
+    outcome = run_facetrack()
+    assert outcome.code == 2
+    assert outcome.stderr.startswith("Usage: facetrack [OPTIONS] COMMAND")
+    assert "Commands:" in outcome.stderr and "track" in outcome.stderr

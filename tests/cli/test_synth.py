@@ -387,10 +387,9 @@ def test_unparsable_options_are_usage_errors(
     facetrack: Facetrack, tmp_path: Path, args: list[str], option: str
 ) -> None:
     outcome = facetrack("synth", "--out", tmp_path / "take", *args, "--quiet")
-    # click's own usage errors: a usage line and a help hint, then the one error line
-    assert outcome.code == 2 and "Traceback" not in outcome.stderr, outcome.stderr
-    errors = [line for line in outcome.stderr.splitlines() if line.startswith("Error:")]
-    assert len(errors) == 1 and option in errors[0], outcome.stderr
+    # click's own usage errors, as one line like facetrack's (with the help's hint)
+    assert outcome.code == 2, outcome.stderr
+    outcome.assert_refused("facetrack: error:", option, "'facetrack synth --help'")
     assert_nothing_written(tmp_path)
 
 
@@ -436,10 +435,7 @@ def test_non_finite_and_negative_numbers_are_refused(
     tiny = ["--duration", "0.2", "--size", "64x48", "--labels-per-expression", "1",
             "--label-views", "none", "--quiet"]
     outcome = facetrack("synth", "--out", tmp_path / "take", *tiny, *args)
-    assert outcome.code in (1, 2) and "Traceback" not in outcome.stderr, outcome.stderr
-    errors = [line for line in outcome.stderr.splitlines()
-              if line.startswith(("Error:", "facetrack: error:"))]  # fmt: skip
-    assert len(errors) == 1 and option in errors[0], outcome.stderr
+    outcome.assert_refused("facetrack: error:", option)
     assert_nothing_written(tmp_path)
 
 
