@@ -10,6 +10,7 @@ import importlib
 import importlib.util
 import os
 import sys
+from typing import NoReturn
 
 import click
 
@@ -111,21 +112,21 @@ def main() -> None:
     except click.ClickException as exc:
         exc.show()
         sys.exit(exc.exit_code)
-    except click.Abort:
-        click.echo("facetrack: interrupted; nothing was written", err=True)
-        sys.exit(1)
+    except (click.Abort, KeyboardInterrupt):
+        _exit_interrupted()
     except FacetrackError as exc:
         click.echo(f"facetrack: error: {exc}", err=True)
         sys.exit(exc.exit_code)
-    except KeyboardInterrupt:
-        # outputs are only renamed into place on success, so none is half-written
-        click.echo("facetrack: interrupted; nothing was written", err=True)
-        sys.exit(1)
     except Exception as exc:
         if not _interrupted(exc):
             raise
-        click.echo("facetrack: interrupted; nothing was written", err=True)
-        sys.exit(1)
+        _exit_interrupted()
+
+
+def _exit_interrupted() -> NoReturn:
+    # outputs are only renamed into place on success, so none is half-written
+    click.echo("facetrack: interrupted; nothing was written", err=True)
+    sys.exit(1)
 
 
 def _interrupted(error: BaseException) -> bool:
