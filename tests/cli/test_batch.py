@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 import psutil
 import pytest
+from support.processes import killed_on_exit
 from support.video import first_frames
 
 from facetrack_cli.io.states import read_exr_attributes, read_states
@@ -205,10 +206,11 @@ def test_ctrl_c_while_the_cluster_starts_gives_one_line(
 ) -> None:
     """A Ctrl-C as the first worker process appears (the local cluster half started): one
     line, exit 1, no traceback from Dask or from the workers then starting, no process left
-    behind, nothing written."""
-    videos, out, run = two_long_videos_tracked(tmp_path, clip_model)
-    family: list[psutil.Process] = []
-    try:
+    behind, nothing written. Not stopped first (SIGSTOP) as the other Ctrl-C tests do: the
+    defect was a race with the workers then starting, which run on while the command is
+    stopped."""
+    _, out, run = two_long_videos_tracked(tmp_path, clip_model)
+    with killed_on_exit(run):
         client = psutil.Process(run.pid)
         deadline = time.monotonic() + WAIT
         # the workers fork from the server the command starts first: the server's child
@@ -219,10 +221,6 @@ def test_ctrl_c_while_the_cluster_starts_gives_one_line(
         family = _children(client)
         run.send_signal(signal.SIGINT)
         _, stderr = run.communicate(timeout=WAIT)
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
     assert run.returncode == 1, stderr
     lines = stderr.strip().splitlines()
     # held until the cluster has started, the interrupt ends it before any task, or it
